@@ -1,0 +1,235 @@
+"""`ShExpProbe`: one probe's SHE coefficients and their reconstruction.
+
+Model (method.md, "The SHE model"), per colour channel::
+
+    r   = 2 (n.v) n - v                     reflection
+    h_r = normalize(n + r)                  half-reflection
+    log E0_hat = sum_{i < (Lp+1)^2}     g_l(i)(alpha) Y_i(r)   p_i
+               + sum_{1 <= i < (Lq+1)^2} g_l(i)(alpha) Y_i(h_r) q_i
+    E_hat      = E0_hat (F0 + (1 - F0) B(n.v, alpha) / S(n.v, alpha))
+
+with ``g_l(alpha) = exp(-l (l+1) alpha / 2)`` and S, B the DFG integrals.
+Coefficients are stored as float32 (the precision USD's ``color3f[]``
+carries), so a probe round-trips bit-identically through a prim or JSON.
+Roughness outside ``alpha_range`` is clamped into it: the model extrapolates
+badly there.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .brdf import dfg_table
+from .sh import num_coefficients, real_sh, vmf_attenuation
+
+#: Working colour space of every coefficient unless a probe says otherwise.
+WORKING_SPACE = "lin_rec709_scene"
+
+
+def _normalize(x: np.ndarray) -> np.ndarray:
+    return x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-300)
+
+
+def reflect_frame(n: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(r, h_r, n.v)`` for unit ``n, v`` ``[..., 3]``; ``n.v`` clamped to [0, 1]."""
+    n = np.asarray(n, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    nv = np.clip(np.sum(n * v, axis=-1), 0.0, 1.0)
+    r = 2.0 * nv[..., None] * n - v
+    r = _normalize(r)
+    h = _normalize(n + r)
+    return r, h, nv
+
+
+def design_matrix(r: np.ndarray, h: np.ndarray, alpha: np.ndarray, p_degree: int, q_degree: int) -> np.ndarray:
+    """Rows ``[g(alpha) Y(r), g(alpha) Y(h_r) without DC]``: ``[N, P + Q]``.
+
+    The matrix that maps the stacked coefficients ``[p; q]`` to log E0.
+    """
+    npc, nqc = num_coefficients(p_degree), num_coefficients(q_degree)
+    alpha = np.broadcast_to(np.asarray(alpha, dtype=np.float64), r.shape[:-1])
+    gp = vmf_attenuation(npc, alpha)
+    yp = real_sh(p_degree, r) * gp
+    yq = (real_sh(q_degree, h) * vmf_attenuation(nqc, alpha))[..., 1:]
+    return np.concatenate([yp, yq], axis=-1)
+
+
+def broadcast_inputs(n, v, alpha, f0):
+    """Common broadcasting of ``(N, 3)`` n, v; scalar or ``(N,)`` alpha; f0.
+
+    Returns ``n, v`` as ``(N, 3)``, ``alpha`` as ``(N,)`` and ``f0`` as
+    ``(N, 3)`` or None.
+    """
+    n = np.atleast_2d(np.asarray(n, dtype=np.float64))
+    v = np.atleast_2d(np.asarray(v, dtype=np.float64))
+    n, v = np.broadcast_arrays(n, v)
+    count = n.shape[0]
+    alpha = np.broadcast_to(np.asarray(alpha, dtype=np.float64), (count,))
+    if f0 is not None:
+        f0 = np.asarray(f0, dtype=np.float64)
+        if f0.ndim == 0:
+            f0 = np.full((count, 3), float(f0))
+        f0 = np.broadcast_to(f0, (count, 3))
+    return n, v, alpha, f0
+
+
+def fresnel_factor(n_dot_v: np.ndarray, alpha: np.ndarray, f0: np.ndarray | None) -> np.ndarray:
+    """``F0 + (1 - F0) B / S`` per sample, ``(N, 3)``; 1 when ``f0`` is None (E0)."""
+    if f0 is None:
+        return np.ones(n_dot_v.shape + (3,))
+    table = dfg_table()
+    ratio = table.tail(n_dot_v, alpha) / np.maximum(table.albedo(n_dot_v, alpha), 1e-12)
+    return f0 + (1.0 - f0) * ratio[:, None]
+
+
+@dataclass
+class ShExpProbe:
+    """SHE coefficients of one probe.
+
+    ``p``: ``((p_degree+1)^2, 3)`` float32, SH index order ``l*l + l + m``.
+    ``q``: ``((q_degree+1)^2 - 1, 3)`` float32, Q without its DC term.
+    ``alpha_range``: ``(lo, hi)``, the GGX alpha range the fit covers.
+    ``color_space``: colour space of the reconstructed radiance.
+    Provenance: ``samples`` (fit sample count), ``seed``, ``fit_error``
+    (relative RMS error of E0 over the fit samples).
+    """
+
+    p: np.ndarray
+    q: np.ndarray
+    p_degree: int = 4
+    q_degree: int = 2
+    alpha_range: tuple[float, float] = (0.25, 1.0)
+    color_space: str = WORKING_SPACE
+    samples: int = 0
+    seed: int = 0
+    fit_error: float = float("nan")
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.p = np.ascontiguousarray(self.p, dtype=np.float32)
+        self.q = np.ascontiguousarray(self.q, dtype=np.float32)
+        self.p_degree, self.q_degree = int(self.p_degree), int(self.q_degree)
+        self.alpha_range = (float(self.alpha_range[0]), float(self.alpha_range[1]))
+        want_p = (num_coefficients(self.p_degree), 3)
+        want_q = (num_coefficients(self.q_degree) - 1, 3)
+        if self.p.shape != want_p:
+            raise ValueError(f"ShExpProbe.p must have shape {want_p} for p_degree {self.p_degree}, got {self.p.shape}")
+        if self.q.shape != want_q:
+            raise ValueError(f"ShExpProbe.q must have shape {want_q} for q_degree {self.q_degree}, got {self.q.shape}")
+        lo, hi = self.alpha_range
+        if not (0.0 < lo < hi <= 1.0):
+            raise ValueError(f"ShExpProbe.alpha_range must satisfy 0 < lo < hi <= 1, got {self.alpha_range}")
+
+    # -- reconstruction ---------------------------------------------------
+    def clamp_alpha(self, alpha: np.ndarray) -> np.ndarray:
+        """Clamp roughness into the fitted range, warning when it had to."""
+        lo, hi = self.alpha_range
+        alpha = np.asarray(alpha, dtype=np.float64)
+        if np.any((alpha < lo - 1e-9) | (alpha > hi + 1e-9)):
+            warnings.warn(
+                f"alpha outside the fitted range [{lo}, {hi}] is clamped; SHE extrapolates badly there",
+                stacklevel=3,
+            )
+        return np.clip(alpha, lo, hi)
+
+    def log_e0(self, n: np.ndarray, v: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+        """log E0_hat, ``(N, 3)``, for broadcast ``(N, 3)`` n, v and ``(N,)`` alpha."""
+        r, h, _ = reflect_frame(n, v)
+        a = self.design(r, h, alpha)
+        coeffs = np.concatenate([self.p, self.q]).astype(np.float64)
+        return a @ coeffs
+
+    def design(self, r: np.ndarray, h: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+        """This probe's design matrix ``[N, P + Q]`` (see :func:`design_matrix`)."""
+        return design_matrix(r, h, alpha, self.p_degree, self.q_degree)
+
+    def evaluate(self, n, v, alpha, f0=None) -> np.ndarray:
+        """Reconstructed reflectance ``(N, 3)``: E0_hat, or E_hat when ``f0`` is given.
+
+        ``n, v``: ``(N, 3)`` unit vectors (v toward the viewer); ``alpha``:
+        scalar or ``(N,)``; ``f0``: None, scalar, RGB or ``(N, 3)``.
+        """
+        n, v, alpha, f0 = broadcast_inputs(n, v, alpha, f0)
+        alpha = self.clamp_alpha(alpha)
+        logv = self.log_e0(n, v, alpha)
+        e0 = np.exp(np.minimum(logv, 80.0))
+        _, _, nv = reflect_frame(n, v)
+        return e0 * fresnel_factor(nv, alpha, f0)
+
+    # -- storage ----------------------------------------------------------
+    @property
+    def coefficient_count(self) -> int:
+        """Coefficients per colour channel (33 for the default degrees)."""
+        return self.p.shape[0] + self.q.shape[0]
+
+    def nbytes(self, dtype="float32") -> int:
+        """Bytes of the coefficients stored as ``dtype`` (float32 -> 396 by default)."""
+        return self.coefficient_count * 3 * np.dtype(dtype).itemsize
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-Python dict (JSON-safe); float32 values survive exactly."""
+        return {
+            "p": self.p.astype(np.float64).tolist(),
+            "q": self.q.astype(np.float64).tolist(),
+            "p_degree": self.p_degree,
+            "q_degree": self.q_degree,
+            "alpha_range": list(self.alpha_range),
+            "color_space": self.color_space,
+            "samples": self.samples,
+            "seed": self.seed,
+            "fit_error": None if np.isnan(self.fit_error) else float(self.fit_error),
+            "extra": dict(self.extra),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "ShExpProbe":
+        """Inverse of :meth:`to_dict`."""
+        fe = data.get("fit_error")
+        return cls(
+            p=np.asarray(data["p"], dtype=np.float32),
+            q=np.asarray(data["q"], dtype=np.float32).reshape(-1, 3),
+            p_degree=data["p_degree"],
+            q_degree=data["q_degree"],
+            alpha_range=tuple(data["alpha_range"]),
+            color_space=data.get("color_space", WORKING_SPACE),
+            samples=data.get("samples", 0),
+            seed=data.get("seed", 0),
+            fit_error=float("nan") if fe is None else float(fe),
+            extra=dict(data.get("extra", {})),
+        )
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict())
+
+    @classmethod
+    def from_json(cls, text: str) -> "ShExpProbe":
+        return cls.from_dict(json.loads(text))
+
+    def bit_equal(self, other: "ShExpProbe") -> bool:
+        """True when coefficients, degrees and range are bit-identical."""
+        return (
+            self.p_degree == other.p_degree
+            and self.q_degree == other.q_degree
+            and self.alpha_range == other.alpha_range
+            and self.p.tobytes() == other.p.tobytes()
+            and self.q.tobytes() == other.q.tobytes()
+        )
+
+    # -- USD (imports pxr lazily; the core stays pxr-free) ------------------
+    def write(self, prim) -> None:
+        """Apply ``ShExpLightProbeAPI`` to ``prim`` and author this probe's data."""
+        from .usd.probe_io import write_probe
+
+        write_probe(self, prim)
+
+    @classmethod
+    def read(cls, prim) -> "ShExpProbe":
+        """Read a probe back from a prim (checks lengths, finiteness, range)."""
+        from .usd.probe_io import read_probe
+
+        return read_probe(prim)
