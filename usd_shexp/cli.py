@@ -1,0 +1,66 @@
+"""The ``usd-shexp`` command: a thin dispatcher over :mod:`usd_shexp.commands`.
+
+Each sub-command lives in its own module ``usd_shexp.commands.<name>`` that
+defines ``register(subparsers)``; the module adds its parser and sets
+``func`` to a callable ``func(args) -> int`` (the exit code).  The CLI holds
+no maths: commands parse options and call the library.
+
+Exit codes shared by every command: 0 success, 1 the job ran but found
+failures (failed probes, validation errors), 2 usage or I/O error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+COMMANDS = ("bake", "validate", "preview")
+
+
+class UsageError(Exception):
+    """Bad input a user can fix: reported on stderr, exit code 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="usd-shexp",
+        description="Spherical Harmonic Exponential (SHE) glossy reflection probes for OpenUSD.",
+    )
+    parser.add_argument("--version", action="version", version=f"usd-shexp {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        try:
+            module = importlib.import_module(f"usd_shexp.commands.{name}")
+        except ModuleNotFoundError as exc:  # a command not built yet
+            if exc.name != f"usd_shexp.commands.{name}":
+                raise
+            continue
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    # Register usd-shexp's USD plugins before anything imports pxr.
+    from .plugins import register_plugins
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        register_plugins()
+        return int(args.func(args) or 0)
+    except UsageError as exc:
+        print(f"usd-shexp {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"usd-shexp {args.command}: interrupted; no partial output was written", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
