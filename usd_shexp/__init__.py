@@ -6,7 +6,6 @@ code lives in :mod:`usd_shexp.usd` and the commands in :mod:`usd_shexp.commands`
 
 __version__ = "0.1.0"
 
-from .plugins import plugin_paths
 from .probe import ShExpProbe
 
 __all__ = ["Environment", "reflectance", "fit", "ShExpProbe", "SplitSum", "plugin_paths", "__version__"]
@@ -25,6 +24,10 @@ def __getattr__(name):  # lazy: keep `import usd_shexp` light for plugin hosts
         from .fit import fit
 
         return fit
+    if name == "plugin_paths":
+        from .plugins import plugin_paths
+
+        return plugin_paths
     if name == "SplitSum":
         from .splitsum import SplitSum
 
