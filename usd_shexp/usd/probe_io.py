@@ -1,0 +1,242 @@
+"""A `ShExpProbe` on a prim: ``ShExpLightProbeAPI`` (schemas/usdShExp/schema.usda).
+
+:func:`write_probe` applies the API and authors every value the probe has,
+fallbacks included, so a layer stays readable as plain attributes where the
+schema plugin is not loaded.  :func:`read_probe` reads it back bit-identically
+(coefficients are ``color3f[]``, i.e. float32 both in the probe and in USD) and
+checks what a renderer relies on: array lengths against the degrees, finite
+coefficients, ``0 < lo < hi <= 1``.  Any problem is a :class:`ProbeDataError`
+naming the prim and the attribute.
+
+Where `ShExpProbe` fields go:
+
+==========================  ==============================  ==================
+probe                       attribute                       type
+==========================  ==============================  ==================
+``p_degree, q_degree``      ``shexp:pDegree, shexp:qDegree``  ``uniform int``
+``p`` ``(P, 3)``            ``shexp:p``                     ``color3f[]``
+``q`` ``(Q, 3)``            ``shexp:q``                     ``color3f[]``
+``alpha_range``             ``shexp:alphaRange``            ``uniform float2``
+``color_space``             ``colorSpace`` metadata of ``shexp:p`` and ``shexp:q``
+``samples, seed``           ``shexp:fit:samples, shexp:fit:seed``  ``uniform int, int64``
+``fit_error`` (NaN unknown) ``shexp:fit:error`` (-1 unknown)  ``uniform double``
+``extra["capture"]``        ``shexp:capture``               ``asset``
+``extra["influence_radius"]``  ``shexp:influenceRadius``    ``uniform float``
+``extra["legacy_split_sum"]``  ``shexp:legacySplitSum``     ``asset``
+==========================  ==============================  ==================
+
+Asset paths are stored and read back as authored (not resolved).  Other
+``extra`` keys are not stored on the prim.  ``alpha_range`` is float32 in USD:
+it reads back exactly when its values are float32 numbers (0.25 and 1 are).
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+from pxr import Sdf, Usd, Vt
+
+from ..probe import WORKING_SPACE, ShExpProbe
+from ..sh import num_coefficients
+
+# -- schema tokens (shared with the bake and the validator) ------------------
+LIGHT_PROBE_API = "ShExpLightProbeAPI"
+VOLUME_API = "ShExpProbeVolumeAPI"
+P_DEGREE = "shexp:pDegree"
+Q_DEGREE = "shexp:qDegree"
+P = "shexp:p"
+Q = "shexp:q"
+ALPHA_RANGE = "shexp:alphaRange"
+CAPTURE = "shexp:capture"
+FIT_SAMPLES = "shexp:fit:samples"
+FIT_SEED = "shexp:fit:seed"
+FIT_ERROR = "shexp:fit:error"
+INFLUENCE_RADIUS = "shexp:influenceRadius"
+LEGACY_SPLIT_SUM = "shexp:legacySplitSum"
+VOLUME_SPACING = "shexp:volume:spacing"
+VOLUME_CLEARANCE = "shexp:volume:clearance"
+VOLUME_MAX_PROBES = "shexp:volume:maxProbes"
+
+#: The same tokens as one namespace: ``names.P``, ``names.VOLUME_SPACING``, ...
+names = SimpleNamespace(
+    **{k: v for k, v in dict(globals()).items() if k.isupper() and isinstance(v, str) and v.startswith(("shexp:", "ShExp"))}
+)
+
+#: ``extra`` keys of a `ShExpProbe` that live on the prim, and their attributes.
+EXTRA_ATTRIBUTES = {
+    "capture": (CAPTURE, Sdf.ValueTypeNames.Asset, Sdf.VariabilityVarying),
+    "influence_radius": (INFLUENCE_RADIUS, Sdf.ValueTypeNames.Float, Sdf.VariabilityUniform),
+    "legacy_split_sum": (LEGACY_SPLIT_SUM, Sdf.ValueTypeNames.Asset, Sdf.VariabilityVarying),
+}
+
+_INT32 = (-(2**31), 2**31 - 1)
+_INT64 = (-(2**63), 2**63 - 1)
+_UNKNOWN_FIT_ERROR = -1.0
+
+
+class ProbeDataError(ValueError):
+    """A probe prim's data is missing or invalid; the message names prim and attribute."""
+
+
+def _where(prim, name: str) -> str:
+    return f"<{prim.GetPath()}>.{name}"
+
+
+# -- writing -------------------------------------------------------------------
+def _require_schema() -> None:
+    """The schema must be registered to apply it; if it is not, say how to fix it."""
+    if Usd.SchemaRegistry().FindAppliedAPIPrimDefinition(LIGHT_PROBE_API) is None:
+        from ..plugins import register_plugins
+
+        register_plugins()  # succeeds, or raises PluginRegistrationError with the fix
+
+
+def _checked_int(prim, name: str, value: int, bounds: tuple[int, int]) -> int:
+    value = int(value)
+    if not bounds[0] <= value <= bounds[1]:
+        raise ProbeDataError(f"{_where(prim, name)}: {value} does not fit the attribute's type")
+    return value
+
+
+def _author(prim, name: str, type_name, value, variability=Sdf.VariabilityUniform, time=Usd.TimeCode.Default()):
+    attr = prim.CreateAttribute(name, type_name, False, variability)
+    if not attr.Set(value, time):
+        raise ProbeDataError(f"{_where(prim, name)}: USD refused the value {value!r}")
+    return attr
+
+
+def write_probe(probe: ShExpProbe, prim, time=Usd.TimeCode.Default()) -> None:
+    """Apply ``ShExpLightProbeAPI`` to ``prim`` (an Xformable) and author ``probe``.
+
+    Coefficients are authored at ``time`` (default time unless given), the
+    rest as uniform values; the colour space goes into the ``colorSpace``
+    metadata of ``shexp:p`` and ``shexp:q``.
+    """
+    _require_schema()
+    can_apply = prim.CanApplyAPI(LIGHT_PROBE_API)
+    if not can_apply:
+        raise ProbeDataError(f"<{prim.GetPath()}>: cannot apply {LIGHT_PROBE_API}: {can_apply.whyNot}")
+    if not Usd.ColorSpaceAPI.IsValidColorSpaceName(prim, probe.color_space, None):
+        raise ProbeDataError(
+            f"{_where(prim, P)}: unknown colour space {probe.color_space!r} "
+            "(use an OpenUSD colour space name such as lin_rec709_scene, or define it with ColorSpaceDefinitionAPI)"
+        )
+    fit_error = float(probe.fit_error)
+    if math.isnan(fit_error):
+        fit_error = _UNKNOWN_FIT_ERROR
+    elif not (math.isfinite(fit_error) and fit_error >= 0.0):
+        raise ProbeDataError(f"{_where(prim, FIT_ERROR)}: fit error must be finite and >= 0 (or NaN), got {fit_error}")
+
+    if not prim.ApplyAPI(LIGHT_PROBE_API):
+        raise ProbeDataError(f"<{prim.GetPath()}>: could not apply {LIGHT_PROBE_API} (is the edit target writable?)")
+    vt = Sdf.ValueTypeNames
+    _author(prim, P_DEGREE, vt.Int, _checked_int(prim, P_DEGREE, probe.p_degree, _INT32))
+    _author(prim, Q_DEGREE, vt.Int, _checked_int(prim, Q_DEGREE, probe.q_degree, _INT32))
+    for name, coeffs in ((P, probe.p), (Q, probe.q)):
+        attr = _author(prim, name, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(coeffs), Sdf.VariabilityVarying, time)
+        attr.SetColorSpace(probe.color_space)
+    _author(prim, ALPHA_RANGE, vt.Float2, probe.alpha_range)
+    _author(prim, FIT_SAMPLES, vt.Int, _checked_int(prim, FIT_SAMPLES, probe.samples, _INT32))
+    _author(prim, FIT_SEED, vt.Int64, _checked_int(prim, FIT_SEED, probe.seed, _INT64))
+    _author(prim, FIT_ERROR, vt.Double, fit_error)
+    for key, (name, type_name, variability) in EXTRA_ATTRIBUTES.items():
+        if key in probe.extra:
+            value = probe.extra[key]
+            value = Sdf.AssetPath(str(value)) if type_name == vt.Asset else float(value)
+            _author(prim, name, type_name, value, variability)
+
+
+# -- reading -------------------------------------------------------------------
+def _value(prim, name: str, type_name, time, required: bool = True):
+    """The attribute's value (authored or schema fallback), type-checked.
+
+    Returns None for an optional attribute with no value.
+    """
+    attr = prim.GetAttribute(name)
+    if not attr or not attr.HasValue():
+        if required:
+            raise ProbeDataError(f"{_where(prim, name)}: no value (author it, or load usd-shexp's schema plugin)")
+        return None
+    if attr.GetTypeName().type != type_name.type:
+        raise ProbeDataError(f"{_where(prim, name)}: has type {attr.GetTypeName()}, expected {type_name}")
+    return attr.Get(time)
+
+
+def _coefficients(prim, name: str, count: int, degree_name: str, degree: int, time) -> np.ndarray:
+    value = _value(prim, name, Sdf.ValueTypeNames.Color3fArray, time)
+    arr = np.asarray(value, dtype=np.float32).reshape(-1, 3)
+    if arr.shape[0] != count:
+        raise ProbeDataError(
+            f"{_where(prim, name)}: has {arr.shape[0]} entries, expected {count} for {degree_name} = {degree}"
+            + (" (the probe is not baked)" if arr.shape[0] == 0 else "")
+        )
+    bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
+    if bad.size:
+        raise ProbeDataError(f"{_where(prim, name)}: non-finite coefficient (NaN or inf) at entry {int(bad[0])}")
+    return arr
+
+
+def _degree(prim, name: str) -> int:
+    degree = int(_value(prim, name, Sdf.ValueTypeNames.Int, Usd.TimeCode.Default()))
+    if not 0 <= degree <= 32:
+        raise ProbeDataError(f"{_where(prim, name)}: SH degree must be in [0, 32], got {degree}")
+    return degree
+
+
+def _color_space(prim) -> str:
+    spaces = {name: Usd.ColorSpaceAPI.ComputeColorSpaceName(prim.GetAttribute(name), None) or WORKING_SPACE for name in (P, Q)}
+    if spaces[P] != spaces[Q]:
+        raise ProbeDataError(f"{_where(prim, Q)}: colour space {spaces[Q]!r} differs from {P}'s {spaces[P]!r}")
+    return spaces[P]
+
+
+def read_probe(prim, time=Usd.TimeCode.Default()) -> ShExpProbe:
+    """Read the `ShExpProbe` authored on ``prim`` (see the module doc for the mapping).
+
+    Raises :class:`ProbeDataError` when the API is not applied, a required
+    value is missing or has the wrong type, an array's length does not match
+    its degree, a coefficient is not finite, or the alpha range is not
+    ``0 < lo < hi <= 1``.  Works without the schema plugin when the values
+    are authored (which :func:`write_probe` guarantees).
+    """
+    if not prim:
+        raise ProbeDataError(f"<{prim.GetPath() if prim else '?'}>: no such prim")
+    if LIGHT_PROBE_API not in prim.GetPrimTypeInfo().GetAppliedAPISchemas():
+        raise ProbeDataError(f"<{prim.GetPath()}>: {LIGHT_PROBE_API} is not applied")
+    vt = Sdf.ValueTypeNames
+    default = Usd.TimeCode.Default()
+    p_degree, q_degree = _degree(prim, P_DEGREE), _degree(prim, Q_DEGREE)
+    p = _coefficients(prim, P, num_coefficients(p_degree), P_DEGREE, p_degree, time)
+    q = _coefficients(prim, Q, num_coefficients(q_degree) - 1, Q_DEGREE, q_degree, time)
+    lo, hi = (float(x) for x in _value(prim, ALPHA_RANGE, vt.Float2, default))
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi <= 1.0):
+        raise ProbeDataError(f"{_where(prim, ALPHA_RANGE)}: must satisfy 0 < lo < hi <= 1, got ({lo}, {hi})")
+    samples = _value(prim, FIT_SAMPLES, vt.Int, default, required=False) or 0
+    if samples < 0:
+        raise ProbeDataError(f"{_where(prim, FIT_SAMPLES)}: sample count must be >= 0, got {samples}")
+    seed = _value(prim, FIT_SEED, vt.Int64, default, required=False) or 0
+    fit_error = _value(prim, FIT_ERROR, vt.Double, default, required=False)
+    if fit_error is None or fit_error < 0.0:
+        fit_error = float("nan")
+    elif not math.isfinite(fit_error):
+        raise ProbeDataError(f"{_where(prim, FIT_ERROR)}: must be finite (negative for unknown), got {fit_error}")
+    extra = {}
+    for key, (name, type_name, _) in EXTRA_ATTRIBUTES.items():
+        attr = prim.GetAttribute(name)
+        if attr and attr.HasAuthoredValue():
+            value = _value(prim, name, type_name, default)
+            extra[key] = value.path if type_name == vt.Asset else float(value)
+    return ShExpProbe(
+        p=p,
+        q=q,
+        p_degree=p_degree,
+        q_degree=q_degree,
+        alpha_range=(lo, hi),
+        color_space=_color_space(prim),
+        samples=int(samples),
+        seed=int(seed),
+        fit_error=float(fit_error),
+        extra=extra,
+    )
