@@ -159,8 +159,12 @@ def _value(prim, name: str, type_name, time, required: bool = True):
         if required:
             raise ProbeDataError(f"{_where(prim, name)}: no value (author it, or load usd-shexp's schema plugin)")
         return None
-    if attr.GetTypeName().type != type_name.type:
-        raise ProbeDataError(f"{_where(prim, name)}: has type {attr.GetTypeName()}, expected {type_name}")
+    # With the schema loaded, GetTypeName() is the schema's type whatever a layer says: check each spec.
+    for spec in [attr] + list(attr.GetPropertyStack(time)):
+        got = spec.GetTypeName() if spec is attr else spec.typeName
+        if got.type != type_name.type:
+            where = "" if spec is attr else f" in @{spec.layer.identifier}@"
+            raise ProbeDataError(f"{_where(prim, name)}: has type {got}{where}, expected {type_name}")
     return attr.Get(time)
 
 
@@ -202,7 +206,7 @@ def read_probe(prim, time=Usd.TimeCode.Default()) -> ShExpProbe:
     are authored (which :func:`write_probe` guarantees).
     """
     if not prim:
-        raise ProbeDataError(f"<{prim.GetPath() if prim else '?'}>: no such prim")
+        raise ProbeDataError(f"cannot read a probe from an {prim!r} (is its stage still open?)")
     if LIGHT_PROBE_API not in prim.GetPrimTypeInfo().GetAppliedAPISchemas():
         raise ProbeDataError(f"<{prim.GetPath()}>: {LIGHT_PROBE_API} is not applied")
     vt = Sdf.ValueTypeNames
