@@ -231,6 +231,27 @@ def test_unknown_colour_space_is_refused(tmp_path):
     assert not prim.HasAPI(names.LIGHT_PROBE_API)  # nothing authored
 
 
+@pytest.mark.parametrize(
+    "field, value, attribute, message",
+    [
+        ("samples", -1, names.FIT_SAMPLES, r"-1 is outside \[0, "),
+        ("seed", 2**64, names.FIT_SEED, "is outside"),
+        ("fit_error", -0.5, names.FIT_ERROR, "finite and >= 0"),
+        ("fit_error", float("inf"), names.FIT_ERROR, "finite and >= 0"),
+        ("extra", {"influence_radius": float("nan")}, names.INFLUENCE_RADIUS, "finite and >= 0"),
+    ],
+)
+def test_write_refuses_bad_values_and_leaves_the_prim_untouched(tmp_path, field, value, attribute, message):
+    probe = random_probe()
+    setattr(probe, field, value)
+    _, prim = new_xform(tmp_path)
+    with pytest.raises(ProbeDataError, match=message) as err:
+        write_probe(probe, prim)
+    assert f"</World/Probe>.{attribute}" in str(err.value)
+    assert not prim.HasAPI(names.LIGHT_PROBE_API)
+    assert not [a.GetName() for a in prim.GetAuthoredAttributes() if a.GetName().startswith("shexp:")]
+
+
 def test_write_refuses_a_prim_without_a_transform(tmp_path):
     stage, _ = new_xform(tmp_path)
     scope = stage.DefinePrim("/World/Scope", "Scope")
@@ -278,6 +299,10 @@ def _negative_degree(prim):
     prim.GetAttribute(names.P_DEGREE).Set(-1)
 
 
+def _negative_radius(prim):
+    prim.GetAttribute(names.INFLUENCE_RADIUS).Set(-2.0)
+
+
 @pytest.mark.parametrize(
     "corrupt, attribute, message",
     [
@@ -292,6 +317,7 @@ def _negative_degree(prim):
         (_wrong_type, names.P, r"has type float\[\] in @.*probes.usda@, expected color3f\[\]"),
         (_not_baked, names.P, "has 0 entries.*not baked"),
         (_negative_degree, names.P_DEGREE, "must be in"),
+        (_negative_radius, names.INFLUENCE_RADIUS, "finite and >= 0, got -2.0"),
     ],
 )
 def test_read_errors_name_the_prim_and_attribute(tmp_path, corrupt, attribute, message):

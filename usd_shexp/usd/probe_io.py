@@ -96,15 +96,8 @@ def _require_schema() -> None:
 def _checked_int(prim, name: str, value: int, bounds: tuple[int, int]) -> int:
     value = int(value)
     if not bounds[0] <= value <= bounds[1]:
-        raise ProbeDataError(f"{_where(prim, name)}: {value} does not fit the attribute's type")
+        raise ProbeDataError(f"{_where(prim, name)}: {value} is outside [{bounds[0]}, {bounds[1]}]")
     return value
-
-
-def _author(prim, name: str, type_name, value, variability=Sdf.VariabilityUniform, time=Usd.TimeCode.Default()):
-    attr = prim.CreateAttribute(name, type_name, False, variability)
-    if not attr.Set(value, time):
-        raise ProbeDataError(f"{_where(prim, name)}: USD refused the value {value!r}")
-    return attr
 
 
 def write_probe(probe: ShExpProbe, prim, time=Usd.TimeCode.Default()) -> None:
@@ -112,7 +105,10 @@ def write_probe(probe: ShExpProbe, prim, time=Usd.TimeCode.Default()) -> None:
 
     Coefficients are authored at ``time`` (default time unless given), the
     rest as uniform values; the colour space goes into the ``colorSpace``
-    metadata of ``shexp:p`` and ``shexp:q``.
+    metadata of ``shexp:p`` and ``shexp:q``.  Optional attributes the probe
+    does not carry in ``extra`` are left as they are (a capture authored as
+    the bake's input stays).  Everything is checked before anything is
+    authored, so a refused probe leaves the prim untouched.
     """
     _require_schema()
     can_apply = prim.CanApplyAPI(LIGHT_PROBE_API)
@@ -128,24 +124,38 @@ def write_probe(probe: ShExpProbe, prim, time=Usd.TimeCode.Default()) -> None:
         fit_error = _UNKNOWN_FIT_ERROR
     elif not (math.isfinite(fit_error) and fit_error >= 0.0):
         raise ProbeDataError(f"{_where(prim, FIT_ERROR)}: fit error must be finite and >= 0 (or NaN), got {fit_error}")
+    vt, uniform, varying = Sdf.ValueTypeNames, Sdf.VariabilityUniform, Sdf.VariabilityVarying
+    default = Usd.TimeCode.Default()
+    values = [  # (name, type, value, variability, time)
+        (P_DEGREE, vt.Int, _checked_int(prim, P_DEGREE, probe.p_degree, _INT32), uniform, default),
+        (Q_DEGREE, vt.Int, _checked_int(prim, Q_DEGREE, probe.q_degree, _INT32), uniform, default),
+        (P, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(probe.p), varying, time),
+        (Q, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(probe.q), varying, time),
+        (ALPHA_RANGE, vt.Float2, probe.alpha_range, uniform, default),
+        (FIT_SAMPLES, vt.Int, _checked_int(prim, FIT_SAMPLES, probe.samples, (0, _INT32[1])), uniform, default),
+        (FIT_SEED, vt.Int64, _checked_int(prim, FIT_SEED, probe.seed, _INT64), uniform, default),
+        (FIT_ERROR, vt.Double, fit_error, uniform, default),
+    ]
+    for key, (name, type_name, variability) in EXTRA_ATTRIBUTES.items():
+        if key not in probe.extra:
+            continue
+        value = probe.extra[key]
+        if type_name == vt.Asset:
+            value = Sdf.AssetPath(str(value))
+        else:
+            value = float(value)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ProbeDataError(f"{_where(prim, name)}: must be finite and >= 0, got {value!r}")
+        values.append((name, type_name, value, variability, default))
 
     if not prim.ApplyAPI(LIGHT_PROBE_API):
         raise ProbeDataError(f"<{prim.GetPath()}>: could not apply {LIGHT_PROBE_API} (is the edit target writable?)")
-    vt = Sdf.ValueTypeNames
-    _author(prim, P_DEGREE, vt.Int, _checked_int(prim, P_DEGREE, probe.p_degree, _INT32))
-    _author(prim, Q_DEGREE, vt.Int, _checked_int(prim, Q_DEGREE, probe.q_degree, _INT32))
-    for name, coeffs in ((P, probe.p), (Q, probe.q)):
-        attr = _author(prim, name, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(coeffs), Sdf.VariabilityVarying, time)
-        attr.SetColorSpace(probe.color_space)
-    _author(prim, ALPHA_RANGE, vt.Float2, probe.alpha_range)
-    _author(prim, FIT_SAMPLES, vt.Int, _checked_int(prim, FIT_SAMPLES, probe.samples, _INT32))
-    _author(prim, FIT_SEED, vt.Int64, _checked_int(prim, FIT_SEED, probe.seed, _INT64))
-    _author(prim, FIT_ERROR, vt.Double, fit_error)
-    for key, (name, type_name, variability) in EXTRA_ATTRIBUTES.items():
-        if key in probe.extra:
-            value = probe.extra[key]
-            value = Sdf.AssetPath(str(value)) if type_name == vt.Asset else float(value)
-            _author(prim, name, type_name, value, variability)
+    for name, type_name, value, variability, at in values:
+        attr = prim.CreateAttribute(name, type_name, False, variability)
+        if not attr.Set(value, at):
+            raise ProbeDataError(f"{_where(prim, name)}: USD refused the value {value!r}")
+        if name in (P, Q):
+            attr.SetColorSpace(probe.color_space)
 
 
 # -- reading -------------------------------------------------------------------
@@ -231,6 +241,8 @@ def read_probe(prim, time=Usd.TimeCode.Default()) -> ShExpProbe:
         attr = prim.GetAttribute(name)
         if attr and attr.HasAuthoredValue():
             value = _value(prim, name, type_name, default)
+            if type_name != vt.Asset and not (math.isfinite(value) and value >= 0.0):
+                raise ProbeDataError(f"{_where(prim, name)}: must be finite and >= 0, got {value}")
             extra[key] = value.path if type_name == vt.Asset else float(value)
     return ShExpProbe(
         p=p,
