@@ -1,0 +1,429 @@
+"""A USD stage as a renderable :class:`~usd_shexp.scene.Scene` (world space, one time code).
+
+What is read, honouring composition as a user sees it (payloads must be
+loaded by the caller; inactive prims are skipped; instance proxies are
+visited, so instanced geometry appears at every instance):
+
+* geometry: ``UsdGeomMesh`` (polygons fan-triangulated, holes dropped,
+  ``leftHanded`` orientation and mirroring transforms re-wound) and the
+  implicit shapes Sphere, Cube, Cylinder, Cone, Capsule and Plane, tessellated
+  with trimesh; world transforms from ``UsdGeom.XformCache``; only prims of
+  purpose ``default`` or ``render`` whose computed visibility is not
+  ``invisible``;
+* materials: ``UsdShadeMaterialBindingAPI.ComputeBoundMaterial`` (purpose
+  ``full``, falling back to all-purpose; ``materialBind`` GeomSubsets too) ->
+  UsdPreviewSurface ``diffuseColor`` (a constant, or a ``UsdUVTexture`` whose
+  ``st`` reads a primvar through ``UsdPrimvarReader_float2``; ``scale``,
+  ``bias``, ``wrapS``/``wrapT``, ``sourceColorSpace`` through OpenColorIO) and
+  ``emissiveColor`` (constant; a texture contributes its mean).  Prims with no
+  material, or a surface that is not UsdPreviewSurface, get the default 18 %
+  grey (:data:`usd_shexp.scene.DEFAULT_ALBEDO`) with a warning;
+* lights: DomeLight / DomeLight_1 (:mod:`usd_shexp.usd.dome`), DistantLight,
+  SphereLight, RectLight, DiskLight with UsdLux's intensity, exposure, color,
+  colour temperature and normalize semantics (:mod:`usd_shexp.scene`).  Other
+  light types are skipped with a warning.
+
+Every warning and error names the prim path (and the file, for textures).
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+import numpy as np
+from pxr import Usd, UsdGeom, UsdLux, UsdShade
+
+from .. import colorspace
+from ..scene import (
+    DiskLight,
+    DistantLight,
+    Material,
+    Mesh,
+    RectLight,
+    Scene,
+    SceneInputError,
+    SphereLight,
+    area_light_radiance,
+    distant_light_illuminance,
+)
+from .dome import auto_color_space, dome_lights, prim_emission
+
+_RENDERABLE_PURPOSES = (UsdGeom.Tokens.default_, UsdGeom.Tokens.render)
+_WRAPS = {"repeat", "clamp", "mirror", "black"}
+
+
+class SceneWarning(UserWarning):
+    """A problem in the stage that the reader worked around (the message says how)."""
+
+
+def _warn(msg: str) -> None:
+    warnings.warn(msg, SceneWarning, stacklevel=3)
+
+
+def _world(cache: UsdGeom.XformCache, prim: Usd.Prim) -> np.ndarray:
+    """Local-to-world ``(4, 4)`` in column convention (``p_w = M @ [p, 1]``)."""
+    return np.array(cache.GetLocalToWorldTransform(prim), dtype=np.float64).T
+
+
+def _transform(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    return pts @ m[:3, :3].T + m[:3, 3]
+
+
+# -- textures and materials ---------------------------------------------------
+class _MaterialTable:
+    """Materials by path, index 0 = default grey; textures read once."""
+
+    def __init__(self, time):
+        self.time = time
+        self.scene_materials = [Material("<default>")]
+        self.index: dict[str, int] = {}
+        self.primvar: dict[int, str] = {0: "st"}
+        self._textures: dict[tuple, np.ndarray | None] = {}
+
+    def lookup(self, material: UsdShade.Material, prim_path: str) -> int:
+        if not material:
+            return 0
+        key = str(material.GetPath())
+        if key not in self.index:
+            self.index[key] = self._read(material, prim_path)
+        return self.index[key]
+
+    def _read(self, material: UsdShade.Material, prim_path: str) -> int:
+        shader = material.ComputeSurfaceSource()[0]
+        name = str(material.GetPath())
+        shader_id = shader.GetShaderId() if shader else None
+        if shader_id != "UsdPreviewSurface":
+            what = f"surface shader {shader.GetPath()} ({shader_id or 'no id'})" if shader else "no surface shader"
+            _warn(f"{prim_path}: material {name} has {what}, not UsdPreviewSurface; using the default grey")
+            return 0
+        mat = Material(name)
+        varname = "st"
+        diffuse = self._input(shader, "diffuseColor", (0.18, 0.18, 0.18))
+        if isinstance(diffuse, dict):
+            mat.texture, mat.texture_scale, mat.texture_bias, mat.wrap = (
+                diffuse["texture"], diffuse["scale"], diffuse["bias"], diffuse["wrap"])
+            mat.diffuse = diffuse["fallback"]
+            varname = diffuse["varname"]
+            if mat.texture is None:
+                mat.texture_scale, mat.texture_bias = np.ones(3), np.zeros(3)
+        else:
+            mat.diffuse = np.asarray(diffuse, np.float64)
+        emissive = self._input(shader, "emissiveColor", (0.0, 0.0, 0.0))
+        if isinstance(emissive, dict):
+            tex = emissive["texture"]
+            mean = tex.reshape(-1, 3).mean(0) if tex is not None else emissive["fallback"]
+            _warn(f"{prim_path}: material {name}: emissiveColor is textured; using the texture's mean {np.round(mean, 4).tolist()}")
+            emissive = mean * emissive["scale"] + emissive["bias"]
+        mat.emissive = np.asarray(emissive, np.float64)
+        self.scene_materials.append(mat)
+        idx = len(self.scene_materials) - 1
+        self.primvar[idx] = varname
+        return idx
+
+    def _input(self, shader: UsdShade.Shader, name: str, default):
+        """A constant ``(3,)`` value or a dict describing a connected UsdUVTexture."""
+        inp = shader.GetInput(name)
+        if not inp:
+            return default
+        attrs = inp.GetValueProducingAttributes()
+        if not attrs:
+            return default
+        attr = attrs[0]
+        if UsdShade.Output.IsOutput(attr):
+            src = UsdShade.Shader(attr.GetPrim())
+            if src.GetShaderId() != "UsdUVTexture":
+                _warn(f"{shader.GetPath()}: inputs:{name} is connected to {src.GetPath()} "
+                      f"({src.GetShaderId()}), which is not supported; using {default}")
+                return default
+            return self._uv_texture(src, UsdShade.Output(attr).GetBaseName())
+        value = attr.Get(self.time)
+        return default if value is None else tuple(value)
+
+    def _uv_texture(self, tex: UsdShade.Shader, output: str) -> dict:
+        def val(n, d):
+            i = tex.GetInput(n)
+            if not i:
+                return d
+            a = i.GetValueProducingAttributes()
+            v = a[0].Get(self.time) if a and not UsdShade.Output.IsOutput(a[0]) else None
+            return d if v is None else v
+
+        scale = np.array(val("scale", (1, 1, 1, 1)), np.float64)
+        bias = np.array(val("bias", (0, 0, 0, 0)), np.float64)
+        fallback = np.array(val("fallback", (0, 0, 0, 1)), np.float64)
+        channel = {"r": 0, "g": 1, "b": 2, "a": 3}.get(output)
+        wrap = []
+        for n in ("wrapS", "wrapT"):
+            w = val(n, "useMetadata")
+            wrap.append(w if w in _WRAPS else "repeat")
+        varname = "st"
+        st_in = tex.GetInput("st")
+        if st_in:
+            for a in st_in.GetValueProducingAttributes():
+                if UsdShade.Output.IsOutput(a):
+                    reader = UsdShade.Shader(a.GetPrim())
+                    vi = reader.GetInput("varname")
+                    v = vi.GetValueProducingAttributes() if vi else []
+                    if v and v[0].Get(self.time):
+                        varname = str(v[0].Get(self.time))
+        file_in = tex.GetInput("file")
+        file_attrs = file_in.GetValueProducingAttributes() if file_in else []
+        asset = file_attrs[0].Get(self.time) if file_attrs else None
+        image = None
+        if asset is None or not asset.path:
+            _warn(f"{tex.GetPath()}: UsdUVTexture has no inputs:file; using its fallback {fallback[:3].tolist()}")
+        else:
+            space_token = val("sourceColorSpace", "auto")
+            meta = file_attrs[0].GetColorSpace() if file_attrs[0].HasColorSpace() else ""
+            image = self._image(tex, asset, str(space_token), str(meta))
+        sel = slice(0, 3) if channel is None else [channel] * 3
+        if image is not None and channel is not None:
+            image = np.repeat(image[..., channel : channel + 1], 3, axis=-1) if image.shape[2] > channel else None
+        elif image is not None:
+            image = image[..., :3]
+        return {
+            "texture": None if image is None else np.ascontiguousarray(image, np.float32),
+            "scale": scale[sel], "bias": bias[sel], "fallback": fallback[sel], "wrap": tuple(wrap), "varname": varname,
+        }
+
+    def _image(self, tex, asset, space_token: str, meta: str) -> np.ndarray | None:
+        """RGBA-or-fewer float image in the working space, or None (with a warning) when unreadable."""
+        import OpenImageIO as oiio
+
+        where = f"{tex.GetPath()}: inputs:file @{asset.path}@"
+        path = asset.resolvedPath
+        key = (path, space_token, meta)
+        if key in self._textures:
+            return self._textures[key]
+        img = None
+        if not path or not os.path.isfile(path):
+            _warn(f"{where}: texture file not found; using the texture's fallback")
+        else:
+            buf = oiio.ImageBuf(path)
+            if buf.has_error:
+                _warn(f"{where}: cannot read {path}: {buf.geterror()}; using the texture's fallback")
+            else:
+                px = np.asarray(buf.get_pixels(oiio.FLOAT), np.float32)
+                px = px.reshape(buf.spec().height, buf.spec().width, -1)
+                if px.shape[2] < 3:
+                    px = np.concatenate([np.repeat(px[..., :1], 3, -1), px[..., 1:]], -1)
+                if space_token == "raw":
+                    space = "raw"
+                elif space_token == "sRGB":
+                    space = "sRGB"
+                else:
+                    space = meta or auto_color_space(path)
+                try:
+                    px[..., :3] = colorspace.convert(px[..., :3], space)
+                except colorspace.ColorSpaceError as exc:
+                    _warn(f"{where}: {exc}; reading it as linear")
+                img = px
+        self._textures[key] = img
+        return img
+
+
+# -- geometry ---------------------------------------------------------------------
+def _triangulate(counts: np.ndarray, indices: np.ndarray, holes: np.ndarray, path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fan triangles ``(T, 3)`` of point indices, their face-vertex indices ``(T, 3)`` and source face ``(T,)``."""
+    counts = np.asarray(counts, np.int64)
+    if counts.sum() != len(indices):
+        raise SceneInputError(f"{path}: faceVertexCounts sum to {counts.sum()} but faceVertexIndices has {len(indices)} entries")
+    bad = counts < 3
+    if bad.any():
+        _warn(f"{path}: skipped {int(bad.sum())} degenerate face(s) with fewer than 3 vertices")
+    keep = ~bad
+    if len(holes):
+        keep[np.asarray(holes, np.int64)[(np.asarray(holes) >= 0) & (np.asarray(holes) < len(counts))]] = False
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    ntri = np.where(keep, counts - 2, 0)
+    face = np.repeat(np.arange(len(counts)), ntri)
+    k = np.arange(ntri.sum()) - np.repeat(np.cumsum(ntri) - ntri, ntri)  # fan index within the face
+    fv = np.stack([starts[face], starts[face] + k + 1, starts[face] + k + 2], -1)
+    return np.asarray(indices, np.int64)[fv], fv, face
+
+
+def _corner_values(values: np.ndarray, interp: str, tri_points, fv, face) -> np.ndarray:
+    """Primvar ``values`` ``(n, C)`` of ``interp`` per triangle corner ``(T, 3, C)``."""
+    if interp in ("vertex", "varying"):
+        return values[tri_points]
+    if interp == "faceVarying":
+        return values[fv]
+    if interp == "uniform":
+        return np.repeat(values[face][:, None], 3, axis=1)
+    return np.broadcast_to(values[0], (len(face), 3, values.shape[1])).copy()
+
+
+def _mesh_arrays(prim: Usd.Prim, time, varname: str):
+    mesh = UsdGeom.Mesh(prim)
+    path = str(prim.GetPath())
+    points = mesh.GetPointsAttr().Get(time)
+    counts = mesh.GetFaceVertexCountsAttr().Get(time)
+    indices = mesh.GetFaceVertexIndicesAttr().Get(time)
+    if points is None or len(points) == 0 or counts is None or indices is None or len(counts) == 0:
+        _warn(f"{path}: mesh has no points or faces; skipped")
+        return None
+    pts = np.asarray(points, np.float64)
+    if not np.all(np.isfinite(pts)):
+        raise SceneInputError(f"{path}: points contain NaN or Inf")
+    indices = np.asarray(indices, np.int64)
+    if len(indices) and (indices.min() < 0 or indices.max() >= len(pts)):
+        raise SceneInputError(f"{path}: faceVertexIndices reference points outside 0..{len(pts) - 1}")
+    holes = np.asarray(mesh.GetHoleIndicesAttr().Get(time) or [], np.int64)
+    tri, fv, face = _triangulate(np.asarray(counts), indices, holes, path)
+    if len(tri) == 0:
+        _warn(f"{path}: mesh has no usable faces; skipped")
+        return None
+    st = None
+    pv = UsdGeom.PrimvarsAPI(prim).GetPrimvar(varname)
+    if pv and pv.HasValue():
+        values = pv.ComputeFlattened(time)
+        interp = pv.GetInterpolation()
+        if values is not None:
+            values = np.asarray(values, np.float64).reshape(len(values), -1)[:, :2]
+            need = {"vertex": len(pts), "varying": len(pts), "faceVarying": len(indices), "uniform": len(counts)}.get(interp, 1)
+            if len(values) < need:
+                _warn(f"{path}: primvars:{varname} has {len(values)} values, {interp} needs {need}; textures ignored here")
+            else:
+                st = _corner_values(values, interp, tri, fv, face)
+    return pts, tri, face, st, mesh.GetOrientationAttr().Get(time)
+
+
+def _implicit(prim: Usd.Prim, time, segments: int):
+    """Tessellated implicit shape in its local frame: ``(vertices, faces)`` or None."""
+    import trimesh
+
+    def axis_rot(axis: str) -> np.ndarray:  # trimesh builds along +Z
+        if axis == "X":
+            return np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]], float)
+        if axis == "Y":
+            return np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], float)
+        return np.eye(3)
+
+    g = lambda n: prim.GetAttribute(n).Get(time)  # noqa: E731
+    if prim.IsA(UsdGeom.Sphere):
+        m = trimesh.creation.uv_sphere(radius=float(g("radius")), count=[segments, segments])
+        return m.vertices, m.faces
+    if prim.IsA(UsdGeom.Cube):
+        m = trimesh.creation.box(extents=[float(g("size"))] * 3)
+        return m.vertices, m.faces
+    if prim.IsA(UsdGeom.Cylinder) or prim.IsA(UsdGeom.Cone) or prim.IsA(UsdGeom.Capsule):
+        r, h = float(g("radius")), float(g("height"))
+        if prim.IsA(UsdGeom.Cylinder):
+            m = trimesh.creation.cylinder(radius=r, height=h, sections=segments)
+        elif prim.IsA(UsdGeom.Cone):
+            m = trimesh.creation.cone(radius=r, height=h, sections=segments)
+            m.apply_translation([0, 0, -h / 2])  # USD: centred, apex at +h/2
+        else:
+            m = trimesh.creation.capsule(height=h, radius=r, count=[segments, segments])
+        return m.vertices @ axis_rot(g("axis")).T, m.faces
+    if prim.IsA(UsdGeom.Plane):
+        w, ln = float(g("width")), float(g("length"))
+        axis = g("axis")
+        u = {"X": (1, 2), "Y": (2, 0), "Z": (0, 1)}[axis]  # (width axis, length axis) in the plane
+        v = np.zeros((4, 3))
+        v[:, u[0]] = [-w / 2, w / 2, w / 2, -w / 2]
+        v[:, u[1]] = [-ln / 2, -ln / 2, ln / 2, ln / 2]
+        return v, np.array([[0, 1, 2], [0, 2, 3]])
+    return None
+
+
+_IMPLICIT = (UsdGeom.Sphere, UsdGeom.Cube, UsdGeom.Cylinder, UsdGeom.Cone, UsdGeom.Capsule, UsdGeom.Plane)
+
+
+def _bound_material(prim: Usd.Prim):
+    api = UsdShade.MaterialBindingAPI(prim)
+    return api.ComputeBoundMaterial(UsdShade.Tokens.full)[0]
+
+
+# -- lights ------------------------------------------------------------------------
+def _read_light(prim: Usd.Prim, time, m: np.ndarray, scene: Scene) -> None:
+    path = str(prim.GetPath())
+    emission = prim_emission(prim, time)
+    normalize = bool(UsdLux.LightAPI(prim).GetNormalizeAttr().Get(time))
+    a = m[:3, :3]
+    if prim.IsA(UsdLux.DistantLight):
+        angle = float(UsdLux.DistantLight(prim).GetAngleAttr().Get(time))
+        scene.distant_lights.append(
+            DistantLight(path, a @ np.array([0.0, 0.0, 1.0]), distant_light_illuminance(emission, normalize, angle), angle))
+    elif prim.IsA(UsdLux.SphereLight):
+        r = float(UsdLux.SphereLight(prim).GetRadiusAttr().Get(time)) * abs(np.linalg.det(a)) ** (1 / 3)
+        area = 4 * np.pi * r * r
+        scene.sphere_lights.append(SphereLight(path, m[:3, 3], r, _area_radiance(emission, normalize, area, path)))
+    elif prim.IsA(UsdLux.RectLight):
+        lt = UsdLux.RectLight(prim)
+        w, h = float(lt.GetWidthAttr().Get(time)), float(lt.GetHeightAttr().Get(time))
+        if lt.GetTextureFileAttr().Get(time):
+            _warn(f"{path}: RectLight inputs:texture:file is not supported; the light emits its colour uniformly")
+        light = RectLight(path, m, np.zeros(3), width=w, height=h)
+        light.radiance = _area_radiance(emission, normalize, light.area, path)
+        scene.rect_lights.append(light)
+    elif prim.IsA(UsdLux.DiskLight):
+        r = float(UsdLux.DiskLight(prim).GetRadiusAttr().Get(time))
+        light = DiskLight(path, m, np.zeros(3), radius=r)
+        light.radiance = _area_radiance(emission, normalize, light.area, path)
+        scene.disk_lights.append(light)
+    elif not (prim.IsA(UsdLux.DomeLight) or prim.IsA(UsdLux.DomeLight_1)):
+        _warn(f"{path}: light type {prim.GetTypeName() or 'LightAPI'} is not supported by the ray-cast capture; skipped")
+
+
+def _area_radiance(emission, normalize, area, path):
+    try:
+        return area_light_radiance(emission, normalize, area)
+    except ValueError as exc:
+        raise SceneInputError(f"{path}: {exc}") from None
+
+
+# -- the reader ------------------------------------------------------------------
+def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), segments: int = 32) -> Scene:
+    """Read ``stage`` at ``time`` into a world-space :class:`~usd_shexp.scene.Scene`.
+
+    ``segments``: tessellation of the round implicit shapes (around and along).
+    Problems that can be worked around are :class:`SceneWarning` warnings;
+    broken input raises :class:`~usd_shexp.scene.SceneInputError`.  Both name the prim.
+    """
+    cache = UsdGeom.XformCache(time)
+    scene = Scene()
+    table = _MaterialTable(time)
+    scene.materials = table.scene_materials
+    it = iter(Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)))
+    for prim in it:
+        img = UsdGeom.Imageable(prim)
+        if img:
+            if img.ComputeVisibility(time) == UsdGeom.Tokens.invisible or img.ComputePurpose() not in _RENDERABLE_PURPOSES:
+                it.PruneChildren()
+                continue
+        if prim.HasAPI(UsdLux.LightAPI):
+            _read_light(prim, time, _world(cache, prim), scene)
+            continue
+        is_mesh = prim.IsA(UsdGeom.Mesh)
+        if not (is_mesh or any(prim.IsA(t) for t in _IMPLICIT)):
+            continue
+        path = str(prim.GetPath())
+        mat = table.lookup(_bound_material(prim), path)
+        m = _world(cache, prim)
+        flip = np.linalg.det(m[:3, :3]) < 0
+        if is_mesh:
+            varname = table.primvar.get(mat, "st")
+            arrays = _mesh_arrays(prim, time, varname)
+            if arrays is None:
+                continue
+            pts, tri, face, st, orientation = arrays
+            flip ^= orientation == UsdGeom.Tokens.leftHanded
+            mats = np.full(len(tri), mat, np.int32)
+            for subset in UsdShade.MaterialBindingAPI(prim).GetMaterialBindSubsets():
+                idx = np.asarray(subset.GetIndicesAttr().Get(time) or [], np.int64)
+                sub_mat = table.lookup(UsdShade.MaterialBindingAPI(subset.GetPrim()).ComputeBoundMaterial(UsdShade.Tokens.full)[0], str(subset.GetPath()))
+                mats[np.isin(face, idx)] = sub_mat
+            if st is None and any(table.scene_materials[i].texture is not None for i in np.unique(mats)):
+                _warn(f"{path}: bound material is textured but the mesh has no usable primvars:{varname}; texture read at st = (0, 0)")
+        else:
+            shape = _implicit(prim, time, segments)
+            pts, tri = shape
+            st, mats = None, np.full(len(tri), mat, np.int32)
+        if flip:
+            tri = tri[:, ::-1]
+            st = None if st is None else st[:, ::-1]
+        scene.meshes.append(Mesh(path, _transform(m, pts), tri, mats, st))
+    scene.domes = dome_lights(stage, time, cache)
+    return scene
