@@ -77,9 +77,6 @@ def test_installed_wheel_reads_a_probe_back(wheel, tmp_path):
             capture_output=True, text=True, check=True,
         ).stdout.strip()
     )
-    # Dependencies from the test interpreter, *after* the venv's own site-packages.
-    deps = {sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"], *site.getsitepackages()}
-    (venv_site / "_borrowed_deps.pth").write_text("\n".join(sorted(deps)) + "\n")
     install = subprocess.run(
         [sys.executable, "-m", "pip", "--python", str(python), "install", "--no-deps", "--no-index", "-q", str(wheel)],
         capture_output=True,
@@ -87,6 +84,10 @@ def test_installed_wheel_reads_a_probe_back(wheel, tmp_path):
         timeout=300,
     )
     assert install.returncode == 0, install.stdout + install.stderr
+    # Then (so pip does not see the test interpreter's usd-shexp as installed) borrow the
+    # dependencies: a .pth puts them on sys.path *after* the venv's own site-packages.
+    deps = {sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"], *site.getsitepackages()}
+    (venv_site / "_borrowed_deps.pth").write_text("\n".join(sorted(deps)) + "\n")
 
     work = tmp_path / "work"
     work.mkdir()
