@@ -1,0 +1,131 @@
+"""``usd-shexp preview STAGE [--prim PATH ...] -o preview.png``: the sphere strips of
+:mod:`usd_shexp.preview` for a stage's probes, without usdview.  The work is
+:func:`usd_shexp.usd.inspect.render_prims` and :func:`usd_shexp.preview.compose`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from ..cli import UsageError
+
+EPILOG = """Writes the PNG and, beside it, a JSON legend (<stem>.json: tile positions,
+exposures, error numbers).  Exit codes: 0 every requested probe previewed; 1 some
+probes could not be read (the others are in the preview) or a capture could not be
+loaded; 2 usage or input error (stage does not open, a --prim is not a probe, no
+probes, output not writable)."""
+
+
+def register(subparsers) -> None:
+    from ..preview import VIEWS
+
+    p = subparsers.add_parser(
+        "preview",
+        help="render sphere strips of probes across roughness into a PNG",
+        description="Render, per probe, spheres across GGX alpha for a dielectric and gold: the SHE "
+        "reconstruction and, for probes with a capture, the exact reference and the split-sum baseline "
+        "with their per-alpha error numbers.",
+        epilog=EPILOG,
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("stage", help="input stage (never modified)")
+    p.add_argument("--prim", action="append", default=None, metavar="PATH",
+                   help="probe prim (or a prim above probes) to preview; repeatable (default: every probe)")
+    p.add_argument("-o", "--output", required=True, help="output PNG")
+    p.add_argument("--alpha", type=float, action="append", default=None,
+                   help="GGX alpha of a column; repeatable (default: the QA alphas 0.25 ... 1.0)")
+    p.add_argument("--material", action="append", choices=("dielectric", "gold"), default=None,
+                   help="material rows; repeatable (default: both)")
+    p.add_argument("--resolution", type=int, default=64, help="sphere size in pixels")
+    p.add_argument("--view", choices=tuple(VIEWS), default="+z", help="camera side of the orthographic view")
+    p.add_argument("--exposure", type=float, default=None,
+                   help="exposure in stops for every tile (default: automatic per probe and material)")
+    p.add_argument("--no-reference", action="store_true", help="SHE rows only, even for probes with a capture")
+    p.add_argument("--splitsum-face", type=int, default=128, help="face size of the split-sum baseline")
+    p.add_argument("--splitsum-samples", type=int, default=1024, help="GGX samples per texel of the split-sum baseline")
+    p.add_argument("--time", type=float, default=None, help="time code (default: the default time)")
+    p.add_argument("--json", action="store_true", help="print the legend (layout, exposures, errors) on stdout")
+    p.set_defaults(func=run)
+
+
+def _open_stage(path: str):
+    import os
+
+    from pxr import Tf, Usd
+
+    if not os.path.isfile(path):
+        raise UsageError(f"{path}: stage file does not exist")
+    try:
+        stage = Usd.Stage.Open(path)
+    except Tf.ErrorException as exc:
+        raise UsageError(f"{path}: cannot open stage: {str(exc).strip()}") from None
+    if stage is None:
+        raise UsageError(f"{path}: cannot open stage")
+    return stage
+
+
+def _probe_prims(stage, args) -> list:
+    from ..usd import inspect
+
+    if not args.prim:
+        probes = inspect.find_probe_prims(stage)
+        if not probes:
+            raise UsageError(f"{args.stage}: no prim has ShExpLightProbeAPI applied; nothing to preview")
+        return probes
+    prims = []
+    for path in args.prim:
+        prim = stage.GetPrimAtPath(path) if path.startswith("/") else None
+        if not prim:
+            raise UsageError(f"{args.stage}: --prim {path}: no such prim (give an absolute prim path)")
+        if not inspect.probes_in_selection([prim]):
+            raise UsageError(f"{args.stage}: --prim {path}: neither a probe nor above one (no ShExpLightProbeAPI)")
+        prims.append(prim)
+    return inspect.probes_in_selection(prims)
+
+
+def run(args) -> int:
+    from pxr import Usd
+
+    from ..preview import compose, legend_path, write_png
+    from ..qa import MATERIALS, QA_ALPHAS
+    from ..usd.inspect import render_prims
+
+    alphas = tuple(args.alpha) if args.alpha else QA_ALPHAS
+    if any(not 0.0 < a <= 1.0 for a in alphas):
+        raise UsageError(f"--alpha must be in (0, 1], got {list(alphas)}")
+    if args.resolution < 8 or args.resolution > 1024:
+        raise UsageError(f"--resolution must be in [8, 1024], got {args.resolution}")
+    if args.splitsum_face < 1 or args.splitsum_samples < 1:
+        raise UsageError("--splitsum-face and --splitsum-samples must be >= 1")
+    if not args.output.lower().endswith(".png"):
+        raise UsageError(f"-o {args.output}: the preview is a PNG; name a .png file")
+    materials = {m: MATERIALS[m] for m in dict.fromkeys(args.material or MATERIALS)}
+    stage = _open_stage(args.stage)
+    prims = _probe_prims(stage, args)
+    time = Usd.TimeCode.Default() if args.time is None else Usd.TimeCode(args.time)
+    renders, bad = render_prims(
+        prims, reference=not args.no_reference, progress=True, time=time, alphas=alphas, materials=materials,
+        resolution=args.resolution, view=args.view, splitsum_face=args.splitsum_face,
+        splitsum_samples=args.splitsum_samples,
+    )
+    for b in bad:
+        print(f"usd-shexp preview: failed: {b.path}: {b.reason}", file=sys.stderr)
+    if not renders:
+        print("usd-shexp preview: no probe could be read; nothing written", file=sys.stderr)
+        return 1
+    preview = compose(renders, exposure=args.exposure)
+    try:
+        write_png(preview, args.output)
+    except OSError as exc:
+        raise UsageError(str(exc)) from None
+    if args.json:
+        json.dump({**preview.legend(), "failed": [b.__dict__ for b in bad]}, sys.stdout, indent=2)
+        print()
+    else:
+        from ..preview import format_error_table
+
+        print(format_error_table(renders))
+        print(f"previewed {len(renders)} probe{'s' if len(renders) != 1 else ''} -> {args.output} "
+              f"(legend {legend_path(args.output)})")
+    return 1 if bad else 0
