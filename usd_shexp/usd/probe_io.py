@@ -8,22 +8,19 @@ checks what a renderer relies on: array lengths against the degrees, finite
 coefficients, ``0 < lo < hi <= 1``.  Any problem is a :class:`ProbeDataError`
 naming the prim and the attribute.
 
-Where `ShExpProbe` fields go:
+Where `ShExpProbe` fields go (attribute, type):
 
-==========================  ==============================  ==================
-probe                       attribute                       type
-==========================  ==============================  ==================
-``p_degree, q_degree``      ``shexp:pDegree, shexp:qDegree``  ``uniform int``
-``p`` ``(P, 3)``            ``shexp:p``                     ``color3f[]``
-``q`` ``(Q, 3)``            ``shexp:q``                     ``color3f[]``
-``alpha_range``             ``shexp:alphaRange``            ``uniform float2``
-``color_space``             ``colorSpace`` metadata of ``shexp:p`` and ``shexp:q``
-``samples, seed``           ``shexp:fit:samples, shexp:fit:seed``  ``uniform int, int64``
-``fit_error`` (NaN unknown) ``shexp:fit:error`` (-1 unknown)  ``uniform double``
-``extra["capture"]``        ``shexp:capture``               ``asset``
-``extra["influence_radius"]``  ``shexp:influenceRadius``    ``uniform float``
-``extra["legacy_split_sum"]``  ``shexp:legacySplitSum``     ``asset``
-==========================  ==============================  ==================
+* ``p_degree``, ``q_degree``: ``shexp:pDegree``, ``shexp:qDegree``, uniform int
+* ``p`` ``(P, 3)``, ``q`` ``(Q, 3)``: ``shexp:p``, ``shexp:q``, color3f[]
+* ``alpha_range``: ``shexp:alphaRange``, uniform float2
+* ``color_space``: ``colorSpace`` metadata of ``shexp:p`` and ``shexp:q``
+  (read back as USD resolves it: the metadata, else ColorSpaceAPI, else
+  lin_rec709_scene)
+* ``samples``, ``seed``: ``shexp:fit:samples``, ``shexp:fit:seed``, uniform int, int64
+* ``fit_error`` (NaN: unknown): ``shexp:fit:error`` (-1: unknown), uniform double
+* ``extra["capture"]``: ``shexp:capture``, asset
+* ``extra["influence_radius"]``: ``shexp:influenceRadius``, uniform float
+* ``extra["legacy_split_sum"]``: ``shexp:legacySplitSum``, asset
 
 Asset paths are stored and read back as authored (not resolved).  Other
 ``extra`` keys are not stored on the prim.  ``alpha_range`` is float32 in USD:
