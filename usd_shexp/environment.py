@@ -113,7 +113,7 @@ class Environment:
         return cls(a, CUBE, source)
 
     @classmethod
-    def constant(cls, rgb, face_size: int = 8) -> "Environment":
+    def constant(cls, rgb, face_size: int = 32) -> "Environment":
         """A uniform environment of radiance ``rgb`` (scalar or 3 values)."""
         value = np.broadcast_to(np.asarray(rgb, dtype=np.float32), (3,))
         return cls(np.broadcast_to(value, (6, face_size, face_size, 3)), CUBE, "constant")
@@ -300,6 +300,19 @@ class Environment:
         top = img[face, y0, x0] * (1 - fx) + img[face, y0, x0 + 1] * fx
         bot = img[face, y0 + 1, x0] * (1 - fx) + img[face, y0 + 1, x0 + 1] * fx
         return top * (1 - fy) + bot * fy
+
+    def lookup_nearest(self, dirs: np.ndarray) -> np.ndarray:
+        """Radiance of the level-0 texel containing each direction, ``(N, 3)``."""
+        d = np.atleast_2d(np.asarray(dirs, dtype=np.float64))
+        if self.layout == LATLONG:
+            h, w = self.data.shape[:2]
+            x, y = latlong.direction_to_pixel(d, h, w)
+            return self.data[np.clip(y.astype(np.int64), 0, h - 1), np.clip(x.astype(np.int64), 0, w - 1)].astype(np.float64)
+        size = self.data.shape[1]
+        face, s, t = cubemap.direction_to_face(d)
+        col = np.clip(np.floor((s + 1.0) * 0.5 * size).astype(np.int64), 0, size - 1)
+        row = np.clip(np.floor((t + 1.0) * 0.5 * size).astype(np.int64), 0, size - 1)
+        return self.data[face, row, col].astype(np.float64)
 
     def lookup(self, dirs: np.ndarray, lod=0.0) -> np.ndarray:
         """Filtered radiance ``(N, 3)`` (float64) along directions ``(N, 3)``.

@@ -21,7 +21,7 @@ from functools import lru_cache
 import numpy as np
 
 from .environment import Environment
-from .reference import reflectance_terms
+from .reference import reflectance_terms_multi
 
 QA_ALPHAS = (0.25, 0.36, 0.49, 0.64, 0.81, 1.0)
 MATERIALS = {"dielectric": (0.04, 0.04, 0.04), "gold": (1.0, 0.766, 0.336)}
@@ -115,7 +115,7 @@ class QAResult:
 def reference_terms(env: Environment, views: SphereViews, alphas=QA_ALPHAS):
     """Exact ``(E0, E1)`` per alpha over the sphere samples: lists of ``(N, 3)``."""
     ref = reference_environment(env)
-    return [reflectance_terms(ref, views.n, views.v, a) for a in alphas]
+    return reflectance_terms_multi(ref, views.n, views.v, alphas)
 
 
 def compare(env: Environment, methods: dict, alphas=QA_ALPHAS, materials=MATERIALS, views=None, terms=None) -> QAResult:

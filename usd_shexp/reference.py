@@ -15,21 +15,34 @@ products with the texel directions plus element-wise BRDF terms.
 The midpoint rule is exact for the piecewise-constant integral once the GGX
 lobe spans several texels.  Sharper lobes (``alpha`` below
 ``RESOLVE_FACTOR`` texel widths) are integrated on texels subdivided k x k
-(the same piecewise-constant function, finer quadrature cells).
+(the same piecewise-constant function, finer quadrature cells), and lobes
+sharper still by product Gauss-Legendre quadrature in half-vector space with
+nearest-texel radiance (:func:`_sampled_terms`).
 """
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
-from .brdf import ggx_d, schlick_weight, smith_v
+from .brdf import ggx_sample_half_vectors, schlick_weight, smith_v
 from .environment import CUBE, Environment
 from .probe import broadcast_inputs
 
 #: A lobe counts as resolved when ``alpha >= RESOLVE_FACTOR * texel angle``.
-RESOLVE_FACTOR = 12.0
+RESOLVE_FACTOR = 8.0
+#: Largest texel split before sharp lobes switch to half-vector quadrature.
+MAX_SUBDIVISION = 4
+#: Gauss-Legendre nodes per dimension of that half-vector quadrature.
+SHARP_NODES = 160
 #: Working-set bound: samples x texels per chunk.
-CHUNK_ELEMENTS = 4_000_000
+CHUNK_ELEMENTS = 2_000_000
+#: Threads for the quadrature (numpy kernels release the GIL).
+THREADS = max(1, min(4, os.cpu_count() or 1))
+#: Below this alpha the quadrature runs in float64.
+FLOAT32_ALPHA_MIN = 0.2
 
 
 def _subdivided(env: Environment, k: int) -> Environment:
@@ -43,39 +56,148 @@ def _subdivided(env: Environment, k: int) -> Environment:
     return Environment(data, env.layout, env.source)
 
 
-def _quadrature_env(env: Environment, alpha_min: float) -> Environment:
+def _subdivision(env: Environment, alpha: float) -> int:
+    """Texel split factor that resolves a lobe of width ``alpha``."""
     texel_angle = np.sqrt(4.0 * np.pi / env.texel_count)
-    k = int(np.ceil(RESOLVE_FACTOR * texel_angle / max(alpha_min, 1e-4)))
-    return _subdivided(env, min(max(k, 1), 64))
+    return max(1, int(np.ceil(RESOLVE_FACTOR * texel_angle / max(alpha, 1e-6))))
+
+
+def _quadrature_env(env: Environment, alpha_min: float) -> Environment:
+    return _subdivided(env, min(_subdivision(env, alpha_min), MAX_SUBDIVISION))
+
+
+def _sampled_terms(env: Environment, n, v, alpha, nodes: int = SHARP_NODES):
+    """E0, E1 for sharp lobes by product Gauss-Legendre quadrature in half-vector space.
+
+    With the GGX inverse CDF (pdf ``D n.h`` over h, ``dl = 4 v.h dh``) the
+    integral becomes ``int L(l) 4 V n.l (v.h) / (n.h) (...) du1 du2`` over the
+    unit square; ``L`` is read nearest-texel, i.e. the same piecewise-constant
+    radiance the texel quadrature integrates.
+    """
+    g, w = np.polynomial.legendre.leggauss(nodes)
+    u = 0.5 * (g + 1.0)
+    wu = 0.5 * w
+    u1, u2 = np.meshgrid(u, u, indexing="ij")
+    wgt = (wu[:, None] * wu[None, :]).ravel()
+    e0 = np.zeros((n.shape[0], 3))
+    e1 = np.zeros_like(e0)
+    for i in range(n.shape[0]):
+        ni, vi, a = n[i], v[i], float(alpha[i])
+        helper = np.array([1.0, 0.0, 0.0]) if abs(ni[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        t1 = np.cross(ni, helper)
+        t1 /= np.linalg.norm(t1)
+        t2 = np.cross(ni, t1)
+        hl = ggx_sample_half_vectors(u1.ravel(), u2.ravel(), max(a, 1e-6))
+        h = hl[:, :1] * t1 + hl[:, 1:2] * t2 + hl[:, 2:] * ni
+        vh = h @ vi
+        l = 2.0 * vh[:, None] * h - vi
+        nl = l @ ni
+        nv = float(np.clip(ni @ vi, 1e-4, 1.0))
+        ok = (nl > 0) & (vh > 0)
+        nlc = np.where(ok, nl, 0.0)
+        f = np.where(ok, 4.0 * smith_v(nv, nlc, a) * nlc * vh / hl[:, 2], 0.0) * wgt
+        rad = env.lookup_nearest(l)
+        e0[i] = f @ rad
+        e1[i] = (f * schlick_weight(vh)) @ rad
+    return e0, e1
+
+
+def _chunk_terms(n, v, alphas, dirs, lw):
+    """E0, E1 for one chunk of samples and each alpha in ``alphas``.
+
+    ``alphas``: list of scalars or of ``(c,)`` arrays.  float32 element-wise
+    work, float32 BLAS products; returns float64 ``(len(alphas), c, 3)`` x 2.
+    """
+    nl = n @ dirs.T  # (c, T)
+    vl = v @ dirs.T
+    dtype = dirs.dtype
+    nv = np.clip(np.sum(n * v, axis=-1), 1e-4, 1.0)[:, None].astype(dtype)
+    inv2 = 1.0 / np.maximum(2.0 + 2.0 * vl, 1e-12)  # 1 / |v + l|^2
+    nh2 = nv + nl
+    nh2 *= nh2
+    nh2 *= inv2  # (n.h)^2
+    fw = (1.0 + vl) * np.sqrt(inv2)  # v.h
+    fw = schlick_weight(fw).astype(dtype)
+    np.maximum(nl, 0.0, out=nl)
+    nl2 = nl * nl
+    e0 = np.empty((len(alphas), n.shape[0], 3))
+    e1 = np.empty_like(e0)
+    for i, alpha in enumerate(alphas):
+        a2 = (np.asarray(alpha, dtype=dtype) ** 2).reshape(-1, 1)
+        t = nh2 * (a2 - 1.0)
+        t += 1.0
+        t *= t  # pi D = a2 / t
+        g = nl2 * (1.0 - a2)
+        g += a2
+        np.sqrt(g, out=g)
+        g *= nv
+        g += nl * np.sqrt(nv * nv * (1.0 - a2) + a2)  # 0.5 / V
+        g *= t
+        w = np.divide(nl, g, out=g)
+        w *= a2 * dtype.type(0.5 / np.pi)  # D V max(n.l, 0)
+        e0[i] = w @ lw
+        w *= fw
+        e1[i] = w @ lw
+    return e0, e1
+
+
+def reflectance_terms_multi(env: Environment, n, v, alphas) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``[(E0, E1), ...]`` for each scalar in ``alphas``, sharing the geometry.
+
+    ``n, v``: ``(N, 3)``; each E is ``(N, 3)`` float64.  Chunks of samples run
+    on a thread pool (numpy releases the GIL in its kernels).
+    """
+    n, v, _, _ = broadcast_inputs(n, v, 1.0, None)
+    alphas = [float(a) for a in alphas]
+    e0, e1 = _terms(env, n, v, alphas, min(alphas) if alphas else 1.0)
+    return [(e0[i], e1[i]) for i in range(len(alphas))]
+
+
+def _terms(env, n, v, alphas, alpha_min):
+    quad = _quadrature_env(env, alpha_min)
+    # float32 unless a sharp lobe needs float64 against the cancellation in
+    # 1 - (n.h)^2 (1 - alpha^2).
+    dtype = np.float32 if alpha_min >= FLOAT32_ALPHA_MIN else np.float64
+    dirs = quad.texel_directions().astype(dtype)
+    lw = (quad.radiance().astype(np.float64) * quad.solid_angles()[:, None]).astype(dtype)
+    count = n.shape[0]
+    chunk = max(1, CHUNK_ELEMENTS // dirs.shape[0])
+    n32, v32 = n.astype(dtype), v.astype(dtype)
+    e0 = np.empty((len(alphas), count, 3))
+    e1 = np.empty_like(e0)
+
+    def run(start):
+        sl = slice(start, min(start + chunk, count))
+        al = [a if np.ndim(a) == 0 else a[sl] for a in alphas]
+        e0[:, sl], e1[:, sl] = _chunk_terms(n32[sl], v32[sl], al, dirs, lw)
+
+    starts = range(0, count, chunk)
+    if len(starts) > 1 and THREADS > 1:
+        with ThreadPoolExecutor(THREADS) as pool:
+            list(pool.map(run, starts))
+    else:
+        for s0 in starts:
+            run(s0)
+    return e0, e1
 
 
 def reflectance_terms(env: Environment, n, v, alpha) -> tuple[np.ndarray, np.ndarray]:
     """``(E0, E1)``, each ``(N, 3)`` float64, by exact quadrature.
 
-    ``n, v``: ``(N, 3)`` unit vectors; ``alpha``: scalar or ``(N,)``.
+    ``n, v``: ``(N, 3)`` unit vectors; ``alpha``: scalar or ``(N,)``.  Lobes
+    too sharp for ``MAX_SUBDIVISION``-fold texel splitting go through
+    :func:`_sampled_terms`.
     """
     n, v, alpha, _ = broadcast_inputs(n, v, alpha, None)
-    quad = _quadrature_env(env, float(alpha.min()) if alpha.size else 1.0)
-    dirs = quad.texel_directions()
-    lw = quad.radiance().astype(np.float64) * quad.solid_angles()[:, None]  # (T, 3)
-    nv_all = np.clip(np.sum(n * v, axis=-1), 0.0, 1.0)
-    count = n.shape[0]
-    e0 = np.zeros((count, 3))
-    e1 = np.zeros((count, 3))
-    chunk = max(1, CHUNK_ELEMENTS // dirs.shape[0])
-    for start in range(0, count, chunk):
-        sl = slice(start, min(start + chunk, count))
-        nl = n[sl] @ dirs.T  # (c, T)
-        vl = v[sl] @ dirs.T
-        nv = nv_all[sl, None]
-        a = alpha[sl, None]
-        inv_len = 1.0 / np.sqrt(np.maximum(2.0 + 2.0 * vl, 1e-12))
-        nh = (nv + nl) * inv_len
-        vh = (1.0 + vl) * inv_len
-        nlc = np.maximum(nl, 0.0)
-        w = np.where(nl > 0, ggx_d(nh, a) * smith_v(nv, nlc, a) * nlc, 0.0)
-        e0[sl] = w @ lw
-        e1[sl] = (w * schlick_weight(vh)) @ lw
+    e0 = np.zeros((n.shape[0], 3))
+    e1 = np.zeros_like(e0)
+    sharp = np.array([_subdivision(env, a) > MAX_SUBDIVISION for a in alpha], dtype=bool)
+    if np.any(sharp):
+        e0[sharp], e1[sharp] = _sampled_terms(env, n[sharp], v[sharp], alpha[sharp])
+    if np.any(~sharp):
+        al = alpha[~sharp]
+        t0, t1 = _terms(env, n[~sharp], v[~sharp], [al], float(al.min()))
+        e0[~sharp], e1[~sharp] = t0[0], t1[0]
     return e0, e1
 
 
