@@ -340,6 +340,9 @@ def test_capture_is_deterministic_and_hash_tracks_content(tmp_path):
     a = CaptureRenderer(scene).capture([0, 1, 0], face_size=8, seed=3, jitter=True)
     b = CaptureRenderer(read_scene(stage)).capture([0, 1, 0], face_size=8, seed=3, jitter=True)
     assert np.array_equal(a, b)
+    c = CaptureRenderer(read_scene(stage))
+    c.set_irradiance(1, CaptureRenderer(scene).irradiance(1))
+    assert np.array_equal(c.capture([0, 1, 0], face_size=8, seed=3, jitter=True), a)
     # sky light on the ground: E = pi L_dome (unoccluded upper hemisphere) -> L = rho L_dome
     np.testing.assert_allclose(a[3].reshape(-1, 3), 0.3, rtol=0.02)
     h0 = scene.content_hash()

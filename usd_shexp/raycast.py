@@ -14,7 +14,8 @@ with ``L_e`` the material's emissiveColor, ``rho`` its diffuse albedo (constant
 or texture at ``st``) and ``E`` the irradiance.  Because diffuse exitant
 radiance does not depend on the viewer, ``E`` is computed once per scene at
 *irradiance samples* and interpolated: the meshes are split until no edge is
-longer than ``spacing`` (default 1/48 of the scene's bounding-box diagonal),
+longer than ``spacing`` (default 1/48 of the scene's bounding-box diagonal;
+refinement stops short of 400,000 triangles),
 every distinct (position, normal) of the split mesh is a sample, and each
 sample stores ``E`` for both sides.  At a ray hit, ``E`` is the barycentric
 blend of the hit triangle's three corner samples on the side the ray sees.
@@ -65,6 +66,8 @@ from .scene import Scene
 _ESCAPE = -1
 #: a light covering fewer sub-sample solid angles than this is splatted, not ray cast
 _RESOLVE_SUBSAMPLES = 64
+#: refinement for the irradiance samples stops before the mesh would exceed this many triangles
+_MAX_REFINED_TRIANGLES = 400_000
 
 
 def _hammersley(n: int) -> np.ndarray:
@@ -159,15 +162,16 @@ class _Tracer:
         return occ < 0
 
 
-def _refine(tri, material, st, spacing):
+def _refine(tri, material, st, spacing, max_triangles=_MAX_REFINED_TRIANGLES):
     """Midpoint-split triangles ``(F, 3, 3)`` with an edge longer than ``spacing``.
 
-    Face-varying ``st`` ``(F, 3, 2)`` and per-face ``material`` follow; at most 12 rounds.
+    Face-varying ``st`` ``(F, 3, 2)`` and per-face ``material`` follow; at most
+    12 rounds, and no round that would exceed ``max_triangles``.
     """
     for _ in range(12):
         edges = np.linalg.norm(tri - np.roll(tri, -1, axis=1), axis=-1).max(axis=1)
         big = edges > spacing
-        if not big.any():
+        if not big.any() or len(tri) + 3 * int(big.sum()) > max_triangles:
             break
         t, s = tri[big], st[big]
         mids = [(t + np.roll(t, -1, axis=1)) / 2]  # midpoints of edges 01, 12, 20
@@ -228,8 +232,12 @@ class CaptureRenderer:
         self.spacing = float(spacing) if spacing else self.scale / 48.0
         self._build_geometry()
         self.tracer = _Tracer(self.vertices, self.faces)
-        self._albedo_const = np.array([m.diffuse for m in scene.materials])
         self._emissive = np.array([m.emissive for m in scene.materials])
+        self._face_albedo = np.array([m.diffuse for m in scene.materials], np.float32)[self.face_material]
+        self._face_emissive = self._emissive.astype(np.float32)[self.face_material]
+        self._normals32 = self.face_normals.astype(np.float32)
+        self._textured = [i for i, m in enumerate(scene.materials) if m.texture is not None]
+        self._sky_cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self._exitant_cache: dict[int, np.ndarray] = {}
         self._gather = None
 
@@ -277,12 +285,13 @@ class CaptureRenderer:
 
     # -- shading helpers ------------------------------------------------------
     def _albedo(self, prim: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Diffuse albedo ``(N, 3)`` at hits (prim, barycentrics u, v)."""
+        """Diffuse albedo ``(N, 3)`` float32 at hits (prim, barycentrics u, v)."""
+        out = self._face_albedo[prim]
+        if not self._textured:
+            return out
         mat = self.face_material[prim]
-        out = self._albedo_const[mat]
-        for mi, m in enumerate(self.scene.materials):
-            if m.texture is None:
-                continue
+        for mi in self._textured:
+            m = self.scene.materials[mi]
             sel = np.nonzero(mat == mi)[0]
             if len(sel) == 0:
                 continue
@@ -427,26 +436,46 @@ class CaptureRenderer:
             self._exitant_cache[bounces] = e.reshape(2, -1, 3)
         return self._exitant_cache[bounces]
 
-    # -- probe-dependent -----------------------------------------------------
-    def radiance(self, origin: np.ndarray, dirs: np.ndarray, bounces: int = 1) -> np.ndarray:
-        """Radiance ``(N, 3)`` arriving at ``origin`` ``(3,)`` from directions ``(N, 3)`` (unit).
+    def set_irradiance(self, bounces: int, irradiance: np.ndarray) -> None:
+        """Install a lighting solve computed elsewhere (e.g. another process's :meth:`irradiance`).
 
-        Surfaces and dome; analytic lights are added by :meth:`capture`.
+        ``irradiance`` ``(2, S, 3)`` must come from a renderer of the same scene
+        and construction parameters (the sample layout is deterministic).
         """
-        e = self.irradiance(bounces)
+        e = np.asarray(irradiance, np.float64)
+        if e.shape != (2, len(self.sample_pos), 3):
+            raise ValueError(f"irradiance must be (2, {len(self.sample_pos)}, 3) for this scene, got {e.shape}")
+        self._exitant_cache[int(bounces)] = e
+        self._exitant_cache.pop(("flat", int(bounces)), None)
+
+    # -- probe-dependent -----------------------------------------------------
+    def _irradiance_flat(self, bounces: int) -> np.ndarray:
+        """``(2S, 3)`` float32 irradiance, row ``side * S + sample``."""
+        key = ("flat", int(bounces))
+        if key not in self._exitant_cache:
+            self._exitant_cache[key] = self.irradiance(bounces).reshape(-1, 3).astype(np.float32)
+        return self._exitant_cache[key]
+
+    def radiance(self, origin, dirs: np.ndarray, bounces: int = 1, sky: np.ndarray | None = None):
+        """Radiance ``(N, 3)`` and hit distance ``(N,)`` (inf: escaped) along unit ``dirs`` ``(N, 3)`` from ``origin``.
+
+        Surfaces and domes; ``sky`` ``(N, 3)``, when given, is the precomputed
+        radiance of escaping rays.  Analytic lights are added by :meth:`capture`.
+        """
+        e = self._irradiance_flat(bounces)
         prim, t, u, v = self.tracer.intersect(np.asarray(origin, np.float64), dirs)
-        out = np.zeros((len(dirs), 3))
-        hit = prim >= 0
-        miss = ~hit
-        if miss.any():
-            out[miss] = self._dome(dirs[miss])
-        if hit.any():
-            hp = prim[hit]
-            side = self._side(hp, dirs[hit])
-            cs = self.corner_sample[hp]
-            bary = np.stack([1 - u[hit] - v[hit], u[hit], v[hit]], -1)
-            eh = np.einsum("nk,nkc->nc", bary, e[side[:, None], cs])
-            out[hit] = self._emissive[self.face_material[hp]] + self._albedo(hp, u[hit], v[hit]) / np.pi * eh
+        hit = np.nonzero(prim >= 0)[0]
+        miss = np.nonzero(prim < 0)[0]
+        out = np.zeros((len(dirs), 3), np.float32)
+        if len(miss) and (sky is not None or self.scene.domes):
+            out[miss] = sky[miss] if sky is not None else self._dome(dirs[miss])
+        if len(hit):
+            hp, hu, hv = prim[hit], u[hit].astype(np.float32), v[hit].astype(np.float32)
+            side = np.einsum("nc,nc->n", self._normals32[hp], dirs[hit].astype(np.float32)) > 0
+            cs = self.corner_sample[hp] + (side * len(self.sample_pos))[:, None]
+            bary = np.stack([1 - hu - hv, hu, hv], -1)
+            eh = np.einsum("nk,nkc->nc", bary, e[cs])
+            out[hit] = self._face_emissive[hp] + self._albedo(hp, hu, hv) * (eh * np.float32(1 / np.pi))
         return out, t
 
     def capture(
@@ -464,13 +493,29 @@ class CaptureRenderer:
         f, k = int(face_size), int(supersample)
         if f < 1 or k < 1:
             raise ValueError(f"face_size and supersample must be >= 1, got {face_size}, {supersample}")
-        dirs = _ray_directions(f, k, bool(jitter), int(seed))
-        flat = dirs.reshape(-1, 3)
-        rad, t = self.radiance(p, flat, bounces)
+        flat, sky = self._sky(f, k, bool(jitter), int(seed))
+        rad, t = self.radiance(p, flat, bounces, sky)
         self._add_visible_lights(p, flat, t, rad, f, k)
         cube = rad.reshape(6, f, f, k * k, 3).mean(axis=3)
         self._splat_small_lights(p, cube, f, k)
         return cube.astype(np.float32)
+
+
+    def _sky(self, f: int, k: int, jitter: bool, seed: int) -> tuple[np.ndarray, np.ndarray]:
+        """Primary ray directions ``(N, 3)`` float32 and the probe-independent radiance of
+        those rays if they escape ``(N, 3)``: domes plus distant-light discs large enough to resolve."""
+        key = (f, k, jitter, seed)
+        if key not in self._sky_cache:
+            dirs = _ray_directions(f, k, jitter, seed).reshape(-1, 3)
+            sky = self._dome(dirs)
+            thresh = _RESOLVE_SUBSAMPLES * self._sub_omega(f, k)
+            for lt in self.scene.distant_lights:
+                if 2 * np.pi * (1 - np.cos(lt.half_angle)) >= thresh:
+                    sky[dirs @ lt.to_light >= np.cos(lt.half_angle)] += lt.disc_radiance
+            if len(self._sky_cache) >= 4:
+                self._sky_cache.pop(next(iter(self._sky_cache)))
+            self._sky_cache[key] = (dirs.astype(np.float32), sky.astype(np.float32))
+        return self._sky_cache[key]
 
     def _sub_omega(self, f: int, k: int) -> float:
         return 4 * np.pi / (6 * (f * k) ** 2)
@@ -506,13 +551,6 @@ class CaptureRenderer:
             sel = (th > 0) & np.isfinite(th) & inside & (th < t)
             rad[sel] = lt.radiance
             t[sel] = th[sel]
-        # distant lights wide enough to resolve: escaped rays inside the disc
-        for lt in self.scene.distant_lights:
-            omega = 2 * np.pi * (1 - np.cos(lt.half_angle))
-            if omega < thresh:
-                continue
-            sel = ~np.isfinite(t) & (dirs @ lt.to_light >= np.cos(lt.half_angle))
-            rad[sel] += lt.disc_radiance
 
     def _splat_small_lights(self, p, cube, f, k):
         """Add the power of lights too small to resolve to the texel holding their centre (if visible)."""

@@ -1,0 +1,95 @@
+"""Micro-benchmark: median ray-cast capture time per probe at face 64.
+
+A pxr-free scene of a few thousand triangles (a ground plane, spheres and
+boxes; one textured), lit by a dome, a distant light and a sphere light.
+Prints the one-off renderer build (BVH + irradiance cache) and the median
+``CaptureRenderer.capture`` time over the probes, single-threaded.
+
+    python benchmarks/bench_capture.py [--probes 32] [--face-size 64] [--supersample 2] [--bounces 1] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import trimesh
+
+from usd_shexp.environment import Environment
+from usd_shexp.raycast import CaptureRenderer
+from usd_shexp.scene import DistantLight, DomeLight, Material, Mesh, Scene, SphereLight
+
+
+def bench_scene(seed: int = 0) -> Scene:
+    rng = np.random.default_rng(seed)
+    checker = np.kron((np.indices((8, 8)).sum(0) % 2)[..., None] * 0.6 + 0.2, np.ones((16, 16, 1)))
+    materials = [
+        Material("<default>"),
+        Material("/Ground", texture=np.repeat(checker, 3, axis=-1)),
+        Material("/Red", diffuse=(0.7, 0.1, 0.1)),
+        Material("/White", diffuse=(0.8, 0.8, 0.8), emissive=(0.0, 0.0, 0.0)),
+    ]
+    ground = np.array([[-10, 0, -10], [10, 0, -10], [10, 0, 10], [-10, 0, 10]], float)
+    st = np.array([[[0, 0], [1, 1], [1, 0]], [[0, 0], [0, 1], [1, 1]]], np.float32) * 4
+    meshes = [Mesh("/Ground", ground, [[0, 2, 1], [0, 3, 2]], 1, st)]
+    for i in range(6):
+        s = trimesh.creation.icosphere(subdivisions=3, radius=rng.uniform(0.5, 1.2))
+        c = np.array([rng.uniform(-6, 6), 1.2, rng.uniform(-6, 6)])
+        meshes.append(Mesh(f"/Sphere{i}", s.vertices + c, s.faces, 2 + i % 2))
+    for i in range(6):
+        b = trimesh.creation.box(extents=rng.uniform(0.5, 2.5, 3))
+        c = np.array([rng.uniform(-7, 7), 1.0, rng.uniform(-7, 7)])
+        meshes.append(Mesh(f"/Box{i}", b.vertices + c, b.faces, 3))
+    sky = np.ones((32, 64, 3), np.float32) * np.linspace(1.5, 0.3, 32, dtype=np.float32)[:, None, None]
+    return Scene(
+        meshes=meshes,
+        materials=materials,
+        domes=[DomeLight("/Dome", Environment.from_latlong(sky))],
+        distant_lights=[DistantLight("/Sun", [0.3, 0.8, 0.2], [20.0, 18.0, 15.0], angle=0.53)],
+        sphere_lights=[SphereLight("/Bulb", [0, 4, 0], 0.3, [40.0, 40.0, 40.0])],
+    )
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--probes", type=int, default=32)
+    ap.add_argument("--face-size", type=int, default=64)
+    ap.add_argument("--supersample", type=int, default=2)
+    ap.add_argument("--bounces", type=int, default=1)
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    args = ap.parse_args(argv)
+    scene = bench_scene()
+    t0 = time.perf_counter()
+    renderer = CaptureRenderer(scene)
+    renderer.irradiance(args.bounces)
+    build = time.perf_counter() - t0
+    rng = np.random.default_rng(1)
+    probes = np.stack([rng.uniform(-8, 8, args.probes), rng.uniform(0.5, 4, args.probes), rng.uniform(-8, 8, args.probes)], -1)
+    renderer.capture(probes[0], args.face_size, args.bounces, args.supersample)  # warm the direction cache
+    times = []
+    for p in probes:
+        t = time.perf_counter()
+        renderer.capture(p, args.face_size, args.bounces, args.supersample)
+        times.append(time.perf_counter() - t)
+    result = {
+        "triangles": scene.triangle_count,
+        "render_triangles": int(len(renderer.faces)),
+        "irradiance_samples": int(len(renderer.sample_pos)),
+        "build_s": round(build, 3),
+        "face_size": args.face_size,
+        "supersample": args.supersample,
+        "bounces": args.bounces,
+        "median_ms_per_probe": round(1000 * float(np.median(times)), 2),
+    }
+    if args.json:
+        print(json.dumps(result))
+    else:
+        for k, v in result.items():
+            print(f"{k:22s} {v}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
