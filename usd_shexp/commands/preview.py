@@ -4,7 +4,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 
@@ -27,7 +26,6 @@ def register(subparsers) -> None:
         "reconstruction and, for probes with a capture, the exact reference and the split-sum baseline "
         "with their per-alpha error numbers.",
         epilog=EPILOG,
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("stage", help="input stage (never modified)")
     p.add_argument("--prim", action="append", default=None, metavar="PATH",
@@ -37,13 +35,13 @@ def register(subparsers) -> None:
                    help="GGX alpha of a column; repeatable (default: the QA alphas 0.25 ... 1.0)")
     p.add_argument("--material", action="append", choices=("dielectric", "gold"), default=None,
                    help="material rows; repeatable (default: both)")
-    p.add_argument("--resolution", type=int, default=64, help="sphere size in pixels")
-    p.add_argument("--view", choices=tuple(VIEWS), default="+z", help="camera side of the orthographic view")
+    p.add_argument("--resolution", type=int, default=64, help="sphere size in pixels (default: 64)")
+    p.add_argument("--view", choices=tuple(VIEWS), default="+z", help="camera side of the orthographic view (default: +z)")
     p.add_argument("--exposure", type=float, default=None,
                    help="exposure in stops for every tile (default: automatic per probe and material)")
     p.add_argument("--no-reference", action="store_true", help="SHE rows only, even for probes with a capture")
-    p.add_argument("--splitsum-face", type=int, default=128, help="face size of the split-sum baseline")
-    p.add_argument("--splitsum-samples", type=int, default=1024, help="GGX samples per texel of the split-sum baseline")
+    p.add_argument("--splitsum-face", type=int, default=128, help="face size of the split-sum baseline (default: 128, the method's)")
+    p.add_argument("--splitsum-samples", type=int, default=1024, help="GGX samples per texel of the split-sum baseline (default: 1024)")
     p.add_argument("--time", type=float, default=None, help="time code (default: the default time)")
     p.add_argument("--json", action="store_true", help="print the legend (layout, exposures, errors) on stdout")
     p.set_defaults(func=run)
@@ -110,7 +108,7 @@ def run(args) -> int:
         splitsum_samples=args.splitsum_samples,
     )
     for b in bad:
-        print(f"usd-shexp preview: failed: {b.path}: {b.reason}", file=sys.stderr)
+        print(f"usd-shexp preview: failed: {b}", file=sys.stderr)
     if not renders:
         print("usd-shexp preview: no probe could be read; nothing written", file=sys.stderr)
         return 1

@@ -34,6 +34,10 @@ class Unreadable:
     path: str
     reason: str
 
+    def __str__(self) -> str:
+        where = f"<{self.path}>"
+        return self.reason if self.reason.startswith(where) else f"{where}: {self.reason}"
+
 
 def is_probe(prim) -> bool:
     """True when ``prim`` has ``ShExpLightProbeAPI`` applied."""
@@ -123,7 +127,8 @@ def render_prims(prims, *, reference: bool = True, progress: bool = False, time=
     :func:`usd_shexp.preview.render_probe` (``alphas``, ``materials``,
     ``resolution``, ``view``, ``splitsum``, ``splitsum_face``, ...).
     A capture that cannot be loaded makes that probe's preview SHE-only and
-    is reported as an :class:`Unreadable` too.
+    is reported as an :class:`Unreadable` too, as is a probe whose render
+    fails (the others are still rendered).
     """
     from ..preview import render_probe
 
@@ -139,7 +144,10 @@ def render_prims(prims, *, reference: bool = True, progress: bool = False, time=
                 env = load_capture(prim, time)
             except ValueError as exc:
                 bad.append(Unreadable(path, f"{exc}; showing SHE only"))
-        renders.append(render_probe(probe, path, env, **options))
+        try:
+            renders.append(render_probe(probe, path, env, **options))
+        except (ValueError, OSError) as exc:  # one probe's failure leaves the others
+            bad.append(Unreadable(path, f"preview failed: {exc}"))
     return renders, bad
 
 
@@ -199,7 +207,7 @@ def format_statistics(stats: dict) -> str:
         lines.append(f"fit error (relative RMS): min {fe['min']:.4g}, median {fe['median']:.4g}, max {fe['max']:.4g}")
     if fe["unknown"]:
         lines.append(f"fit error unknown: {fe['unknown']}")
-    lines.extend(f"unreadable <{u['path']}>: {u['reason']}" for u in stats["unreadable"])
+    lines.extend(f"unreadable: {Unreadable(**u)}" for u in stats["unreadable"])
     return "\n".join(lines)
 
 

@@ -61,7 +61,7 @@ def preview_report(prims, time=None):
     if time is not None:
         kwargs["time"] = time
     renders, bad = inspect.render_prims(probes, **kwargs)
-    lines = [f"<{b.path}>: {b.reason}" for b in bad]
+    lines = [str(b) for b in bad]
     if not renders:
         return None, "\n".join(["No selected probe could be read."] + lines)
     return compose(renders), "\n".join([format_error_table(renders)] + lines)
@@ -173,7 +173,7 @@ def _show(usdviewApi, title: str, text: str, image=None) -> None:
         scroll = QtWidgets.QScrollArea()
         scroll.setWidget(label)
         layout.addWidget(scroll, 3)
-        dialog.resize(min(width + 40, 1600), 900)
+        dialog.resize(min(width + 40, 1600), min(height + 240, 1000))
     else:
         dialog.resize(800, 400)
     box = QtWidgets.QPlainTextEdit(text)
