@@ -29,7 +29,9 @@ blend of the hit triangle's three corner samples on the side the ray sees.
   ``E ~ L Omega / K sum max(0, n.w_k) V_k``; rect and disk lights by uniform
   area sampling, ``E ~ L A / K sum max(0, n.w_k) max(0, -n_l.w_k) V_k / d_k^2``
   (one-sided: they emit along their local -Z).
-* DomeLight and interreflection: ``gather_samples`` cosine-distributed rays
+* DomeLight peaks (a sun in an HDRI): up to 32 directional lights split off
+  the dome's brightest texels, one shadow ray each (``_split_dome``).
+* DomeLight remainder and interreflection: ``gather_samples`` cosine-distributed rays
   per sample and side (a Hammersley set, Cranley-Patterson-rotated per sample
   with the renderer's seed), ``E ~ pi / N sum_k L_in(w_k)``.  A ray that escapes
   sees the dome (counted in ``E_direct``); a ray that hits ``y`` sees
@@ -38,6 +40,12 @@ blend of the hit triangle's three corner samples on the side the ray sees.
   ``E <- E_direct + pi/N sum_k (L_e(y_k) + rho(y_k)/pi E(y_k))``; ``bounces``
   = b applies it b times from ``E = E_direct`` (b = 0: direct light only;
   a closed emitting sphere of albedo rho then shows ``L_e (1 + rho + ... + rho^b)``).
+
+Limits of the cache: irradiance varies linearly between samples, so shadow
+edges and contact shadows are blurred over ``spacing``, and a sample hidden
+under touching geometry darkens its neighbourhood slightly; textures are
+sampled bilinearly without mip filtering (supersampling is the only
+anti-aliasing).
 
 Captures
 --------
@@ -68,6 +76,8 @@ _ESCAPE = -1
 _RESOLVE_SUBSAMPLES = 64
 #: refinement for the irradiance samples stops before the mesh would exceed this many triangles
 _MAX_REFINED_TRIANGLES = 400_000
+#: at most this many of the dome's brightest texels are lit with shadow rays (see _split_dome)
+_DOME_PEAKS = 32
 
 
 def _hammersley(n: int) -> np.ndarray:
@@ -373,6 +383,44 @@ class CaptureRenderer:
                 e[sel] += (g * area / k)[:, None] * lt.radiance
         return e
 
+    def _split_dome(self):
+        """The summed domes as a face-32 cube with its peaks removed, and the peaks.
+
+        Texels brighter than ``T = max(4 mean, the 33rd largest luminance)`` keep
+        radiance ``T`` in the residual cube; the excess ``(L - T) Omega`` of each
+        becomes a directional light at the texel centre, sampled with one shadow
+        ray per irradiance sample.  So a sun in an HDRI is lit exactly (and
+        shadowed) instead of being found by a few gather rays.  Power is
+        conserved; the residual is what the gather rays see.
+        Returns ``(Environment | None, [(direction (3,), E_n (3,)), ...])``.
+        """
+        if not self.scene.domes:
+            return None, []
+        from .environment import Environment
+
+        f, k = 32, 4
+        dirs = cubemap.texel_directions(f * k).reshape(-1, 3)
+        omega_fine = cubemap.texel_solid_angles(f * k).reshape(-1, 1)
+        rad = np.zeros((len(dirs), 3))
+        for d in self.scene.domes:
+            lod = max(0.0, 0.5 * np.log2(d.environment.texel_count / len(dirs)))
+            rad += d.radiance(dirs, lod)
+        cube = ((rad * omega_fine).reshape(6, f, k, f, k, 3).sum((2, 4))
+                / omega_fine.reshape(6, f, k, f, k, 1).sum((2, 4)))
+        omega = cubemap.texel_solid_angles(f)
+        lum = cube @ np.array([0.2126, 0.7152, 0.0722])
+        mean = float((lum * omega).sum() / omega.sum())
+        thresh = max(4.0 * mean, float(np.sort(lum.ravel())[-_DOME_PEAKS - 1]))
+        peaks = []
+        if thresh > 0:
+            over = np.argwhere(lum > thresh)
+            centres = cubemap.texel_directions(f)
+            for fi, r, c in over:
+                excess = cube[fi, r, c] * (1.0 - thresh / lum[fi, r, c])
+                cube[fi, r, c] -= excess
+                peaks.append((centres[fi, r, c], excess * omega[fi, r, c]))
+        return Environment.from_cube(np.maximum(cube, 0.0).astype(np.float32)), peaks
+
     def _build_gather(self):
         """Trace the gather rays once: direct irradiance, dome irradiance and the bounce operator."""
         ns = len(self.sample_pos)
@@ -381,6 +429,13 @@ class CaptureRenderer:
         pos = np.concatenate([self.sample_pos, self.sample_pos])
         nrm = np.concatenate([self.sample_normal, -self.sample_normal])  # row s: front, ns + s: back
         e_direct = self._direct(pos, nrm, rng)
+        residual, peaks = self._split_dome()
+        o = pos + nrm * self.eps
+        for w_peak, e_peak in peaks:  # the dome's brightest texels: shadow rays, like distant lights
+            cos = nrm @ w_peak
+            lit = np.nonzero(cos > 0)[0]
+            vis = lit[self.tracer.visible(o[lit], np.broadcast_to(w_peak, (len(lit), 3)))]
+            e_direct[vis] += np.outer(cos[vis], e_peak)
         rows, cols, weights, emitted = [], [], [], np.zeros((2 * ns, 3))
         base = _hammersley(n)
         t, b = _onb(nrm)
@@ -397,8 +452,8 @@ class CaptureRenderer:
             prim, _, hu, hv = self.tracer.intersect(o, w)
             row = np.repeat(np.arange(sl.start, sl.stop), n)
             miss = prim < 0
-            if miss.any() and self.scene.domes:
-                np.add.at(e_direct, row[miss], self._dome(w[miss]) * (np.pi / n))
+            if miss.any() and residual is not None:
+                np.add.at(e_direct, row[miss], residual.lookup(w[miss]) * (np.pi / n))
             hit = ~miss
             hp, hr, hw = prim[hit], row[hit], w[hit]
             hu, hv = hu[hit], hv[hit]

@@ -136,11 +136,11 @@ class DomeLight:
         self.world_to_texture = np.asarray(self.world_to_texture, np.float64).reshape(3, 3)
         self.scale = np.asarray(self.scale, np.float64).reshape(3)
 
-    def radiance(self, dirs: np.ndarray) -> np.ndarray:
-        """Radiance ``(N, 3)`` along world directions ``(N, 3)``."""
+    def radiance(self, dirs: np.ndarray, lod: float = 0.0) -> np.ndarray:
+        """Radiance ``(N, 3)`` along world directions ``(N, 3)``, from mip level ``lod``."""
         d = np.asarray(dirs, np.float64) @ self.world_to_texture.T
         d /= np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-300)
-        return self.environment.lookup(d) * self.scale
+        return self.environment.lookup(d, lod) * self.scale
 
 
 @dataclass

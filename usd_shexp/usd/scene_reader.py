@@ -17,7 +17,9 @@ visited, so instanced geometry appears at every instance):
   ``bias``, ``wrapS``/``wrapT``, ``sourceColorSpace`` through OpenColorIO) and
   ``emissiveColor`` (constant; a texture contributes its mean).  Prims with no
   material, or a surface that is not UsdPreviewSurface, get the default 18 %
-  grey (:data:`usd_shexp.scene.DEFAULT_ALBEDO`) with a warning;
+  grey (:data:`usd_shexp.scene.DEFAULT_ALBEDO`) with a warning.  Everything
+  else of UsdPreviewSurface (specular, metallic, roughness, opacity, normal
+  maps) is ignored: surfaces are Lambertian and opaque;
 * lights: DomeLight / DomeLight_1 (:mod:`usd_shexp.usd.dome`), DistantLight,
   SphereLight, RectLight, DiskLight with UsdLux's intensity, exposure, color,
   colour temperature and normalize semantics (:mod:`usd_shexp.scene`).  Other
@@ -393,9 +395,13 @@ def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), segments: int = 32
             if img.ComputeVisibility(time) == UsdGeom.Tokens.invisible or img.ComputePurpose() not in _RENDERABLE_PURPOSES:
                 it.PruneChildren()
                 continue
+        is_gprim = prim.IsA(UsdGeom.Gprim)
         if prim.HasAPI(UsdLux.LightAPI):
-            _read_light(prim, time, _world(cache, prim), scene)
-            continue
+            if not is_gprim:
+                _read_light(prim, time, _world(cache, prim), scene)
+                continue
+            _warn(f"{prim.GetPath()}: LightAPI on geometry (mesh lights) is not supported as a light; "
+                  "the geometry is read with its material's emissiveColor")
         is_mesh = prim.IsA(UsdGeom.Mesh)
         if not (is_mesh or any(prim.IsA(t) for t in _IMPLICIT)):
             continue
