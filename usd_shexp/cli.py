@@ -46,13 +46,13 @@ def main(argv: list[str] | None = None) -> int:
     # Register usd-shexp's USD plugins before anything imports pxr.
     from .plugins import register_plugins
 
+    register_plugins()
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
     try:
-        register_plugins()
         return int(args.func(args) or 0)
     except UsageError as exc:
         print(f"usd-shexp {args.command}: error: {exc}", file=sys.stderr)

@@ -53,25 +53,31 @@ def face_directions(face: int, s: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.stack(comps, axis=-1)
 
 
+# Per face: which component and sign give s and t (the inverse of the table above).
+_S_COMP = np.array([2, 2, 0, 0, 0, 0])
+_S_SIGN = np.array([1.0, -1.0, 1.0, 1.0, -1.0, 1.0])
+_T_COMP = np.array([1, 1, 2, 2, 1, 1])
+_T_SIGN = np.array([-1.0, -1.0, -1.0, 1.0, -1.0, -1.0])
+
+
 def direction_to_face(d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Face index and face coordinates (s, t) in [-1, 1] for directions ``[..., 3]``.
+    """Face index and face coordinates (s, t) in [-1, 1] for directions ``(N, 3)``.
 
     The inverse of :func:`face_directions`; ties between axes go to X, then Y,
-    as in OpenEXR's ``faceAndPixelPosition``.
+    as in OpenEXR's ``faceAndPixelPosition``.  Accepts ``[..., 3]``.
     """
-    d = np.asarray(d, dtype=np.float64)
-    x, y, z = d[..., 0], d[..., 1], d[..., 2]
-    ax, ay, az = np.abs(x), np.abs(y), np.abs(z)
-    use_x = (ax >= ay) & (ax >= az)
-    use_y = ~use_x & (ay >= az)
-    face = np.where(use_x, np.where(x > 0, 0, 1), np.where(use_y, np.where(y > 0, 2, 3), np.where(z > 0, 4, 5)))
-    m = np.where(use_x, ax, np.where(use_y, ay, az))
-    m = np.where(m > 0, m, 1.0)
-    x, y, z = x / m, y / m, z / m
-    # Invert the table in the module docstring face by face.
-    s = np.select([face == 0, face == 1, face == 2, face == 3, face == 4], [z, -z, x, x, -x], x)
-    t = np.select([face == 0, face == 1, face == 2, face == 3, face == 4], [-y, -y, -z, z, -y], -y)
-    return face.astype(np.int64), np.clip(s, -1.0, 1.0), np.clip(t, -1.0, 1.0)
+    d = np.asarray(d)
+    shape = d.shape[:-1]
+    d = d.reshape(-1, 3)
+    ad = np.abs(d)
+    axis = np.argmax(ad, axis=1)
+    rows = np.arange(d.shape[0])
+    major = ad[rows, axis]
+    face = 2 * axis + (d[rows, axis] <= 0)
+    inv = 1.0 / np.where(major > 0, major, 1.0)
+    s = d[rows, _S_COMP[face]] * (_S_SIGN[face] * inv)
+    t = d[rows, _T_COMP[face]] * (_T_SIGN[face] * inv)
+    return face.reshape(shape), np.clip(s, -1.0, 1.0).reshape(shape), np.clip(t, -1.0, 1.0).reshape(shape)
 
 
 def texel_directions(size: int) -> np.ndarray:

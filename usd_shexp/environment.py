@@ -113,6 +113,19 @@ class Environment:
         return cls(a, CUBE, source)
 
     @classmethod
+    def from_cube_mips(cls, levels: list[np.ndarray], source: str | None = None) -> "Environment":
+        """A cube whose mip chain is given (e.g. a prefiltered chain), not box-filtered.
+
+        ``levels[k]``: ``(6, F / 2^k, F / 2^k, 3)``.
+        """
+        env = cls(levels[0], CUBE, source)
+        for k, lvl in enumerate(levels[1:], 1):
+            if lvl.shape != (6, env.shape[1] >> k, env.shape[1] >> k, 3):
+                raise EnvironmentInputError(f"{source or 'cube chain'}: level {k} has shape {lvl.shape}")
+        env.__dict__["mips"] = [np.ascontiguousarray(l, dtype=np.float32) for l in levels]
+        return env
+
+    @classmethod
     def constant(cls, rgb, face_size: int = 32) -> "Environment":
         """A uniform environment of radiance ``rgb`` (scalar or 3 values)."""
         value = np.broadcast_to(np.asarray(rgb, dtype=np.float32), (3,))
@@ -276,7 +289,8 @@ class Environment:
         """Mean texel solid angle (sr) at mip level ``lod``: 4 pi / T / 4^lod."""
         return 4.0 * np.pi / self.texel_count / 4.0 ** lod
 
-    def _bilinear(self, level: int, d: np.ndarray) -> np.ndarray:
+    def bilinear(self, level: int, d: np.ndarray) -> np.ndarray:
+        """Bilinear radiance ``(N, 3)`` of mip ``level`` along unit directions ``(N, 3)``."""
         img = self._padded[level]
         if self.layout == LATLONG:
             h, w = img.shape[:2]
@@ -290,16 +304,29 @@ class Environment:
             top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx
             bot = img[y1, x0] * (1 - fx) + img[y1, x1] * fx
             return top * (1 - fy) + bot * fy
-        size = img.shape[1] - 2
-        face, s, t = cubemap.direction_to_face(d)
-        x = (s + 1.0) * 0.5 * size + 0.5  # padded coordinates: centre of texel i at i + 1.5
-        y = (t + 1.0) * 0.5 * size + 0.5
-        x0 = np.clip(np.floor(x).astype(np.int64), 0, size)
-        y0 = np.clip(np.floor(y).astype(np.int64), 0, size)
+        return self.cube_bilinear(level, *cubemap.direction_to_face(d))
+
+    def cube_bilinear(self, level: int, face: np.ndarray, s: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Seamless bilinear radiance of cube mip ``level`` at face coordinates.
+
+        ``face, s, t`` from :func:`usd_shexp.cubemap.direction_to_face` (shared
+        between levels by callers that sample several).  Returns ``(N, 3)``.
+        """
+        img = self._padded[level]
+        p = img.shape[1]
+        size = p - 2
+        x = (s + 1.0) * (0.5 * size) + 0.5  # padded coordinates: texel i's centre at i + 1.5
+        y = (t + 1.0) * (0.5 * size) + 0.5
+        x0 = np.minimum(x.astype(np.int64), size)
+        y0 = np.minimum(y.astype(np.int64), size)
         fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-        top = img[face, y0, x0] * (1 - fx) + img[face, y0, x0 + 1] * fx
-        bot = img[face, y0 + 1, x0] * (1 - fx) + img[face, y0 + 1, x0 + 1] * fx
-        return top * (1 - fy) + bot * fy
+        flat = img.reshape(-1, 3)
+        i00 = (face * p + y0) * p + x0
+        c00, c01 = np.take(flat, i00, axis=0), np.take(flat, i00 + 1, axis=0)
+        c10, c11 = np.take(flat, i00 + p, axis=0), np.take(flat, i00 + p + 1, axis=0)
+        top = c00 + (c01 - c00) * fx
+        bot = c10 + (c11 - c10) * fx
+        return top + (bot - top) * fy
 
     def lookup_nearest(self, dirs: np.ndarray) -> np.ndarray:
         """Radiance of the level-0 texel containing each direction, ``(N, 3)``."""
@@ -327,11 +354,11 @@ class Environment:
         out = np.zeros((d.shape[0], 3))
         for level in np.unique(lo):
             sel = lo == level
-            a = self._bilinear(level, d[sel])
+            a = self.bilinear(level, d[sel])
             if level < self.max_lod:
                 f = frac[sel]
                 if np.any(f > 0):
-                    a = a * (1 - f) + self._bilinear(level + 1, d[sel]) * f
+                    a = a * (1 - f) + self.bilinear(level + 1, d[sel]) * f
             out[sel] = a
         return out
 

@@ -114,7 +114,8 @@ class ShExpProbe:
         self.p = np.ascontiguousarray(self.p, dtype=np.float32)
         self.q = np.ascontiguousarray(self.q, dtype=np.float32)
         self.p_degree, self.q_degree = int(self.p_degree), int(self.q_degree)
-        self.alpha_range = (float(self.alpha_range[0]), float(self.alpha_range[1]))
+        # float32, the precision of USD's float2 shexp:alphaRange, so ranges round-trip.
+        self.alpha_range = tuple(float(np.float32(a)) for a in self.alpha_range)
         want_p = (num_coefficients(self.p_degree), 3)
         want_q = (num_coefficients(self.q_degree) - 1, 3)
         if self.p.shape != want_p:

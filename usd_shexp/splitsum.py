@@ -1,0 +1,251 @@
+"""The split-sum baseline engines ship today [Karis 2013], built faithfully.
+
+Prefiltered radiance chain: a cube map of face ``F`` (128 by default) with
+mips down to 1 x 1, ``M = log2(F) + 1`` levels; level ``k`` is filtered for
+perceptual roughness ``r_k = k / (M - 1)`` (``alpha_k = r_k^2``, linear in
+r as the glTF IBL sampler does), assuming ``n = v = r``.  Level 0 is the
+source itself (a mirror).  For every texel direction ``N`` of level ``k >= 1``
+(Filament's ``CubemapIBL`` estimator, re-derived):
+
+    h_j   = GGX sample j (Hammersley point, pdf D(h) n.h over h)
+    l_j   = 2 (N.h_j) h_j - N,          keep n.l_j > 0
+    pdf_j = D(h_j) (n.h_j) / (4 v.h_j) = D(h_j) / 4       (n = v)
+    lod_j = max(0, 1/2 log2(Omega_s / Omega_p) + 1),
+            Omega_s = 1 / (S pdf_j),  Omega_p = 4 pi / (6 F^2)
+    C(N)  = sum_j L_lod_j(l_j) n.l_j / sum_j n.l_j
+
+with filtered importance sampling [Krivanek and Colbert 2008] reading the
+box-filtered source chain at ``lod_j`` (+1 is their recommended bias).  The
+sample set, weights and lods depend only on the level, never on the texel,
+so they are built once per level and rotated into each texel's frame.
+
+Runtime (what a shader does): ``lod = sqrt(alpha) (M - 1)``, a trilinear,
+seamless cube lookup along ``r = reflect(-v, n)``, times ``F0 A + B`` from
+the DFG LUT (:mod:`usd_shexp.brdf`).
+"""
+
+from __future__ import annotations
+
+import os
+from functools import lru_cache
+
+import numpy as np
+
+from . import cubemap
+from .brdf import dfg_table, ggx_d, ggx_sample_half_vectors
+from .environment import CUBE, Environment
+from .probe import broadcast_inputs, reflect_frame
+
+#: Bytes per texel of the supported encodings.
+BYTES_PER_TEXEL = {"rgba16f": 8, "rgb16f": 6, "bc6h": 1}
+#: Texels per prefiltering batch (bounds the working set).
+BATCH_SAMPLES = 1 << 21
+
+
+def hammersley(count: int) -> np.ndarray:
+    """Hammersley points ``(count, 2)``: ``(i / count, radical_inverse_2(i))``."""
+    i = np.arange(count, dtype=np.uint64)
+    bits = i.copy()
+    bits = ((bits << np.uint64(16)) | (bits >> np.uint64(16))) & np.uint64(0xFFFFFFFF)
+    bits = ((bits & np.uint64(0x55555555)) << np.uint64(1)) | ((bits & np.uint64(0xAAAAAAAA)) >> np.uint64(1))
+    bits = ((bits & np.uint64(0x33333333)) << np.uint64(2)) | ((bits & np.uint64(0xCCCCCCCC)) >> np.uint64(2))
+    bits = ((bits & np.uint64(0x0F0F0F0F)) << np.uint64(4)) | ((bits & np.uint64(0xF0F0F0F0)) >> np.uint64(4))
+    bits = ((bits & np.uint64(0x00FF00FF)) << np.uint64(8)) | ((bits & np.uint64(0xFF00FF00)) >> np.uint64(8))
+    return np.stack([i / count, bits.astype(np.float64) / 2.0**32], axis=-1)
+
+
+@lru_cache(maxsize=64)
+def level_samples(alpha: float, samples: int, source_face: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Local-frame sample directions ``(S', 3)``, weights ``n.l`` and source lods.
+
+    ``N = +Z``; samples with ``n.l <= 0`` are dropped.  Shared by every texel
+    of a level.
+    """
+    u = hammersley(samples)
+    h = ggx_sample_half_vectors(u[:, 0], u[:, 1], max(alpha, 1e-6))
+    nh = h[:, 2]
+    l = 2.0 * nh[:, None] * h - np.array([0.0, 0.0, 1.0])
+    nl = l[:, 2]
+    keep = nl > 0
+    pdf = ggx_d(nh, max(alpha, 1e-6)) / 4.0
+    omega_s = 1.0 / (samples * pdf)
+    omega_p = 4.0 * np.pi / (6.0 * source_face * source_face)
+    lod = np.maximum(0.0, 0.5 * np.log2(omega_s / omega_p) + 1.0)
+    return l[keep], nl[keep], lod[keep]
+
+
+def chain_levels(face_size: int) -> int:
+    """Levels of a full chain from ``face_size`` down to 1: log2(F) + 1."""
+    if face_size < 1 or face_size & (face_size - 1):
+        raise ValueError(f"split-sum face size must be a power of two, got {face_size}")
+    return int(np.log2(face_size)) + 1
+
+
+def _frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    helper = np.where(np.abs(normals[:, 2:3]) < 0.999, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+    t = np.cross(helper, normals)
+    t /= np.linalg.norm(t, axis=-1, keepdims=True)
+    return t, np.cross(normals, t)
+
+
+def prefilter_level(source: Environment, face: int, alpha: float, samples: int) -> np.ndarray:
+    """One prefiltered level ``(6, face, face, 3)`` float32 from a cube ``source``."""
+    local, weight, lod = level_samples(float(alpha), samples, source.shape[1])
+    normals = cubemap.texel_directions(face).reshape(-1, 3)
+    t, b = _frames(normals)
+    lod = np.minimum(lod, source.max_lod)
+    base = np.minimum(np.floor(lod).astype(np.int64), max(source.max_lod - 1, 0))
+    frac = np.clip(lod - base, 0.0, 1.0)
+    groups = [(lv, np.flatnonzero(base == lv)) for lv in np.unique(base)]
+    out = np.zeros((normals.shape[0], 3))
+    batch = max(1, BATCH_SAMPLES // max(local.shape[0], 1))
+    for start in range(0, normals.shape[0], batch):
+        sl = slice(start, start + batch)
+        for lv, idx in groups:
+            loc = local[idx]
+            dirs = (
+                loc[None, :, 0:1] * t[sl, None, :]
+                + loc[None, :, 1:2] * b[sl, None, :]
+                + loc[None, :, 2:3] * normals[sl, None, :]
+            ).reshape(-1, 3)
+            coords = cubemap.direction_to_face(dirs)
+            w_lo = np.tile(weight[idx] * (1.0 - frac[idx]), dirs.shape[0] // idx.size)
+            rad = source.cube_bilinear(int(lv), *coords) * w_lo[:, None]
+            if lv < source.max_lod:
+                w_hi = np.tile(weight[idx] * frac[idx], dirs.shape[0] // idx.size)
+                rad += source.cube_bilinear(int(lv) + 1, *coords) * w_hi[:, None]
+            out[sl] += rad.reshape(-1, idx.size, 3).sum(axis=1)
+    out /= weight.sum()
+    return out.reshape(6, face, face, 3).astype(np.float32)
+
+
+class SplitSum:
+    """A prefiltered cube chain plus the DFG LUT (see the module docstring)."""
+
+    def __init__(self, levels: list[np.ndarray]):
+        if not levels or levels[0].ndim != 4:
+            raise ValueError("SplitSum needs at least one (6, F, F, 3) level")
+        self.levels = [np.ascontiguousarray(l, dtype=np.float32) for l in levels]
+        self.face_size = self.levels[0].shape[1]
+        self.chain = Environment.from_cube_mips(self.levels)
+
+    @classmethod
+    def from_environment(cls, env: Environment, face_size: int = 128, samples: int = 1024) -> "SplitSum":
+        """Prefilter ``env`` into a full chain of face ``face_size``."""
+        count = chain_levels(face_size)
+        source = env.to_cube(face_size)
+        levels = [source.data]
+        for k in range(1, count):
+            r = k / (count - 1)
+            levels.append(prefilter_level(source, face_size >> k, r * r, samples))
+        return cls(levels)
+
+    @property
+    def level_count(self) -> int:
+        return len(self.levels)
+
+    def evaluate(self, n, v, alpha, f0=None) -> np.ndarray:
+        """Split-sum reflectance ``(N, 3)``: ``L_pref(r, lod) (F0 A + B)``.
+
+        With ``f0`` None returns ``L_pref (A + B)``, the estimate of E0.
+        """
+        n, v, alpha, f0 = broadcast_inputs(n, v, alpha, f0)
+        r, _, nv = reflect_frame(n, v)
+        lod = np.sqrt(np.clip(alpha, 0.0, 1.0)) * (self.level_count - 1)
+        pref = self.chain.lookup(r, lod)
+        scale, bias = dfg_table().scale_bias(nv, alpha)
+        if f0 is None:
+            return pref * (scale + bias)[:, None]
+        return pref * (f0 * scale[:, None] + bias[:, None])
+
+    # -- memory -----------------------------------------------------------
+    @staticmethod
+    def texel_count(face_size: int = 128) -> int:
+        """Texels of a full chain of ``face_size`` (6 faces, all levels)."""
+        return 6 * sum((face_size >> k) ** 2 for k in range(chain_levels(face_size)))
+
+    @staticmethod
+    def nbytes_chain(face_size: int = 128, encoding: str = "rgba16f") -> int:
+        """Bytes of a full chain.  ``rgba16f``: 8 B/texel; ``bc6h``: 16 B per 4x4
+        block, levels smaller than a block still taking one block per face.
+
+        method.md's figures (1,048,512 B RGBA16F and 131,064 B BC6H for face
+        128) count the levels down to 2 x 2 at exactly 8 and 1 B/texel; the
+        full chain to 1 x 1 adds 6 texels and BC6H block padding (< 0.2 %).
+        """
+        if encoding not in BYTES_PER_TEXEL:
+            raise ValueError(f"unknown encoding {encoding!r}; choose one of {sorted(BYTES_PER_TEXEL)}")
+        if encoding == "bc6h":
+            return 6 * 16 * sum(max(1, (face_size >> k) // 4) ** 2 for k in range(chain_levels(face_size)))
+        return SplitSum.texel_count(face_size) * BYTES_PER_TEXEL[encoding]
+
+    def nbytes(self, encoding: str = "rgba16f") -> int:
+        """Bytes of this chain stored as ``encoding``."""
+        return self.nbytes_chain(self.face_size, encoding)
+
+    # -- files ------------------------------------------------------------
+    def save(self, path: str | os.PathLike) -> None:
+        """Write an OpenEXR cube map (half, tiled) with the chain as its MIP levels.
+
+        OpenEXR's MIP pyramid of a ``F x 6F`` image continues below ``1 x 6``
+        (``1 x 3``, ``1 x 1``); those trailing levels are box-filtered
+        padding, not part of the chain, and :meth:`load` ignores them.
+        """
+        import OpenImageIO as oiio
+
+        path = os.fspath(path)
+        images = [cubemap.to_image(l) for l in self.levels]
+        while images[-1].shape[0] > 1:
+            img = images[-1]
+            h = max(1, img.shape[0] // 2)
+            images.append(img[: 2 * h].reshape(h, 2, img.shape[1], 3).mean(axis=1).astype(np.float32))
+        tmp = f"{path}.tmp{os.getpid()}.exr"
+        out = oiio.ImageOutput.create(tmp)
+        if out is None:
+            raise OSError(f"{path}: cannot create an OpenEXR writer: {oiio.geterror()}")
+        try:
+            for k, img in enumerate(images):
+                spec = oiio.ImageSpec(img.shape[1], img.shape[0], 3, oiio.HALF)
+                spec.tile_width = spec.tile_height = 64
+                spec.attribute("textureformat", "CubeFace Environment")
+                spec.attribute("openexr:roundingmode", 0)
+                spec.attribute("compression", "zip")
+                spec.attribute("shexp:splitsum:levels", len(self.levels))
+                if not out.open(tmp, spec, "Create" if k == 0 else "AppendMIPLevel") or not out.write_image(img):
+                    raise OSError(f"{path}: failed writing MIP level {k}: {out.geterror()}")
+            out.close()
+        except BaseException:
+            del out
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        del out  # the EXR is finalised when the writer is destroyed
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "SplitSum":
+        """Read a chain written by :meth:`save` (or any mipmapped cube EXR)."""
+        import OpenImageIO as oiio
+
+        path = os.fspath(path)
+        inp = oiio.ImageInput.open(path)
+        if inp is None:
+            raise ValueError(f"{path}: cannot read split-sum texture: {oiio.geterror()}")
+        levels = []
+        try:
+            count = inp.spec().get_int_attribute("shexp:splitsum:levels", 0)
+            k = 0
+            while inp.seek_subimage(0, k):
+                spec = inp.spec()
+                if spec.height != 6 * spec.width or (count and k >= count):
+                    break
+                px = inp.read_image(0, k, 0, 3, oiio.FLOAT)
+                if px is None:
+                    raise ValueError(f"{path}: damaged MIP level {k}: {inp.geterror()}")
+                levels.append(cubemap.from_image(np.asarray(px, dtype=np.float32).reshape(spec.height, spec.width, 3)))
+                k += 1
+        finally:
+            inp.close()
+        if not levels:
+            raise ValueError(f"{path}: not a cube map (expected F x 6F faces)")
+        return cls(levels)
