@@ -231,6 +231,17 @@ def test_find_select_and_statistics(probe_stage):
     ]
 
 
+def test_unresolvable_capture_falls_back_to_she_only(tmp_path):
+    stage = Usd.Stage.CreateNew(str(tmp_path / "s.usda"))
+    prim = UsdGeom.Xform.Define(stage, "/P").GetPrim()
+    probe = make_probe(6)
+    probe.extra["capture"] = "./missing.exr"
+    write_probe(probe, prim)
+    renders, bad = inspect.render_prims([prim], alphas=(0.5,), resolution=8)
+    assert [r.methods for r in renders] == [["she"]]
+    assert len(bad) == 1 and "missing.exr" in str(bad[0]) and "does not resolve" in str(bad[0])
+
+
 def test_cli_preview_writes_png_and_legend(probe_stage, tmp_path, capsys):
     before = probe_stage.read_bytes()
     out = tmp_path / "preview.png"
