@@ -1,0 +1,95 @@
+"""``usd-shexp bake STAGE -o OUT.usda``: options, progress bar and summary over
+:func:`usd_shexp.usd.bake.bake_stage` (which does the work)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from ..cli import UsageError
+
+EPILOG = """exit codes: 0 every probe baked; 1 some probes failed (the others are written,
+unless --strict); 2 usage or input error (stage does not open, no probes, output
+not writable)."""
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "bake",
+        help="find probes, capture their environments, fit SHE coefficients, write a probe layer",
+        description="Bake the SHE probes of a stage into a new layer that sublayers it.",
+        epilog=EPILOG,
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("stage", help="input stage (never modified)")
+    p.add_argument("-o", "--output", required=True, help="output layer (.usda/.usdc); captures go to <stem>_captures/")
+    p.add_argument("--capture", choices=("auto", "file", "dome", "raycast"), default="auto",
+                   help="environment source: the authored shexp:capture, the DomeLight, or a ray-cast render")
+    p.add_argument("--capture-size", type=int, default=64, help="cube-map face size of written captures")
+    p.add_argument("--bounces", type=int, default=1, help="diffuse bounces of ray-cast captures")
+    p.add_argument("--supersample", type=int, default=2, help="rays per texel edge of ray-cast captures")
+    p.add_argument("--p-degree", type=int, default=4, help="SH degree of the reflection term P")
+    p.add_argument("--q-degree", type=int, default=2, help="SH degree of the half-reflection term Q")
+    p.add_argument("--alpha-range", type=float, nargs=2, default=(0.25, 1.0), metavar=("LO", "HI"),
+                   help="GGX alpha range the fit covers")
+    p.add_argument("--fit-samples", type=int, default=2048, help="(n, v, alpha) samples of the fit")
+    p.add_argument("--seed", type=int, default=0, help="base seed (per-probe seeds derive from it and the prim path)")
+    p.add_argument("--time", type=float, default=None, help="bake time code (default: the default time)")
+    p.add_argument("-j", "--jobs", type=int, default=1, help="worker processes (0: run in this process)")
+    p.add_argument("--strict", action="store_true", help="stop at the first failed probe and write nothing")
+    p.add_argument("--json", action="store_true", help="print a machine-readable summary on stdout")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from ..usd.bake import BakeInputError, BakeOptions, bake_stage
+
+    if args.capture_size < 1 or args.bounces < 0 or args.supersample < 1 or args.jobs < 0 or args.fit_samples < 1:
+        raise UsageError("--capture-size, --supersample and --fit-samples must be >= 1; --bounces, --jobs >= 0")
+    options = BakeOptions(
+        capture=args.capture,
+        capture_size=args.capture_size,
+        bounces=args.bounces,
+        supersample=args.supersample,
+        p_degree=args.p_degree,
+        q_degree=args.q_degree,
+        alpha_range=tuple(args.alpha_range),
+        seed=args.seed,
+        fit_samples=args.fit_samples,
+        jobs=args.jobs,
+        strict=args.strict,
+        time=args.time,
+    )
+    bar = None
+
+    def progress(result, done, total):
+        nonlocal bar
+        if bar is None:
+            from tqdm import tqdm
+
+            bar = tqdm(total=total, initial=done - 1, unit="probe", desc="bake", file=sys.stderr, disable=None)
+        bar.set_postfix_str(result.path.rsplit("/", 1)[-1], refresh=False)
+        bar.update(1)
+
+    try:
+        report = bake_stage(args.stage, args.output, options, progress=progress)
+    except BakeInputError as exc:
+        raise UsageError(str(exc)) from None
+    except ValueError as exc:  # invalid fit settings (degrees, sample count)
+        raise UsageError(str(exc)) from None
+    finally:
+        if bar is not None:
+            bar.close()
+    for message in report.warnings:
+        print(f"usd-shexp bake: warning: {message}", file=sys.stderr)
+    for failure in report.failed:
+        print(f"usd-shexp bake: failed: {failure.path}: {failure.reason}", file=sys.stderr)
+    if args.json:
+        json.dump(report.to_dict(), sys.stdout, indent=2)
+        print()
+    else:
+        t = report.timings
+        where = report.output or "nothing written" + (" (--strict)" if report.aborted else "")
+        print(f"baked {len(report.baked)}/{len(report.probes)} probes in {t.get('total_s', 0.0):.1f} s -> {where}")
+    return report.exit_code
