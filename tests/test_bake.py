@@ -1,0 +1,343 @@
+"""`usd-shexp bake`: probe discovery, captures, the probe layer, determinism, bad input.
+
+Real components only: stages written to ``tmp_path`` with usd-core, EXR files
+through OpenImageIO, Embree ray casts, spawned worker processes.  Sizes are
+small (8-16 texel faces, 256 fit samples) so the whole file runs in seconds.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+
+import numpy as np
+import pytest
+
+from usd_shexp.plugins import register_plugins
+
+register_plugins()
+
+import OpenImageIO as oiio  # noqa: E402
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux  # noqa: E402
+
+from usd_shexp import cubemap, latlong  # noqa: E402
+from usd_shexp.cli import main  # noqa: E402
+from usd_shexp.environment import Environment  # noqa: E402
+from usd_shexp.fit import Fitter  # noqa: E402
+from usd_shexp.usd.bake import BakeInputError, BakeOptions, bake_stage, probe_seed  # noqa: E402
+from usd_shexp.usd.probe_io import read_probe  # noqa: E402
+from usd_shexp.usd.probes import find_probes, grid_counts, grid_points  # noqa: E402
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SMALL = dict(capture_size=8, supersample=1, fit_samples=256, target_face=8, jobs=0)
+
+
+def sky_function(d: np.ndarray) -> np.ndarray:
+    """A smooth test sky, linear in the direction: radiance ``(N, 3)``."""
+    return np.stack([1.0 + 0.5 * d[..., 1], 1.2 + 0.3 * d[..., 0], 0.8 + 0.2 * d[..., 2] + 0.4 * d[..., 1]], -1)
+
+
+def write_sky(path: str, height: int = 32) -> np.ndarray:
+    data = sky_function(latlong.texel_directions(height, 2 * height)).astype(np.float32)
+    Environment.from_latlong(data).save(path, dtype="float")
+    return data
+
+
+def new_stage(path: str, up: str = "Y") -> Usd.Stage:
+    stage = Usd.Stage.CreateNew(path)
+    UsdGeom.SetStageUpAxis(stage, up)
+    stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/World").GetPrim())
+    return stage
+
+
+def add_probe(stage, path: str, pos, capture: str | None = None) -> Usd.Prim:
+    xf = UsdGeom.Xform.Define(stage, path)
+    xf.AddTranslateOp().Set(Gf.Vec3d(*pos))
+    prim = xf.GetPrim()
+    prim.ApplyAPI("ShExpLightProbeAPI")
+    if capture is not None:
+        prim.GetAttribute("shexp:capture").Set(Sdf.AssetPath(capture))
+    return prim
+
+
+def add_dome(stage, texture: str, intensity: float = 1.0) -> None:
+    dome = UsdLux.DomeLight.Define(stage, "/World/Sky")
+    dome.CreateTextureFileAttr(texture)
+    dome.CreateIntensityAttr(intensity)
+
+
+def add_box(stage, path: str, centre, half: float) -> None:
+    cube = UsdGeom.Cube.Define(stage, path)
+    cube.CreateSizeAttr(2.0 * half)
+    cube.AddTranslateOp().Set(Gf.Vec3d(*centre))
+
+
+def add_volume(stage, path: str, centre, size, spacing, clearance: float, max_probes: int = 4096) -> None:
+    cube = UsdGeom.Cube.Define(stage, path)
+    cube.CreateSizeAttr(1.0)
+    cube.CreatePurposeAttr(UsdGeom.Tokens.guide)
+    cube.AddTranslateOp().Set(Gf.Vec3d(*centre))
+    cube.AddScaleOp().Set(Gf.Vec3f(*size))
+    prim = cube.GetPrim()
+    prim.ApplyAPI("ShExpProbeVolumeAPI")
+    prim.GetAttribute("shexp:volume:spacing").Set(Gf.Vec3f(*spacing))
+    prim.GetAttribute("shexp:volume:clearance").Set(clearance)
+    prim.GetAttribute("shexp:volume:maxProbes").Set(max_probes)
+
+
+def box_scene(tmp_path, up: str = "Y") -> str:
+    """A dome-lit stage: a 2 m box at the origin, two probes outside it, one inside, a volume."""
+    os.makedirs(tmp_path / "src", exist_ok=True)
+    write_sky(str(tmp_path / "src" / "sky.exr"))
+    stage = new_stage(str(tmp_path / "src" / "scene.usda"), up)
+    add_dome(stage, "./sky.exr")
+    add_box(stage, "/World/Box", (0, 0, 0), 1.0)
+    add_probe(stage, "/World/ProbeA", (0, 3, 0))
+    add_probe(stage, "/World/ProbeB", (2.5, 0.5, -1))
+    add_volume(stage, "/World/Volume", (0, 0, 0), (6, 6, 6), (2, 2, 2), 0.5)
+    stage.GetRootLayer().Save()
+    return str(tmp_path / "src" / "scene.usda")
+
+
+def tree_digest(folder) -> dict[str, str]:
+    out = {}
+    for root, _, files in os.walk(folder):
+        for name in files:
+            p = os.path.join(root, name)
+            with open(p, "rb") as fh:
+                out[os.path.relpath(p, folder)] = hashlib.sha256(fh.read()).hexdigest()
+    return out
+
+
+# -- grids and discovery ---------------------------------------------------------
+def test_grid_is_centred_and_counted():
+    assert grid_counts([0, 0, 0], [4, 2, 1], [1, 1, 1]).tolist() == [5, 3, 2]
+    idx, pts = grid_points([0, 0, 0], [4.5, 1, 0.5], [2, 2, 2])
+    assert grid_counts([0, 0, 0], [4.5, 1, 0.5], [2, 2, 2]).tolist() == [3, 1, 1]
+    np.testing.assert_allclose(pts[:, 0], [0.25, 2.25, 4.25])
+    np.testing.assert_allclose(pts[:, 1:], [[0.5, 0.25]] * 3)
+    assert idx.tolist() == [[0, 0, 0], [1, 0, 0], [2, 0, 0]]
+
+
+def test_volume_drops_points_inside_or_near_geometry(tmp_path):
+    from usd_shexp.raycast import CaptureRenderer
+    from usd_shexp.usd.scene_reader import read_scene
+
+    stage = new_stage(str(tmp_path / "v.usda"))
+    add_box(stage, "/World/Box", (0, 0, 0), 1.0)
+    add_volume(stage, "/World/Volume", (0, 0, 0), (6, 6, 6), (1, 1, 1), 0.5)
+    sites, failures = find_probes(stage, geometry=CaptureRenderer(read_scene(stage)))
+    assert failures == []
+    # independent reference: distance from p to the box [-1, 1]^3 (closed form), grid -3..3 step 1
+    grid = np.stack(np.meshgrid(*[np.arange(-3.0, 4.0)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    outside = np.max(np.abs(grid), axis=1) > 1
+    dist = np.linalg.norm(np.maximum(np.abs(grid) - 1.0, 0.0), axis=1)
+    want = grid[outside & (dist >= 0.5)]
+    got = np.array([s.position for s in sites])
+    assert len(got) == len(want) > 200
+    np.testing.assert_allclose(got, want, atol=1e-9)
+    assert all(s.generated and s.volume == "/World/Volume" for s in sites)
+    assert sites[0].path == "/World/Volume/probe_00_00_00"
+    # the local translate under the volume's scale/translate lands on the world position
+    xf = UsdGeom.Xformable(stage.GetPrimAtPath("/World/Volume")).ComputeLocalToWorldTransform(Usd.TimeCode.Default())
+    for s in sites[:5]:
+        np.testing.assert_allclose(xf.Transform(Gf.Vec3d(*s.local_position)), s.position, atol=1e-9)
+
+
+def test_volume_over_its_maximum_count_is_a_failure(tmp_path):
+    stage = new_stage(str(tmp_path / "v.usda"))
+    add_volume(stage, "/World/Volume", (0, 0, 0), (4, 4, 4), (1, 1, 1), 0.0, max_probes=100)
+    sites, failures = find_probes(stage)
+    assert sites == []
+    assert failures[0].path == "/World/Volume" and "125 probes exceeds shexp:volume:maxProbes = 100" in failures[0].reason
+
+
+def test_discovery_honours_payloads_instances_and_up_axis(tmp_path):
+    asset = new_stage(str(tmp_path / "asset.usda"))
+    add_probe(asset, "/World/Inner", (1, 2, 3))
+    asset.GetRootLayer().Save()
+    stage = new_stage(str(tmp_path / "s.usda"), up="Z")
+    loaded = UsdGeom.Xform.Define(stage, "/World/Loaded")
+    loaded.GetPrim().GetPayloads().AddPayload("./asset.usda")
+    loaded.AddTranslateOp().Set(Gf.Vec3d(10, 0, 0))
+    inst = UsdGeom.Xform.Define(stage, "/World/Inst").GetPrim()
+    inst.GetReferences().AddReference("./asset.usda")
+    inst.SetInstanceable(True)
+    stage.GetRootLayer().Save()
+    stage = Usd.Stage.Open(str(tmp_path / "s.usda"), Usd.Stage.LoadAll)
+    sites, failures = find_probes(stage)
+    assert [(s.path, s.position) for s in sites] == [("/World/Loaded/Inner", (11.0, 2.0, 3.0))]
+    assert [f.path for f in failures] == ["/World/Inst/Inner"] and "instance" in failures[0].reason
+
+
+# -- captures and the written layer ----------------------------------------------
+def test_dome_only_stage_reproduces_the_dome(tmp_path):
+    """No geometry: auto -> dome; the written capture matches the sky function within 1 %."""
+    write_sky(str(tmp_path / "sky.exr"), height=64)
+    stage = new_stage(str(tmp_path / "dome.usda"))
+    add_dome(stage, "./sky.exr", intensity=2.0)
+    add_probe(stage, "/World/P0", (0, 1, 0))
+    add_probe(stage, "/World/P1", (5, 1, 0))
+    stage.GetRootLayer().Save()
+    report = bake_stage(str(tmp_path / "dome.usda"), str(tmp_path / "out" / "p.usda"), BakeOptions(**{**SMALL, "capture_size": 16}))
+    assert report.exit_code == 0 and [p.mode for p in report.probes] == ["dome", "dome"]
+    assert report.probes[0].capture == report.probes[1].capture == "./p_captures/dome-environment.exr"
+    env = Environment.load(str(tmp_path / "out" / "p_captures" / "dome-environment.exr"))
+    want = 2.0 * sky_function(cubemap.texel_directions(16))
+    assert np.max(np.abs(env.data - want) / want) < 0.01
+    assert report.probes[0].probe.bit_equal(report.probes[1].probe)
+
+
+def test_probe_layer_structure_and_reproducible_captures(tmp_path):
+    src = box_scene(tmp_path, up="Z")
+    before = tree_digest(tmp_path / "src")
+    out = str(tmp_path / "build" / "probes.usda")
+    options = BakeOptions(**SMALL)
+    report = bake_stage(src, out, options)
+    assert tree_digest(tmp_path / "src") == before  # source layers and images untouched
+    paths = [p.path for p in report.probes]
+    assert "/World/ProbeA" in paths and "/World/ProbeB" in paths
+    assert not any(p.endswith("probe_01_01_01") for p in paths)  # the grid point in the box
+    assert report.exit_code == 0 and all(p.mode == "raycast" for p in report.probes)
+
+    layer = Sdf.Layer.FindOrOpen(out)
+    assert list(layer.subLayerPaths) == ["../src/scene.usda"]
+    assert layer.pseudoRoot.GetInfo("upAxis") == "Z" and layer.defaultPrim == "World"
+    settings = layer.customLayerData["usdShExp"]["settings"]
+    assert settings["capture_size"] == 8 and settings["fit_samples"] == 256 and settings["seed"] == 0
+    specs = []
+    layer.Traverse(Sdf.Path.absoluteRootPath, lambda p: specs.append(p) if p.IsPrimPath() else None)
+    for path in specs:
+        spec = layer.GetPrimAtPath(path)
+        generated = path.GetParentPath() == Sdf.Path("/World/Volume")
+        assert spec.specifier == (Sdf.SpecifierDef if generated else Sdf.SpecifierOver), path
+
+    stage = Usd.Stage.Open(out)
+    assert stage.GetPrimAtPath("/World/Box").IsA(UsdGeom.Cube)  # the whole scene shows through
+    for result in report.probes:
+        prim = stage.GetPrimAtPath(result.path)
+        probe = read_probe(prim)
+        assert probe.bit_equal(result.probe)
+        capture = os.path.join(os.path.dirname(out), probe.extra["capture"])
+        inp = oiio.ImageInput.open(capture)
+        spec = inp.spec()
+        inp.close()
+        assert spec.format == oiio.HALF and (spec.width, spec.height) == (8, 48)
+        # the validator's reproduction: the same Fitter settings on the written capture
+        refit = Fitter(options.fit_settings()).fit(Environment.load(capture))
+        assert refit.bit_equal(probe)
+
+
+def test_results_do_not_depend_on_jobs(tmp_path):
+    src = box_scene(tmp_path)
+    one = bake_stage(src, str(tmp_path / "j1" / "p.usda"), BakeOptions(**{**SMALL, "jobs": 1}))
+    two = bake_stage(src, str(tmp_path / "j2" / "p.usda"), BakeOptions(**{**SMALL, "jobs": 2}))
+    assert [p.path for p in one.probes] == [p.path for p in two.probes] and len(one.baked) >= 10
+    for a, b in zip(one.probes, two.probes):
+        assert a.probe.bit_equal(b.probe), a.path
+    with open(tmp_path / "j1" / "p.usda") as f1, open(tmp_path / "j2" / "p.usda") as f2:
+        assert f1.read() == f2.read()
+    assert probe_seed(0, "/World/ProbeA") != probe_seed(0, "/World/ProbeB") != probe_seed(1, "/World/ProbeB")
+
+
+def test_failed_probes_are_reported_and_the_rest_written(tmp_path):
+    src = box_scene(tmp_path)
+    (tmp_path / "src" / "broken.exr").write_bytes(b"not an image at all")
+    stage = Usd.Stage.Open(src)
+    add_probe(stage, "/World/Inside", (0.2, 0.1, 0.0))
+    add_probe(stage, "/World/Unreadable", (0, 4, 0), capture="./broken.exr")
+    add_probe(stage, "/World/Missing", (0, 5, 0), capture="./nowhere.exr")
+    add_probe(stage, "/World/FromFile", (0, 6, 0), capture="./sky.exr")
+    stage.GetRootLayer().Save()
+    out = str(tmp_path / "o" / "p.usda")
+    report = bake_stage(src, out, BakeOptions(**SMALL))
+    reasons = {p.path: p.reason for p in report.failed}
+    assert set(reasons) == {"/World/Inside", "/World/Unreadable", "/World/Missing"}
+    assert reasons["/World/Inside"] == "probe is inside geometry"
+    assert "broken.exr" in reasons["/World/Unreadable"]
+    assert "@./nowhere.exr@ does not resolve" in reasons["/World/Missing"]
+    assert report.exit_code == 1
+    stage = Usd.Stage.Open(out)
+    assert read_probe(stage.GetPrimAtPath("/World/FromFile")).extra["capture"] == "./p_captures/World/FromFile.exr"
+    assert not stage.GetPrimAtPath("/World/Inside").HasAttribute("shexp:p") or not stage.GetPrimAtPath(
+        "/World/Inside"
+    ).GetAttribute("shexp:p").Get()
+    # a file capture is the authored image, resampled to a cube
+    fitted = Environment.load(str(tmp_path / "o" / "p_captures" / "World" / "FromFile.exr"))
+    want = sky_function(cubemap.texel_directions(8))
+    assert np.max(np.abs(fitted.data - want) / want) < 0.01
+
+    strict = bake_stage(src, str(tmp_path / "s" / "p.usda"), BakeOptions(**{**SMALL, "strict": True}))
+    assert strict.aborted and strict.exit_code == 1 and not os.path.exists(tmp_path / "s" / "p.usda")
+
+
+# -- bad input through the CLI ----------------------------------------------------
+def run_cli(capsys, *args) -> tuple[int, str, str]:
+    code = main(["bake", *map(str, args)])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_cli_json_summary_and_exit_codes(tmp_path, capsys):
+    src = box_scene(tmp_path)
+    code, out, err = run_cli(capsys, src, "-o", tmp_path / "c" / "p.usda", "--capture-size", 8, "--supersample", 1,
+                             "--fit-samples", 256, "--jobs", 0, "--json")
+    summary = json.loads(out)
+    assert code == 0 and summary["exit_code"] == 0
+    assert summary["found"] == summary["baked"] >= 10 and summary["failed"] == []
+    assert summary["output"] == str(tmp_path / "c" / "p.usda") and summary["timings"]["total_s"] > 0
+    assert os.path.isdir(summary["captures_dir"])
+
+
+def test_cli_bad_inputs(tmp_path, capsys):
+    garbage = tmp_path / "garbage.usda"
+    garbage.write_text("#usda 1.0\n(\n this is not usda {{{\n")
+    code, _, err = run_cli(capsys, garbage, "-o", tmp_path / "o.usda")
+    assert code == 2 and "garbage.usda" in err and "cannot open stage" in err
+
+    empty = new_stage(str(tmp_path / "empty.usda"))
+    empty.GetRootLayer().Save()
+    code, _, err = run_cli(capsys, tmp_path / "empty.usda", "-o", tmp_path / "o.usda")
+    assert code == 2 and "no probes found" in err
+
+    src = box_scene(tmp_path)
+    (tmp_path / "afile").write_text("")
+    code, _, err = run_cli(capsys, src, "-o", tmp_path / "afile" / "o.usda")
+    assert code == 2 and "cannot write the output layer" in err
+    code, _, err = run_cli(capsys, src, "-o", src)
+    assert code == 2 and "source layers are never modified" in err
+
+    stage = new_stage(str(tmp_path / "nodome.usda"))
+    add_dome(stage, "./missing_sky.exr")
+    add_probe(stage, "/World/P", (0, 0, 0))
+    stage.GetRootLayer().Save()
+    code, _, err = run_cli(capsys, tmp_path / "nodome.usda", "-o", tmp_path / "o.usda")
+    assert code == 2 and "missing_sky.exr" in err
+
+
+def test_missing_mesh_texture_warns_and_bakes(tmp_path):
+    src = box_scene(tmp_path)
+    stage = Usd.Stage.Open(src)
+    from pxr import UsdShade
+
+    mat = UsdShade.Material.Define(stage, "/World/Mat")
+    shader = UsdShade.Shader.Define(stage, "/World/Mat/Surface")
+    shader.CreateIdAttr("UsdPreviewSurface")
+    tex = UsdShade.Shader.Define(stage, "/World/Mat/Tex")
+    tex.CreateIdAttr("UsdUVTexture")
+    tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set("./no_such_texture.png")
+    shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(tex.ConnectableAPI(), "rgb")
+    mat.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
+    UsdShade.MaterialBindingAPI.Apply(stage.GetPrimAtPath("/World/Box")).Bind(mat)
+    stage.GetRootLayer().Save()
+    report = bake_stage(src, str(tmp_path / "t" / "p.usda"), BakeOptions(**SMALL))
+    assert report.exit_code == 0
+    assert any("no_such_texture.png" in w for w in report.warnings)
+
+
+def test_bake_input_errors_are_exceptions(tmp_path):
+    with pytest.raises(BakeInputError, match="no such file"):
+        bake_stage(str(tmp_path / "nope.usda"), str(tmp_path / "o.usda"))
+    with pytest.raises(BakeInputError, match="alpha-range"):
+        bake_stage(box_scene(tmp_path), str(tmp_path / "o.usda"), BakeOptions(alpha_range=(0.5, 0.2)))
