@@ -1,0 +1,282 @@
+"""usd-shexp's UsdValidation checks: every one fires on a stage built to break it, none on a good stage.
+
+Both routes are exercised on real stages: the plain check functions
+(:func:`usd_shexp.usd.validators.check_stage`) and OpenUSD's registry, which
+must find the Python plugin through plugins/plugInfo.json, import it lazily
+and run it from a ``UsdValidation.ValidationContext`` by keyword.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pxr import Gf, Plug, Sdf, Usd, UsdGeom, UsdValidation, Vt
+
+from usd_shexp.probe import ShExpProbe
+from usd_shexp.usd import validators as v
+from usd_shexp.usd.probe_io import ALPHA_RANGE, CAPTURE, LEGACY_SPLIT_SUM, P, P_DEGREE, Q, VOLUME_SPACING
+
+REPO = Path(__file__).resolve().parent.parent
+PLUGIN_DIR = REPO / "plugins" / "shexpValidators"
+
+
+def good_probe(seed: int = 0) -> ShExpProbe:
+    """Plausible coefficients: log PQ around log 0.5, small higher bands."""
+    rng = np.random.default_rng(seed)
+    p = 0.05 * rng.standard_normal((25, 3))
+    p[0] = math.log(0.5) * 2.0 * math.sqrt(math.pi)  # Y00 = 1 / (2 sqrt(pi))
+    return ShExpProbe(p=p, q=0.02 * rng.standard_normal((8, 3)), samples=512, seed=seed)
+
+
+def good_stage(folder: Path, capture: str | None = None) -> Usd.Stage:
+    """A Y-up stage with one authored probe and one probe volume on a Cube; no problems."""
+    stage = Usd.Stage.CreateNew(str(folder / "good.usda"))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    world = UsdGeom.Xform.Define(stage, "/World")
+    stage.SetDefaultPrim(world.GetPrim())
+    probe = UsdGeom.Xform.Define(stage, "/World/Probe")
+    probe.AddTranslateOp().Set(Gf.Vec3d(0.0, 1.0, 0.0))
+    good_probe().write(probe.GetPrim())
+    if capture:
+        probe.GetPrim().GetAttribute(CAPTURE).Set(Sdf.AssetPath(capture))
+    volume = UsdGeom.Cube.Define(stage, "/World/Volume")
+    volume.CreateSizeAttr(2.0)
+    volume.CreatePurposeAttr(UsdGeom.Tokens.guide)  # a region, not geometry (as in samples/courtyard)
+    volume.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(-1, -1, -1), Gf.Vec3f(1, 1, 1)]))
+    volume.GetPrim().ApplyAPI(v.VOLUME_API)
+    volume.GetPrim().CreateAttribute(VOLUME_SPACING, Sdf.ValueTypeNames.Float3).Set(Gf.Vec3f(0.5, 0.5, 0.5))
+    stage.Save()
+    return stage
+
+
+def registry_findings(stage, keyword: str = v.KEYWORD) -> list[tuple[str, str, str | None, str]]:
+    """(error name, prim, attribute, severity) from OpenUSD's ValidationContext by keyword."""
+    out = []
+    for error in UsdValidation.ValidationContext([keyword], False).Validate(stage):
+        site = error.GetSites()[0]
+        if site.IsProperty():
+            prim, attr = str(site.GetProperty().GetPrimPath()), site.GetProperty().GetName()
+        else:
+            prim, attr = str(site.GetPrim().GetPath()), None
+        out.append((error.GetName(), prim, attr, str(error.GetType()).rsplit(".", 1)[-1]))
+    return sorted(out)
+
+
+def direct_findings(stage, geometry: bool = False):
+    return sorted((f.name, f.prim, f.attribute, f.severity) for f in v.check_stage(stage, geometry=geometry))
+
+
+# -- the plugin as OpenUSD sees it ------------------------------------------------------
+def test_plugin_info_declares_exactly_the_catalogue():
+    info = json.loads((PLUGIN_DIR / "plugInfo.json").read_text())
+    (plugin,) = info["Plugins"]
+    assert plugin["Type"] == "python" and plugin["Name"] == v.PLUGIN_NAME
+    declared = plugin["Info"]["Validators"]
+    assert set(declared) == {c.name for c in v.CHECKS}
+    for check in v.CHECKS:
+        entry = declared[check.name]
+        assert entry["keywords"] == [check.keyword]
+        assert entry.get("schemaTypes", []) == ([v.SCHEMA_TYPES[check.schema]] if check.schema else [])
+        assert entry["doc"].startswith(check.doc) and all(e in entry["doc"] for e in check.errors)
+    # the root plugInfo.json (the one folder on PXR_PLUGINPATH_NAME) includes this folder
+    root = Plug.Registry().GetPluginWithName(v.PLUGIN_NAME)
+    assert root is not None and root.isPythonModule
+    assert Path(root.resourcePath).resolve() == PLUGIN_DIR.resolve()
+
+
+def test_registry_finds_and_loads_the_python_validators():
+    registry = UsdValidation.ValidationRegistry()
+    by_keyword = sorted(m.name for m in registry.GetValidatorMetadataForKeyword(v.KEYWORD))
+    assert by_keyword == sorted(c.validator_name for c in v.CHECKS if c.keyword == v.KEYWORD)
+    assert [m.name for m in registry.GetValidatorMetadataForKeyword(v.GEOMETRY_KEYWORD)] == [
+        f"{v.PLUGIN_NAME}:ProbeInsideGeometry"
+    ]
+    for check in v.CHECKS:
+        validator = registry.GetOrLoadValidatorByName(check.validator_name)
+        assert validator is not None and registry.HasValidator(check.validator_name)
+        assert list(validator.GetMetadata().GetSchemaTypes()) == (
+            [v.SCHEMA_TYPES[check.schema]] if check.schema else []
+        )
+        assert len(validator.GetFixers()) == (1 if check.fix else 0)
+
+
+# -- quiet on a good stage ---------------------------------------------------------------
+def test_good_stage_has_no_findings(tmp_path):
+    stage = good_stage(tmp_path)
+    assert direct_findings(stage, geometry=True) == []
+    assert registry_findings(stage) == []
+    assert registry_findings(stage, v.GEOMETRY_KEYWORD) == []
+
+
+# -- every check fires on a stage built to break it ----------------------------------------
+def _set_p(stage, values):
+    stage.GetPrimAtPath("/World/Probe").GetAttribute(P).Set(Vt.Vec3fArray.FromNumpy(np.asarray(values, np.float32)))
+
+
+def _break_not_xformable(stage):
+    scope = stage.DefinePrim("/World/Looks", "Scope")
+    scope.AddAppliedSchema(v.LIGHT_PROBE_API)  # no data either, so it is also "not baked"
+    return ("ShExpApiNotXformable", "/World/Looks", None, "Error"), {"ShExpNotBaked"}
+
+
+def _break_not_baked(stage):
+    prim = stage.GetPrimAtPath("/World/Probe")
+    prim.GetAttribute(P).Set(Vt.Vec3fArray())
+    prim.GetAttribute(Q).Set(Vt.Vec3fArray())
+    return ("ShExpNotBaked", "/World/Probe", P, "Warn"), set()
+
+
+def _break_count(stage):
+    _set_p(stage, good_probe().p[:16])
+    return ("ShExpCoefficientCount", "/World/Probe", P, "Error"), set()
+
+
+def _break_nan(stage):
+    p = good_probe().p.copy()
+    p[7, 1] = np.nan
+    _set_p(stage, p)
+    return ("ShExpNonFiniteCoefficient", "/World/Probe", P, "Error"), set()
+
+
+def _break_alpha(stage):
+    stage.GetPrimAtPath("/World/Probe").GetAttribute(ALPHA_RANGE).Set(Gf.Vec2f(0.8, 0.3))
+    return ("ShExpInvalidAlphaRange", "/World/Probe", ALPHA_RANGE, "Error"), set()
+
+
+def _break_float32(stage):
+    p = good_probe().p.copy()
+    p[0] = 400.0  # log PQ = 400 Y00 = 112.8 > log(float32 max) = 88.7
+    _set_p(stage, p)
+    return ("ShExpFloat32Range", "/World/Probe", P, "Error"), set()
+
+
+def _break_float16(stage):
+    p = good_probe().p.copy()
+    p[0] = 45.0  # log PQ ~ 12.7 > log(65504) = 11.09, far inside float32
+    _set_p(stage, p)
+    return ("ShExpFloat16Range", "/World/Probe", P, "Warn"), set()
+
+
+def _break_capture(stage):
+    stage.GetPrimAtPath("/World/Probe").GetAttribute(CAPTURE).Set(Sdf.AssetPath("./missing_capture.exr"))
+    return ("ShExpUnresolvableCapture", "/World/Probe", CAPTURE, "Error"), set()
+
+
+def _break_splitsum(stage):
+    attr = stage.GetPrimAtPath("/World/Probe").CreateAttribute(LEGACY_SPLIT_SUM, Sdf.ValueTypeNames.Asset)
+    attr.Set(Sdf.AssetPath("./missing_splitsum.exr"))
+    return ("ShExpUnresolvableSplitSum", "/World/Probe", LEGACY_SPLIT_SUM, "Error"), set()
+
+
+def _break_color_space(stage):
+    stage.GetPrimAtPath("/World/Probe").GetAttribute(P).SetColorSpace("no_such_space")
+    return ("ShExpUnknownColorSpace", "/World/Probe", P, "Error"), set()
+
+
+def _break_volume_target(stage):
+    xf = UsdGeom.Xform.Define(stage, "/World/XformVolume").GetPrim()
+    xf.AddAppliedSchema(v.VOLUME_API)
+    return ("ShExpVolumeNotBoundable", "/World/XformVolume", None, "Error"), set()
+
+
+def _break_volume_bounds(stage):
+    mesh = UsdGeom.Mesh.Define(stage, "/World/EmptyVolume")
+    mesh.GetPrim().ApplyAPI(v.VOLUME_API)
+    return ("ShExpVolumeEmptyBounds", "/World/EmptyVolume", None, "Error"), set()
+
+
+def _break_volume_spacing(stage):
+    stage.GetPrimAtPath("/World/Volume").GetAttribute(VOLUME_SPACING).Set(Gf.Vec3f(0.5, 0.0, 0.5))
+    return ("ShExpVolumeInvalidSpacing", "/World/Volume", VOLUME_SPACING, "Error"), set()
+
+
+def _break_volume_count(stage):
+    stage.GetPrimAtPath("/World/Volume").GetAttribute(VOLUME_SPACING).Set(Gf.Vec3f(0.05, 0.05, 0.05))
+    return ("ShExpVolumeTooManyProbes", "/World/Volume", VOLUME_SPACING, "Error"), set()  # 41^3 > 4096
+
+
+BREAKERS = [
+    _break_not_xformable, _break_not_baked, _break_count, _break_nan, _break_alpha, _break_float32,
+    _break_float16, _break_capture, _break_splitsum, _break_color_space, _break_volume_target,
+    _break_volume_bounds, _break_volume_spacing, _break_volume_count,
+]
+
+
+@pytest.mark.parametrize("breaker", BREAKERS, ids=lambda f: f.__name__[len("_break_"):])
+def test_each_check_fires_where_it_should(tmp_path, breaker):
+    stage = good_stage(tmp_path)
+    (name, prim, attr, usd_severity), also = breaker(stage)
+    severity = {"Error": "error", "Warn": "warning"}[usd_severity]
+    direct = direct_findings(stage)
+    assert (name, prim, attr, severity) in direct
+    assert {n for n, *_ in direct} <= {name} | also, direct
+    via_usd = registry_findings(stage)
+    assert (name, prim, attr, usd_severity) in via_usd
+    assert len(via_usd) == len(direct)
+    found = next(f for f in v.check_stage(stage) if f.name == name)
+    assert prim in str(found) and (attr is None or attr in str(found))
+
+
+def test_probe_inside_geometry_only_behind_its_flag(tmp_path):
+    stage = good_stage(tmp_path)
+    box = UsdGeom.Cube.Define(stage, "/World/Box")  # a closed box around the probe at (0, 1, 0)
+    box.CreateSizeAttr(1.0)
+    box.AddTranslateOp().Set(Gf.Vec3d(0.0, 1.2, 0.0))
+    assert direct_findings(stage) == []
+    assert registry_findings(stage) == []
+    expected = [("ShExpProbeInsideGeometry", "/World/Probe", None, "error")]
+    assert direct_findings(stage, geometry=True) == expected
+    assert registry_findings(stage, v.GEOMETRY_KEYWORD) == [("ShExpProbeInsideGeometry", "/World/Probe", None, "Error")]
+    box.AddTranslateOp(opSuffix="away").Set(Gf.Vec3d(5.0, 0.0, 0.0))  # probe now outside the box
+    assert direct_findings(stage, geometry=True) == []
+
+
+# -- the numbers behind the shader-range check --------------------------------------------
+def test_log_radiance_extent_of_a_constant_probe_is_its_closed_form():
+    p = np.zeros((25, 3))
+    p[0] = [2.0, -3.0, 5.0]
+    lo, hi = v.log_radiance_extent(ShExpProbe(p=p, q=np.zeros((8, 3))))
+    y00 = 1.0 / (2.0 * math.sqrt(math.pi))  # g_0(alpha) = 1 for every alpha
+    assert lo == pytest.approx(-3.0 * y00, rel=1e-6) and hi == pytest.approx(5.0 * y00, rel=1e-6)
+    assert v.LOG_RANGE["float16"] == pytest.approx((math.log(2.0**-14), math.log(65504.0)))
+
+
+def test_degrees_from_lengths():
+    assert v.degrees_from_lengths(25, 8) == (4, 2)
+    assert v.degrees_from_lengths(16, 3) == (3, 1)
+    assert v.degrees_from_lengths(24, 8) is None and v.degrees_from_lengths(25, 7) is None
+    assert v.degrees_from_lengths(0, 0) is None
+
+
+# -- fixers ---------------------------------------------------------------------------------
+def test_degree_fixer_direct_and_through_usd_validation(tmp_path):
+    stage = good_stage(tmp_path)
+    _set_p(stage, good_probe().p[:16])  # a degree-3 array under pDegree = 4
+    stage.Save()
+    (finding,) = v.check_stage(stage)
+    assert finding.name == "ShExpCoefficientCount" and finding.fixable
+    # through UsdValidation's fixer, into a new layer over the stage (ApplyFix saves the edit target)
+    source_text = (tmp_path / "good.usda").read_text()
+    fixes = Sdf.Layer.CreateNew(str(tmp_path / "fixes.usda"))
+    fixes.subLayerPaths.append("./good.usda")
+    over = Usd.Stage.Open(fixes)
+    (error,) = UsdValidation.ValidationContext([v.KEYWORD], False).Validate(over)
+    (fixer,) = error.GetFixers()
+    target = Usd.EditTarget(fixes)
+    assert fixer.CanApplyFix(error, target)
+    assert fixer.ApplyFix(error, target)
+    assert over.GetPrimAtPath("/World/Probe").GetAttribute(P_DEGREE).Get() == 3
+    assert Sdf.Layer.OpenAsAnonymous(str(tmp_path / "fixes.usda")).GetAttributeAtPath(
+        "/World/Probe.shexp:pDegree"
+    ).default == 3
+    assert (tmp_path / "good.usda").read_text() == source_text
+    assert v.check_stage(over) == []
+    # an unfixable length (24 is no (L+1)^2) is reported as not fixable
+    _set_p(stage, good_probe().p[:24])
+    (finding,) = [f for f in v.check_stage(stage) if f.attribute == P]
+    assert not finding.fixable and not v.apply_fixes(stage, [finding])

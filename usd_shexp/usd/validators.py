@@ -1,0 +1,602 @@
+"""usd-shexp's checks of a stage, as plain functions and as OpenUSD validators.
+
+Every check is a plain function ``check(prim) -> list[Finding]`` (or
+``check(stage, prims) -> list[Finding]`` for stage-wide ones), usable
+directly (:func:`check_stage`, what ``usd-shexp validate`` falls back to) and
+registered with ``UsdValidation`` as a Python validator plugin
+(``plugins/shexpValidators/plugInfo.json``, plugin name
+``usd_shexp.usd.validators``, keyword ``ShExp``), so ``usdchecker`` and
+usdview's validation panel find them once ``PXR_PLUGINPATH_NAME`` includes
+``usd_shexp.plugin_paths()``.  Plug loads a Python plugin by importing the
+module its ``Name`` names; this module registers its task functions at import
+(:func:`register_with_usd`, idempotent).
+
+Error names are stable (CI may match on them); each finding names the prim
+and, where one is at fault, the attribute.
+
+======================================  ========  =================================================
+error name                              severity  fires when
+======================================  ========  =================================================
+``ShExpApiNotXformable``                error     ``ShExpLightProbeAPI`` on a prim that is not Xformable
+``ShExpNotBaked``                       warning   ``shexp:p`` and ``shexp:q`` are both empty
+``ShExpCoefficientCount``               error     an array length does not match its degree [fix]
+``ShExpNonFiniteCoefficient``           error     a coefficient is NaN or infinite
+``ShExpInvalidAlphaRange``              error     not ``0 < lo < hi <= 1``
+``ShExpFloat32Range``                   error     exp(log PQ) over/underflows float32 somewhere
+``ShExpFloat16Range``                   warning   ... over/underflows float16 (a half-float shader)
+``ShExpUnresolvableCapture``            error     ``shexp:capture`` is authored but does not resolve
+``ShExpUnresolvableSplitSum``           error     ``shexp:legacySplitSum`` authored, not resolvable
+``ShExpUnknownColorSpace``              error     the coefficients' or capture's colour space is unknown
+``ShExpVolumeNotBoundable``             error     ``ShExpProbeVolumeAPI`` on a prim that is not Boundable
+``ShExpVolumeEmptyBounds``              error     the volume's world-space bounds are empty
+``ShExpVolumeInvalidSpacing``           error     a spacing component is not a positive number
+``ShExpVolumeTooManyProbes``            error     the grid would hold more than ``maxProbes`` probes
+``ShExpProbeInsideGeometry``            error     (opt-in, ray casts) a probe sits inside closed geometry
+======================================  ========  =================================================
+
+Shader range: a shader evaluates ``exp(log PQ)`` (the normalised reflected
+radiance, :meth:`ShExpProbe.log_radiance`) before multiplying by the DFG
+terms, so it overflows when ``log PQ > log(max)`` and flushes to zero below
+``log(smallest normal)`` -- float32: (-87.34, 88.72), float16: (-9.70,
+11.09).  ``log PQ`` is evaluated at the QA protocol's sphere samples
+(:func:`usd_shexp.qa.sphere_views`) for alphas across the fitted range.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Callable
+
+import numpy as np
+from pxr import Sdf, Usd, UsdGeom
+
+from ..probe import WORKING_SPACE, ShExpProbe
+from .probe_io import (
+    ALPHA_RANGE,
+    CAPTURE,
+    LEGACY_SPLIT_SUM,
+    LIGHT_PROBE_API,
+    P,
+    P_DEGREE,
+    Q,
+    Q_DEGREE,
+    VOLUME_API,
+    VOLUME_MAX_PROBES,
+    VOLUME_SPACING,
+)
+
+#: Plug's name for this plugin: the module Plug imports to load it.
+PLUGIN_NAME = "usd_shexp.usd.validators"
+#: Keyword of every default check (``usdchecker`` / ``ValidationContext([KEYWORD])``).
+KEYWORD = "ShExp"
+#: Keyword of the costly opt-in checks (ray casts).
+GEOMETRY_KEYWORD = "ShExpGeometry"
+#: TfType names of the schemas (what plugInfo's ``schemaTypes`` must name).
+SCHEMA_TYPES = {LIGHT_PROBE_API: "UsdShExpShExpLightProbeAPI", VOLUME_API: "UsdShExpShExpProbeVolumeAPI"}
+#: ``log`` of the largest finite value and of the smallest normal value.
+LOG_RANGE = {
+    dtype: (math.log(float(np.finfo(dtype).tiny)), math.log(float(np.finfo(dtype).max)))
+    for dtype in ("float16", "float32")
+}
+SEVERITIES = ("error", "warning", "info")
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One problem: stable ``name``, ``severity``, where (``prim``, ``attribute``), what (``message``).
+
+    ``fixable``: a fixer exists (applied with ``usd-shexp validate --fix``);
+    ``validator``: the validator that reported it (``plugin:Name``).
+    """
+
+    name: str
+    severity: str
+    prim: str
+    attribute: str | None
+    message: str
+    fixable: bool = False
+    validator: str = ""
+
+    def __str__(self) -> str:
+        where = f"<{self.prim}>" + (f".{self.attribute}" if self.attribute else "")
+        return f"{self.severity}: {self.name}: {where}: {self.message}"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _finding(name, severity, prim, attribute, message, fixable=False) -> Finding:
+    return Finding(name, severity, str(prim.GetPath()), attribute, message, fixable)
+
+
+def applied(prim: Usd.Prim, schema: str) -> bool:
+    """True when ``schema`` is in the prim's applied API schemas (registered or not)."""
+    return schema in prim.GetPrimTypeInfo().GetAppliedAPISchemas()
+
+
+# -- probe checks ----------------------------------------------------------------
+def check_api_target(prim: Usd.Prim) -> list[Finding]:
+    """``ShExpLightProbeAPI`` must sit on an Xformable: the probe is at its origin."""
+    if prim.IsA(UsdGeom.Xformable):
+        return []
+    kind = prim.GetTypeName() or "typeless"
+    return [
+        _finding(
+            "ShExpApiNotXformable", "error", prim, None,
+            f"{LIGHT_PROBE_API} is applied to a {kind} prim, which is not Xformable; the probe has no position "
+            "(apply it to an Xform)",
+        )
+    ]
+
+
+def _int_value(prim, name):
+    attr = prim.GetAttribute(name)
+    value = attr.Get() if attr else None
+    return None if value is None else int(value)
+
+
+def _coefficient_arrays(prim) -> dict[str, np.ndarray | None]:
+    out = {}
+    for name in (P, Q):
+        attr = prim.GetAttribute(name)
+        value = attr.Get() if attr else None
+        out[name] = None if value is None else np.asarray(value, dtype=np.float64).reshape(-1, 3)
+    return out
+
+
+def degrees_from_lengths(p_len: int, q_len: int) -> tuple[int, int] | None:
+    """``(p_degree, q_degree)`` that array lengths imply, or None if none does.
+
+    ``p`` holds ``(Lp+1)^2`` entries and ``q`` ``(Lq+1)^2 - 1``.
+    """
+    lp, lq = math.isqrt(p_len), math.isqrt(q_len + 1)
+    if p_len < 1 or lp * lp != p_len or lq * lq != q_len + 1 or lq < 1:
+        return None
+    return lp - 1, lq - 1
+
+
+def check_coefficients(prim: Usd.Prim) -> list[Finding]:
+    """Array lengths against the degrees; finite values; "not baked" when both are empty."""
+    arrays = _coefficient_arrays(prim)
+    lengths = {k: (0 if v is None else len(v)) for k, v in arrays.items()}
+    if lengths[P] == 0 and lengths[Q] == 0:
+        return [
+            _finding("ShExpNotBaked", "warning", prim, P, f"{P} and {Q} are empty: the probe is not baked (run usd-shexp bake)")
+        ]
+    found = []
+    degrees = {P: _int_value(prim, P_DEGREE), Q: _int_value(prim, Q_DEGREE)}
+    fixable = degrees_from_lengths(lengths[P], lengths[Q]) is not None
+    for name, degree_name, extra in ((P, P_DEGREE, 0), (Q, Q_DEGREE, 1)):
+        degree = degrees[name]
+        if degree is None or not 0 <= degree <= 32:
+            found.append(
+                _finding(
+                    "ShExpCoefficientCount", "error", prim, degree_name,
+                    f"SH degree must be an int in [0, 32], got {degree}", fixable,
+                )
+            )
+            continue
+        want = (degree + 1) ** 2 - extra
+        if lengths[name] != want:
+            found.append(
+                _finding(
+                    "ShExpCoefficientCount", "error", prim, name,
+                    f"has {lengths[name]} entries, expected {want} for {degree_name} = {degree}"
+                    + (" (--fix re-authors the degrees from the lengths)" if fixable else ""),
+                    fixable,
+                )
+            )
+    for name, arr in arrays.items():
+        if arr is None or not len(arr):
+            continue
+        bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
+        if bad.size:
+            found.append(
+                _finding(
+                    "ShExpNonFiniteCoefficient", "error", prim, name,
+                    f"{bad.size} entr{'y' if bad.size == 1 else 'ies'} hold NaN or inf (first at index {int(bad[0])})",
+                )
+            )
+    return found
+
+
+def fix_degrees(prim: Usd.Prim) -> bool:
+    """Re-author ``shexp:pDegree``/``shexp:qDegree`` from the array lengths (current edit target).
+
+    Returns False (authoring nothing) when the lengths imply no degrees.
+    """
+    arrays = _coefficient_arrays(prim)
+    degrees = degrees_from_lengths(*(0 if arrays[k] is None else len(arrays[k]) for k in (P, Q)))
+    if degrees is None:
+        return False
+    for name, degree in zip((P_DEGREE, Q_DEGREE), degrees):
+        attr = prim.CreateAttribute(name, Sdf.ValueTypeNames.Int, False, Sdf.VariabilityUniform)
+        if not attr.Set(int(degree)):
+            return False
+    return True
+
+
+def _alpha_range(prim) -> tuple[float, float] | None:
+    attr = prim.GetAttribute(ALPHA_RANGE)
+    value = attr.Get() if attr else None
+    if value is None or len(value) != 2:
+        return None
+    return float(value[0]), float(value[1])
+
+
+def check_alpha_range(prim: Usd.Prim) -> list[Finding]:
+    """``shexp:alphaRange`` must satisfy ``0 < lo < hi <= 1``."""
+    rng = _alpha_range(prim)
+    if rng is not None and all(math.isfinite(x) for x in rng) and 0.0 < rng[0] < rng[1] <= 1.0:
+        return []
+    return [
+        _finding("ShExpInvalidAlphaRange", "error", prim, ALPHA_RANGE, f"must satisfy 0 < lo < hi <= 1, got {rng}")
+    ]
+
+
+def _probe_if_sound(prim) -> ShExpProbe | None:
+    """The prim's probe when its arrays, degrees and range are sound, else None."""
+    if check_coefficients(prim) or check_alpha_range(prim):
+        return None
+    arrays = _coefficient_arrays(prim)
+    return ShExpProbe(
+        arrays[P], arrays[Q], _int_value(prim, P_DEGREE), _int_value(prim, Q_DEGREE), _alpha_range(prim)
+    )
+
+
+def log_radiance_extent(probe: ShExpProbe, alpha_count: int = 4) -> tuple[float, float]:
+    """(min, max) of ``log PQ`` (:meth:`ShExpProbe.log_radiance`) over the QA sphere samples and
+    ``alpha_count`` alphas across the fitted range."""
+    from ..qa import sphere_views
+
+    views = sphere_views(16)
+    lo, hi = np.inf, -np.inf
+    for alpha in np.linspace(*probe.alpha_range, alpha_count):
+        log = probe.log_radiance(views.n, views.v, np.full(len(views.n), alpha))
+        lo, hi = min(lo, float(log.min())), max(hi, float(log.max()))
+    return lo, hi
+
+
+def check_shader_range(prim: Usd.Prim) -> list[Finding]:
+    """``exp(log PQ)`` must stay inside float32 (error) and float16 (warning) shaders' range."""
+    probe = _probe_if_sound(prim)
+    if probe is None:
+        return []
+    lo, hi = log_radiance_extent(probe)
+    found = []
+    for dtype, name, severity in (("float32", "ShExpFloat32Range", "error"), ("float16", "ShExpFloat16Range", "warning")):
+        tiny, huge = LOG_RANGE[dtype]
+        problems = []
+        if hi > huge:
+            problems.append(f"overflows (log PQ reaches {hi:.4g} > {huge:.4g})")
+        if lo < tiny:
+            problems.append(f"underflows to zero (log PQ reaches {lo:.4g} < {tiny:.4g})")
+        if problems:
+            found.append(
+                _finding(name, severity, prim, P, f"the reconstruction exp(log PQ) {' and '.join(problems)} in a {dtype} shader")
+            )
+            break  # float32 out of range implies float16 out of range: report the worse once
+    return found
+
+
+def _asset_finding(prim, attr_name: str, name: str, what: str) -> list[Finding]:
+    attr = prim.GetAttribute(attr_name)
+    value = attr.Get() if attr and attr.HasAuthoredValue() else None
+    if value is None or not value.path:
+        return []
+    if value.resolvedPath:
+        return []
+    return [_finding(name, "error", prim, attr_name, f"{what} @{value.path}@ does not resolve to a file (from {_layer_of(attr)})")]
+
+
+def _layer_of(attr) -> str:
+    for spec in attr.GetPropertyStack():
+        if spec.HasDefaultValue() or spec.layer.GetNumTimeSamplesForPath(spec.path):
+            return spec.layer.identifier
+    return "?"
+
+
+def check_assets(prim: Usd.Prim) -> list[Finding]:
+    """``shexp:capture`` and ``shexp:legacySplitSum``, where authored, must resolve."""
+    return _asset_finding(prim, CAPTURE, "ShExpUnresolvableCapture", "capture") + _asset_finding(
+        prim, LEGACY_SPLIT_SUM, "ShExpUnresolvableSplitSum", "split-sum texture"
+    )
+
+
+def check_color_space(prim: Usd.Prim) -> list[Finding]:
+    """The coefficients' colour space must be one OpenUSD knows (as :func:`write_probe` requires),
+    and the capture's ``colorSpace`` one OpenColorIO can convert from.
+    """
+    from ..colorspace import is_known
+
+    found = []
+    for name in (P, Q):
+        attr = prim.GetAttribute(name)
+        if not attr:
+            continue
+        space = Usd.ColorSpaceAPI.ComputeColorSpaceName(attr, None) or WORKING_SPACE
+        if not Usd.ColorSpaceAPI.IsValidColorSpaceName(prim, space, None):
+            found.append(
+                _finding(
+                    "ShExpUnknownColorSpace", "error", prim, name,
+                    f"unknown colour space {str(space)!r} (use an OpenUSD colour space such as {WORKING_SPACE}, "
+                    "or define it with ColorSpaceDefinitionAPI)",
+                )
+            )
+    attr = prim.GetAttribute(CAPTURE)
+    space = attr.GetColorSpace() if attr else ""
+    if space and not is_known(str(space)):
+        found.append(
+            _finding(
+                "ShExpUnknownColorSpace", "error", prim, CAPTURE,
+                f"unknown colour space {str(space)!r} for the capture (not known to OpenColorIO's built-in config)",
+            )
+        )
+    return found
+
+
+# -- probe-volume checks -----------------------------------------------------------
+def check_volume_target(prim: Usd.Prim) -> list[Finding]:
+    """``ShExpProbeVolumeAPI`` must sit on a Boundable: its bounds are the volume."""
+    if prim.IsA(UsdGeom.Boundable):
+        return []
+    kind = prim.GetTypeName() or "typeless"
+    return [
+        _finding(
+            "ShExpVolumeNotBoundable", "error", prim, None,
+            f"{VOLUME_API} is applied to a {kind} prim, which is not Boundable (apply it to a Cube or another gprim)",
+        )
+    ]
+
+
+def check_volume_grid(prim: Usd.Prim) -> list[Finding]:
+    """Positive spacing, non-empty bounds, and a grid no larger than ``shexp:volume:maxProbes``.
+
+    Counts the grid exactly as the bake does (:func:`usd_shexp.usd.probes.grid_counts`).
+    """
+    from .probes import _world_bounds, grid_counts
+
+    attr = prim.GetAttribute(VOLUME_SPACING)
+    value = attr.Get() if attr else None
+    spacing = np.array((1.0, 1.0, 1.0) if value is None else value, dtype=np.float64).ravel()
+    if spacing.shape != (3,) or not np.all(np.isfinite(spacing)) or np.any(spacing <= 0):
+        return [
+            _finding(
+                "ShExpVolumeInvalidSpacing", "error", prim, VOLUME_SPACING,
+                f"every component must be a positive number, got {tuple(spacing.tolist())}",
+            )
+        ]
+    if not prim.IsA(UsdGeom.Boundable):
+        return []  # reported by check_volume_target
+    bounds = _world_bounds(prim, Usd.TimeCode.Default())
+    if bounds is None:
+        return [
+            _finding(
+                "ShExpVolumeEmptyBounds", "error", prim, None,
+                "the volume's world-space bounds are empty (author an extent or geometry with a size)",
+            )
+        ]
+    counts = grid_counts(bounds[0], bounds[1], spacing)
+    total = int(np.prod(counts))
+    limit = _int_value(prim, VOLUME_MAX_PROBES)
+    limit = 4096 if limit is None else limit
+    if total > limit:
+        return [
+            _finding(
+                "ShExpVolumeTooManyProbes", "error", prim, VOLUME_SPACING,
+                f"a grid of {'x'.join(map(str, counts))} = {total} probes exceeds {VOLUME_MAX_PROBES} = {limit}; "
+                "raise the spacing or the maximum",
+            )
+        ]
+    return []
+
+
+# -- stage-wide, opt-in ----------------------------------------------------------
+def check_inside_geometry(stage: Usd.Stage, prims: list[Usd.Prim] | None = None) -> list[Finding]:
+    """Probes inside closed geometry (majority of three ray-parity tests with Embree).
+
+    Costs one scene read and a few ray casts per probe; opt-in
+    (``usd-shexp validate --geometry``, keyword ``ShExpGeometry``).
+    """
+    from ..raycast import CaptureRenderer
+    from .scene_reader import read_scene
+
+    probes = [p for p in (prims if prims is not None else probe_prims(stage)) if p.IsA(UsdGeom.Xformable)]
+    if not probes:
+        return []
+    scene = read_scene(stage)
+    if not any(len(m.faces) for m in scene.meshes):
+        return []
+    cache = UsdGeom.XformCache(Usd.TimeCode.Default())
+    points = np.array([list(cache.GetLocalToWorldTransform(p).ExtractTranslation()) for p in probes])
+    inside = CaptureRenderer(scene).inside_geometry(points)
+    return [
+        _finding(
+            "ShExpProbeInsideGeometry", "error", prim, None,
+            f"the probe at {tuple(round(float(x), 4) for x in point)} is inside closed geometry: its capture sees "
+            "only the inside of a mesh (move the probe)",
+        )
+        for prim, point, bad in zip(probes, points, inside)
+        if bad
+    ]
+
+
+# -- the catalogue -------------------------------------------------------------------
+@dataclass(frozen=True)
+class Check:
+    """One validator: plugInfo key ``name``, doc, the schema it applies to, what it reports, how to fix."""
+
+    name: str
+    doc: str
+    schema: str | None  # LIGHT_PROBE_API, VOLUME_API, or None for a stage validator
+    errors: tuple[str, ...]
+    run: Callable
+    fix: Callable[[Usd.Prim], bool] | None = None
+    keyword: str = KEYWORD
+
+    @property
+    def validator_name(self) -> str:
+        return f"{PLUGIN_NAME}:{self.name}"
+
+
+CHECKS: tuple[Check, ...] = (
+    Check("ProbeApiTarget", "ShExpLightProbeAPI must be applied to an Xformable prim.", LIGHT_PROBE_API,
+          ("ShExpApiNotXformable",), check_api_target),
+    Check("ProbeCoefficients", "SHE coefficient arrays must match their SH degrees and be finite.", LIGHT_PROBE_API,
+          ("ShExpNotBaked", "ShExpCoefficientCount", "ShExpNonFiniteCoefficient"), check_coefficients, fix_degrees),
+    Check("ProbeAlphaRange", "shexp:alphaRange must satisfy 0 < lo < hi <= 1.", LIGHT_PROBE_API,
+          ("ShExpInvalidAlphaRange",), check_alpha_range),
+    Check("ProbeShaderRange", "The SHE reconstruction must not over- or underflow float32/float16 shaders.",
+          LIGHT_PROBE_API, ("ShExpFloat32Range", "ShExpFloat16Range"), check_shader_range),
+    Check("ProbeAssets", "shexp:capture and shexp:legacySplitSum must resolve where authored.", LIGHT_PROBE_API,
+          ("ShExpUnresolvableCapture", "ShExpUnresolvableSplitSum"), check_assets),
+    Check("ProbeColorSpace", "The coefficients' and the capture's colour spaces must be known.", LIGHT_PROBE_API,
+          ("ShExpUnknownColorSpace",), check_color_space),
+    Check("VolumeApiTarget", "ShExpProbeVolumeAPI must be applied to a Boundable prim.", VOLUME_API,
+          ("ShExpVolumeNotBoundable",), check_volume_target),
+    Check("VolumeGrid", "A probe volume needs non-empty bounds, positive spacing and a grid within maxProbes.",
+          VOLUME_API, ("ShExpVolumeEmptyBounds", "ShExpVolumeInvalidSpacing", "ShExpVolumeTooManyProbes"),
+          check_volume_grid),
+    Check("ProbeInsideGeometry", "Probes must not sit inside closed geometry (ray casts; opt-in).", None,
+          ("ShExpProbeInsideGeometry",), check_inside_geometry, keyword=GEOMETRY_KEYWORD),
+)
+FIXERS = {c.name: c.fix for c in CHECKS if c.fix}
+ERROR_NAMES = tuple(e for c in CHECKS for e in c.errors)
+
+
+def _stamped(check: Check, findings: list[Finding]) -> list[Finding]:
+    return [Finding(**{**f.to_dict(), "validator": check.validator_name}) for f in findings]
+
+
+def _traverse(stage):
+    return Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate))
+
+
+def probe_prims(stage: Usd.Stage) -> list[Usd.Prim]:
+    """Every prim with ``ShExpLightProbeAPI`` applied, in traversal order (instance proxies included)."""
+    return [p for p in _traverse(stage) if applied(p, LIGHT_PROBE_API)]
+
+
+def check_stage(stage: Usd.Stage, geometry: bool = False) -> list[Finding]:
+    """Run every check directly (no UsdValidation registry); ``geometry`` adds the ray-cast check."""
+    found = []
+    for prim in _traverse(stage):
+        for check in CHECKS:
+            if check.schema and applied(prim, check.schema):
+                found += _stamped(check, check.run(prim))
+    if geometry:
+        check = next(c for c in CHECKS if c.keyword == GEOMETRY_KEYWORD)
+        found += _stamped(check, check.run(stage))
+    return found
+
+
+def apply_fixes(stage: Usd.Stage, findings: list[Finding]) -> list[Finding]:
+    """Apply the fixer of every fixable finding at the stage's edit target; returns those fixed."""
+    fixed, done = [], set()
+    by_validator = {c.validator_name: c for c in CHECKS}
+    for f in findings:
+        check = by_validator.get(f.validator)
+        if not (f.fixable and check and check.fix) or (check.name, f.prim) in done:
+            continue
+        done.add((check.name, f.prim))
+        if check.fix(stage.GetPrimAtPath(f.prim)):
+            fixed.append(f)
+    return fixed
+
+
+# -- UsdValidation registration ------------------------------------------------------
+_SEVERITY_TO_USD = {"error": "Error", "warning": "Warn", "info": "Info"}
+
+
+def _to_usd_errors(findings: list[Finding], stage):
+    from pxr import UsdValidation
+
+    errors = []
+    for f in findings:
+        path = Sdf.Path(f.prim)
+        site = UsdValidation.ValidationErrorSite(stage, path.AppendProperty(f.attribute) if f.attribute else path)
+        kind = getattr(UsdValidation.ValidationErrorType, _SEVERITY_TO_USD[f.severity])
+        where = f"<{f.prim}>" + (f".{f.attribute}" if f.attribute else "")
+        errors.append(UsdValidation.ValidationError(f.name, kind, [site], f"{where}: {f.message}"))
+    return errors
+
+
+def _prim_task(check: Check):
+    def task(prim, time_range=None):
+        return _to_usd_errors(check.run(prim), prim.GetStage())
+
+    return task
+
+
+def _stage_task(check: Check):
+    def task(stage, time_range=None):
+        return _to_usd_errors(check.run(stage), stage)
+
+    return task
+
+
+def _usd_fixer(check: Check):
+    from pxr import UsdValidation
+
+    def prim_of(error, edit_target):
+        for site in error.GetSites():
+            prim = site.GetProperty().GetPrim() if site.IsProperty() else site.GetPrim()
+            if prim:
+                return prim
+        return None
+
+    def can_apply(error, edit_target, time_code):
+        prim = prim_of(error, edit_target)
+        if prim is None:
+            return False
+        arrays = _coefficient_arrays(prim)
+        return degrees_from_lengths(*(0 if arrays[k] is None else len(arrays[k]) for k in (P, Q))) is not None
+
+    def apply(error, edit_target, time_code):
+        prim = prim_of(error, edit_target)
+        if prim is None:
+            return False
+        with Usd.EditContext(prim.GetStage(), edit_target):
+            return check.fix(prim)
+
+    return UsdValidation.ValidationFixer(
+        name=f"{check.name}Fix",
+        description="Re-author shexp:pDegree and shexp:qDegree from the coefficient array lengths.",
+        fixerImplFn=apply,
+        canApplyFn=can_apply,
+        keywords=[KEYWORD],
+        errorName="ShExpCoefficientCount",
+    )
+
+
+def register_with_usd() -> list[str]:
+    """Register the task functions of the validators plugInfo.json declares (idempotent).
+
+    A no-op (returning []) when the plugin is not registered with Plug: the
+    registry only accepts validators whose metadata it has.  Returns the
+    validator names registered by this call.
+    """
+    from pxr import UsdValidation
+
+    registry = UsdValidation.ValidationRegistry()
+    done = []
+    for check in CHECKS:
+        name = check.validator_name
+        if registry.HasValidator(name) or not registry.GetValidatorMetadata(name):
+            continue
+        fixers = [_usd_fixer(check)] if check.fix else []
+        if check.schema is None:
+            registry.RegisterPluginStageValidator(name, _stage_task(check), fixers=fixers)
+        else:
+            registry.RegisterPluginPrimValidator(name, _prim_task(check), fixers=fixers)
+        done.append(name)
+    return done
+
+
+register_with_usd()
+
+__all__ = [
+    "Finding", "Check", "CHECKS", "ERROR_NAMES", "PLUGIN_NAME", "KEYWORD", "GEOMETRY_KEYWORD", "SCHEMA_TYPES",
+    "check_stage", "probe_prims", "apply_fixes", "register_with_usd", "degrees_from_lengths", "log_radiance_extent",
+]
