@@ -107,6 +107,8 @@ class FitSettings:
     seed: int = 0
     target_face: int = 32
     refine_steps: int = 8
+    reweight: int = 3
+    alpha_bins: int = 6
 
 
 class Fitter:
@@ -126,11 +128,14 @@ class Fitter:
         self._q, self._r = np.linalg.qr(self.design)
         self.w0, self.w1 = target_weights(self.n, self.v, self.alpha, settings.target_face)
         table = dfg_table()
-        self.tail_ratio = table.tail(nv, self.alpha) / np.maximum(table.albedo(nv, self.alpha), 1e-12)
-        f0 = np.array(list((materials or DEFAULT_MATERIALS).values()), dtype=np.float64)  # (m, 3)
-        self.f0 = f0
-        self.k = f0[:, None, :] + (1.0 - f0[:, None, :]) * self.tail_ratio[None, :, None]  # (m, M, 3)
+        self.albedo = table.albedo(nv, self.alpha)  # S(n.v, alpha)
+        self.scale, self.bias = table.scale_bias(nv, self.alpha)  # A, B
+        self.f0 = np.array(list((materials or DEFAULT_MATERIALS).values()), dtype=np.float64)  # (m, 3)
         self.n_p = num_coefficients(settings.p_degree)
+        lo_r, hi_r = np.sqrt(settings.alpha_range[0]), np.sqrt(settings.alpha_range[1])
+        self.alpha_bin = np.minimum(
+            ((np.sqrt(self.alpha) - lo_r) / (hi_r - lo_r) * settings.alpha_bins).astype(np.int64), settings.alpha_bins - 1
+        )
 
     # -- targets --------------------------------------------------------------
     def capture_radiance(self, env: Environment) -> np.ndarray:
@@ -150,36 +155,63 @@ class Fitter:
         return np.linalg.solve(self._r, self._q.T @ log_t)
 
     def _refine(self, coeffs: np.ndarray, e0: np.ndarray, e1: np.ndarray) -> np.ndarray:
+        """Levenberg-Marquardt on the stacked linear-space residuals of all materials.
+
+        Residual of material m at sample s, channel c::
+
+            sqrt(w_ms) ((F0_m A_s + B_s) exp(a_s.x) - E_ms)
+
+        ``tau = B/S``.  The weights ``w`` are re-estimated ``reweight`` times
+        as ``1 / MSE`` of the current fit within the sample's (material,
+        alpha-bin) cell: iteratively reweighted least squares for the sum of
+        log-MSEs, i.e. the geometric mean of per-case errors that the QA
+        protocol reports, so no roughness or material is sacrificed to another.
+        """
+        s = self.settings
         e_m = self.f0[:, None, :] * e0[None] + (1.0 - self.f0[:, None, :]) * e1[None]  # (m, M, 3)
-        lam = 1.0 / np.maximum(np.mean(e_m * e_m, axis=1, keepdims=True), 1e-30)
-        weight = np.sum(lam * self.k * self.k, axis=0)  # (M, 3)
-        x_star = np.sum(lam * self.k * e_m, axis=0) / weight
         a = self.design
+        bins = self.alpha_bin
+        nb = bins.max() + 1
         out = coeffs.copy()
         for c in range(3):
-            w, t, x = weight[:, c], x_star[:, c], out[:, c]
-            mu = 1e-3
-            cost = np.sum(w * (np.exp(a @ x) - t) ** 2)
-            for _ in range(self.settings.refine_steps):
-                pred = np.exp(a @ x)
-                j = a * (pred * np.sqrt(w))[:, None]
-                res = (pred - t) * np.sqrt(w)
-                jtj = j.T @ j
-                g = j.T @ res
-                while True:
-                    step = np.linalg.solve(jtj + mu * np.diag(np.diag(jtj) + 1e-12), -g)
-                    trial = x + step
-                    tcost = np.sum(w * (np.exp(np.minimum(a @ trial, 80.0)) - t) ** 2)
-                    if tcost < cost:
-                        x, cost, mu = trial, tcost, max(mu * 0.3, 1e-7)
-                        break
-                    mu *= 10.0
-                    if mu > 1e8:
-                        break
-                if mu > 1e8:
-                    break
+            x = out[:, c]
+            f0 = self.f0[:, c][:, None]  # (m, 1)
+            k = f0 * self.scale[None, :] + self.bias[None, :]  # (m, M): E_hat = (F0 A + B) exp(a.x)
+            target = e_m[:, :, c]
+            w = 1.0 / np.maximum(np.mean(target * target, axis=1, keepdims=True), 1e-30) * np.ones_like(target)
+            for _ in range(s.reweight + 1):
+                x = self._lm(a, k, target, w, x)
+                err = (k * np.exp(np.minimum(a @ x, 80.0))[None] - target) ** 2
+                cell = np.stack([np.bincount(bins, err[m], nb) / np.maximum(np.bincount(bins, None, nb), 1) for m in range(err.shape[0])])
+                floor = 1e-6 * np.mean(target * target, axis=1, keepdims=True) + 1e-30
+                w = 1.0 / np.maximum(cell, floor)[:, bins]
             out[:, c] = x
         return out
+
+    def _lm(self, a, k, target, w, x):
+        """Levenberg-Marquardt for ``sum w (k exp(a.x) - target)^2`` over x."""
+        sw = np.sqrt(w)
+        def cost_of(x):
+            return np.sum(w * (k * np.exp(np.minimum(a @ x, 80.0))[None] - target) ** 2)
+        cost = cost_of(x)
+        mu = 1e-3
+        for _ in range(self.settings.refine_steps):
+            pred = np.exp(np.minimum(a @ x, 80.0))
+            res = (sw * (k * pred[None] - target)).ravel()
+            jac = ((sw * k * pred[None])[:, :, None] * a[None]).reshape(-1, a.shape[1])
+            jtj = jac.T @ jac
+            g = jac.T @ res
+            improved = False
+            while mu <= 1e8:
+                step = np.linalg.solve(jtj + mu * np.diag(np.diag(jtj) + 1e-12), -g)
+                tcost = cost_of(x + step)
+                if tcost < cost:
+                    x, cost, mu, improved = x + step, tcost, max(mu * 0.3, 1e-7), True
+                    break
+                mu *= 10.0
+            if not improved:
+                break
+        return x
 
     def fit(self, env: Environment) -> ShExpProbe:
         """Fit one probe to ``env``."""
@@ -192,12 +224,12 @@ class Fitter:
         if not np.isfinite(level) or level <= 0.0:
             warnings.warn(f"{source or 'environment'}: environment is black; fitted to the dark probe", stacklevel=2)
             coeffs = np.zeros((self.design.shape[1], 3))
-            coeffs[0] = np.log(DARK_E0) * np.sqrt(4.0 * np.pi)
+            coeffs[0] = np.log(DARK_E0) * np.sqrt(4.0 * np.pi)  # exp(p_0 Y_0) = DARK_E0
             return self._probe(coeffs, 0.0)
         floor = FLOOR_FRACTION * level
-        coeffs = self._log_fit(np.log(np.maximum(e0, floor)))
+        coeffs = self._log_fit(np.log(np.maximum(e0, floor) / self.albedo[:, None]))
         coeffs = self._refine(coeffs, np.maximum(e0, floor), np.maximum(e1, 0.0))
-        pred = np.exp(self.design @ coeffs)
+        pred = np.exp(self.design @ coeffs) * self.albedo[:, None]
         err = float(np.sqrt(np.mean((pred - e0) ** 2) / max(np.mean(e0 * e0), 1e-30)))
         if not np.all(np.isfinite(coeffs)):
             raise FloatingPointError(f"{source or 'environment'}: SHE fit produced non-finite coefficients")

@@ -4,11 +4,20 @@ Model (method.md, "The SHE model"), per colour channel::
 
     r   = 2 (n.v) n - v                     reflection
     h_r = normalize(n + r)                  half-reflection
-    log E0_hat = sum_{i < (Lp+1)^2}     g_l(i)(alpha) Y_i(r)   p_i
-               + sum_{1 <= i < (Lq+1)^2} g_l(i)(alpha) Y_i(h_r) q_i
-    E_hat      = E0_hat (F0 + (1 - F0) B(n.v, alpha) / S(n.v, alpha))
+    log PQ = sum_{i < (Lp+1)^2}     g_l(i)(alpha) Y_i(r)   p_i
+           + sum_{1 <= i < (Lq+1)^2} g_l(i)(alpha) Y_i(h_r) q_i
+    E0_hat = S(n.v, alpha) PQ
+    E_hat  = F0 E0_hat + (1 - F0) E0_hat B / S  =  (F0 A + B)(n.v, alpha) PQ
 
-with ``g_l(alpha) = exp(-l (l+1) alpha / 2)`` and S, B the DFG integrals.
+with ``g_l(alpha) = exp(-l (l+1) alpha / 2)`` and S, A = S - B, B the DFG
+integrals.  The directional albedo S is factored out of E0 before the SH
+exponential: method.md's literal ``E0_hat = PQ`` cannot represent even a
+constant environment, whose E0 = S(n.v, alpha) varies threefold over the
+alpha range at normal incidence and depends on n.v, which is a function of
+neither r nor h_r alone.  With S factored out a constant environment is the
+single coefficient p_0, the tail is the talk's ``E1 = E0 B / S``, and the
+shader needs the same DFG LUT (A, B) as split-sum; the stored coefficients
+encode the *normalised* reflected radiance PQ.
 Coefficients are stored as float32 (the precision USD's ``color3f[]``
 carries), so a probe round-trips bit-identically through a prim or JSON.
 Roughness outside ``alpha_range`` is clamped into it: the model extrapolates
@@ -78,13 +87,12 @@ def broadcast_inputs(n, v, alpha, f0):
     return n, v, alpha, f0
 
 
-def fresnel_factor(n_dot_v: np.ndarray, alpha: np.ndarray, f0: np.ndarray | None) -> np.ndarray:
-    """``F0 + (1 - F0) B / S`` per sample, ``(N, 3)``; 1 when ``f0`` is None (E0)."""
+def dfg_factor(n_dot_v: np.ndarray, alpha: np.ndarray, f0: np.ndarray | None) -> np.ndarray:
+    """``F0 A + B`` per sample, ``(N, 3)``; ``S = A + B`` when ``f0`` is None (E0)."""
+    scale, bias = dfg_table().scale_bias(n_dot_v, alpha)
     if f0 is None:
-        return np.ones(n_dot_v.shape + (3,))
-    table = dfg_table()
-    ratio = table.tail(n_dot_v, alpha) / np.maximum(table.albedo(n_dot_v, alpha), 1e-12)
-    return f0 + (1.0 - f0) * ratio[:, None]
+        return np.repeat((scale + bias)[:, None], 3, axis=1)
+    return f0 * scale[:, None] + bias[:, None]
 
 
 @dataclass
@@ -138,8 +146,8 @@ class ShExpProbe:
             )
         return np.clip(alpha, lo, hi)
 
-    def log_e0(self, n: np.ndarray, v: np.ndarray, alpha: np.ndarray) -> np.ndarray:
-        """log E0_hat, ``(N, 3)``, for broadcast ``(N, 3)`` n, v and ``(N,)`` alpha."""
+    def log_radiance(self, n: np.ndarray, v: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+        """log P Q, ``(N, 3)``, for broadcast ``(N, 3)`` n, v and ``(N,)`` alpha."""
         r, h, _ = reflect_frame(n, v)
         a = self.design(r, h, alpha)
         coeffs = np.concatenate([self.p, self.q]).astype(np.float64)
@@ -157,10 +165,9 @@ class ShExpProbe:
         """
         n, v, alpha, f0 = broadcast_inputs(n, v, alpha, f0)
         alpha = self.clamp_alpha(alpha)
-        logv = self.log_e0(n, v, alpha)
-        e0 = np.exp(np.minimum(logv, 80.0))
+        radiance = np.exp(np.minimum(self.log_radiance(n, v, alpha), 80.0))
         _, _, nv = reflect_frame(n, v)
-        return e0 * fresnel_factor(nv, alpha, f0)
+        return radiance * dfg_factor(nv, alpha, f0)
 
     # -- storage ----------------------------------------------------------
     @property
