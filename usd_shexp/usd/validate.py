@@ -1,0 +1,456 @@
+"""``usd-shexp validate``'s library side: checks, reflection QA, thresholds, fixes.
+
+:func:`validate_stage` opens a stage and answers two questions:
+
+1. Is the data well-formed?  OpenUSD's own validators that ship with usd-core
+   and apply to the stage (usdz-only ones only for ``.usdz``), plus usd-shexp's
+   (:mod:`usd_shexp.usd.validators`) -- through ``UsdValidation``'s registry,
+   or, where that route fails, by calling the same check functions directly
+   (the report says which route ran).
+2. Do the reflections hold up?  For every probe with a capture (or a
+   deterministic sample of ``qa_sample`` of them), the QA protocol of
+   method.md (:mod:`usd_shexp.qa`): sphere renders from 14 views, exact
+   quadrature over the capture as the reference, SHE and the split-sum
+   baseline compared with it.  The baseline is the probe's authored
+   ``shexp:legacySplitSum`` where there is one, else built from the capture
+   with :meth:`usd_shexp.splitsum.SplitSum.from_environment`.  Probe-
+   independent work (the sphere samples) is computed once; the reference and
+   the built baseline once per capture file.
+
+Thresholds (:class:`Thresholds`) turn QA numbers into pass/fail; with
+``fix_output`` the fixable findings are fixed in a new layer that sublayers
+the stage (the source is never modified) and the fixed stage is what gets
+validated.  Exit codes (:attr:`ValidationReport.exit_code`): 0 all good, 1
+validation errors or a failed threshold; :class:`ValidateInputError` is the
+CLI's exit 2.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from .. import qa
+from ..plugins import register_plugins
+
+register_plugins()  # before pxr: the schemas and validators must be known when OpenUSD starts
+
+from pxr import Sdf, Tf, Usd, UsdValidation  # noqa: E402
+
+from ..colorspace import WORKING_SPACE, convert  # noqa: E402
+from ..thresholds import Thresholds, threshold_failures  # noqa: E402
+from . import validators as shexp  # noqa: E402
+from .probe_io import CAPTURE, LEGACY_SPLIT_SUM, ProbeDataError, read_probe  # noqa: E402
+
+#: Split-sum encodings whose bytes per probe the report lists.
+SPLITSUM_ENCODINGS = ("bc6h", "rgba16f")
+_USD_SEVERITY = {"Error": "error", "Warn": "warning", "Info": "info", "None": "info"}
+
+
+class ValidateInputError(Exception):
+    """The stage (or an output path) cannot be used at all: the CLI's exit code 2."""
+
+
+@dataclass
+class ProbeQA:
+    """QA of one probe: the :class:`usd_shexp.qa.QAResult`, its summary, bytes; or why it was skipped."""
+
+    path: str
+    capture: str | None = None
+    splitsum: str | None = None  # "authored: <file>" or "built from the capture"
+    result: qa.QAResult | None = None
+    summary: dict | None = None
+    bytes: dict = field(default_factory=dict)
+    skipped: str | None = None
+    seconds: float = 0.0
+    render: object = field(default=None, repr=False)  # preview.ProbeRender for the HTML report
+
+    def to_dict(self) -> dict:
+        out = {k: v for k, v in asdict(self).items() if k not in ("result", "render")}
+        out["mse"] = self.result.to_dict() if self.result else None
+        return out
+
+
+@dataclass
+class ValidationReport:
+    """Everything :func:`validate_stage` found; :meth:`to_dict` is the ``--json`` output."""
+
+    stage: str
+    findings: list = field(default_factory=list)  # validators.Finding
+    route: str = ""  # "UsdValidation registry" or "direct (…)"
+    core_validators: list = field(default_factory=list)
+    probes: int = 0
+    qa: list = field(default_factory=list)  # ProbeQA
+    aggregate: dict | None = None
+    bytes: dict = field(default_factory=dict)
+    thresholds: Thresholds = field(default_factory=Thresholds)
+    threshold_failures: list = field(default_factory=list)
+    fixed: list = field(default_factory=list)
+    fix_output: str | None = None
+    timings: dict = field(default_factory=dict)
+
+    def count(self, severity: str) -> int:
+        return sum(1 for f in self.findings if f.severity == severity)
+
+    @property
+    def exit_code(self) -> int:
+        """0 all good; 1 an error finding (or a warning with ``strict``) or a failed threshold."""
+        bad = self.count("error") + (self.count("warning") if self.thresholds.strict else 0)
+        return 1 if bad or self.threshold_failures else 0
+
+    def to_dict(self) -> dict:
+        return {
+            "stage": self.stage,
+            "exit_code": self.exit_code,
+            "route": self.route,
+            "counts": {s: self.count(s) for s in shexp.SEVERITIES},
+            "findings": [f.to_dict() for f in self.findings],
+            "core_validators": list(self.core_validators),
+            "probes": self.probes,
+            "qa": [p.to_dict() for p in self.qa],
+            "aggregate": self.aggregate,
+            "bytes": self.bytes,
+            "thresholds": asdict(self.thresholds),
+            "threshold_failures": list(self.threshold_failures),
+            "fixed": [f.to_dict() for f in self.fixed],
+            "fix_output": self.fix_output,
+            "timings": dict(self.timings),
+        }
+
+
+# -- opening -----------------------------------------------------------------------
+def open_stage(path: str) -> Usd.Stage:
+    """Open ``path`` with every payload loaded; :class:`ValidateInputError` if it cannot be."""
+    if not os.path.isfile(path):
+        raise ValidateInputError(f"{path}: no such stage file")
+    try:
+        stage = Usd.Stage.Open(path, Usd.Stage.LoadAll)
+    except Tf.ErrorException as exc:
+        raise ValidateInputError(f"{path}: cannot open the stage: {str(exc).strip()}") from None
+    if stage is None:
+        raise ValidateInputError(f"{path}: cannot open the stage")
+    return stage
+
+
+# -- checks --------------------------------------------------------------------------
+def core_validator_names(stage_path: str) -> list[str]:
+    """usd-core's own validators (those shipped inside the ``pxr`` package) that apply to the stage."""
+    import pxr
+
+    core_root = os.path.dirname(os.path.abspath(pxr.__file__))
+    usdz = stage_path.lower().endswith(".usdz")
+    names = []
+    for md in UsdValidation.ValidationRegistry().GetAllValidatorMetadata():
+        plugin = md.plugin
+        if md.isSuite or plugin is None or not os.path.abspath(plugin.resourcePath).startswith(core_root):
+            continue
+        if "UsdzValidators" in md.GetKeywords() and not usdz:
+            continue
+        names.append(md.name)
+    return sorted(set(names))
+
+
+def _finding_from_usd(error, fixable) -> shexp.Finding:
+    prim, attr = "/", None
+    layer = None
+    for site in error.GetSites():
+        if site.IsProperty():
+            prop = site.GetProperty()
+            prim, attr = str(prop.GetPrimPath()), prop.GetName()
+            break
+        if site.IsPrim():
+            prim = str(site.GetPrim().GetPath())
+            break
+        if site.GetLayer():
+            layer = site.GetLayer().identifier
+    where = f"<{prim}>" + (f".{attr}" if attr else "")
+    message = error.GetMessage()
+    if message.startswith(where + ": "):
+        message = message[len(where) + 2 :]
+    elif layer:
+        message = f"layer {layer}: {message}"
+    severity = _USD_SEVERITY.get(str(error.GetType()).rsplit(".", 1)[-1], "error")
+    name = error.GetName() or error.GetIdentifier()
+    validator = error.GetValidator().GetMetadata().name if error.GetValidator() else ""
+    return shexp.Finding(name, severity, prim, attr, message, fixable(name, prim), validator)
+
+
+def _run_registry(stage, names: list[str], fixable) -> list:
+    registry = UsdValidation.ValidationRegistry()
+    validators = registry.GetOrLoadValidatorsByName(names)
+    if len(validators) != len(names):
+        raise RuntimeError(f"UsdValidation returned {len(validators)} of {len(names)} validators")
+    errors = UsdValidation.ValidationContext(validators).Validate(stage)
+    return [_finding_from_usd(e, fixable) for e in errors if not e.HasNoError()]
+
+
+def _fixable_on(stage):
+    fixes = {c.errors[i]: c for c in shexp.CHECKS if c.fix for i in range(len(c.errors))}
+
+    def fixable(name: str, prim_path: str) -> bool:
+        check = fixes.get(name)
+        if check is None or name != "ShExpCoefficientCount":
+            return False
+        prim = stage.GetPrimAtPath(prim_path)
+        return bool(prim) and any(f.fixable for f in check.run(prim) if f.name == name)
+
+    return fixable
+
+
+def run_checks(stage, stage_path: str, geometry: bool = False, core: bool = True) -> tuple[list, str, list[str]]:
+    """``(findings, route, core validator names)``: usd-core's validators and usd-shexp's.
+
+    usd-shexp's checks go through the UsdValidation registry; if that fails
+    (plugin not found, registration refused) they run directly and the route
+    says why.  Findings are sorted by prim, attribute and name.
+    """
+    fixable = _fixable_on(stage)
+    core_names = core_validator_names(stage_path) if core else []
+    findings = _run_registry(stage, core_names, fixable) if core_names else []
+    shexp.register_with_usd()
+    names = [c.validator_name for c in shexp.CHECKS if c.keyword == shexp.KEYWORD or geometry]
+    try:
+        if not all(UsdValidation.ValidationRegistry().GetValidatorMetadata(n) for n in names):
+            raise RuntimeError(f"plugin {shexp.PLUGIN_NAME} is not registered with Plug")
+        findings += _run_registry(stage, names, fixable)
+        route = "UsdValidation registry"
+    except (RuntimeError, Tf.ErrorException) as exc:
+        findings += shexp.check_stage(stage, geometry=geometry)
+        route = f"direct (UsdValidation route failed: {str(exc).strip()})"
+    findings.sort(key=lambda f: (f.prim, f.attribute or "", f.name, f.message))
+    return findings, route, core_names
+
+
+# -- fixes -------------------------------------------------------------------------------
+def _relative(path: str, start: str) -> str:
+    rel = os.path.relpath(path, start).replace(os.sep, "/")
+    return rel if rel.startswith("../") else f"./{rel}"
+
+
+def _fix_stage(stage, stage_path: str, output: str) -> tuple[Usd.Stage, str]:
+    """A new layer at a temporary path beside ``output`` that sublayers the stage; its stage."""
+    output = os.path.abspath(output)
+    sources = {os.path.abspath(layer.realPath) for layer in stage.GetUsedLayers() if layer.realPath}
+    if output in sources:
+        raise ValidateInputError(f"{output}: --fix never writes over a layer of the stage; choose another output")
+    folder = os.path.dirname(output)
+    if not os.path.isdir(folder):
+        raise ValidateInputError(f"{output}: the output folder does not exist")
+    ext = os.path.splitext(output)[1] or ".usda"
+    tmp = os.path.join(folder, f".{os.path.basename(output)}.{os.getpid()}.tmp{ext}")
+    layer = Sdf.Layer.CreateNew(tmp)
+    if layer is None:
+        raise ValidateInputError(f"{output}: cannot create the fix layer")
+    source = stage.GetRootLayer()
+    layer.subLayerPaths.append(_relative(os.path.abspath(stage_path), folder))
+    for key in ("defaultPrim", "upAxis", "metersPerUnit", "startTimeCode", "endTimeCode", "timeCodesPerSecond"):
+        if source.pseudoRoot.HasInfo(key):
+            layer.pseudoRoot.SetInfo(key, source.pseudoRoot.GetInfo(key))
+    layer.customLayerData = {"usdShExp": {"fixes": "usd-shexp validate --fix"}}
+    return Usd.Stage.Open(layer, Usd.Stage.LoadAll), tmp
+
+
+# -- QA ------------------------------------------------------------------------------------
+def sample_probes(paths: list[str], k: int | None, seed: int = 0) -> list[str]:
+    """A deterministic sample of ``k`` probe paths (all when ``k`` is None or large enough).
+
+    A path is in the sample when its ``sha256(seed:path)`` is among the ``k``
+    smallest, so adding probes elsewhere changes the sample only a little;
+    traversal order is kept.
+    """
+    if k is None or k >= len(paths):
+        return list(paths)
+    key = {p: hashlib.sha256(f"{seed}:{p}".encode()).hexdigest() for p in paths}
+    chosen = set(sorted(paths, key=key.__getitem__)[: max(int(k), 0)])
+    return [p for p in paths if p in chosen]
+
+
+class _InWorkingSpace:
+    """A probe whose coefficients are in another colour space, evaluated in the working space."""
+
+    def __init__(self, probe):
+        self.probe = probe
+
+    def evaluate(self, n, v, alpha, f0=None):
+        return convert(self.probe.evaluate(n, v, alpha, f0=f0), self.probe.color_space, WORKING_SPACE)
+
+
+def _asset(prim, name: str):
+    attr = prim.GetAttribute(name)
+    value = attr.Get() if attr and attr.HasAuthoredValue() else None
+    if value is None or not value.path:
+        return None, None
+    return value.resolvedPath or None, (str(attr.GetColorSpace()) or None)
+
+
+class _CaptureCache:
+    """Environment, reference terms and built split-sum of the capture last used (one at a time)."""
+
+    def __init__(self, views, face_size: int, samples: int):
+        self.views, self.face_size, self.samples = views, face_size, samples
+        self.key, self.env, self.terms, self.built = None, None, None, None
+
+    def get(self, path: str, color_space: str | None):
+        from ..environment import Environment
+
+        if self.key != (path, color_space):
+            self.key, self.built = None, None
+            self.env = Environment.load(path, color_space=color_space)
+            self.terms = qa.reference_terms(self.env, self.views)
+            self.key = (path, color_space)
+        return self.env, self.terms
+
+    def splitsum(self):
+        from ..splitsum import SplitSum
+
+        if self.built is None:
+            self.built = SplitSum.from_environment(self.env, face_size=self.face_size, samples=self.samples)
+        return self.built
+
+
+def _render(name, probe_model, splitsum, views, terms, result, probe):
+    """A :class:`usd_shexp.preview.ProbeRender` of the ``+z`` view from the QA's own samples."""
+    from .. import preview
+
+    sel = views.view == preview.VIEWS["+z"]
+    sub = qa.SphereViews(views.n[sel], views.v[sel], views.view[sel], views.pixel[sel], views.cameras, views.resolution)
+    view = preview.VIEWS["+z"]
+    images = {}
+    for mat, f0 in qa.MATERIALS.items():
+        f0 = np.asarray(f0, dtype=np.float64)
+        for method, model in (("she", probe_model), ("splitsum", splitsum)):
+            images[(method, mat)] = np.stack([sub.image(model.evaluate(sub.n, sub.v, a, f0=f0), view) for a in qa.QA_ALPHAS])
+        images[("reference", mat)] = np.stack(
+            [sub.image(f0 * e0[sel] + (1.0 - f0) * e1[sel], view) for e0, e1 in terms]
+        )
+    info = {"p_degree": probe.p_degree, "q_degree": probe.q_degree, "bytes": probe.nbytes(), "alpha_range": list(probe.alpha_range)}
+    return preview.ProbeRender(name, tuple(qa.QA_ALPHAS), dict(qa.MATERIALS), sub, "+z", images, result, info)
+
+
+def run_qa(stage, paths: list[str], *, resolution=32, splitsum_face=128, splitsum_samples=1024,
+           renders: int = 0, progress: bool = False) -> list[ProbeQA]:
+    """QA of the probes at ``paths``; the first ``renders`` QA'd probes also get a render for the report."""
+    from tqdm import tqdm
+
+    from ..environment import EnvironmentInputError
+    from ..splitsum import SplitSum
+
+    views = qa.sphere_views(resolution)
+    cache = _CaptureCache(views, splitsum_face, splitsum_samples)
+    todo = []
+    for path in paths:
+        prim = stage.GetPrimAtPath(path)
+        capture, space = _asset(prim, CAPTURE)
+        todo.append((capture or "", space or "", path, prim))
+    out = {}
+    for capture, space, path, prim in tqdm(sorted(todo, key=lambda t: t[:3]), desc="QA", unit="probe",
+                                           file=sys.stderr, disable=not (progress and todo)):
+        start = time.perf_counter()
+        item = out[path] = ProbeQA(path, capture or None)
+        if not capture:
+            item.skipped = "no resolvable shexp:capture"
+            continue
+        try:
+            probe = read_probe(prim)
+            env, terms = cache.get(capture, space or None)
+            authored, _ = _asset(prim, LEGACY_SPLIT_SUM)
+            if authored:
+                splitsum = SplitSum.load(authored)
+                item.splitsum = f"authored: {authored}"
+            else:
+                splitsum = cache.splitsum()
+                item.splitsum = "built from the capture"
+        except (ProbeDataError, EnvironmentInputError, OSError, ValueError) as exc:
+            item.skipped = f"QA not possible: {exc}"
+            continue
+        model = probe if probe.color_space == WORKING_SPACE else _InWorkingSpace(probe)
+        item.result = qa.compare(env, {"she": model, "splitsum": splitsum}, views=views, terms=terms)
+        item.summary = qa.aggregate([item.result])
+        item.bytes = {"she_float32": probe.nbytes("float32"), "she_float16": probe.nbytes("float16")}
+        item.bytes.update({f"splitsum_{enc}": int(splitsum.nbytes(enc)) for enc in SPLITSUM_ENCODINGS})
+        if renders > sum(1 for p in out.values() if p.render is not None):
+            item.render = _render(path, model, splitsum, views, terms, item.result, probe)
+        item.seconds = time.perf_counter() - start
+    return [out[p] for p in paths]
+
+
+def _bytes_summary(items: list[ProbeQA]) -> dict:
+    done = [p for p in items if p.bytes]
+    if not done:
+        return {}
+    keys = done[0].bytes.keys()
+    return {k: {"per_probe_mean": float(np.mean([p.bytes[k] for p in done])), "total": int(sum(p.bytes[k] for p in done))}
+            for k in keys}
+
+
+# -- the entry point ------------------------------------------------------------------------
+def validate_stage(
+    stage_path: str,
+    *,
+    qa_enabled: bool = True,
+    qa_sample: int | None = None,
+    seed: int = 0,
+    geometry: bool = False,
+    core: bool = True,
+    thresholds: Thresholds = Thresholds(),
+    fix_output: str | None = None,
+    resolution: int = 32,
+    splitsum_face: int = 128,
+    splitsum_samples: int = 1024,
+    renders: int = 0,
+    progress: bool = False,
+) -> ValidationReport:
+    """Validate ``stage_path``; see the module doc.  Never modifies the stage's layers.
+
+    ``qa_sample``: QA at most this many probes (deterministic in ``seed``);
+    ``resolution``: sphere-render pixels per side (the protocol's 32);
+    ``renders``: how many probes get images for the HTML report.
+    """
+    t0 = time.perf_counter()
+    stage = open_stage(stage_path)
+    report = ValidationReport(stage=stage_path, thresholds=thresholds)
+    findings, report.route, report.core_validators = run_checks(stage, stage_path, geometry, core)
+    fix_tmp = None
+    try:
+        if fix_output:
+            fixable = [f for f in findings if f.fixable]
+            stage, fix_tmp = _fix_stage(stage, stage_path, fix_output)
+            with Usd.EditContext(stage, stage.GetRootLayer()):
+                report.fixed = shexp.apply_fixes(stage, fixable)
+            findings, report.route, report.core_validators = run_checks(stage, stage_path, geometry, core)
+        report.findings = findings
+        t1 = time.perf_counter()
+        prims = shexp.probe_prims(stage)
+        report.probes = len(prims)
+        if qa_enabled:
+            broken = {f.prim for f in findings if f.severity == "error" and f.validator.startswith(shexp.PLUGIN_NAME)}
+            paths = sample_probes([str(p.GetPath()) for p in prims], qa_sample, seed)
+            sound = [p for p in paths if p not in broken]
+            report.qa = run_qa(stage, sound, resolution=resolution, splitsum_face=splitsum_face,
+                               splitsum_samples=splitsum_samples, renders=renders, progress=progress)
+            report.qa += [ProbeQA(p, skipped="validation errors on this probe") for p in paths if p in broken]
+            results = [p.result for p in report.qa if p.result is not None]
+            report.aggregate = qa.aggregate(results) if results else None
+            report.bytes = _bytes_summary(report.qa)
+            report.threshold_failures = threshold_failures(report.aggregate, thresholds)
+        if fix_tmp:
+            stage.GetRootLayer().Save()
+            os.replace(fix_tmp, os.path.abspath(fix_output))
+            fix_tmp = None
+            report.fix_output = fix_output
+    finally:
+        if fix_tmp and os.path.exists(fix_tmp):
+            os.unlink(fix_tmp)
+    report.timings = {"checks_s": t1 - t0, "qa_s": time.perf_counter() - t1, "total_s": time.perf_counter() - t0}
+    return report
+
+
+__all__ = [
+    "ValidateInputError", "Thresholds", "ProbeQA", "ValidationReport", "validate_stage", "run_checks", "run_qa",
+    "sample_probes", "core_validator_names", "open_stage",
+]
