@@ -95,7 +95,7 @@ def box_scene(tmp_path, up: str = "Y") -> str:
     add_box(stage, "/World/Box", (0, 0, 0), 1.0)
     add_probe(stage, "/World/ProbeA", (0, 3, 0))
     add_probe(stage, "/World/ProbeB", (2.5, 0.5, -1))
-    add_volume(stage, "/World/Volume", (0, 0, 0), (6, 6, 6), (2, 2, 2), 0.5)
+    add_volume(stage, "/World/Volume", (0, 0, 0), (4, 4, 1), (2, 2, 2), 0.5)  # 3 x 3 x 1, centre in the box
     stage.GetRootLayer().Save()
     return str(tmp_path / "src" / "scene.usda")
 
@@ -198,7 +198,8 @@ def test_probe_layer_structure_and_reproducible_captures(tmp_path):
     assert tree_digest(tmp_path / "src") == before  # source layers and images untouched
     paths = [p.path for p in report.probes]
     assert "/World/ProbeA" in paths and "/World/ProbeB" in paths
-    assert not any(p.endswith("probe_01_01_01") for p in paths)  # the grid point in the box
+    assert len(paths) == 10 and "/World/Volume/probe_00_00_00" in paths
+    assert "/World/Volume/probe_01_01_00" not in paths  # the grid point in the box
     assert report.exit_code == 0 and all(p.mode == "raycast" for p in report.probes)
 
     layer = Sdf.Layer.FindOrOpen(out)
@@ -214,6 +215,7 @@ def test_probe_layer_structure_and_reproducible_captures(tmp_path):
         assert spec.specifier == (Sdf.SpecifierDef if generated else Sdf.SpecifierOver), path
 
     stage = Usd.Stage.Open(out)
+    fitter = Fitter(options.fit_settings())
     assert stage.GetPrimAtPath("/World/Box").IsA(UsdGeom.Cube)  # the whole scene shows through
     for result in report.probes:
         prim = stage.GetPrimAtPath(result.path)
@@ -225,7 +227,7 @@ def test_probe_layer_structure_and_reproducible_captures(tmp_path):
         inp.close()
         assert spec.format == oiio.HALF and (spec.width, spec.height) == (8, 48)
         # the validator's reproduction: the same Fitter settings on the written capture
-        refit = Fitter(options.fit_settings()).fit(Environment.load(capture))
+        refit = fitter.fit(Environment.load(capture))
         assert refit.bit_equal(probe)
 
 
@@ -285,7 +287,7 @@ def test_cli_json_summary_and_exit_codes(tmp_path, capsys):
                              "--fit-samples", 256, "--jobs", 0, "--json")
     summary = json.loads(out)
     assert code == 0 and summary["exit_code"] == 0
-    assert summary["found"] == summary["baked"] >= 10 and summary["failed"] == []
+    assert summary["found"] == summary["baked"] == 10 and summary["failed"] == []
     assert summary["output"] == str(tmp_path / "c" / "p.usda") and summary["timings"]["total_s"] > 0
     assert os.path.isdir(summary["captures_dir"])
 
