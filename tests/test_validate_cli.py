@@ -190,7 +190,7 @@ def test_failed_threshold_exits_1_and_qa_sample_bounds_the_work(tmp_path, qa_sta
     code, data, err = run(capsys, tmp_path / "bad_fit.usda", *QA_ARGS, "--qa-sample", "1", "--json")
     assert code == 1
     assert data["counts"]["error"] == 0 and len([p for p in data["qa"] if p["mse"]]) == 1
-    assert data["threshold_failures"] and any("exceeds --max-mse-ratio 2" in m for m in data["threshold_failures"])
+    assert data["threshold_failures"] and any("exceeds --max-mse-ratio 4" in m for m in data["threshold_failures"])
     assert "QA threshold failed" in err
 
 

@@ -136,6 +136,17 @@ def _break_count(stage):
     return ("ShExpCoefficientCount", "/World/Probe", P, "Error"), set()
 
 
+def _break_type(stage):
+    """As a hand edit would: in the layer, below the schema-aware Usd API."""
+    layer = stage.GetRootLayer()
+    spec = layer.GetPrimAtPath("/World/Probe")
+    for name, type_name, value in ((P, Sdf.ValueTypeNames.FloatArray, Vt.FloatArray([0.5] * 74)),  # not RGB triples
+                                   (ALPHA_RANGE, Sdf.ValueTypeNames.Float, 0.5)):  # a scalar for a float2
+        spec.RemoveProperty(spec.properties[name])
+        Sdf.AttributeSpec(spec, name, type_name).default = value
+    return ("ShExpCoefficientCount", "/World/Probe", P, "Error"), {"ShExpInvalidAlphaRange"}
+
+
 def _break_nan(stage):
     p = good_probe().p.copy()
     p[7, 1] = np.nan
@@ -201,7 +212,7 @@ def _break_volume_count(stage):
 
 
 BREAKERS = [
-    _break_not_xformable, _break_not_baked, _break_count, _break_nan, _break_alpha, _break_float32,
+    _break_not_xformable, _break_not_baked, _break_count, _break_type, _break_nan, _break_alpha, _break_float32,
     _break_float16, _break_capture, _break_splitsum, _break_color_space, _break_volume_target,
     _break_volume_bounds, _break_volume_spacing, _break_volume_count,
 ]

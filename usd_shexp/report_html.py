@@ -63,25 +63,44 @@ def error_luminance(render: preview.ProbeRender, method: str, material: str) -> 
 
 
 def heat_map_image(render: preview.ProbeRender) -> tuple[np.ndarray, dict]:
-    """``(image (H, W, 3) uint8, scales per material)``: rows material x {SHE, split-sum}, columns alpha."""
-    res, gap = render.views.resolution, preview.GAP
-    methods = [m for m in ("she", "splitsum") if (m, next(iter(render.materials))) in render.images]
+    """``(image (H, W, 3) uint8, scales per material)``: rows material x {SHE, split-sum}, columns alpha.
+
+    Laid out like :func:`usd_shexp.preview.compose` (same margins, label
+    column and tile positions) so it lines up with the sphere strip; a ramp
+    bar at the bottom shows 0 .. scale.
+    """
+    res, gap, margin, label_w = render.views.resolution, preview.GAP, preview.MARGIN, preview.LABEL_W
+    first = next(iter(render.materials))
+    methods = [m for m in ("she", "splitsum") if (m, first) in render.images]
     rows = [(mat, m) for mat in render.materials for m in methods]
-    cols = len(render.alphas)
-    image = np.empty((len(rows) * (res + gap) - gap, cols * (res + gap) - gap, 3))
-    image[:] = preview.CANVAS
+    col_x = [margin + label_w + i * (res + gap) for i in range(len(render.alphas))]
+    width = col_x[-1] + res + margin
+    height = 2 * margin + preview.TITLE_H + preview.HEADER_H + len(rows) * (res + gap) + preview.ERROR_H + 10
+    canvas = preview._Canvas(width, height)  # the preview's OpenImageIO canvas (tiles + text)
     mask = np.zeros((res, res), dtype=bool)
     mask[render.views.pixel[:, 0], render.views.pixel[:, 1]] = True
     scales = {}
     for mat in render.materials:
         errs = np.concatenate([error_luminance(render, m, mat)[:, mask].ravel() for m in methods])
         scales[mat] = float(np.percentile(errs, HEAT_PERCENTILE)) if errs.size else 0.0
-    for r, (mat, method) in enumerate(rows):
+    y = margin
+    canvas.text(margin, y + preview.TITLE_H - 7, f"{render.name}   |error| luminance", preview.TITLE_FONT_SIZE)
+    y += preview.TITLE_H
+    canvas.text(margin, y + preview.HEADER_H - 4, "alpha", preview.FONT_SIZE, preview.DIM_TEXT)
+    for x, a in zip(col_x, render.alphas):
+        canvas.text(x + res // 2, y + preview.HEADER_H - 4, f"{a:.2f}", preview.FONT_SIZE, preview.DIM_TEXT, align="center")
+    y += preview.HEADER_H
+    for mat, method in rows:
         lum = error_luminance(render, method, mat) / max(scales[mat], 1e-30)
-        for c in range(cols):
-            tile = np.where(mask[..., None], heat_ramp(lum[c]), preview.CANVAS)
-            image[r * (res + gap) : r * (res + gap) + res, c * (res + gap) : c * (res + gap) + res] = tile
-    return preview.quantize(image), scales
+        canvas.text(margin, y + res // 2, f"{mat} {preview.METHOD_LABELS[method]}")
+        canvas.text(margin, y + res // 2 + 13, f"white = {scales[mat]:.3g}", preview.FONT_SIZE - 1, preview.DIM_TEXT)
+        for x, tile in zip(col_x, lum):
+            canvas.paste(x, y, np.where(mask[..., None], heat_ramp(tile), preview.CANVAS))
+        y += res + gap
+    bar = np.broadcast_to(heat_ramp(np.linspace(0.0, 1.0, col_x[-1] + res - col_x[0]))[None], (8, col_x[-1] + res - col_x[0], 3))
+    canvas.paste(col_x[0], y + 4, bar)
+    canvas.text(margin, y + 12, "0 .. scale", preview.FONT_SIZE, preview.DIM_TEXT)
+    return preview.quantize(canvas.pixels()), scales
 
 
 def _write_png(image: np.ndarray, path: Path) -> None:

@@ -49,7 +49,7 @@ from dataclasses import asdict, dataclass
 from typing import Callable
 
 import numpy as np
-from pxr import Sdf, Usd, UsdGeom
+from pxr import Sdf, Usd, UsdGeom, Vt
 
 from ..probe import WORKING_SPACE, ShExpProbe
 from .probe_io import (
@@ -133,14 +133,35 @@ def check_api_target(prim: Usd.Prim) -> list[Finding]:
 def _int_value(prim, name):
     attr = prim.GetAttribute(name)
     value = attr.Get() if attr else None
-    return None if value is None else int(value)
+    try:
+        return None if value is None or isinstance(value, str) else int(value)
+    except (TypeError, ValueError):
+        return None
 
 
-def _coefficient_arrays(prim) -> dict[str, np.ndarray | None]:
+def _wrong_types(prim) -> dict[str, str]:
+    """Coefficient attributes whose value is not a ``color3f[]``: name -> the value's type.
+
+    Checks the resolved value, not ``GetTypeName()``: for a schema attribute
+    that reports the schema's type even where a hand-edited layer authored
+    another.
+    """
     out = {}
     for name in (P, Q):
         attr = prim.GetAttribute(name)
         value = attr.Get() if attr else None
+        if value is not None and not isinstance(value, Vt.Vec3fArray):
+            out[name] = type(value).__name__
+    return out
+
+
+def _coefficient_arrays(prim) -> dict[str, np.ndarray | None]:
+    """``shexp:p``/``shexp:q`` as ``(N, 3)`` float64; None where missing or of another type."""
+    wrong = _wrong_types(prim)
+    out = {}
+    for name in (P, Q):
+        attr = prim.GetAttribute(name)
+        value = attr.Get() if attr and name not in wrong else None
         out[name] = None if value is None else np.asarray(value, dtype=np.float64).reshape(-1, 3)
     return out
 
@@ -157,7 +178,13 @@ def degrees_from_lengths(p_len: int, q_len: int) -> tuple[int, int] | None:
 
 
 def check_coefficients(prim: Usd.Prim) -> list[Finding]:
-    """Array lengths against the degrees; finite values; "not baked" when both are empty."""
+    """Array types and lengths against the degrees; finite values; "not baked" when both are empty."""
+    wrong = _wrong_types(prim)
+    if wrong:
+        return [
+            _finding("ShExpCoefficientCount", "error", prim, name, f"holds a {kind}, expected color3f[]")
+            for name, kind in wrong.items()
+        ]
     arrays = _coefficient_arrays(prim)
     lengths = {k: (0 if v is None else len(v)) for k, v in arrays.items()}
     if lengths[P] == 0 and lengths[Q] == 0:
@@ -220,9 +247,10 @@ def fix_degrees(prim: Usd.Prim) -> bool:
 def _alpha_range(prim) -> tuple[float, float] | None:
     attr = prim.GetAttribute(ALPHA_RANGE)
     value = attr.Get() if attr else None
-    if value is None or len(value) != 2:
+    try:
+        return (float(value[0]), float(value[1])) if len(value) == 2 else None
+    except (TypeError, ValueError):
         return None
-    return float(value[0]), float(value[1])
 
 
 def check_alpha_range(prim: Usd.Prim) -> list[Finding]:
