@@ -254,6 +254,10 @@ def test_log_radiance_extent_of_a_constant_probe_is_its_closed_form():
     lo, hi = v.log_radiance_extent(ShExpProbe(p=p, q=np.zeros((8, 3))))
     y00 = 1.0 / (2.0 * math.sqrt(math.pi))  # g_0(alpha) = 1 for every alpha
     assert lo == pytest.approx(-3.0 * y00, rel=1e-6) and hi == pytest.approx(5.0 * y00, rel=1e-6)
+    probe = good_probe(3)
+    views = __import__("usd_shexp.qa", fromlist=["qa"]).sphere_views(v.RANGE_RESOLUTION)
+    direct = np.concatenate([probe.log_radiance(views.n, views.v, np.full(len(views.n), a)) for a in np.linspace(0.25, 1.0, 4)])
+    assert v.log_radiance_extent(probe) == pytest.approx((direct.min(), direct.max()), rel=1e-12)
     assert v.LOG_RANGE["float16"] == pytest.approx((math.log(2.0**-14), math.log(65504.0)))
 
 

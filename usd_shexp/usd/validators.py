@@ -38,20 +38,21 @@ Shader range: a shader evaluates ``exp(log PQ)`` (the normalised reflected
 radiance, :meth:`ShExpProbe.log_radiance`) before multiplying by the DFG
 terms, so it overflows when ``log PQ > log(max)`` and flushes to zero below
 ``log(smallest normal)`` -- float32: (-87.34, 88.72), float16: (-9.70,
-11.09).  ``log PQ`` is evaluated at the QA protocol's sphere samples
-(:func:`usd_shexp.qa.sphere_views`) for alphas across the fitted range.
+11.09).  ``log PQ`` is evaluated at QA sphere samples (:func:`usd_shexp.qa.sphere_views` at
+``RANGE_RESOLUTION``) for four alphas across the fitted range.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from functools import lru_cache
 from typing import Callable
 
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom, Vt
 
-from ..probe import WORKING_SPACE, ShExpProbe
+from ..probe import WORKING_SPACE, ShExpProbe, design_matrix, reflect_frame
 from .probe_io import (
     ALPHA_RANGE,
     CAPTURE,
@@ -80,6 +81,8 @@ LOG_RANGE = {
     for dtype in ("float16", "float32")
 }
 SEVERITIES = ("error", "warning", "info")
+#: Sphere-render resolution of the shader-range check (14 views, ~730 samples per alpha).
+RANGE_RESOLUTION = 8
 
 
 @dataclass(frozen=True)
@@ -273,17 +276,28 @@ def _probe_if_sound(prim) -> ShExpProbe | None:
     )
 
 
-def log_radiance_extent(probe: ShExpProbe, alpha_count: int = 4) -> tuple[float, float]:
-    """(min, max) of ``log PQ`` (:meth:`ShExpProbe.log_radiance`) over the QA sphere samples and
-    ``alpha_count`` alphas across the fitted range."""
+@lru_cache(maxsize=16)
+def _range_design(p_degree: int, q_degree: int, alpha_range: tuple[float, float], alpha_count: int) -> np.ndarray:
+    """Design matrix ``(alpha_count * N, K)`` of the QA sphere samples at alphas across the range.
+
+    Probe-independent (degrees and range only), so built once for every
+    probe that shares them.
+    """
     from ..qa import sphere_views
 
-    views = sphere_views(16)
-    lo, hi = np.inf, -np.inf
-    for alpha in np.linspace(*probe.alpha_range, alpha_count):
-        log = probe.log_radiance(views.n, views.v, np.full(len(views.n), alpha))
-        lo, hi = min(lo, float(log.min())), max(hi, float(log.max()))
-    return lo, hi
+    views = sphere_views(RANGE_RESOLUTION)
+    r, h, _ = reflect_frame(views.n, views.v)
+    return np.concatenate(
+        [design_matrix(r, h, np.full(len(r), a), p_degree, q_degree) for a in np.linspace(*alpha_range, alpha_count)]
+    )
+
+
+def log_radiance_extent(probe: ShExpProbe, alpha_count: int = 4) -> tuple[float, float]:
+    """(min, max) of ``log PQ`` (what :meth:`ShExpProbe.log_radiance` computes) over the QA sphere
+    samples and ``alpha_count`` alphas across the fitted range."""
+    design = _range_design(probe.p_degree, probe.q_degree, tuple(probe.alpha_range), alpha_count)
+    log = design @ np.concatenate([probe.p, probe.q]).astype(np.float64)
+    return float(log.min()), float(log.max())
 
 
 def check_shader_range(prim: Usd.Prim) -> list[Finding]:
