@@ -343,3 +343,13 @@ def test_bake_input_errors_are_exceptions(tmp_path):
         bake_stage(str(tmp_path / "nope.usda"), str(tmp_path / "o.usda"))
     with pytest.raises(BakeInputError, match="alpha-range"):
         bake_stage(box_scene(tmp_path), str(tmp_path / "o.usda"), BakeOptions(alpha_range=(0.5, 0.2)))
+
+
+def test_probe_position_is_read_at_the_bake_time(tmp_path):
+    stage = new_stage(str(tmp_path / "t.usda"))
+    op = UsdGeom.Xform.Define(stage, "/World/Moving").AddTranslateOp()
+    op.Set(Gf.Vec3d(0, 0, 0), 0.0)
+    op.Set(Gf.Vec3d(10, 0, 0), 10.0)
+    stage.GetPrimAtPath("/World/Moving").ApplyAPI("ShExpLightProbeAPI")
+    (site,), _ = find_probes(stage, Usd.TimeCode(2.5))
+    assert site.position == (2.5, 0.0, 0.0)

@@ -192,13 +192,17 @@ def _init_worker(shared: dict, renderer=None) -> None:
     built) and ``capture_args``.  Only the Embree BVH is rebuilt here: it
     cannot be pickled.
     """
-    if renderer is None and shared["scene"] is not None:
-        from ..raycast import CaptureRenderer
+    _WORKER.update(fitter=shared["fitter"], capture_args=shared["capture_args"], error=None)
+    try:  # an exception escaping a pool initialiser would make the pool respawn workers forever
+        if renderer is None and shared["scene"] is not None:
+            from ..raycast import CaptureRenderer
 
-        renderer = CaptureRenderer(shared["scene"], seed=shared["render_seed"])
-        for bounces, irradiance in shared["irradiance"].items():  # the main process's lighting solve
-            renderer.set_irradiance(bounces, irradiance)
-    _WORKER.update(renderer=renderer, fitter=shared["fitter"], capture_args=shared["capture_args"])
+            renderer = CaptureRenderer(shared["scene"], seed=shared["render_seed"])
+            for bounces, irradiance in shared["irradiance"].items():  # the main process's lighting solve
+                renderer.set_irradiance(bounces, irradiance)
+    except Exception as exc:
+        _WORKER["error"] = f"worker set-up failed: {type(exc).__name__}: {exc}"
+    _WORKER["renderer"] = renderer
 
 
 def _bake_one(task: dict) -> dict:
@@ -209,6 +213,8 @@ def _bake_one(task: dict) -> dict:
     out = {"path": task["path"], "mode": task["mode"], "generated": task.get("generated", False),
            "dome": task.get("dome", False), "ok": False, "capture_s": 0.0, "fit_s": 0.0}
     args = _WORKER["capture_args"]
+    if _WORKER["error"]:
+        return {**out, "reason": _WORKER["error"]}
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
