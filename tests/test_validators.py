@@ -295,3 +295,33 @@ def test_degree_fixer_direct_and_through_usd_validation(tmp_path):
     _set_p(stage, good_probe().p[:24])
     (finding,) = [f for f in v.check_stage(stage) if f.attribute == P]
     assert not finding.fixable and not v.apply_fixes(stage, [finding])
+
+
+def test_a_fresh_process_loads_the_plugin_lazily_as_usdchecker_would(tmp_path):
+    """Nothing imports usd_shexp.usd.validators: OpenUSD's Plug must import it when a validator is asked for."""
+    import os
+    import subprocess
+    import sys
+
+    stage = good_stage(tmp_path)
+    _set_p(stage, good_probe().p[:16])
+    stage.Save()
+    script = (
+        "import sys, json\n"
+        "from usd_shexp.plugins import register_plugins\n"
+        "register_plugins()\n"
+        "from pxr import Usd, UsdValidation\n"
+        "before = 'usd_shexp.usd.validators' in sys.modules\n"
+        f"stage = Usd.Stage.Open({str(tmp_path / 'good.usda')!r})\n"
+        "errors = UsdValidation.ValidationContext(['ShExp'], False).Validate(stage)\n"
+        "print(json.dumps({'before': before, 'after': 'usd_shexp.usd.validators' in sys.modules,\n"
+        "                  'errors': [e.GetIdentifier() for e in errors]}))\n"
+    )
+    env = {k: val for k, val in os.environ.items() if k != "PXR_PLUGINPATH_NAME"}
+    out = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, env=env, capture_output=True, text=True, check=True)
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result == {
+        "before": False,
+        "after": True,
+        "errors": [f"{v.PLUGIN_NAME}:ProbeCoefficients.ShExpCoefficientCount"],
+    }
