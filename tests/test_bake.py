@@ -24,7 +24,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux  # noqa: E402
 from usd_shexp import cubemap, latlong  # noqa: E402
 from usd_shexp.cli import main  # noqa: E402
 from usd_shexp.environment import Environment  # noqa: E402
-from usd_shexp.fit import Fitter  # noqa: E402
+from usd_shexp.fit import Fitter, FitSettings  # noqa: E402
 from usd_shexp.usd.bake import BakeInputError, BakeOptions, bake_stage, probe_seed  # noqa: E402
 from usd_shexp.usd.probe_io import read_probe  # noqa: E402
 from usd_shexp.usd.probes import find_probes, grid_counts, grid_points  # noqa: E402
@@ -207,6 +207,9 @@ def test_probe_layer_structure_and_reproducible_captures(tmp_path):
     assert layer.pseudoRoot.GetInfo("upAxis") == "Z" and layer.defaultPrim == "World"
     settings = layer.customLayerData["usdShExp"]["settings"]
     assert settings["capture_size"] == 8 and settings["fit_samples"] == 256 and settings["seed"] == 0
+    record = dict(layer.customLayerData["usdShExp"]["fit"])
+    record["alpha_range"] = tuple(record["alpha_range"])
+    assert FitSettings(**record) == options.fit_settings()
     specs = []
     layer.Traverse(Sdf.Path.absoluteRootPath, lambda p: specs.append(p) if p.IsPrimPath() else None)
     for path in specs:

@@ -375,6 +375,27 @@ def _relative(path: str, start: str) -> str:
     return rel if rel.startswith("../") else f"./{rel}"
 
 
+def _layer_record(report: BakeReport) -> dict:
+    """``customLayerData["usdShExp"]``: bake settings, the full FitSettings, version, scene hash.
+
+    ``FitSettings(**record["fit"])`` rebuilds the fit exactly (the validator's reproduction).
+    """
+    from pxr import Gf
+
+    from .. import __version__
+
+    def vt(d: dict) -> dict:
+        return {k: (Gf.Vec2d(*v) if isinstance(v, tuple) else v) for k, v in d.items() if v is not None}
+
+    bake = {k: v for k, v in asdict(report.options).items() if k not in ("jobs", "strict")}
+    return {
+        "settings": vt(bake),
+        "fit": vt(asdict(report.options.fit_settings())),
+        "version": __version__,
+        "sceneHash": report.scene_hash or "",
+    }
+
+
 def _write_layer(report: BakeReport, stage_path: str, output: str, sites_by_path: dict) -> None:
     """Author the probe layer into a temporary file and rename it over ``output``."""
     from pxr import Gf, Sdf, Usd, UsdGeom
@@ -389,9 +410,7 @@ def _write_layer(report: BakeReport, stage_path: str, output: str, sites_by_path
         for key in ("defaultPrim", "upAxis", "metersPerUnit", "startTimeCode", "endTimeCode", "timeCodesPerSecond", "framesPerSecond"):
             if source.pseudoRoot.HasInfo(key):
                 layer.pseudoRoot.SetInfo(key, source.pseudoRoot.GetInfo(key))
-        opts = {k: (Gf.Vec2d(*v) if isinstance(v, tuple) else v) for k, v in asdict(report.options).items() if v is not None}
-        opts.pop("jobs"), opts.pop("strict")
-        layer.customLayerData = {"usdShExp": {"settings": opts, "sceneHash": report.scene_hash or ""}}
+        layer.customLayerData = {"usdShExp": _layer_record(report)}
         stage = Usd.Stage.Open(layer, Usd.Stage.LoadAll)
         for result in report.baked:
             site = sites_by_path[result.path]
