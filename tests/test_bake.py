@@ -356,3 +356,33 @@ def test_probe_position_is_read_at_the_bake_time(tmp_path):
     stage.GetPrimAtPath("/World/Moving").ApplyAPI("ShExpLightProbeAPI")
     (site,), _ = find_probes(stage, Usd.TimeCode(2.5))
     assert site.position == (2.5, 0.0, 0.0)
+
+
+# -- the shipped sample -------------------------------------------------------------
+def test_committed_sample_matches_its_generator(tmp_path):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_courtyard", os.path.join(REPO, "samples", "make_courtyard.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    module.make_courtyard(str(tmp_path))
+    committed = os.path.join(REPO, "samples", "courtyard")
+    for name in ("courtyard.usda", os.path.join("assets", "planter.usda")):
+        with open(os.path.join(committed, name)) as a, open(tmp_path / name) as b:
+            assert a.read() == b.read(), name
+    for name in (os.path.join("textures", "sky.exr"), os.path.join("textures", "paving.png")):
+        a, b = (oiio.ImageBuf(os.path.join(root, name)) for root in (committed, str(tmp_path)))
+        assert np.array_equal(a.get_pixels(oiio.FLOAT), b.get_pixels(oiio.FLOAT)), name
+    sky = oiio.ImageInput.open(os.path.join(committed, "textures", "sky.exr"))
+    assert (sky.spec().width, sky.spec().height, sky.spec().format) == (256, 128, oiio.HALF)
+    sky.close()
+
+
+def test_sample_bakes(tmp_path):
+    report = bake_stage(os.path.join(REPO, "samples", "courtyard", "courtyard.usda"), str(tmp_path / "p.usda"),
+                        BakeOptions(**SMALL))
+    assert report.exit_code == 0 and len(report.baked) == 18
+    paths = {p.path for p in report.probes}
+    assert {"/World/Probes/Centre", "/World/Probes/NearWall", "/World/Probes/Corner"} <= paths
+    assert "/World/ProbeVolume/probe_01_00_01" not in paths  # inside the fountain
+    assert all(p.mode == "raycast" for p in report.probes)
