@@ -108,6 +108,7 @@ class FitSettings:
     target_face: int = 32
     refine_steps: int = 8
     reweight: int = 3
+    reweight_power: float = 0.5
     alpha_bins: int = 6
 
 
@@ -184,7 +185,7 @@ class Fitter:
                 err = (k * np.exp(np.minimum(a @ x, 80.0))[None] - target) ** 2
                 cell = np.stack([np.bincount(bins, err[m], nb) / np.maximum(np.bincount(bins, None, nb), 1) for m in range(err.shape[0])])
                 floor = 1e-6 * np.mean(target * target, axis=1, keepdims=True) + 1e-30
-                w = 1.0 / np.maximum(cell, floor)[:, bins]
+                w = np.maximum(cell, floor)[:, bins] ** -s.reweight_power
             out[:, c] = x
         return out
 

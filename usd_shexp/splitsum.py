@@ -249,3 +249,46 @@ class SplitSum:
         if not levels:
             raise ValueError(f"{path}: not a cube map (expected F x 6F faces)")
         return cls(levels)
+
+
+def exact_prefiltered_radiance(env: Environment, dirs: np.ndarray, alpha: float, chunk: int = 256) -> np.ndarray:
+    """Continuous split-sum prefiltering by exact quadrature, ``(N, 3)``.
+
+    With ``n = v = r``: ``C(r) = sum_t L_t w_t D(r.h_t) max(r.l_t, 0) /
+    sum_t w_t D(r.h_t) max(r.l_t, 0)``, ``h_t = normalize(r + l_t)``: what the
+    Monte Carlo prefilter estimates, without its sampling and filtering error.
+    """
+    d = np.atleast_2d(np.asarray(dirs, dtype=np.float64))
+    tex = env.texel_directions()
+    lw = env.radiance().astype(np.float64) * env.solid_angles()[:, None]
+    omega = env.solid_angles()
+    out = np.empty((d.shape[0], 3))
+    for start in range(0, d.shape[0], chunk):
+        rl = d[start : start + chunk] @ tex.T
+        nh = np.sqrt(np.maximum(0.5 * (1.0 + rl), 0.0))  # r.h for h = normalize(r + l)
+        w = np.where(rl > 0, ggx_d(nh, max(alpha, 1e-6)) * rl, 0.0)
+        out[start : start + chunk] = (w @ lw) / (w @ omega)[:, None]
+    return out
+
+
+class IdealSplitSum:
+    """Split-sum with exact continuous prefiltering (no sampling, no mips).
+
+    The yardstick for :class:`SplitSum`'s faithfulness: same ``n = v = r``
+    assumption and DFG LUT, prefiltered radiance by exact quadrature.
+    """
+
+    def __init__(self, env: Environment):
+        self.env = env
+
+    def evaluate(self, n, v, alpha, f0=None) -> np.ndarray:
+        n, v, alpha, f0 = broadcast_inputs(n, v, alpha, f0)
+        r, _, nv = reflect_frame(n, v)
+        pref = np.empty((n.shape[0], 3))
+        for a in np.unique(alpha):
+            sel = alpha == a
+            pref[sel] = exact_prefiltered_radiance(self.env, r[sel], float(a))
+        scale, bias = dfg_table().scale_bias(nv, alpha)
+        if f0 is None:
+            return pref * (scale + bias)[:, None]
+        return pref * (f0 * scale[:, None] + bias[:, None])

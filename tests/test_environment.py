@@ -1,0 +1,223 @@
+"""Environments: geometry, I/O through OpenImageIO, colour through OpenColorIO, lookups."""
+
+from pathlib import Path
+
+import numpy as np
+import OpenImageIO as oiio
+import pytest
+
+from usd_shexp import Environment, cubemap, latlong
+from usd_shexp.environment import EnvironmentInputError
+
+DATA = Path(__file__).parent / "data"
+
+
+def write_image(path, pixels, fmt=oiio.FLOAT, **attrs):
+    spec = oiio.ImageSpec(pixels.shape[1], pixels.shape[0], pixels.shape[2], fmt)
+    for k, v in attrs.items():
+        spec.attribute(k, v)
+    out = oiio.ImageOutput.create(str(path))
+    assert out.open(str(path), spec), oiio.geterror()
+    assert out.write_image(np.ascontiguousarray(pixels, dtype=np.float32))
+    out.close()
+    del out
+    return path
+
+
+@pytest.mark.parametrize("h", [1, 3, 16, 128])
+def test_latlong_solid_angles_sum_to_4pi(h):
+    assert abs(latlong.texel_solid_angles(h, 2 * h).sum() / (4 * np.pi) - 1) < 1e-12
+
+
+@pytest.mark.parametrize("f", [1, 3, 16, 64])
+def test_cube_solid_angles_sum_to_4pi(f):
+    assert abs(cubemap.texel_solid_angles(f).sum() / (4 * np.pi) - 1) < 1e-12
+
+
+def test_cube_solid_angle_matches_direct_integration():
+    # One texel of a face 4 cube: integrate dA / r^3 over its face square numerically.
+    f = 4
+    omega = cubemap.texel_solid_angles(f)[0, 1, 2]
+    s0, s1 = -1 + 2 * 2 / f, -1 + 2 * 3 / f
+    t0, t1 = -1 + 2 * 1 / f, -1 + 2 * 2 / f
+    g, w = np.polynomial.legendre.leggauss(40)
+    s = 0.5 * (s1 - s0) * g + 0.5 * (s1 + s0)
+    t = 0.5 * (t1 - t0) * g + 0.5 * (t1 + t0)
+    S, T = np.meshgrid(s, t)
+    integrand = (1 + S**2 + T**2) ** -1.5
+    ref = 0.25 * (s1 - s0) * (t1 - t0) * (w[None, :] * w[:, None] * integrand).sum()
+    assert abs(omega / ref - 1) < 1e-12
+
+
+def test_constant_integrates_to_4pi_in_both_layouts(tmp_path):
+    for env in (Environment.constant(1.0), Environment.from_latlong(np.ones((32, 64, 3)))):
+        assert abs(env.solid_angles() @ env.radiance()[:, 0] / (4 * np.pi) - 1) < 1e-6
+
+
+def test_cube_orientation_matches_openexr_exrenvmap():
+    # Written by OpenEXR's exrenvmap from a lat-long whose colour is 0.5 + 0.5 d.
+    env = Environment.load(DATA / "exrenvmap_cube16.exr")
+    assert env.layout == "cube" and env.shape == (6, 16, 16)
+    expected = 0.5 + 0.5 * cubemap.texel_directions(16)
+    assert np.abs(env.data - expected).max() < 0.02  # filtering only; a wrong face or flip is ~1
+
+
+def test_direction_face_round_trip():
+    d = np.random.default_rng(3).normal(size=(1000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    face, s, t = cubemap.direction_to_face(d)
+    back = np.stack([cubemap.face_directions(f, si, ti) for f, si, ti in zip(face, s, t)])
+    back /= np.linalg.norm(back, axis=1, keepdims=True)
+    np.testing.assert_allclose(back, d, atol=1e-12)
+
+
+def test_latlong_convention_points():
+    # Row 0 is +Y; column 0 is longitude +pi (-Z); the centre column is +Z; lon +pi/2 is +X.
+    h = 64
+    d = latlong.texel_directions(h, 2 * h)
+    assert d[0, 0, 1] > 0.999
+    np.testing.assert_allclose(d[h // 2, h], [0, 0, 1], atol=0.05)
+    np.testing.assert_allclose(d[h // 2, h // 2], [1, 0, 0], atol=0.05)
+    np.testing.assert_allclose(d[h // 2, 0], [0, 0, -1], atol=0.05)
+
+
+@pytest.mark.parametrize("layout", ["latlong", "cube"])
+def test_bilinear_lookup_is_exact_at_texel_centres(layout):
+    rng = np.random.default_rng(0)
+    env = (
+        Environment.from_latlong(rng.random((16, 32, 3)))
+        if layout == "latlong"
+        else Environment.from_cube(rng.random((6, 8, 8, 3)))
+    )
+    np.testing.assert_allclose(env.lookup(env.texel_directions()), env.radiance(), atol=1e-5)
+
+
+@pytest.mark.parametrize("layout", ["latlong", "cube"])
+def test_mip_chain_is_area_weighted_box_filter(layout):
+    rng = np.random.default_rng(1)
+    env = (
+        Environment.from_latlong(rng.random((16, 32, 3)))
+        if layout == "latlong"
+        else Environment.from_cube(rng.random((6, 8, 8, 3)))
+    )
+    lvl0, lvl1 = env.mips[0].astype(np.float64), env.mips[1]
+    w = (env.solid_angles().reshape(env.shape))[..., None]
+    if layout == "latlong":
+        ref = (lvl0 * w).reshape(8, 2, 16, 2, 3).sum((1, 3)) / w.reshape(8, 2, 16, 2, 1).sum((1, 3))
+    else:
+        ref = (lvl0 * w).reshape(6, 4, 2, 4, 2, 3).sum((2, 4)) / w.reshape(6, 4, 2, 4, 2, 1).sum((2, 4))
+    np.testing.assert_allclose(lvl1, ref, rtol=1e-5)
+    # Every level keeps the mean radiance exactly.
+    for m in env.mips:
+        e = Environment(m, env.layout)
+        np.testing.assert_allclose(e.mean_radiance(), env.mean_radiance(), rtol=1e-5)
+
+
+def test_seamless_cube_filtering_across_face_edges():
+    # A smooth function of direction: bilinear lookups near edges and corners stay close.
+    f = 16
+    d = cubemap.texel_directions(f)
+    env = Environment.from_cube(0.5 + 0.5 * d)
+    probe = np.array([[1, 1, 0.999], [1, 0.999, -1], [-1, 1e-4, 1]], dtype=np.float64)
+    probe /= np.linalg.norm(probe, axis=1, keepdims=True)
+    np.testing.assert_allclose(env.lookup(probe), 0.5 + 0.5 * probe, atol=0.03)
+
+
+def test_resampling_preserves_mean_radiance():
+    rng = np.random.default_rng(2)
+    env = Environment.from_latlong(rng.random((32, 64, 3)) * 4)
+    cube = env.to_cube(16)
+    back = cube.to_latlong(16)
+    np.testing.assert_allclose(cube.mean_radiance(), env.mean_radiance(), rtol=2e-3)
+    np.testing.assert_allclose(back.mean_radiance(), env.mean_radiance(), rtol=4e-3)
+
+
+def test_save_and_load_round_trip_both_layouts(tmp_path):
+    rng = np.random.default_rng(4)
+    for env in (Environment.from_cube(rng.random((6, 8, 8, 3))), Environment.from_latlong(rng.random((8, 16, 3)))):
+        path = tmp_path / f"{env.layout}.exr"
+        env.save(path, dtype="float")
+        back = Environment.load(path)
+        assert back.layout == env.layout
+        np.testing.assert_array_equal(back.data, env.data)
+
+
+def test_radiance_hdr_format_loads(tmp_path):
+    px = np.random.default_rng(5).random((16, 32, 3)).astype(np.float32) * 10
+    path = tmp_path / "env.hdr"
+    assert oiio.ImageBuf(px).write(str(path)), oiio.geterror()
+    env = Environment.load(path)
+    # RGBE shares one exponent per pixel: 8 mantissa bits relative to the largest channel.
+    tol = px.max(axis=-1, keepdims=True) / 128
+    assert np.all(np.abs(env.data - px) <= tol)
+
+
+def test_layout_can_be_forced_and_is_detected_from_metadata(tmp_path):
+    px = np.ones((48, 8, 3), np.float32)
+    path = write_image(tmp_path / "c.exr", px)
+    assert Environment.load(path).layout == "cube"
+    with pytest.raises(EnvironmentInputError, match="twice as wide"):
+        Environment.load(path, layout="latlong")
+
+
+def test_colour_space_conversion_matches_published_ap1_to_rec709_matrix(tmp_path):
+    rng = np.random.default_rng(6)
+    px = rng.random((8, 16, 3)).astype(np.float32)
+    path = write_image(tmp_path / "acescg.exr", px)
+    env = Environment.load(path, color_space="lin_ap1_scene")
+    ap1_to_709 = np.array(
+        [[1.70505, -0.62179, -0.08326], [-0.13026, 1.14080, -0.01055], [-0.02400, -0.12897, 1.15297]]
+    )
+    expected = np.maximum(px @ ap1_to_709.T, 0.0)
+    np.testing.assert_allclose(env.data, expected, atol=3e-3)
+
+
+def test_unknown_colour_space_names_the_file(tmp_path):
+    path = write_image(tmp_path / "e.exr", np.ones((8, 16, 3), np.float32))
+    with pytest.raises(EnvironmentInputError, match=r"e\.exr.*unknown colour space 'not_a_space'"):
+        Environment.load(path, color_space="not_a_space")
+
+
+def test_bad_files_raise_clear_errors(tmp_path):
+    with pytest.raises(EnvironmentInputError, match="does not exist"):
+        Environment.load(tmp_path / "missing.exr")
+    garbage = tmp_path / "garbage.exr"
+    garbage.write_bytes(b"v/1\x01" + b"\x00garbage" * 50)
+    with pytest.raises(EnvironmentInputError, match="garbage.exr"):
+        Environment.load(garbage)
+    good = write_image(tmp_path / "good.exr", np.ones((64, 128, 3), np.float32))
+    truncated = tmp_path / "truncated.exr"
+    truncated.write_bytes(good.read_bytes()[: len(good.read_bytes()) // 2])
+    with pytest.raises(EnvironmentInputError, match="truncated.exr"):
+        Environment.load(truncated)
+    with pytest.raises(EnvironmentInputError, match="twice as wide"):
+        Environment.load(write_image(tmp_path / "square.exr", np.ones((16, 16, 3), np.float32)))
+    with pytest.raises(EnvironmentInputError, match="needs RGB"):
+        Environment.load(write_image(tmp_path / "gray.exr", np.ones((8, 16, 1), np.float32)))
+
+
+def test_non_finite_rejected_or_replaced(tmp_path):
+    px = np.ones((8, 16, 3), np.float32)
+    px[2, 3, 1] = np.nan
+    px[4, 5, 0] = np.inf
+    path = write_image(tmp_path / "nan.exr", px)
+    with pytest.raises(EnvironmentInputError, match=r"nan\.exr: 2 pixel\(s\) hold NaN or Inf"):
+        Environment.load(path)
+    with pytest.warns(UserWarning, match="replaced NaN/Inf in 2 pixel"):
+        env = Environment.load(path, nonfinite="zero")
+    assert env.data[2, 3, 1] == 0 and env.data[4, 5, 0] == 0
+
+
+def test_negative_radiance_clamped_with_count(tmp_path):
+    px = np.ones((8, 16, 3), np.float32)
+    px[0, :3, 2] = -1.0
+    with pytest.warns(UserWarning, match="clamped negative radiance to 0 in 3 pixel"):
+        env = Environment.load(write_image(tmp_path / "neg.exr", px))
+    assert env.data.min() == 0.0
+
+
+def test_wrong_array_shapes_rejected():
+    with pytest.raises(EnvironmentInputError):
+        Environment.from_latlong(np.ones((8, 8, 3)))
+    with pytest.raises(EnvironmentInputError):
+        Environment.from_cube(np.ones((5, 8, 8, 3)))
