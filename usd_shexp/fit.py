@@ -106,8 +106,8 @@ class FitSettings:
     samples: int = 2048
     seed: int = 0
     target_face: int = 32
-    refine_steps: int = 8
-    reweight: int = 3
+    refine_steps: int = 5
+    reweight: int = 2
     reweight_power: float = 0.5
     alpha_bins: int = 6
 
@@ -126,7 +126,12 @@ class Fitter:
         self.n, self.v, self.alpha = fit_samples(settings.samples, settings.alpha_range, settings.seed)
         r, h, nv = reflect_frame(self.n, self.v)
         self.design = design_matrix(r, h, self.alpha, settings.p_degree, settings.q_degree)
-        self._q, self._r = np.linalg.qr(self.design)
+        q, r_ = np.linalg.qr(self.design)
+        self._r_inv_qt = np.linalg.solve(r_, q.T)  # least-squares solver of the log fit, (K, M)
+        kc = self.design.shape[1]
+        self._triu = np.triu_indices(kc)
+        # Upper triangles of a_s a_s^T (float32: only the Gauss-Newton matrix uses them).
+        self._outer = (self.design[:, self._triu[0]] * self.design[:, self._triu[1]]).astype(np.float32)
         self.w0, self.w1 = target_weights(self.n, self.v, self.alpha, settings.target_face)
         table = dfg_table()
         self.albedo = table.albedo(nv, self.alpha)  # S(n.v, alpha)
@@ -137,6 +142,8 @@ class Fitter:
         self.alpha_bin = np.minimum(
             ((np.sqrt(self.alpha) - lo_r) / (hi_r - lo_r) * settings.alpha_bins).astype(np.int64), settings.alpha_bins - 1
         )
+        self._bin_onehot = np.eye(settings.alpha_bins)[self.alpha_bin]  # (M, bins)
+        self._bin_counts = np.maximum(self._bin_onehot.sum(axis=0), 1.0)
 
     # -- targets --------------------------------------------------------------
     def capture_radiance(self, env: Environment) -> np.ndarray:
@@ -152,89 +159,122 @@ class Fitter:
         return (self.w0 @ lrad).astype(np.float64), (self.w1 @ lrad).astype(np.float64)
 
     # -- solve ----------------------------------------------------------------
-    def _log_fit(self, log_t: np.ndarray) -> np.ndarray:
-        return np.linalg.solve(self._r, self._q.T @ log_t)
-
-    def _refine(self, coeffs: np.ndarray, e0: np.ndarray, e1: np.ndarray) -> np.ndarray:
-        """Levenberg-Marquardt on the stacked linear-space residuals of all materials.
-
-        Residual of material m at sample s, channel c::
-
-            sqrt(w_ms) ((F0_m A_s + B_s) exp(a_s.x) - E_ms)
-
-        ``tau = B/S``.  The weights ``w`` are re-estimated ``reweight`` times
-        as ``1 / MSE`` of the current fit within the sample's (material,
-        alpha-bin) cell: iteratively reweighted least squares for the sum of
-        log-MSEs, i.e. the geometric mean of per-case errors that the QA
-        protocol reports, so no roughness or material is sacrificed to another.
-        """
-        s = self.settings
-        e_m = self.f0[:, None, :] * e0[None] + (1.0 - self.f0[:, None, :]) * e1[None]  # (m, M, 3)
-        a = self.design
-        bins = self.alpha_bin
-        nb = bins.max() + 1
-        out = coeffs.copy()
-        for c in range(3):
-            x = out[:, c]
-            f0 = self.f0[:, c][:, None]  # (m, 1)
-            k = f0 * self.scale[None, :] + self.bias[None, :]  # (m, M): E_hat = (F0 A + B) exp(a.x)
-            target = e_m[:, :, c]
-            w = 1.0 / np.maximum(np.mean(target * target, axis=1, keepdims=True), 1e-30) * np.ones_like(target)
-            for _ in range(s.reweight + 1):
-                x = self._lm(a, k, target, w, x)
-                err = (k * np.exp(np.minimum(a @ x, 80.0))[None] - target) ** 2
-                cell = np.stack([np.bincount(bins, err[m], nb) / np.maximum(np.bincount(bins, None, nb), 1) for m in range(err.shape[0])])
-                floor = 1e-6 * np.mean(target * target, axis=1, keepdims=True) + 1e-30
-                w = np.maximum(cell, floor)[:, bins] ** -s.reweight_power
-            out[:, c] = x
-        return out
-
-    def _lm(self, a, k, target, w, x):
-        """Levenberg-Marquardt for ``sum w (k exp(a.x) - target)^2`` over x."""
-        sw = np.sqrt(w)
-        def cost_of(x):
-            return np.sum(w * (k * np.exp(np.minimum(a @ x, 80.0))[None] - target) ** 2)
-        cost = cost_of(x)
-        mu = 1e-3
-        for _ in range(self.settings.refine_steps):
-            pred = np.exp(np.minimum(a @ x, 80.0))
-            res = (sw * (k * pred[None] - target)).ravel()
-            jac = ((sw * k * pred[None])[:, :, None] * a[None]).reshape(-1, a.shape[1])
-            jtj = jac.T @ jac
-            g = jac.T @ res
-            improved = False
-            while mu <= 1e8:
-                step = np.linalg.solve(jtj + mu * np.diag(np.diag(jtj) + 1e-12), -g)
-                tcost = cost_of(x + step)
-                if tcost < cost:
-                    x, cost, mu, improved = x + step, tcost, max(mu * 0.3, 1e-7), True
-                    break
-                mu *= 10.0
-            if not improved:
-                break
-        return x
-
     def fit(self, env: Environment) -> ShExpProbe:
         """Fit one probe to ``env``."""
-        return self.fit_targets(*self.targets(env), mean_radiance=env.mean_radiance(), source=env.source)
+        return self.fit_many([env])[0]
 
-    def fit_targets(self, e0: np.ndarray, e1: np.ndarray, mean_radiance: np.ndarray, source=None) -> ShExpProbe:
-        """Fit from precomputed targets ``E0, E1`` ``(M, 3)``."""
+    def fit_many(self, envs: list[Environment], return_exceptions: bool = False) -> list:
+        """Fit a batch of probes at once (one set of matrix products for all).
+
+        Results are deterministic for a given batch; a probe whose fit fails
+        (non-finite coefficients) raises, or with ``return_exceptions`` comes
+        back as the exception so the others are kept.
+        """
+        rad = np.stack([self.capture_radiance(e) for e in envs], axis=-1)  # (T, 3, B)
+        t, c, b = rad.shape
+        flat = rad.reshape(t, c * b)
+        e0 = (self.w0 @ flat).astype(np.float64).reshape(-1, c, b).transpose(2, 0, 1)  # (B, M, 3)
+        e1 = (self.w1 @ flat).astype(np.float64).reshape(-1, c, b).transpose(2, 0, 1)
+        levels = np.array([np.max(e.mean_radiance()) for e in envs])
+        return self.fit_targets(e0, e1, levels, [e.source for e in envs], return_exceptions)
+
+    def fit_targets(self, e0, e1, levels, sources=None, return_exceptions: bool = False) -> list:
+        """Fit from targets ``E0, E1`` ``(B, M, 3)`` and capture levels ``(B,)``.
+
+        ``levels``: each capture's mean radiance (max over channels); zero
+        means a black capture, which gets the dark probe with a warning.
+        """
+        e0, e1 = np.atleast_3d(e0), np.atleast_3d(e1)
+        count = e0.shape[0]
+        sources = sources or [None] * count
+        levels = np.asarray(levels, dtype=np.float64)
+        dark = ~np.isfinite(levels) | (levels <= 0.0)
+        for i in np.flatnonzero(dark):
+            warnings.warn(f"{sources[i] or 'environment'}: environment is black; fitted to the dark probe", stacklevel=3)
+        floor = FLOOR_FRACTION * np.where(dark, 1.0, levels)[:, None, None]
+        e0c = np.maximum(e0, floor)
+        # Problems are (probe, channel) pairs: columns p = 3 b + c.
+        t0 = e0c.transpose(1, 0, 2).reshape(e0.shape[1], -1)  # (M, P)
+        t1 = np.maximum(e1, 0.0).transpose(1, 0, 2).reshape(e1.shape[1], -1)
+        x = self._r_inv_qt @ np.log(t0 / self.albedo[:, None])  # log fit, (K, P)
+        x = self._refine(x, t0, t1, count)
+        coeffs = x.reshape(x.shape[0], count, 3).transpose(1, 0, 2)  # (B, K, 3)
+        dark_coeffs = np.zeros(coeffs.shape[1:])
+        dark_coeffs[0] = np.log(DARK_E0) * np.sqrt(4.0 * np.pi)  # exp(p_0 Y_0) = DARK_E0
+        pred = np.exp(np.minimum(np.einsum("mk,bkc->bmc", self.design, coeffs), 80.0)) * self.albedo[None, :, None]
+        errs = np.sqrt(np.mean((pred - e0) ** 2, axis=(1, 2)) / np.maximum(np.mean(e0 * e0, axis=(1, 2)), 1e-30))
+        out = []
+        for i in range(count):
+            if dark[i]:
+                out.append(self._probe(dark_coeffs, 0.0))
+            elif not np.all(np.isfinite(coeffs[i])):
+                exc = FloatingPointError(f"{sources[i] or 'environment'}: SHE fit produced non-finite coefficients")
+                if not return_exceptions:
+                    raise exc
+                out.append(exc)
+            else:
+                out.append(self._probe(coeffs[i], float(errs[i])))
+        return out
+
+    def _refine(self, x: np.ndarray, t0: np.ndarray, t1: np.ndarray, count: int) -> np.ndarray:
+        """Batched Levenberg-Marquardt on the linear-space error of all materials.
+
+        For problem p (a probe's colour channel c) and material m, the
+        residual at sample s is ``sqrt(w) ((F0_mc A_s + B_s) exp(a_s.x) - E_ms)``
+        with ``E_m = F0_mc E0 + (1 - F0_mc) E1``.  Since every residual of a
+        sample shares the row ``a_s``, ``J^T J = sum_s c_s a_s a_s^T`` with
+        ``c_s = sum_m w k^2 exp(2 a_s.x)``: one matrix product with the
+        probe-independent table of outer products ``a_s a_s^T`` serves all
+        problems.  The weights are re-estimated ``reweight`` times as
+        ``MSE^-reweight_power`` of the current fit within the sample's
+        (material, alpha-bin) cell: iteratively reweighted least squares
+        toward the geometric mean of per-case errors the QA protocol reports.
+        """
         s = self.settings
-        level = float(np.max(mean_radiance))
-        if not np.isfinite(level) or level <= 0.0:
-            warnings.warn(f"{source or 'environment'}: environment is black; fitted to the dark probe", stacklevel=2)
-            coeffs = np.zeros((self.design.shape[1], 3))
-            coeffs[0] = np.log(DARK_E0) * np.sqrt(4.0 * np.pi)  # exp(p_0 Y_0) = DARK_E0
-            return self._probe(coeffs, 0.0)
-        floor = FLOOR_FRACTION * level
-        coeffs = self._log_fit(np.log(np.maximum(e0, floor) / self.albedo[:, None]))
-        coeffs = self._refine(coeffs, np.maximum(e0, floor), np.maximum(e1, 0.0))
-        pred = np.exp(self.design @ coeffs) * self.albedo[:, None]
-        err = float(np.sqrt(np.mean((pred - e0) ** 2) / max(np.mean(e0 * e0), 1e-30)))
-        if not np.all(np.isfinite(coeffs)):
-            raise FloatingPointError(f"{source or 'environment'}: SHE fit produced non-finite coefficients")
-        return self._probe(coeffs, err)
+        f0 = np.tile(self.f0, (1, count))  # (m, P): channel c of every probe
+        k = f0[:, None, :] * self.scale[None, :, None] + self.bias[None, :, None]  # (m, M, P)
+        target = f0[:, None, :] * t0[None] + (1.0 - f0[:, None, :]) * t1[None]
+        scale2 = np.maximum(np.mean(target * target, axis=1, keepdims=True), 1e-30)
+        w = np.broadcast_to(1.0 / scale2, target.shape)
+        for _ in range(s.reweight + 1):
+            x = self._lm(x, k, target, w)
+            err = (k * np.exp(np.minimum(self.design @ x, 80.0))[None] - target) ** 2
+            cell = np.einsum("msp,sb->mbp", err, self._bin_onehot) / self._bin_counts[None, :, None]
+            w = np.maximum(cell, 1e-6 * scale2)[:, self.alpha_bin, :] ** -s.reweight_power
+        return x
+
+    def _lm(self, x: np.ndarray, k: np.ndarray, target: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """``refine_steps`` damped Gauss-Newton steps per problem, each with its own damping."""
+        a = self.design
+        nk = a.shape[1]
+        mu = np.full(x.shape[1], 1e-3)
+
+        def costs(x):
+            pred = np.exp(np.minimum(a @ x, 80.0))
+            return np.sum(w * (k * pred[None] - target) ** 2, axis=(0, 1)), pred
+
+        cost, pred = costs(x)
+        eye = np.eye(nk)
+        for _ in range(self.settings.refine_steps):
+            kp = k * pred[None]
+            c = np.sum(w * kp * kp, axis=0)  # (M, P)
+            u = np.sum(w * kp * (kp - target), axis=0)
+            packed = (c.T.astype(np.float32) @ self._outer).astype(np.float64)  # (P, K(K+1)/2)
+            jtj = np.empty((packed.shape[0], nk, nk))
+            jtj[:, self._triu[0], self._triu[1]] = packed
+            jtj[:, self._triu[1], self._triu[0]] = packed
+            g = u.T @ a  # (P, K)
+            diag = np.diagonal(jtj, axis1=1, axis2=2)
+            damped = jtj + (mu[:, None] * (diag + 1e-12))[:, :, None] * eye
+            step = np.linalg.solve(damped, -g[:, :, None])[:, :, 0].T
+            trial = x + step
+            tcost, tpred = costs(trial)
+            better = tcost < cost
+            x = np.where(better, trial, x)
+            pred = np.where(better, tpred, pred)
+            cost = np.where(better, tcost, cost)
+            mu = np.clip(np.where(better, mu * 0.3, mu * 10.0), 1e-7, 1e8)
+        return x
 
     def _probe(self, coeffs: np.ndarray, err: float) -> ShExpProbe:
         s = self.settings
