@@ -83,19 +83,20 @@ def _dfg_integrals(mu: np.ndarray, alpha: np.ndarray, nodes: int = 96) -> tuple[
     u2 = 0.5 * u[None, :]
     wgt = (wu[:, None] * (0.5 * wu)[None, :]) * 2.0  # x2: the mirrored half of u2
     mu = np.maximum(np.asarray(mu, dtype=np.float64), _MU_FLOOR)
+    alpha = np.maximum(np.asarray(alpha, dtype=np.float64), 1e-4)
     s_out = np.empty(mu.shape)
     b_out = np.empty(mu.shape)
-    for k, (m, a) in enumerate(zip(mu, np.asarray(alpha, dtype=np.float64))):
-        a = max(a, 1e-4)
-        h = ggx_sample_half_vectors(u1, u2, a)
-        v = np.array([np.sqrt(1.0 - m * m), 0.0, m])
-        vh = h @ v
-        nl = 2.0 * vh * h[..., 2] - m
+    for a in np.unique(alpha):  # the half vectors depend on alpha only
+        sel = np.flatnonzero(alpha == a)
+        h = ggx_sample_half_vectors(u1, u2, a)  # (nodes, nodes, 3)
+        m = mu[sel][:, None, None]
+        vh = np.sqrt(1.0 - m * m) * h[None, ..., 0] + m * h[None, ..., 2]
+        nl = 2.0 * vh * h[None, ..., 2] - m
         ok = (nl > 0) & (vh > 0)
         nlc = np.where(ok, nl, 0.0)
-        f = np.where(ok, 4.0 * smith_v(m, nlc, a) * nlc * vh / h[..., 2], 0.0)
-        s_out[k] = np.sum(wgt * f)
-        b_out[k] = np.sum(wgt * f * schlick_weight(vh))
+        f = np.where(ok, 4.0 * smith_v(m, nlc, a) * nlc * vh / h[None, ..., 2], 0.0) * wgt
+        s_out[sel] = f.sum(axis=(1, 2))
+        b_out[sel] = (f * schlick_weight(vh)).sum(axis=(1, 2))
     return s_out, b_out
 
 

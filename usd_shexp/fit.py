@@ -82,20 +82,29 @@ def fit_samples(count: int, alpha_range: tuple[float, float], seed: int) -> tupl
     return n, v, alpha
 
 
-def target_weights(n, v, alpha, face_size: int) -> tuple[np.ndarray, np.ndarray]:
-    """Quadrature weights ``W0, W1`` (``M x 6F^2``, float32) on a cube grid."""
+def target_weights(n, v, alpha, face_size: int, chunk: int = 256) -> tuple[np.ndarray, np.ndarray]:
+    """Quadrature weights ``W0, W1`` (``M x 6F^2``, float32) on a cube grid.
+
+    ``W0[s, t] = w_t D V max(n.l, 0)`` and ``W1 = W0 (1 - v.h)^5`` at texel
+    centre ``l_t`` (the integrand of :mod:`usd_shexp.reference`).
+    """
     dirs = cubemap.texel_directions(face_size).reshape(-1, 3)
     omega = cubemap.texel_solid_angles(face_size).reshape(-1)
-    nl = n @ dirs.T
-    vl = v @ dirs.T
-    nv = np.clip(np.sum(n * v, axis=-1), 0.0, 1.0)[:, None]
-    a = alpha[:, None]
-    inv_len = 1.0 / np.sqrt(np.maximum(2.0 + 2.0 * vl, 1e-12))
-    nh = (nv + nl) * inv_len
-    vh = (1.0 + vl) * inv_len
-    nlc = np.maximum(nl, 0.0)
-    w0 = np.where(nl > 0, ggx_d(nh, a) * smith_v(nv, nlc, a) * nlc, 0.0) * omega
-    return w0.astype(np.float32), (w0 * schlick_weight(vh)).astype(np.float32)
+    count = n.shape[0]
+    w0 = np.empty((count, dirs.shape[0]), dtype=np.float32)
+    w1 = np.empty_like(w0)
+    for start in range(0, count, chunk):
+        sl = slice(start, start + chunk)
+        nl = n[sl] @ dirs.T
+        vl = v[sl] @ dirs.T
+        nv = np.clip(np.sum(n[sl] * v[sl], axis=-1), 0.0, 1.0)[:, None]
+        a = alpha[sl, None]
+        inv_len = 1.0 / np.sqrt(np.maximum(2.0 + 2.0 * vl, 1e-12))
+        nlc = np.maximum(nl, 0.0)
+        w = ggx_d((nv + nl) * inv_len, a) * smith_v(nv, nlc, a) * nlc * omega
+        w0[sl] = w
+        w1[sl] = w * schlick_weight((1.0 + vl) * inv_len)
+    return w0, w1
 
 
 @dataclass(frozen=True)
