@@ -89,7 +89,7 @@ def preview_material(stage, path: str, diffuse=(0.5, 0.5, 0.5), texture: str | N
     else:
         reader = UsdShade.Shader.Define(stage, f"{path}/StReader")
         reader.CreateIdAttr("UsdPrimvarReader_float2")
-        reader.CreateInput("varname", Sdf.ValueTypeNames.Token).Set("st")
+        reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
         tex = UsdShade.Shader.Define(stage, f"{path}/Texture")
         tex.CreateIdAttr("UsdUVTexture")
         tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(texture)

@@ -28,7 +28,9 @@ from usd_shexp.fit import fit
 from usd_shexp.probe import ShExpProbe
 from usd_shexp.splitsum import SplitSum
 from usd_shexp.usd.probe_io import CAPTURE, LEGACY_SPLIT_SUM, P, read_probe
-from usd_shexp.usd.validate import sample_probes
+from usd_shexp.usd.validate import DEFAULT_QA_SAMPLE, NOT_BAKED, capture_face, sample_probes, validate_stage
+
+REPO = Path(__file__).resolve().parent.parent
 
 QA_ARGS = ["--qa-resolution", "8", "--splitsum-face", "16", "--splitsum-samples", "64"]
 LOOSE = ["--max-mse-ratio", "1e9", "--min-win-rate", "0"]
@@ -86,11 +88,13 @@ def qa_stage(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def qa_run(qa_stage, tmp_path_factory):
-    """One validate run with --json and --report over the QA stage (the expensive part, shared)."""
+    """One validate run with --json and --report over the QA stage (the expensive part, shared), its
+    per-capture work in a pool of two processes."""
     report_dir = tmp_path_factory.mktemp("report")
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(["validate", str(qa_stage / "probes.usda"), *QA_ARGS, *LOOSE, "--json", "--report", str(report_dir)])
+        code = main(["validate", str(qa_stage / "probes.usda"), *QA_ARGS, *LOOSE, "--jobs", "2", "--json", "--report",
+                     str(report_dir)])
     return code, json.loads(out.getvalue()), err.getvalue(), report_dir
 
 
@@ -105,15 +109,22 @@ def test_good_stage_passes_and_reports_every_number(qa_run):
         "splitsum"
     ].endswith("ss.exr")
     for item in data["qa"]:
-        assert item["skipped"] is None
+        assert item["skipped"] is None and item["splitsum_face"] == 16
+        # bytes: an authored chain's own; a built baseline's are the engine's 128 chain, whatever face QA built
+        face = 16 if item["path"] == "/World/SkyAuthored" else 128
         assert item["bytes"] == {
             "she_float32": 396, "she_float16": 198,
-            "splitsum_bc6h": SplitSum.nbytes_chain(16, "bc6h"), "splitsum_rgba16f": SplitSum.nbytes_chain(16, "rgba16f"),
+            "splitsum_bc6h": SplitSum.nbytes_chain(face, "bc6h"), "splitsum_rgba16f": SplitSum.nbytes_chain(face, "rgba16f"),
         }
         assert set(item["mse"]["mse"]) == {"she", "splitsum"} and item["summary"]["cases"] == 12
+    assert by_path["/World/Sky"]["capture_key"] == by_path["/World/SkyAuthored"]["capture_key"]  # one sky.exr
+    settings = data["qa_settings"]
+    assert (settings["captures"], settings["tasks"], settings["sampled"], settings["resolution"]) == (2, 4, 3, 8)
+    assert settings["jobs"] >= 1 and data["baked"] == 3 and data["volumes"] == 0
     agg = data["aggregate"]
     assert agg["cases"] == 3 * 6 * 2 and agg["alphas"] == list(qa.QA_ALPHAS)
     assert data["bytes"]["she_float32"]["total"] == 3 * 396
+    assert "QA: all 3 of 3 baked probe(s) (2 distinct capture(s)), spheres 8 px" in err
     assert "bytes per probe: SHE 396 (float32) / 198 (float16)" in err
 
 
@@ -192,6 +203,70 @@ def test_failed_threshold_exits_1_and_qa_sample_bounds_the_work(tmp_path, qa_sta
     assert data["counts"]["error"] == 0 and len([p for p in data["qa"] if p["mse"]]) == 1
     assert data["threshold_failures"] and any("exceeds --max-mse-ratio 4" in m for m in data["threshold_failures"])
     assert "QA threshold failed" in err
+
+
+# -- cost: shared work, sampling defaults ----------------------------------------------------
+def test_identical_captures_share_their_work_and_qa_sample_0_means_all(tmp_path, qa_stage, qa_run, capsys):
+    """Five probes over two files with the same pixels: one reference and one built chain, in this process;
+    the numbers equal the pooled run's for the same probe and capture."""
+    (tmp_path / "sky_copy.exr").write_bytes((qa_stage / "sky.exr").read_bytes())
+    source = Usd.Stage.Open(str(qa_stage / "probes.usda"))
+    probe = read_probe(source.GetPrimAtPath("/World/Sky"))
+    stage = new_stage(tmp_path / "shared.usda")
+    paths = [f"/World/P{i}" for i in range(5)]
+    for i, path in enumerate(paths):
+        add_probe(stage, path, probe, str(qa_stage / "sky.exr") if i % 2 else "./sky_copy.exr")
+    stage.Save()
+    code, data, err = run(capsys, tmp_path / "shared.usda", *QA_ARGS, *LOOSE, "--qa-sample", "0", "--jobs", "0", "--json")
+    assert code == 0, err
+    settings = data["qa_settings"]
+    assert (settings["sampled"], settings["captures"], settings["capture_files"], settings["tasks"]) == (5, 1, 2, 2)
+    want = next(p for p in qa_run[1]["qa"] if p["path"] == "/World/Sky")["mse"]["mse"]
+    for item in data["qa"]:
+        for method in ("she", "splitsum"):
+            for mat in qa.MATERIALS:
+                np.testing.assert_allclose(item["mse"]["mse"][method][mat], want[method][mat], rtol=1e-12)
+    code, data, _ = run(capsys, tmp_path / "shared.usda", "--no-core", *QA_ARGS, "--jobs", "0", "--json")
+    assert [p["path"] for p in data["qa"] if p["mse"]] == sample_probes(paths, DEFAULT_QA_SAMPLE, 0)
+    assert data["qa_settings"]["sample"] == DEFAULT_QA_SAMPLE == 4
+
+
+def test_cli_defaults_are_the_librarys():
+    import argparse
+    import inspect
+
+    from usd_shexp.commands import validate as command
+
+    parser = argparse.ArgumentParser()
+    command.register(parser.add_subparsers())
+    args = parser.parse_args(["validate", "x.usda"])
+    lib = inspect.signature(validate_stage).parameters
+    assert args.qa_sample == lib["qa_sample"].default == command.DEFAULT_QA_SAMPLE
+    assert args.qa_resolution == lib["resolution"].default == command.DEFAULT_QA_RESOLUTION == 16
+    assert args.splitsum_face is lib["splitsum_face"].default is None and args.jobs is lib["jobs"].default is None
+
+
+@pytest.mark.parametrize("shape, face", [((6, 64, 64, 3), 64), ((6, 256, 256, 3), 128), ((32, 64, 3), 16),
+                                         ((100, 200, 3), 32), ((512, 1024, 3), 128)])
+def test_capture_face_is_the_captures_own_up_to_the_engines(shape, face):
+    data = np.ones(shape, dtype=np.float32)
+    env = Environment.from_cube(data) if len(shape) == 4 else Environment.from_latlong(data)
+    assert capture_face(env) == face
+
+
+def test_unbaked_sample_passes_with_warnings_and_says_nothing_was_compared(capsys):
+    """The shipped sample before baking: usd-core's validators (ShaderSdrCompliance included) find nothing,
+    each authored probe is ShExpNotBaked, QA says it had nothing to compare; --strict fails it."""
+    source = REPO / "samples" / "courtyard" / "courtyard.usda"
+    code, data, err = run(capsys, source, "--json")
+    assert code == 0, err
+    assert "usdShadeValidators:ShaderSdrCompliance" in data["core_validators"]
+    assert {(f["name"], f["severity"]) for f in data["findings"]} == {("ShExpNotBaked", "warning")}
+    assert sorted(f["prim"] for f in data["findings"]) == [f"/World/Probes/{n}" for n in ("Centre", "Corner", "NearWall")]
+    assert (data["probes"], data["baked"], data["volumes"], data["aggregate"]) == (3, 0, 1, None)
+    assert [p["skipped"] for p in data["qa"]] == [NOT_BAKED] * 3
+    assert "none of the 3 authored probe(s) and 1 probe volume(s) is baked; run `usd-shexp bake" in err
+    assert main(["validate", str(source), "--strict"]) == 1
 
 
 # -- broken inputs, edited by hand -----------------------------------------------------------
@@ -293,4 +368,6 @@ def test_usage_and_io_errors_exit_2(tmp_path, capsys):
     assert main(["validate", str(tmp_path / "ok.usda"), "--report", str(tmp_path / "file")]) == 2
     with pytest.raises(SystemExit) as exc:
         main(["validate", "--help"])
-    assert exc.value.code == 0 and "exit codes: 0 all good; 1 validation errors" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert exc.value.code == 0 and "  0  all good" in text and "  2  usage or I/O error" in text
+    assert "--max-mse-ratio R  at every alpha" in text and "--qa-sample 0 --qa-resolution 32 --splitsum-face 128" in text

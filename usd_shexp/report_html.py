@@ -195,8 +195,8 @@ def _probe_section(item: dict, render, images: Path, rel: str) -> str:
     if item.get("skipped"):
         return parts[0] + f"<p>QA skipped: {html.escape(item['skipped'])}</p></div>"
     summary, mse = item["summary"], item["mse"]
-    parts.append(f"<p>split-sum baseline: {html.escape(str(item.get('splitsum')))}; capture "
-                 f"<code>{html.escape(str(item.get('capture')))}</code>; QA {item['seconds']:.1f} s</p>")
+    parts.append(f"<p>split-sum baseline: {html.escape(str(item.get('splitsum')))} (face {item.get('splitsum_face')}); "
+                 f"capture <code>{html.escape(str(item.get('capture')))}</code></p>")
     if render is not None:
         slug = _slug(item["path"])
         strip, heat = images / f"{slug}_strip.png", images / f"{slug}_error.png"
@@ -248,7 +248,11 @@ def write_report(report: dict, renders: list, folder: str | os.PathLike) -> Path
     agg = report.get("aggregate")
     if agg:
         t = report["thresholds"]
-        parts.append(f"<h2>Reflection QA</h2><p>{agg['cases']} cases (probe x alpha x material); SHE wins "
+        q = report.get("qa_settings") or {}
+        parts.append(f"<h2>Reflection QA</h2><p>{q.get('sampled')} of {q.get('candidates')} baked probe(s) "
+                     f"({q.get('captures')} distinct capture(s)); spheres {q.get('resolution')} px; built split-sum "
+                     f"face {html.escape(str(q.get('splitsum_face')))}, {q.get('splitsum_samples')} samples.</p>"
+                     f"<p>{agg['cases']} cases (probe x alpha x material); SHE wins "
                      f"{agg['win_share']:.1%} (threshold {t['min_win_rate']:.0%}).</p>")
         parts.append(svg_plot([{"label": "SHE / split-sum", "values": agg["ratio"], "color": "#1f77b4"}],
                               agg["alphas"], "MSE ratio (geometric mean)", hline=1.0))

@@ -7,15 +7,22 @@
    (:mod:`usd_shexp.usd.validators`) -- through ``UsdValidation``'s registry,
    or, where that route fails, by calling the same check functions directly
    (the report says which route ran).
-2. Do the reflections hold up?  For every probe with a capture (or a
-   deterministic sample of ``qa_sample`` of them), the QA protocol of
-   method.md (:mod:`usd_shexp.qa`): sphere renders from 14 views, exact
-   quadrature over the capture as the reference, SHE and the split-sum
-   baseline compared with it.  The baseline is the probe's authored
-   ``shexp:legacySplitSum`` where there is one, else built from the capture
-   with :meth:`usd_shexp.splitsum.SplitSum.from_environment`.  Probe-
-   independent work (the sphere samples) is computed once; the reference and
-   the built baseline once per capture file.
+2. Do the reflections hold up?  For a deterministic sample of the baked,
+   error-free probes (``qa_sample``, default :data:`DEFAULT_QA_SAMPLE`; 0 or
+   None: all), the QA protocol of method.md (:mod:`usd_shexp.qa`): sphere
+   renders from 14 views, exact quadrature over the capture as the
+   reference, SHE and the split-sum baseline compared with it.  The
+   baseline is the probe's authored ``shexp:legacySplitSum`` where there is
+   one, else built from the capture with
+   :meth:`usd_shexp.splitsum.SplitSum.from_environment` at the capture's own
+   face size (at most :data:`ENGINE_FACE`; its bytes are reported for the
+   engine's 128 chain).
+
+Cost (what makes it fit CI): the sphere samples are computed once; the
+reference and the built baseline once per distinct capture *content*
+(identical captures, e.g. dome-only probes, share them), in ``jobs`` worker
+processes; the sphere resolution defaults to :data:`DEFAULT_RESOLUTION`
+(the protocol's 32 is ``resolution=32``, about 4x the reference cost).
 
 Thresholds (:class:`Thresholds`) turn QA numbers into pass/fail; with
 ``fix_output`` the fixable findings are fixed in a new layer that sublayers
@@ -49,6 +56,13 @@ from .probe_io import CAPTURE, LEGACY_SPLIT_SUM, ProbeDataError, read_probe  # n
 
 #: Split-sum encodings whose bytes per probe the report lists.
 SPLITSUM_ENCODINGS = ("bc6h", "rgba16f")
+#: The prefiltered chain engines ship: a built baseline's bytes are reported for this face.
+ENGINE_FACE = 128
+#: Sphere-render pixels per side by default (method.md's protocol and the benchmarks: 32).
+DEFAULT_RESOLUTION = 16
+#: Probes QA'd by default (``--qa-sample``); None or 0: all.
+DEFAULT_QA_SAMPLE = 4
+NOT_BAKED = "not baked (shexp:p and shexp:q are empty)"
 _USD_SEVERITY = {"Error": "error", "Warn": "warning", "Info": "info", "None": "info"}
 
 
@@ -63,6 +77,8 @@ class ProbeQA:
     path: str
     capture: str | None = None
     splitsum: str | None = None  # "authored: <file>" or "built from the capture"
+    splitsum_face: int | None = None  # face of the chain QA compared with
+    capture_key: str | None = None  # sha256 prefix of the capture's pixels (identical captures share it)
     result: qa.QAResult | None = None
     summary: dict | None = None
     bytes: dict = field(default_factory=dict)
@@ -85,7 +101,10 @@ class ValidationReport:
     route: str = ""  # "UsdValidation registry" or "direct (…)"
     core_validators: list = field(default_factory=list)
     probes: int = 0
+    baked: int = 0
+    volumes: int = 0
     qa: list = field(default_factory=list)  # ProbeQA
+    qa_settings: dict = field(default_factory=dict)
     aggregate: dict | None = None
     bytes: dict = field(default_factory=dict)
     thresholds: Thresholds = field(default_factory=Thresholds)
@@ -112,6 +131,9 @@ class ValidationReport:
             "findings": [f.to_dict() for f in self.findings],
             "core_validators": list(self.core_validators),
             "probes": self.probes,
+            "baked": self.baked,
+            "volumes": self.volumes,
+            "qa_settings": dict(self.qa_settings),
             "qa": [p.to_dict() for p in self.qa],
             "aggregate": self.aggregate,
             "bytes": self.bytes,
@@ -288,29 +310,76 @@ def _asset(prim, name: str):
     return value.resolvedPath or None, (str(attr.GetColorSpace()) or None)
 
 
-class _CaptureCache:
-    """Environment, reference terms and built split-sum of the capture last used (one at a time)."""
+def capture_face(env) -> int:
+    """The split-sum face a capture supports: its own cube face (lat-long ``H x 2H``: the
+    largest power of two <= ``H / 2``), at most :data:`ENGINE_FACE`.  A larger chain
+    built from it would only upsample the capture."""
+    size = env.data.shape[1] if env.layout == "cube" else env.data.shape[0] // 2
+    return int(min(ENGINE_FACE, 1 << max(int(size).bit_length() - 1, 0)))
 
-    def __init__(self, views, face_size: int, samples: int):
-        self.views, self.face_size, self.samples = views, face_size, samples
-        self.key, self.env, self.terms, self.built = None, None, None, None
 
-    def get(self, path: str, color_space: str | None):
-        from ..environment import Environment
+def _content_key(env) -> str:
+    """Identical captures (dome-only probes, say) share one key: sha256 of layout, shape and pixels."""
+    data = np.ascontiguousarray(env.data, dtype=np.float32)
+    return hashlib.sha256(f"{env.layout}:{data.shape}".encode() + data.tobytes()).hexdigest()
 
-        if self.key != (path, color_space):
-            self.key, self.built = None, None
-            self.env = Environment.load(path, color_space=color_space)
-            self.terms = qa.reference_terms(self.env, self.views)
-            self.key = (path, color_space)
-        return self.env, self.terms
 
-    def splitsum(self):
-        from ..splitsum import SplitSum
+@dataclass
+class _Capture:
+    """One distinct capture (by content) and the probe-independent QA work on it."""
 
-        if self.built is None:
-            self.built = SplitSum.from_environment(self.env, face_size=self.face_size, samples=self.samples)
-        return self.built
+    env: object
+    face: int
+    files: set = field(default_factory=set)
+    terms: list | None = None
+    built: object = None
+    needs_built: bool = False
+    error: str | None = None
+
+
+def _compute(tasks: list, jobs: int, progress: bool) -> list:
+    """Run ``(function, args)`` tasks, in this process (``jobs <= 1``) or a ``spawn`` pool.
+
+    The functions are the maths core's own (:func:`usd_shexp.qa.reference_terms`,
+    :meth:`usd_shexp.splitsum.SplitSum.from_environment`): workers import no pxr.
+    Each result is the value or the exception it raised.
+    """
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(tasks), desc="QA", unit="task", file=sys.stderr, disable=not (progress and tasks))
+
+    def call(fn, args):
+        try:
+            return fn(*args)
+        except (ValueError, MemoryError, OSError) as exc:
+            return exc
+
+    results = [None] * len(tasks)
+    with bar:
+        if jobs <= 1 or len(tasks) <= 1:
+            for i, (fn, args) in enumerate(tasks):
+                results[i] = call(fn, args)
+                bar.update()
+            return results
+        import multiprocessing
+
+        with multiprocessing.get_context("spawn").Pool(min(jobs, len(tasks))) as pool:
+            pending = [pool.apply_async(fn, args) for fn, args in tasks]
+            for i, item in enumerate(pending):
+                try:
+                    results[i] = item.get()
+                except (ValueError, MemoryError, OSError) as exc:
+                    results[i] = exc
+                bar.update()
+    return results
+
+
+def default_jobs() -> int:
+    """The CPUs this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
 
 
 def _render(name, probe_model, splitsum, views, terms, result, probe):
@@ -332,49 +401,94 @@ def _render(name, probe_model, splitsum, views, terms, result, probe):
     return preview.ProbeRender(name, tuple(qa.QA_ALPHAS), dict(qa.MATERIALS), sub, "+z", images, result, info)
 
 
-def run_qa(stage, paths: list[str], *, resolution=32, splitsum_face=128, splitsum_samples=1024,
-           renders: int = 0, progress: bool = False) -> list[ProbeQA]:
-    """QA of the probes at ``paths``; the first ``renders`` QA'd probes also get a render for the report."""
-    from tqdm import tqdm
+def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, splitsum_face: int | None = None,
+           splitsum_samples: int = 1024, jobs: int = 1, renders: int = 0, progress: bool = False,
+           stats: dict | None = None) -> list[ProbeQA]:
+    """QA of the probes at ``paths``; the first ``renders`` QA'd probes also get a render for the report.
 
-    from ..environment import EnvironmentInputError
+    Probe-independent work is shared: captures are grouped by content
+    (:func:`_content_key`), and each distinct capture gets one reference
+    (:func:`usd_shexp.qa.reference_terms`) and, when a probe of it has no
+    authored split-sum, one built chain of face ``splitsum_face`` (None: the
+    capture's own, :func:`capture_face`); these run in ``jobs`` processes.
+    ``stats`` (a dict) receives the counts of captures and tasks.
+    """
+    from ..environment import Environment, EnvironmentInputError
     from ..splitsum import SplitSum
 
     views = qa.sphere_views(resolution)
-    cache = _CaptureCache(views, splitsum_face, splitsum_samples)
-    todo = []
+    out, loaded, captures, authored_chains = {}, {}, {}, {}
+    todo = []  # (item, probe, capture key, authored split-sum or None)
     for path in paths:
         prim = stage.GetPrimAtPath(path)
+        item = out[path] = ProbeQA(path)
         capture, space = _asset(prim, CAPTURE)
-        todo.append((capture or "", space or "", path, prim))
-    out = {}
-    for capture, space, path, prim in tqdm(sorted(todo, key=lambda t: t[:3]), desc="QA", unit="probe",
-                                           file=sys.stderr, disable=not (progress and todo)):
-        start = time.perf_counter()
-        item = out[path] = ProbeQA(path, capture or None)
-        if not capture:
-            item.skipped = "no resolvable shexp:capture"
+        item.capture = capture
+        if not shexp.is_baked(prim):
+            item.skipped = NOT_BAKED
             continue
         try:
             probe = read_probe(prim)
-            env, terms = cache.get(capture, space or None)
-            authored, _ = _asset(prim, LEGACY_SPLIT_SUM)
-            if authored:
-                splitsum = SplitSum.load(authored)
-                item.splitsum = f"authored: {authored}"
-            else:
-                splitsum = cache.splitsum()
-                item.splitsum = "built from the capture"
-        except (ProbeDataError, EnvironmentInputError, OSError, ValueError) as exc:
+        except ProbeDataError as exc:
             item.skipped = f"QA not possible: {exc}"
             continue
+        if not capture:
+            item.skipped = "no resolvable shexp:capture (nothing to compare with)"
+            continue
+        try:
+            if (capture, space) not in loaded:
+                env = Environment.load(capture, color_space=space or None)
+                key = _content_key(env)
+                face = splitsum_face or capture_face(env)
+                loaded[(capture, space)] = key
+                captures.setdefault(key, _Capture(env, face))
+            key = loaded[(capture, space)]
+            authored, _ = _asset(prim, LEGACY_SPLIT_SUM)
+            if authored and authored not in authored_chains:
+                authored_chains[authored] = SplitSum.load(authored)
+        except (EnvironmentInputError, OSError, ValueError) as exc:
+            item.skipped = f"QA not possible: {exc}"
+            continue
+        captures[key].files.add(capture)
+        captures[key].needs_built |= not authored
+        todo.append((item, probe, key, authored))
+
+    tasks, owners = [], []
+    for key, cap in captures.items():
+        tasks.append((qa.reference_terms, (cap.env, views)))
+        owners.append((key, "terms"))
+        if cap.needs_built:
+            tasks.append((SplitSum.from_environment, (cap.env, cap.face, splitsum_samples)))
+            owners.append((key, "built"))
+    for (key, what), value in zip(owners, _compute(tasks, jobs, progress)):
+        if isinstance(value, Exception):
+            captures[key].error = f"{what} failed: {value}"
+        else:
+            setattr(captures[key], what, value)
+    if stats is not None:
+        stats.update(captures=len(captures), capture_files=len(loaded), tasks=len(tasks))
+
+    for item, probe, key, authored in todo:
+        start = time.perf_counter()
+        cap = captures[key]
+        if cap.error:
+            item.skipped = f"QA not possible: {cap.error}"
+            continue
+        if authored:
+            splitsum, item.splitsum = authored_chains[authored], f"authored: {authored}"
+            engine_face = splitsum.face_size
+        else:
+            splitsum, item.splitsum = cap.built, "built from the capture"
+            engine_face = max(ENGINE_FACE, splitsum.face_size)
+        item.splitsum_face = splitsum.face_size
+        item.capture_key = key[:16]
         model = probe if probe.color_space == WORKING_SPACE else _InWorkingSpace(probe)
-        item.result = qa.compare(env, {"she": model, "splitsum": splitsum}, views=views, terms=terms)
+        item.result = qa.compare(cap.env, {"she": model, "splitsum": splitsum}, views=views, terms=cap.terms)
         item.summary = qa.aggregate([item.result])
         item.bytes = {"she_float32": probe.nbytes("float32"), "she_float16": probe.nbytes("float16")}
-        item.bytes.update({f"splitsum_{enc}": int(splitsum.nbytes(enc)) for enc in SPLITSUM_ENCODINGS})
+        item.bytes.update({f"splitsum_{enc}": int(SplitSum.nbytes_chain(engine_face, enc)) for enc in SPLITSUM_ENCODINGS})
         if renders > sum(1 for p in out.values() if p.render is not None):
-            item.render = _render(path, model, splitsum, views, terms, item.result, probe)
+            item.render = _render(item.path, model, splitsum, views, cap.terms, item.result, probe)
         item.seconds = time.perf_counter() - start
     return [out[p] for p in paths]
 
@@ -393,23 +507,27 @@ def validate_stage(
     stage_path: str,
     *,
     qa_enabled: bool = True,
-    qa_sample: int | None = None,
+    qa_sample: int | None = DEFAULT_QA_SAMPLE,
     seed: int = 0,
     geometry: bool = False,
     core: bool = True,
     thresholds: Thresholds = Thresholds(),
     fix_output: str | None = None,
-    resolution: int = 32,
-    splitsum_face: int = 128,
+    resolution: int = DEFAULT_RESOLUTION,
+    splitsum_face: int | None = None,
     splitsum_samples: int = 1024,
+    jobs: int | None = None,
     renders: int = 0,
     progress: bool = False,
 ) -> ValidationReport:
     """Validate ``stage_path``; see the module doc.  Never modifies the stage's layers.
 
-    ``qa_sample``: QA at most this many probes (deterministic in ``seed``);
-    ``resolution``: sphere-render pixels per side (the protocol's 32);
-    ``renders``: how many probes get images for the HTML report.
+    ``qa_sample``: QA at most this many of the baked, error-free probes
+    (deterministic in ``seed``; None or 0: all); ``resolution``: sphere-render
+    pixels per side (the protocol's is 32); ``splitsum_face``: face of the
+    built baseline (None: each capture's own, at most 128); ``jobs``: worker
+    processes for the per-capture work (None: one per CPU; 0 or 1: this
+    process); ``renders``: how many probes get images for the HTML report.
     """
     t0 = time.perf_counter()
     stage = open_stage(stage_path)
@@ -426,14 +544,31 @@ def validate_stage(
         report.findings = findings
         t1 = time.perf_counter()
         prims = shexp.probe_prims(stage)
-        report.probes = len(prims)
+        baked = {str(p.GetPath()) for p in prims if shexp.is_baked(p)}
+        report.probes, report.baked = len(prims), len(baked)
+        report.volumes = sum(1 for p in stage.Traverse() if shexp.applied(p, shexp.VOLUME_API))
         if qa_enabled:
+            jobs = default_jobs() if jobs is None else jobs
             broken = {f.prim for f in findings if f.severity == "error" and f.validator.startswith(shexp.PLUGIN_NAME)}
-            paths = sample_probes([str(p.GetPath()) for p in prims], qa_sample, seed)
-            sound = [p for p in paths if p not in broken]
-            report.qa = run_qa(stage, sound, resolution=resolution, splitsum_face=splitsum_face,
-                               splitsum_samples=splitsum_samples, renders=renders, progress=progress)
-            report.qa += [ProbeQA(p, skipped="validation errors on this probe") for p in paths if p in broken]
+            every = [str(p.GetPath()) for p in prims]
+            candidates = [p for p in every if p in baked and p not in broken]
+            chosen = set(sample_probes(candidates, qa_sample or None, seed))
+            stats = {}
+            done = run_qa(stage, [p for p in every if p in chosen], resolution=resolution, splitsum_face=splitsum_face,
+                          splitsum_samples=splitsum_samples, jobs=jobs, renders=renders, progress=progress, stats=stats)
+            done = {p.path: p for p in done}
+            for path in every:
+                if path in done:
+                    report.qa.append(done[path])
+                elif path not in baked:
+                    report.qa.append(ProbeQA(path, skipped=NOT_BAKED))
+                elif path in broken:
+                    report.qa.append(ProbeQA(path, skipped="validation errors on this probe"))
+            report.qa_settings = {
+                "sample": qa_sample or None, "seed": seed, "sampled": len(chosen), "candidates": len(candidates),
+                "resolution": resolution, "splitsum_face": splitsum_face or "capture", "splitsum_samples": splitsum_samples,
+                "engine_face": ENGINE_FACE, "jobs": jobs, **stats,
+            }
             results = [p.result for p in report.qa if p.result is not None]
             report.aggregate = qa.aggregate(results) if results else None
             report.bytes = _bytes_summary(report.qa)
@@ -452,5 +587,6 @@ def validate_stage(
 
 __all__ = [
     "ValidateInputError", "Thresholds", "ProbeQA", "ValidationReport", "validate_stage", "run_checks", "run_qa",
-    "sample_probes", "core_validator_names", "open_stage",
+    "sample_probes", "core_validator_names", "open_stage", "capture_face", "default_jobs", "ENGINE_FACE",
+    "DEFAULT_RESOLUTION", "DEFAULT_QA_SAMPLE",
 ]

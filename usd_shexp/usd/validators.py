@@ -169,6 +169,12 @@ def _coefficient_arrays(prim) -> dict[str, np.ndarray | None]:
     return out
 
 
+def is_baked(prim: Usd.Prim) -> bool:
+    """False when ``shexp:p`` and ``shexp:q`` are both empty or missing (authored but not baked yet)."""
+    arrays = _coefficient_arrays(prim)
+    return any(v is not None and len(v) for v in arrays.values()) or bool(_wrong_types(prim))
+
+
 def degrees_from_lengths(p_len: int, q_len: int) -> tuple[int, int] | None:
     """``(p_degree, q_degree)`` that array lengths imply, or None if none does.
 
@@ -188,12 +194,12 @@ def check_coefficients(prim: Usd.Prim) -> list[Finding]:
             _finding("ShExpCoefficientCount", "error", prim, name, f"holds a {kind}, expected color3f[]")
             for name, kind in wrong.items()
         ]
-    arrays = _coefficient_arrays(prim)
-    lengths = {k: (0 if v is None else len(v)) for k, v in arrays.items()}
-    if lengths[P] == 0 and lengths[Q] == 0:
+    if not is_baked(prim):
         return [
             _finding("ShExpNotBaked", "warning", prim, P, f"{P} and {Q} are empty: the probe is not baked (run usd-shexp bake)")
         ]
+    arrays = _coefficient_arrays(prim)
+    lengths = {k: (0 if v is None else len(v)) for k, v in arrays.items()}
     found = []
     degrees = {P: _int_value(prim, P_DEGREE), Q: _int_value(prim, Q_DEGREE)}
     fixable = degrees_from_lengths(lengths[P], lengths[Q]) is not None
