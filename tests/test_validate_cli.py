@@ -120,7 +120,9 @@ def test_good_stage_passes_and_reports_every_number(qa_run):
     assert by_path["/World/Sky"]["capture_key"] == by_path["/World/SkyAuthored"]["capture_key"]  # one sky.exr
     settings = data["qa_settings"]
     assert (settings["captures"], settings["tasks"], settings["sampled"], settings["resolution"]) == (2, 4, 3, 8)
-    assert settings["jobs"] >= 1 and data["baked"] == 3 and data["volumes"] == 0
+    assert settings["jobs"] == 2 and data["baked"] == 3 and data["volumes"] == 0
+    assert set(data["timings"]) == {"checks_s", "qa_s", "qa_shared_s", "total_s"} and data["version"]
+    assert 0 < data["timings"]["qa_shared_s"] < data["timings"]["qa_s"] < data["timings"]["total_s"]
     agg = data["aggregate"]
     assert agg["cases"] == 3 * 6 * 2 and agg["alphas"] == list(qa.QA_ALPHAS)
     assert data["bytes"]["she_float32"]["total"] == 3 * 396

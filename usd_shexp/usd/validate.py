@@ -123,8 +123,11 @@ class ValidationReport:
         return 1 if bad or self.threshold_failures else 0
 
     def to_dict(self) -> dict:
+        from .. import __version__
+
         return {
             "stage": self.stage,
+            "version": __version__,
             "exit_code": self.exit_code,
             "route": self.route,
             "counts": {s: self.count(s) for s in shexp.SEVERITIES},
@@ -411,7 +414,9 @@ def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, spl
     (:func:`usd_shexp.qa.reference_terms`) and, when a probe of it has no
     authored split-sum, one built chain of face ``splitsum_face`` (None: the
     capture's own, :func:`capture_face`); these run in ``jobs`` processes.
-    ``stats`` (a dict) receives the counts of captures and tasks.
+    ``stats`` (a dict) receives the counts of captures and tasks and the
+    wall time of that shared work (``shared_s``); a probe's ``seconds`` is
+    its own comparison only.
     """
     from ..environment import Environment, EnvironmentInputError
     from ..splitsum import SplitSum
@@ -460,13 +465,16 @@ def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, spl
         if cap.needs_built:
             tasks.append((SplitSum.from_environment, (cap.env, cap.face, splitsum_samples)))
             owners.append((key, "built"))
-    for (key, what), value in zip(owners, _compute(tasks, jobs, progress)):
+    t0 = time.perf_counter()
+    computed = _compute(tasks, jobs, progress)
+    shared_s = time.perf_counter() - t0
+    for (key, what), value in zip(owners, computed):
         if isinstance(value, Exception):
             captures[key].error = f"{what} failed: {value}"
         else:
             setattr(captures[key], what, value)
     if stats is not None:
-        stats.update(captures=len(captures), capture_files=len(loaded), tasks=len(tasks))
+        stats.update(captures=len(captures), capture_files=len(loaded), tasks=len(tasks), shared_s=shared_s)
 
     for item, probe, key, authored in todo:
         start = time.perf_counter()
@@ -567,8 +575,10 @@ def validate_stage(
             report.qa_settings = {
                 "sample": qa_sample or None, "seed": seed, "sampled": len(chosen), "candidates": len(candidates),
                 "resolution": resolution, "splitsum_face": splitsum_face or "capture", "splitsum_samples": splitsum_samples,
-                "engine_face": ENGINE_FACE, "jobs": jobs, **stats,
+                "engine_face": ENGINE_FACE, "jobs": jobs,
+                **{k: v for k, v in stats.items() if k != "shared_s"},
             }
+            report.timings["qa_shared_s"] = stats.get("shared_s", 0.0)
             results = [p.result for p in report.qa if p.result is not None]
             report.aggregate = qa.aggregate(results) if results else None
             report.bytes = _bytes_summary(report.qa)
@@ -581,7 +591,7 @@ def validate_stage(
     finally:
         if fix_tmp and os.path.exists(fix_tmp):
             os.unlink(fix_tmp)
-    report.timings = {"checks_s": t1 - t0, "qa_s": time.perf_counter() - t1, "total_s": time.perf_counter() - t0}
+    report.timings.update(checks_s=t1 - t0, qa_s=time.perf_counter() - t1, total_s=time.perf_counter() - t0)
     return report
 
 
