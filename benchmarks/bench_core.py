@@ -72,6 +72,9 @@ def main(argv=None) -> int:
             env = Environment.load(path)
         capture = env.to_cube(64)  # what a bake writes: a face-64 cube capture
         fit_s, probe = median_time(lambda: fitter.fit(capture), args.repeats)
+        batch = [capture] * 64
+        batch_s, _ = median_time(lambda: fitter.fit_many(batch), max(1, args.repeats // 2))
+        batch_s /= len(batch)
         pre_s, chain = median_time(lambda: SplitSum.from_environment(capture, 128, 1024), args.prefilter_repeats)
         t = time.perf_counter()
         terms = qa.reference_terms(capture, views)
@@ -80,9 +83,10 @@ def main(argv=None) -> int:
         res16 = qa.compare(capture, {"she": as_float16(probe), "splitsum": chain}, views=views, terms=terms)
         results.append(res)
         results16.append(res16)
-        rows.append({"env": path.stem, "fit_s": fit_s, "prefilter_s": pre_s, "reference_s": ref_s, "qa": res.to_dict()})
-        print(f"{path.stem:10s} fit {fit_s * 1e3:7.1f} ms  prefilter {pre_s:6.2f} s  ratio {fit_s / pre_s:.4f}"
-              f"  (reference {ref_s:.1f} s)")
+        rows.append({"env": path.stem, "fit_s": fit_s, "fit_batched_s": batch_s, "prefilter_s": pre_s,
+                     "reference_s": ref_s, "qa": res.to_dict()})
+        print(f"{path.stem:10s} fit {fit_s * 1e3:7.1f} ms (batched {batch_s * 1e3:5.1f} ms)  prefilter {pre_s:6.2f} s"
+              f"  ratio {fit_s / pre_s:.4f} (batched {batch_s / pre_s:.5f})  (reference {ref_s:.1f} s)")
         for mat in qa.MATERIALS:
             print(f"  {mat:10s} SHE/split-sum " + " ".join(f"{r:6.3f}" for r in res.ratio(mat)))
     agg = qa.aggregate(results)
@@ -95,8 +99,10 @@ def main(argv=None) -> int:
     print(f"cases won: {agg['win_share'] * 100:.1f} % of {agg['cases']} (talk: 95 %); float16: {agg16['win_share'] * 100:.1f} %")
     fit_med = statistics.median(r["fit_s"] for r in rows)
     pre_med = statistics.median(r["prefilter_s"] for r in rows)
+    batch_med = statistics.median(r["fit_batched_s"] for r in rows)
     print(f"\nfit vs prefilter (median over HDRIs): {fit_med * 1e3:.1f} ms vs {pre_med:.2f} s"
-          f" -> ratio {fit_med / pre_med:.4f} (talk, GPU: 0.61)")
+          f" -> ratio {fit_med / pre_med:.4f}; batched fit {batch_med * 1e3:.1f} ms/probe"
+          f" -> ratio {batch_med / pre_med:.5f} (talk, GPU: 0.61)")
     probe_bytes = {"float32": ShExpProbe.nbytes(probe, "float32"), "float16": ShExpProbe.nbytes(probe, "float16")}
     chain_bytes = {enc: SplitSum.nbytes_chain(128, enc) for enc in ("bc6h", "rgba16f")}
     print("\nbytes per probe:")
@@ -108,7 +114,7 @@ def main(argv=None) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps({
             "aggregate": agg, "aggregate_float16": agg16, "talk": TALK, "rows": rows,
-            "fit_s_median": fit_med, "prefilter_s_median": pre_med,
+            "fit_s_median": fit_med, "fit_batched_s_median": batch_med, "prefilter_s_median": pre_med,
             "bytes": {"she": probe_bytes, "splitsum": chain_bytes},
         }, indent=2))
     return 0
