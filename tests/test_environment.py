@@ -172,6 +172,14 @@ def test_colour_space_conversion_matches_published_ap1_to_rec709_matrix(tmp_path
     np.testing.assert_allclose(env.data, expected, atol=3e-3)
 
 
+def test_working_space_can_be_chosen(tmp_path):
+    px = np.random.default_rng(7).random((8, 16, 3)).astype(np.float32)
+    path = write_image(tmp_path / "rec709.exr", px)
+    env = Environment.load(path, color_space="lin_rec709_scene", working_space="lin_ap1_scene")
+    back = Environment.load(write_image(tmp_path / "ap1.exr", env.data), color_space="lin_ap1_scene")
+    np.testing.assert_allclose(back.data, px, atol=1e-5)
+
+
 def test_unknown_colour_space_names_the_file(tmp_path):
     path = write_image(tmp_path / "e.exr", np.ones((8, 16, 3), np.float32))
     with pytest.raises(EnvironmentInputError, match=r"e\.exr.*unknown colour space 'not_a_space'"):

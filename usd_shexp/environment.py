@@ -138,6 +138,7 @@ class Environment:
         color_space: str | None = None,
         layout: str | None = None,
         nonfinite: str = "error",
+        working_space: str = colorspace.WORKING_SPACE,
     ) -> "Environment":
         """Read an environment image through OpenImageIO.
 
@@ -145,7 +146,8 @@ class Environment:
         file's ``envmap`` attribute (OIIO ``textureformat``) or its shape
         (height 6 x width is a cube, width 2 x height a lat-long).
         ``color_space``: the file's colour space (USD token or OCIO name);
-        None means the working space.  ``nonfinite``: ``'error'`` (default)
+        None means the file is already in ``working_space``
+        (``lin_rec709_scene`` unless told otherwise).  ``nonfinite``: ``'error'`` (default)
         or ``'zero'`` to replace NaN/Inf by 0 with a warning.  Negative
         radiance is clamped to 0 with a warning that counts the pixels.
         """
@@ -191,7 +193,7 @@ class Environment:
             pixels = np.where(bad, 0.0, pixels).astype(np.float32)
         if color_space is not None:
             try:
-                pixels = colorspace.convert(pixels, color_space)
+                pixels = colorspace.convert(pixels, color_space, working_space)
             except colorspace.ColorSpaceError as exc:
                 raise EnvironmentInputError(f"{path}: {exc}") from None
         neg = pixels < 0
