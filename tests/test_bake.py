@@ -220,6 +220,7 @@ def test_probe_layer_structure_and_reproducible_captures(tmp_path):
     stage = Usd.Stage.Open(out)
     fitter = Fitter(options.fit_settings())
     assert stage.GetPrimAtPath("/World/Box").IsA(UsdGeom.Cube)  # the whole scene shows through
+    written = {}
     for result in report.probes:
         prim = stage.GetPrimAtPath(result.path)
         probe = read_probe(prim)
@@ -229,9 +230,15 @@ def test_probe_layer_structure_and_reproducible_captures(tmp_path):
         spec = inp.spec()
         inp.close()
         assert spec.format == oiio.HALF and (spec.width, spec.height) == (8, 48)
-        # the validator's reproduction: the same Fitter settings on the written capture
-        refit = fitter.fit(Environment.load(capture))
-        assert refit.bit_equal(probe)
+        written[result.path] = (probe, capture)
+    # the validator's reproduction: the same Fitter settings on the written captures of a chunk
+    # (probes sorted by path, chunk_size at a time) give the coefficients bit for bit
+    ordered = sorted(written)
+    for start in range(0, len(ordered), options.chunk_size):
+        members = ordered[start : start + options.chunk_size]
+        refits = fitter.fit_many([Environment.load(written[p][1]) for p in members])
+        for path, refit in zip(members, refits):
+            assert refit.bit_equal(written[path][0]), path
 
 
 def test_results_do_not_depend_on_jobs(tmp_path):

@@ -10,8 +10,10 @@ import sys
 from ..cli import UsageError
 
 EPILOG = """exit codes: 0 every probe baked; 1 some probes failed (the others are written,
-unless --strict); 2 usage or input error (stage does not open, no probes, output
-not writable)."""
+unless --strict) or a worker was lost (nothing written); 2 usage or input error
+(stage does not open, no probes, output not writable, scheduler unreachable);
+130 interrupted (nothing written).  An interrupted bake keeps its finished chunks
+in .OUT.journal/: rerun with --incremental to continue."""
 
 
 def register(subparsers) -> None:
@@ -37,6 +39,12 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="base seed (per-probe seeds derive from it and the prim path)")
     p.add_argument("--time", type=float, default=None, help="bake time code (default: the default time)")
     p.add_argument("-j", "--jobs", type=int, default=1, help="worker processes (0: run in this process)")
+    p.add_argument("--chunk-size", type=int, default=64,
+                   help="probes captured and fitted together (fixes the result; independent of --jobs)")
+    p.add_argument("--incremental", action="store_true",
+                   help="re-use every probe of an earlier (or interrupted) bake of OUT whose inputs are unchanged")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="run the chunks on a Dask distributed cluster (e.g. tcp://host:8786) instead of --jobs")
     p.add_argument("--strict", action="store_true", help="stop at the first failed probe and write nothing")
     p.add_argument("--json", action="store_true", help="print a machine-readable summary on stdout")
     p.set_defaults(func=run)
@@ -45,8 +53,10 @@ def register(subparsers) -> None:
 def run(args) -> int:
     from ..usd.bake import BakeInputError, BakeOptions, bake_stage
 
-    if args.capture_size < 1 or args.bounces < 0 or args.supersample < 1 or args.jobs < 0 or args.fit_samples < 1:
-        raise UsageError("--capture-size, --supersample and --fit-samples must be >= 1; --bounces, --jobs >= 0")
+    if (args.capture_size < 1 or args.bounces < 0 or args.supersample < 1 or args.jobs < 0 or args.fit_samples < 1
+            or args.chunk_size < 1):
+        raise UsageError("--capture-size, --supersample, --fit-samples and --chunk-size must be >= 1; "
+                         "--bounces, --jobs >= 0")
     options = BakeOptions(
         capture=args.capture,
         capture_size=args.capture_size,
@@ -57,9 +67,12 @@ def run(args) -> int:
         alpha_range=tuple(args.alpha_range),
         seed=args.seed,
         fit_samples=args.fit_samples,
+        chunk_size=args.chunk_size,
         jobs=args.jobs,
         strict=args.strict,
         time=args.time,
+        incremental=args.incremental,
+        scheduler=args.scheduler,
     )
     bar = None
 
@@ -78,6 +91,10 @@ def run(args) -> int:
         raise UsageError(str(exc)) from None
     except ValueError as exc:  # invalid fit settings (degrees, sample count)
         raise UsageError(str(exc)) from None
+    except KeyboardInterrupt:
+        print("usd-shexp bake: interrupted; the output was not written; finished chunks are journaled: "
+              "rerun with --incremental to continue", file=sys.stderr)
+        return 130
     finally:
         if bar is not None:
             bar.close()
@@ -91,5 +108,7 @@ def run(args) -> int:
     else:
         t = report.timings
         where = report.output or "nothing written" + (" (--strict)" if report.aborted else "")
-        print(f"baked {len(report.baked)}/{len(report.probes)} probes in {t.get('total_s', 0.0):.1f} s -> {where}")
+        reused = sum(p.reused == "coefficients" for p in report.probes)
+        note = f" ({reused} re-used)" if args.incremental else ""
+        print(f"baked {len(report.baked)}/{len(report.probes)} probes{note} in {t.get('total_s', 0.0):.1f} s -> {where}")
     return report.exit_code

@@ -2,7 +2,7 @@
 
 Data flows one way (``bake_stage``)::
 
-    stage --find_probes--> sites --capture--> cube EXRs --Fitter--> coefficients --> layer
+    stage --find_probes--> sites --chunks--> [capture -> EXR -> fit_many] --> journal --> layer
 
 * Captures (``--capture``): ``file`` reads the probe's authored
   ``shexp:capture`` (lat-long or cube, in its colour-space metadata);
@@ -13,32 +13,39 @@ Data flows one way (``bake_stage``)::
   stage has geometry, else ``dome``.
 * Every capture is written as a half-float OpenEXR cube map under
   ``<output stem>_captures/`` next to the output layer (one file per prim path,
-  mirroring it in folders), and the fit reads that very file back, so the
-  validator reproduces the reference from ``shexp:capture`` exactly.
-* Probes run in ``jobs`` worker processes (``spawn`` context: neither pxr nor
-  Embree survives ``fork``).  Workers never import pxr: each receives the
-  pickled :class:`usd_shexp.scene.Scene` once and builds its Embree scene and
-  its :class:`usd_shexp.fit.Fitter` tables once, in the pool initialiser.
-  BLAS runs single-threaded in workers, so results are bit-identical for any
-  ``jobs``.
-* Seeds: every fit uses ``seed`` (so the fit's sample set and design matrix
-  are shared by all probes); a probe's capture (ray-cast jitter) uses
+  mirroring it in folders), and the fit reads that very file back.
+* Chunks: the probes, sorted by prim path, are cut into consecutive chunks of
+  ``chunk_size``; a chunk is captured and fitted by one worker in one batch
+  (:mod:`usd_shexp.usd.bake_worker`).  A fit's bits depend on its batch, so
+  the chunks (not ``--jobs`` or the scheduler) fix the result: local, pooled
+  and Dask bakes are bit-identical, and refitting a chunk's written captures
+  with ``Fitter.fit_many`` reproduces its coefficients bit for bit.  Memory
+  is bounded by the chunks in flight, whatever the probe count.
+* Where chunks run: :mod:`usd_shexp.usd.bake_executors` (this process,
+  ``jobs`` spawned processes, or a Dask cluster).
+* Seeds: every fit uses ``seed``; a probe's capture (ray-cast jitter) uses
   :func:`probe_seed` ``(seed, prim path)``, so a probe's result depends on
   neither the order nor the worker that baked it.
-* The output layer sublayers the input by a relative path, copies its stage
-  metadata (``upAxis``, ``metersPerUnit``, time codes, ``defaultPrim``), holds
-  ``over``\\ s that apply ``ShExpLightProbeAPI`` and author the coefficients,
-  plus ``def Xform`` children for the generated probes of a volume, and
-  records the settings in ``customLayerData["usdShExp"]``.  It is saved to a
-  temporary file in the output folder and renamed over the output.
+* Incremental rebakes and interruptions (:mod:`usd_shexp.usd.bake_journal`):
+  every probe prim records its input fingerprint and its chunk's; finished
+  chunks are journaled next to the output as they come back; with
+  ``incremental`` a chunk whose members all match (in the previous layer or
+  the journal) is re-used as is, and a probe that matches but sits in a
+  changed chunk re-uses its capture and is only refitted.  So an incremental
+  rebake writes the same bits as a full one.
+* The output layer (:mod:`usd_shexp.usd.bake_layer`) sublayers the input by a
+  relative path, copies its stage metadata, holds ``over``\\ s that apply
+  ``ShExpLightProbeAPI`` and author the coefficients, plus ``def Xform``
+  children for the generated probes of a volume, and records the settings
+  in ``customLayerData["usdShExp"]``.  It is saved to a temporary file in
+  the output folder and renamed over the output, only once every chunk is
+  back.
 """
 
 from __future__ import annotations
 
-import concurrent.futures
 import contextlib
 import hashlib
-import multiprocessing
 import os
 import time as _time
 import warnings
@@ -47,16 +54,15 @@ from typing import Callable
 
 import numpy as np
 
-from ..environment import Environment
-from ..fit import Fitter, FitSettings
+from ..fit import FitSettings
 from ..probe import ShExpProbe
 
 CAPTURE_MODES = ("auto", "file", "dome", "raycast")
 LAYER_EXTENSIONS = (".usda", ".usdc", ".usd")
 #: Name of the shared dome capture in the captures folder ('-' never occurs in a prim name).
 DOME_CAPTURE = "dome-environment.exr"
-#: Environment variables that pin BLAS/OpenMP to one thread in workers.
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")
+#: Options that change where or how a bake runs, never its result (left out of the layer's record).
+RUN_OPTIONS = ("jobs", "strict", "incremental", "scheduler")
 
 
 class BakeInputError(Exception):
@@ -69,7 +75,11 @@ class BakeOptions:
 
     ``time``: bake time code (None: the default time); ``capture_size``: face
     of ray-cast and resampled captures; ``fit_samples``/``target_face``: the
-    fit's sample count and target-quadrature cube face (:class:`FitSettings`).
+    fit's sample count and target-quadrature cube face (:class:`FitSettings`);
+    ``chunk_size``: probes per chunk (captured and fitted together);
+    ``incremental``: re-use unchanged probes of an earlier bake of this
+    output; ``scheduler``: a Dask scheduler address (``tcp://host:8786``) to
+    run the chunks on instead of ``jobs`` local processes.
     """
 
     capture: str = "auto"
@@ -82,9 +92,12 @@ class BakeOptions:
     seed: int = 0
     fit_samples: int = 2048
     target_face: int = 32
+    chunk_size: int = 64
     jobs: int = 1
     strict: bool = False
     time: float | None = None
+    incremental: bool = False
+    scheduler: str | None = None
 
     def fit_settings(self) -> FitSettings:
         lo, hi = self.alpha_range
@@ -95,7 +108,12 @@ class BakeOptions:
 
 @dataclass
 class ProbeResult:
-    """One probe's outcome; ``capture`` is the written file relative to the output layer."""
+    """One probe's outcome; ``capture`` is the written file relative to the output layer.
+
+    ``reused``: for an incremental rebake, ``"coefficients"`` (taken from the
+    earlier bake) or ``"capture"`` (its capture re-used, refitted); None when
+    baked from scratch.
+    """
 
     path: str
     mode: str | None = None
@@ -107,6 +125,9 @@ class ProbeResult:
     fit_s: float = 0.0
     fit_error: float | None = None
     probe: ShExpProbe | None = field(default=None, repr=False)
+    reused: str | None = None
+    fingerprint: str | None = field(default=None, repr=False)
+    chunk: str | None = field(default=None, repr=False)
 
 
 @dataclass
@@ -122,6 +143,9 @@ class BakeReport:
     warnings: list[str] = field(default_factory=list)
     aborted: bool = False
     scene_hash: str | None = None
+    chunks: int = 0
+    chunks_run: int = 0
+    interrupted: str | None = None
 
     @property
     def failed(self) -> list[ProbeResult]:
@@ -144,8 +168,11 @@ class BakeReport:
             "captures_dir": self.captures_dir,
             "found": len(self.probes),
             "baked": len(self.baked),
+            "reused": {k: sum(p.reused == k for p in self.probes) for k in ("coefficients", "capture")},
+            "chunks": {"total": self.chunks, "run": self.chunks_run},
             "failed": [{"path": p.path, "reason": p.reason} for p in self.failed],
             "aborted": self.aborted,
+            "interrupted": self.interrupted,
             "timings": dict(self.timings),
             "options": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self.options).items()},
             "warnings": list(self.warnings),
@@ -161,6 +188,7 @@ class BakeReport:
                     "capture_s": p.capture_s,
                     "fit_s": p.fit_s,
                     "fit_error": p.fit_error,
+                    "reused": p.reused,
                 }
                 for p in self.probes
             ],
@@ -177,107 +205,6 @@ def probe_seed(seed: int, path: str) -> int:
 def capture_file(captures_dir: str, path: str) -> str:
     """Capture file of prim ``path``: ``captures_dir/<path's names as folders>.exr``."""
     return os.path.join(captures_dir, *path.strip("/").split("/")) + ".exr"
-
-
-# -- worker side (no pxr) -------------------------------------------------------
-_WORKER: dict = {}
-
-
-def _init_worker(shared: dict, renderer=None) -> None:
-    """Pool initialiser: this worker's renderer and fitter, from the bake's shared state.
-
-    ``shared``: ``scene`` (or None), ``render_seed``, ``irradiance``
-    (bounces -> the renderer's probe-independent lighting solve, computed
-    once in the main process), ``fitter`` (a :class:`Fitter` with its tables
-    built) and ``capture_args``.  Only the Embree BVH is rebuilt here: it
-    cannot be pickled.
-    """
-    _WORKER.update(fitter=shared["fitter"], capture_args=shared["capture_args"], error=None)
-    try:  # an exception escaping a pool initialiser would make the pool respawn workers forever
-        if renderer is None and shared["scene"] is not None:
-            from ..raycast import CaptureRenderer
-
-            renderer = CaptureRenderer(shared["scene"], seed=shared["render_seed"])
-            for bounces, irradiance in shared["irradiance"].items():  # the main process's lighting solve
-                renderer.set_irradiance(bounces, irradiance)
-    except Exception as exc:
-        _WORKER["error"] = f"worker set-up failed: {type(exc).__name__}: {exc}"
-    _WORKER["renderer"] = renderer
-
-
-def _bake_one(task: dict) -> dict:
-    """Capture (unless already written), write, read back and fit one probe.
-
-    Returns a picklable dict; any error becomes ``{"ok": False, "reason": ...}``.
-    """
-    out = {"path": task["path"], "mode": task["mode"], "generated": task.get("generated", False),
-           "dome": task.get("dome", False), "ok": False, "capture_s": 0.0, "fit_s": 0.0}
-    args = _WORKER["capture_args"]
-    if _WORKER["error"]:
-        return {**out, "reason": _WORKER["error"]}
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            t0 = _time.perf_counter()
-            if task["mode"] == "raycast":
-                faces = _WORKER["renderer"].capture(
-                    np.asarray(task["position"]), args["face_size"], args["bounces"], args["supersample"], task["seed"]
-                )
-                _write_capture(Environment.from_cube(faces), task["capture_out"])
-            elif task["mode"] == "file":
-                env = Environment.load(task["source"], color_space=task["color_space"])
-                _write_capture(env.to_cube(args["face_size"]), task["capture_out"])
-            out["capture_s"] = _time.perf_counter() - t0
-            t1 = _time.perf_counter()
-            env = Environment.load(task["capture_out"])
-            probe = _WORKER["fitter"].fit(env)
-            out["fit_s"] = _time.perf_counter() - t1
-        if not (np.all(np.isfinite(probe.p)) and np.all(np.isfinite(probe.q))):
-            raise FloatingPointError("the fit produced non-finite coefficients")
-        out.update(ok=True, probe=probe.to_dict(), warnings=[f"{task['path']}: {w.message}" for w in caught])
-    except Exception as exc:  # a failed probe never stops the others
-        out["reason"] = f"{type(exc).__name__}: {exc}"
-    return out
-
-
-def _write_capture(env: Environment, path: str) -> None:
-    """Half-float OpenEXR cube map, atomically (Environment.save renames a temp file)."""
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    env.save(path, dtype="half")
-
-
-class _InProcess:
-    """``jobs == 0`` debugging path: the worker functions in this process."""
-
-    def __init__(self, initargs):
-        _init_worker(*initargs)
-
-    def imap_unordered(self, fn, tasks, chunksize=1):
-        return map(fn, tasks)
-
-    def terminate(self):
-        pass
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
-
-def _pool(jobs: int, initargs):
-    if jobs <= 0:
-        return _InProcess(initargs)
-    saved = {k: os.environ.get(k) for k in _THREAD_VARS}
-    os.environ.update({k: "1" for k in _THREAD_VARS})
-    try:
-        return multiprocessing.get_context("spawn").Pool(jobs, _init_worker, initargs)
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 # -- main side (pxr) -----------------------------------------------------------------
@@ -370,9 +297,89 @@ def _plan(sites, mode, scene, dome_env, renderer, captures_dir, seed):
     return tasks, dome_sites, failed
 
 
-def _relative(path: str, start: str) -> str:
-    rel = os.path.relpath(path, start).replace(os.sep, "/")
-    return rel if rel.startswith("../") else f"./{rel}"
+
+
+# -- fingerprints and chunks -----------------------------------------------------------
+def _fingerprint_base(options: BakeOptions) -> dict:
+    from .. import __version__
+
+    capture = {"size": options.capture_size, "bounces": options.bounces, "supersample": options.supersample,
+               "seed": options.seed}
+    return {"version": __version__, "capture": capture, "fit": asdict(options.fit_settings())}
+
+
+def _task_fingerprint(task: dict, base: dict, scene_hash: str | None) -> str:
+    """The probe's input fingerprint (see :mod:`usd_shexp.usd.bake_journal`)."""
+    from .bake_journal import file_digest, fingerprint
+
+    record = {**base, "path": task["path"], "mode": task["mode"], "position": list(task["position"])}
+    if task["mode"] == "raycast":
+        record["scene"] = scene_hash
+    elif task["mode"] == "file":
+        try:
+            record["source"] = file_digest(task["source"])
+        except OSError:
+            return ""  # never matches: the capture fails and is reported
+        record["color_space"] = task["color_space"]
+    return fingerprint(record)
+
+
+def _chunks(tasks: list[dict], size: int) -> list[dict]:
+    """Tasks sorted by prim path, cut into consecutive chunks of ``size`` (the last may be shorter)."""
+    from .bake_journal import chunk_fingerprint
+
+    ordered = sorted(tasks, key=lambda t: t["path"])
+    chunks = []
+    for index, start in enumerate(range(0, len(ordered), size)):
+        members = ordered[start : start + size]
+        fp = chunk_fingerprint([t["fingerprint"] for t in members])
+        for t in members:
+            t["chunk"] = fp
+        chunks.append({"index": index, "probes": members, "fingerprint": fp})
+    return chunks
+
+
+def _reuse(chunk: dict, previous: dict, folder: str) -> bool:
+    """Mark the chunk's probes whose earlier bake still holds; True when the whole chunk is re-usable.
+
+    A probe holds when its fingerprint matches and its capture file exists;
+    such probes become ``written`` (refit from the capture) unless every
+    member holds with the same chunk fingerprint: then the coefficients
+    themselves are re-used.
+    """
+    holds = []
+    for t in chunk["probes"]:
+        b = previous.get(t["path"])
+        ok = (b is not None and b.fingerprint == t["fingerprint"] and b.capture == t["capture_rel"]
+              and os.path.isfile(os.path.join(folder, b.capture)))
+        holds.append(ok)
+    if all(holds) and all(previous[t["path"]].chunk == chunk["fingerprint"] for t in chunk["probes"]):
+        return True
+    for t, ok in zip(chunk["probes"], holds):
+        if ok:
+            t["reused"] = "capture"
+            t["mode"] = "written"
+    return False
+
+
+def _remote_chunk(chunk: dict) -> dict:
+    """The chunk as a farm worker needs it: re-used captures travel as bytes."""
+    probes = []
+    for t in chunk["probes"]:
+        t = dict(t)
+        if t["mode"] == "written":
+            with open(t["capture_out"], "rb") as fh:
+                t["capture_data"] = fh.read()
+        probes.append(t)
+    return {**chunk, "probes": probes, "remote": True}
+
+
+def _write_bytes(path: str, data: bytes) -> None:
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    tmp = f"{path}.tmp{os.getpid()}.exr"
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+    os.replace(tmp, path)
 
 
 def _layer_record(report: BakeReport) -> dict:
@@ -387,7 +394,7 @@ def _layer_record(report: BakeReport) -> dict:
     def vt(d: dict) -> dict:
         return {k: (Gf.Vec2d(*v) if isinstance(v, tuple) else v) for k, v in d.items() if v is not None}
 
-    bake = {k: v for k, v in asdict(report.options).items() if k not in ("jobs", "strict")}
+    bake = {k: v for k, v in asdict(report.options).items() if k not in RUN_OPTIONS}
     return {
         "settings": vt(bake),
         "fit": vt(asdict(report.options.fit_settings())),
@@ -396,41 +403,7 @@ def _layer_record(report: BakeReport) -> dict:
     }
 
 
-def _write_layer(report: BakeReport, stage_path: str, output: str, sites_by_path: dict) -> None:
-    """Author the probe layer into a temporary file and rename it over ``output``."""
-    from pxr import Gf, Sdf, Usd, UsdGeom
-
-    folder = os.path.dirname(output)
-    ext = os.path.splitext(output)[1]
-    tmp = os.path.join(folder, f".{os.path.basename(output)}.{os.getpid()}.tmp{ext}")
-    source = Sdf.Layer.FindOrOpen(stage_path)
-    layer = Sdf.Layer.CreateNew(tmp)
-    try:
-        layer.subLayerPaths.append(_relative(os.path.abspath(stage_path), folder))
-        for key in ("defaultPrim", "upAxis", "metersPerUnit", "startTimeCode", "endTimeCode", "timeCodesPerSecond", "framesPerSecond"):
-            if source.pseudoRoot.HasInfo(key):
-                layer.pseudoRoot.SetInfo(key, source.pseudoRoot.GetInfo(key))
-        layer.customLayerData = {"usdShExp": _layer_record(report)}
-        stage = Usd.Stage.Open(layer, Usd.Stage.LoadAll)
-        for result in report.baked:
-            site = sites_by_path[result.path]
-            if site.generated:
-                prim = UsdGeom.Xform.Define(stage, site.path).GetPrim()
-                UsdGeom.Xformable(prim).AddTranslateOp().Set(Gf.Vec3d(*site.local_position))
-            else:
-                prim = stage.GetPrimAtPath(site.path)
-            result.probe.extra["capture"] = result.capture
-            result.probe.write(prim)
-        layer.Save()
-        os.replace(tmp, output)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    existing = Sdf.Layer.Find(output)
-    if existing is not None:
-        existing.Reload()
-
-
+# -- the bake ----------------------------------------------------------------------------
 def bake_stage(
     stage_path: str,
     output_path: str,
@@ -439,18 +412,22 @@ def bake_stage(
 ) -> BakeReport:
     """Bake every probe of ``stage_path`` into a new layer ``output_path``.
 
-    ``progress(result, done, total)`` is called after each probe.  Raises
-    :class:`BakeInputError` when the bake cannot start (the stage does not
-    open, it has no probes, the output cannot be written).  Failed probes are
-    listed in the report (``exit_code`` 1); the others are still written,
-    unless ``options.strict``, which stops at the first failure and writes
-    no layer.
+    ``progress(result, done, total)`` is called after each probe (as its
+    chunk comes back).  Raises :class:`BakeInputError` when the bake cannot
+    start (the stage does not open, it has no probes, the output cannot be
+    written, the scheduler cannot be reached).  Failed probes are listed in
+    the report (``exit_code`` 1); the others are still written, unless
+    ``options.strict``, which stops at the first failure and writes no
+    layer.  A lost worker stops the bake without a layer (``interrupted``);
+    Ctrl-C raises KeyboardInterrupt; either way the finished chunks are
+    journaled for ``incremental``.
     """
     from ..plugins import register_plugins
 
     register_plugins()
     from pxr import Usd
 
+    from .bake_journal import Journal
     from .dome import dome_environment
     from .probes import find_probes, has_volumes
     from .scene_reader import read_scene
@@ -458,13 +435,15 @@ def bake_stage(
     options = options or BakeOptions()
     if options.capture not in CAPTURE_MODES:
         raise BakeInputError(f"--capture must be one of {', '.join(CAPTURE_MODES)}, got {options.capture!r}")
-    fit_settings = options.fit_settings()
-    lo, hi = fit_settings.alpha_range
+    lo, hi = options.alpha_range
     if not (0.0 < lo < hi <= 1.0):
         raise BakeInputError(f"--alpha-range must satisfy 0 < lo < hi <= 1, got {lo} {hi}")
+    if options.chunk_size < 1:
+        raise BakeInputError(f"--chunk-size must be >= 1, got {options.chunk_size}")
     t_start = _time.perf_counter()
     stage = _open_stage(stage_path)
     output = _check_output(output_path, stage)
+    folder = os.path.dirname(output)
     captures_dir = os.path.splitext(output)[0] + "_captures"
     report = BakeReport(os.path.abspath(stage_path), None, captures_dir, options)
     when = Usd.TimeCode.Default() if options.time is None else Usd.TimeCode(options.time)
@@ -493,79 +472,186 @@ def bake_stage(
     report.warnings += [str(w.message) for w in caught]
     report.probes += [ProbeResult(f.path, reason=f.reason) for f in discovery_failures] + plan_failed
     report.timings["discover_s"] = _time.perf_counter() - t_start - report.timings["scene_s"]
-    if dome_sites:  # one shared capture, fitted once in the pool
-        dome_out = os.path.join(captures_dir, DOME_CAPTURE)
-        _write_capture(dome_env.to_cube(options.capture_size), dome_out)
-        tasks.append({"path": dome_sites[0].path, "mode": "written", "capture_out": dome_out, "dome": True})
     total = len(sites) + len(discovery_failures)
     if report.failed and options.strict:
         report.aborted = True
         return report
 
-    t_bake = _time.perf_counter()
-    raycast = any(t["mode"] == "raycast" for t in tasks)
-    with concurrent.futures.ThreadPoolExecutor(1) as side:  # fit tables alongside the lighting solve
-        fitter = side.submit(Fitter, fit_settings) if tasks else None
-        irradiance = {options.bounces: renderer.irradiance(options.bounces)} if raycast and renderer else {}
-        shared = {
-            "scene": scene if raycast else None,
-            "render_seed": options.seed,
-            "irradiance": irradiance,
-            "fitter": fitter.result() if fitter else None,
-            "capture_args": {"face_size": options.capture_size, "bounces": options.bounces, "supersample": options.supersample},
-        }
-    report.timings["shared_s"] = _time.perf_counter() - t_bake
-    jobs = min(options.jobs, len(tasks)) if options.jobs > 0 else 0
-    initargs = (shared, renderer) if jobs == 0 else (shared,)
+    # Fingerprints, chunks, and what an earlier bake of this output still holds.
+    t_plan = _time.perf_counter()
+    base = _fingerprint_base(options)
+    for t in tasks:
+        t["fingerprint"] = _task_fingerprint(t, base, report.scene_hash)
+        t["capture_rel"] = _relative(t["capture_out"], folder)
+        t["planned_mode"] = t["mode"]
+    chunks = _chunks(tasks, options.chunk_size)
+    if dome_sites:  # one shared capture, fitted alone
+        from .bake_journal import chunk_fingerprint, file_digest, fingerprint
+
+        dome_out = os.path.join(captures_dir, DOME_CAPTURE)
+        from .bake_worker import write_capture
+
+        write_capture(dome_env.to_cube(options.capture_size), dome_out)
+        fp = fingerprint({**base, "mode": "dome", "dome": file_digest(dome_out)})
+        chunks.append({"index": len(chunks), "fingerprint": chunk_fingerprint([fp]), "dome": True, "probes": [
+            {"path": dome_sites[0].path, "mode": "written", "planned_mode": "dome", "capture_out": dome_out,
+             "capture_rel": _relative(dome_out, folder), "fingerprint": fp, "generated": dome_sites[0].generated}
+        ]})
+    report.chunks = len(chunks)
+    journal = Journal(output)
     done = len(report.probes)
-    if tasks:
-        with _pool(jobs, initargs) as pool:
-            for raw in pool.imap_unordered(_bake_one, tasks):
-                results = _results(raw, dome_sites, captures_dir, output)
-                for result in results:
-                    report.probes.append(result)
-                    done += 1
-                    if progress:
-                        progress(result, done, total)
-                report.warnings += raw.get("warnings", [])
-                if options.strict and not raw["ok"]:
-                    pool.terminate()
-                    report.aborted = True
-                    break
+    if options.incremental:
+        from .bake_layer import read_baked
+
+        previous = read_baked(output)
+        previous.update(journal.load())
+        pending = []
+        for chunk in chunks:
+            if chunk.get("dome") or not _reuse(chunk, previous, folder):
+                pending.append(chunk)
+                continue
+            for t in chunk["probes"]:
+                b = previous[t["path"]]
+                result = ProbeResult(t["path"], t["planned_mode"], t["generated"], True, None, b.capture,
+                                     fit_error=b.probe.fit_error, probe=b.probe, reused="coefficients",
+                                     fingerprint=b.fingerprint, chunk=b.chunk)
+                report.probes.append(result)
+                done += 1
+                if progress:
+                    progress(result, done, total)
+    else:
+        journal.clear()
+        pending = chunks
+    report.timings["plan_s"] = _time.perf_counter() - t_plan
+
+    t_bake = _time.perf_counter()
+    if pending:
+        done = _run_chunks(pending, report, options, scene, renderer, dome_sites, journal, folder, progress, done, total)
     report.timings["bake_s"] = _time.perf_counter() - t_bake
+    report.timings["capture_cpu_s"] = sum(p.capture_s for p in report.probes)
+    report.timings["fit_cpu_s"] = sum(p.fit_s for p in report.probes)
     order = {s.path: i for i, s in enumerate(sites)}
     report.probes.sort(key=lambda p: order.get(p.path, -1))
     if report.aborted or not report.baked:
         report.timings["total_s"] = _time.perf_counter() - t_start
         return report
     t_write = _time.perf_counter()
-    _write_layer(report, stage_path, output, {s.path: s for s in sites})
+    from .bake_layer import write_layer
+
+    by_path = {s.path: s for s in sites}
+    items = []
+    for r in report.baked:
+        r.probe.extra["capture"] = r.capture
+        site = by_path[r.path]
+        items.append({"path": r.path, "probe": r.probe, "capture": r.capture, "fingerprint": r.fingerprint or "",
+                      "chunk": r.chunk or "", "local_position": site.local_position if site.generated else None})
+    write_layer(stage_path, output, _layer_record(report), items)
+    journal.clear()
     report.output = output
     report.timings["write_s"] = _time.perf_counter() - t_write
     report.timings["total_s"] = _time.perf_counter() - t_start
     return report
 
 
-def _results(raw: dict, dome_sites, captures_dir: str, output: str) -> list[ProbeResult]:
-    """Turn a worker's dict into results (the dome task fans out to every dome probe)."""
-    folder = os.path.dirname(output)
-    probe = ShExpProbe.from_dict(raw["probe"]) if raw["ok"] else None
-    if raw["dome"]:
-        targets = [(s.path, "dome", s.generated, os.path.join(captures_dir, DOME_CAPTURE)) for s in dome_sites]
-    else:
-        targets = [(raw["path"], raw["mode"], raw["generated"], capture_file(captures_dir, raw["path"]))]
+def _relative(path: str, start: str) -> str:
+    from .bake_layer import relative
+
+    return relative(path, start)
+
+
+def _shared_state(options: BakeOptions, scene, renderer, pending: list[dict]) -> dict:
+    """What every worker needs once: the scene and its lighting solve (when ray casting), fit settings."""
+    from .bake_journal import fingerprint
+
+    raycast = any(t["mode"] == "raycast" for c in pending for t in c["probes"])
+    capture_args = {"face_size": options.capture_size, "bounces": options.bounces, "supersample": options.supersample}
+    irradiance = {options.bounces: renderer.irradiance(options.bounces)} if raycast and renderer else {}
+    key = fingerprint({"scene": scene.content_hash() if raycast else None, "seed": options.seed,
+                       "capture": capture_args, "fit": asdict(options.fit_settings())})
+    return {
+        "key": key,
+        "scene": scene if raycast else None,
+        "render_seed": options.seed,
+        "irradiance": irradiance,
+        "fit_settings": options.fit_settings(),
+        "capture_args": capture_args,
+    }
+
+
+def _executor(options: BakeOptions, shared: dict, renderer, pending: list[dict]):
+    from . import bake_executors
+
+    if options.scheduler:
+        try:
+            return bake_executors.DaskCluster(shared, options.scheduler)
+        except (ConnectionError, ValueError) as exc:
+            raise BakeInputError(f"--scheduler {options.scheduler}: {exc}") from None
+    jobs = min(options.jobs, len(pending))
+    if jobs <= 0:
+        return bake_executors.InProcess(shared, renderer)
+    return bake_executors.LocalPool(shared, jobs)
+
+
+def _run_chunks(pending, report, options, scene, renderer, dome_sites, journal, folder, progress, done, total) -> int:
+    """Run the pending chunks; journal each as it comes back; fill ``report``.  Returns ``done``."""
+    from .bake_executors import WorkerLost
+    from .bake_journal import Baked
+
+    t0 = _time.perf_counter()
+    shared = _shared_state(options, scene, renderer, pending)
+    report.timings["shared_s"] = _time.perf_counter() - t0
+    by_index = {c["index"]: c for c in pending}
+    with _executor(options, shared, renderer, pending) as executor:
+        jobs = map(_remote_chunk, pending) if executor.remote else pending
+        try:
+            for raw in executor.run(jobs):
+                chunk = by_index[raw["index"]]
+                report.chunks_run += 1
+                results = []
+                for task, r in zip(chunk["probes"], raw["probes"]):
+                    if r["ok"] and r.get("capture_data") is not None:
+                        _write_bytes(task["capture_out"], r["capture_data"])
+                    results += _results(task, r, chunk, dome_sites)
+                if not chunk.get("dome"):
+                    journal.write(chunk["index"], chunk["fingerprint"], [
+                        Baked(p.path, p.fingerprint, p.chunk, p.probe, p.capture) for p in results if p.ok
+                    ])
+                report.warnings += raw["warnings"]
+                for result in results:
+                    report.probes.append(result)
+                    done += 1
+                    if progress:
+                        progress(result, done, total)
+                if options.strict and any(not p.ok for p in results):
+                    executor.cancel()
+                    report.aborted = True
+                    break
+        except WorkerLost as exc:
+            report.aborted = True
+            report.interrupted = f"{exc}; {report.chunks_run} finished chunks are journaled: rerun with --incremental"
+            report.warnings.append(report.interrupted)
+    return done
+
+
+def _results(task: dict, raw: dict, chunk: dict, dome_sites) -> list[ProbeResult]:
+    """One worker result as ProbeResults (the dome chunk fans out to every dome probe)."""
+    probe = raw["probe"]
+    targets = [(s.path, s.generated) for s in dome_sites] if chunk.get("dome") else [(task["path"], task["generated"])]
     return [
         ProbeResult(
             path,
-            mode,
+            task["planned_mode"],
             generated,
             raw["ok"],
-            raw.get("reason"),
-            _relative(capture, folder) if raw["ok"] else None,
+            raw["reason"],
+            task["capture_rel"] if raw["ok"] else None,
             raw["capture_s"],
             raw["fit_s"],
-            probe.fit_error if probe else None,
+            probe.fit_error if probe is not None else None,
             probe,
+            task.get("reused"),
+            task["fingerprint"],
+            chunk["fingerprint"],
         )
-        for path, mode, generated, capture in targets
+        for path, generated in targets
     ]

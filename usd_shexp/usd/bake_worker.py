@@ -1,0 +1,169 @@
+"""The worker side of a bake: one *chunk* of probes, captured then fitted together.
+
+A chunk (:func:`run_chunk`) is a fixed list of probes (consecutive in prim
+path order, ``chunk_size`` at most; see :mod:`usd_shexp.usd.bake`).  Its task:
+
+1. per probe, the capture: ``raycast`` (this worker's
+   :class:`usd_shexp.raycast.CaptureRenderer`), ``file`` (the authored image
+   resampled to a cube) or ``written`` (an existing capture re-used by an
+   incremental rebake); written as a half-float OpenEXR cube map and read
+   back, so the fit sees the capture exactly as it is stored;
+2. one :meth:`usd_shexp.fit.Fitter.fit_many` over the chunk's captures.
+
+The fit's result depends on the batch it is fitted in (BLAS blocking), so a
+chunk's composition, not the worker or the ``--jobs`` count, fixes the
+coefficients: local pools, ``--jobs 0`` and Dask workers give bit-identical
+results.  A failed capture is left out of the batch and reported; the other
+probes are still fitted.
+
+Locally (``remote=False``) captures are written straight to their final
+path.  On a farm (``remote=True``) the worker has no access to the output
+folder: it writes each capture to a private temporary folder, reads it back
+for the fit and returns the file's bytes, which the client writes.
+
+No pxr here: workers receive the pickled :class:`usd_shexp.scene.Scene`.
+State is cached per process (:func:`setup`), keyed by the bake, so a Dask
+worker that runs many chunks of one bake builds its Embree BVH and its
+fitter once.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import tempfile
+import time as _time
+import warnings
+
+import numpy as np
+
+from ..environment import Environment
+from ..fit import get_fitter
+
+#: Per-process state: the bake key, renderer, fitter, capture arguments, set-up error.
+_WORKER: dict = {}
+
+
+def setup(shared: dict, renderer=None, ignore_sigint: bool = False) -> None:
+    """This process's renderer and fitter for the bake described by ``shared``.
+
+    ``shared``: ``key`` (identifies the bake), ``scene`` (or None),
+    ``render_seed``, ``irradiance`` (bounces -> the renderer's
+    probe-independent lighting solve, computed once by the client),
+    ``fit_settings``, optionally ``fitter`` (prebuilt tables; else
+    :func:`usd_shexp.fit.get_fitter` builds them once per process) and
+    ``capture_args``.  Only the Embree BVH is rebuilt here: it cannot be
+    pickled.  A failure is recorded and reported by every probe of every
+    chunk instead of raised (an exception escaping a pool initialiser makes
+    the pool respawn workers forever).
+    """
+    if ignore_sigint:  # Ctrl-C is the client's to handle: it cancels the pool
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if _WORKER.get("key") == shared["key"] and (renderer is None or _WORKER.get("renderer") is renderer):
+        return
+    _WORKER.clear()
+    _WORKER.update(key=shared["key"], capture_args=shared["capture_args"], error=None, renderer=renderer, fitter=None)
+    try:
+        _WORKER["fitter"] = shared.get("fitter") or get_fitter(shared["fit_settings"])
+        if renderer is None and shared["scene"] is not None:
+            from ..raycast import CaptureRenderer
+
+            renderer = CaptureRenderer(shared["scene"], seed=shared["render_seed"])
+            for bounces, irradiance in shared["irradiance"].items():
+                renderer.set_irradiance(bounces, irradiance)
+            _WORKER["renderer"] = renderer
+    except Exception as exc:
+        _WORKER["error"] = f"worker set-up failed: {type(exc).__name__}: {exc}"
+
+
+def _capture(task: dict, target: str) -> None:
+    """Write ``task``'s capture to ``target`` (a half-float EXR cube map)."""
+    args = _WORKER["capture_args"]
+    mode = task["mode"]
+    if mode == "raycast":
+        faces = _WORKER["renderer"].capture(
+            np.asarray(task["position"]), args["face_size"], args["bounces"], args["supersample"], task["seed"]
+        )
+        write_capture(Environment.from_cube(faces), target)
+    elif mode == "file":
+        env = Environment.load(task["source"], color_space=task["color_space"])
+        write_capture(env.to_cube(args["face_size"]), target)
+    elif mode == "written" and task.get("capture_data") is not None:
+        with open(target, "wb") as fh:
+            fh.write(task["capture_data"])
+    elif mode != "written":
+        raise ValueError(f"unknown capture mode {mode!r}")
+
+
+def write_capture(env: Environment, path: str) -> None:
+    """Half-float OpenEXR cube map, atomically (Environment.save renames a temp file)."""
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    env.save(path, dtype="half")
+
+
+def run_chunk(chunk: dict) -> dict:
+    """Capture and fit one chunk; never raises for a probe's failure.
+
+    ``chunk``: ``index``, ``probes`` (task dicts: ``path``, ``mode``,
+    ``position``, ``seed``, ``source``, ``color_space``, ``capture_out``,
+    ``capture_data``), ``remote``.  Returns ``{"index", "probes": [...],
+    "warnings": [...]}`` where each probe is ``{"path", "ok", "reason",
+    "probe" (ShExpProbe), "capture_s", "fit_s", "capture_data" (remote
+    only)}``; ``fit_s`` is the chunk's fit time shared evenly.
+    """
+    remote = chunk.get("remote", False)
+    results = [{"path": t["path"], "ok": False, "reason": None, "probe": None, "capture_s": 0.0, "fit_s": 0.0}
+               for t in chunk["probes"]]
+    out = {"index": chunk["index"], "probes": results, "warnings": []}
+    if _WORKER.get("error"):
+        for r in results:
+            r["reason"] = _WORKER["error"]
+        return out
+    scratch = tempfile.mkdtemp(prefix="usd-shexp-chunk-") if remote else None
+    try:
+        envs, fitted = [], []
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            for i, (task, result) in enumerate(zip(chunk["probes"], results)):
+                t0 = _time.perf_counter()
+                target = os.path.join(scratch, f"{i}.exr") if remote else task["capture_out"]
+                try:
+                    _capture(task, target)
+                    envs.append(Environment.load(target))
+                    fitted.append(i)
+                    if remote and task["mode"] != "written":
+                        with open(target, "rb") as fh:
+                            result["capture_data"] = fh.read()
+                except Exception as exc:  # a failed probe never stops the others
+                    result["reason"] = f"{type(exc).__name__}: {exc}"
+                result["capture_s"] = _time.perf_counter() - t0
+            t1 = _time.perf_counter()
+            try:
+                probes = _WORKER["fitter"].fit_many(envs, return_exceptions=True) if envs else []
+            except Exception as exc:
+                probes = [exc] * len(envs)
+            fit_s = (_time.perf_counter() - t1) / max(len(envs), 1)
+            del envs
+        for i, probe in zip(fitted, probes):
+            result = results[i]
+            result["fit_s"] = fit_s
+            if isinstance(probe, Exception):
+                result["reason"] = f"{type(probe).__name__}: {probe}"
+                result.pop("capture_data", None)
+            else:
+                result.update(ok=True, probe=probe)
+        out["warnings"] = [str(w.message) for w in caught]
+    finally:
+        if scratch:
+            shutil.rmtree(scratch, ignore_errors=True)
+    return out
+
+
+def run_chunk_with(shared: dict, chunk: dict) -> dict:
+    """Set up this process for ``shared`` (cached) and run ``chunk``: the Dask task."""
+    setup(shared)
+    return run_chunk(chunk)
+
+
+__all__ = ["setup", "run_chunk", "run_chunk_with", "write_capture"]
