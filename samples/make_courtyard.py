@@ -7,7 +7,8 @@ HDR sky, one SphereLight lantern, three authored probes and one probe volume.
 
     python samples/make_courtyard.py [OUT_DIR]
 
-Deterministic: running it twice gives the same files.
+Deterministic: running it twice gives the same files (byte for byte, but for the
+DateTime header OpenImageIO stamps into sky.exr; its pixels are identical).
 """
 
 from __future__ import annotations
