@@ -393,3 +393,162 @@ def test_sample_bakes(tmp_path):
     assert {"/World/Probes/Centre", "/World/Probes/NearWall", "/World/Probes/Corner"} <= paths
     assert "/World/ProbeVolume/probe_01_00_01" not in paths  # inside the fountain
     assert all(p.mode == "raycast" for p in report.probes)
+
+
+# -- chunks, incremental rebakes, interruptions, Dask ----------------------------------
+FAST = dict(SMALL, bounces=0, chunk_size=2)
+
+
+def capture_pixels(folder) -> dict[str, str]:
+    """sha256 of every capture's pixels (EXR headers carry a DateTime, so files differ by it)."""
+    out = {}
+    for root, _, files in os.walk(folder):
+        for name in files:
+            p = os.path.join(root, name)
+            out[os.path.relpath(p, folder)] = hashlib.sha256(oiio.ImageBuf(p).get_pixels(oiio.HALF).tobytes()).hexdigest()
+    return out
+
+
+def read_bytes(path) -> bytes:
+    with open(path, "rb") as fh:
+        return fh.read()
+
+
+def test_sdf_writer_authors_what_write_probe_authors(tmp_path):
+    from usd_shexp.probe import ShExpProbe
+    from usd_shexp.usd.bake_layer import write_layer
+    from usd_shexp.usd.probe_io import write_probe
+
+    stage = new_stage(str(tmp_path / "s.usda"))
+    add_probe(stage, "/World/P", (1, 2, 3))
+    stage.GetRootLayer().Save()
+    rng = np.random.default_rng(3)
+    probe = ShExpProbe(p=rng.normal(size=(25, 3)).astype(np.float32), q=rng.normal(size=(8, 3)).astype(np.float32),
+                       p_degree=4, q_degree=2, alpha_range=(0.25, 1.0), samples=256, seed=7, fit_error=0.125)
+    out = str(tmp_path / "o" / "p.usda")
+    os.makedirs(tmp_path / "o")
+    write_layer(str(tmp_path / "s.usda"), out, {"version": "x"}, [
+        {"path": "/World/P", "probe": probe, "capture": "./c/P.exr", "fingerprint": "f", "chunk": "c"},
+        {"path": "/World/P/Gen", "probe": probe, "capture": "./c/G.exr", "fingerprint": "g", "chunk": "c",
+         "local_position": (0.5, 0.0, -1.0)},
+    ])
+    root = Sdf.Layer.CreateAnonymous()
+    root.subLayerPaths.append(str(tmp_path / "s.usda"))
+    ref = Usd.Stage.Open(root)
+    probe.extra["capture"] = "./c/P.exr"
+    write_probe(probe, ref.GetPrimAtPath("/World/P"))
+    gen = UsdGeom.Xform.Define(ref, "/World/P/Gen")
+    gen.AddTranslateOp().Set(Gf.Vec3d(0.5, 0.0, -1.0))
+    probe.extra["capture"] = "./c/G.exr"
+    write_probe(probe, gen.GetPrim())
+    got_layer, want_layer = Sdf.Layer.FindOrOpen(out), root
+    for path in ("/World/P", "/World/P/Gen"):
+        got, want = got_layer.GetPrimAtPath(path), want_layer.GetPrimAtPath(path)
+        assert (got.specifier, got.typeName) == (want.specifier, want.typeName), path
+        assert got.GetInfo("apiSchemas") == want.GetInfo("apiSchemas")
+        assert sorted(got.attributes.keys()) == sorted(want.attributes.keys()), path
+        for name in want.attributes.keys():
+            a, b = got.attributes[name], want.attributes[name]
+            assert (a.typeName, a.variability, a.custom, a.default) == (b.typeName, b.variability, b.custom, b.default), name
+            assert a.GetInfo("colorSpace") == b.GetInfo("colorSpace"), name
+        assert dict(got.customData)["usdShExp"]["fingerprint"] in ("f", "g")
+    composed = Usd.Stage.Open(out)
+    for path in ("/World/P", "/World/P/Gen"):
+        assert read_probe(composed.GetPrimAtPath(path)).bit_equal(probe)
+    np.testing.assert_allclose(
+        UsdGeom.Xformable(composed.GetPrimAtPath("/World/P/Gen")).ComputeLocalToWorldTransform(0).ExtractTranslation(),
+        (1.5, 2.0, 2.0))
+
+
+def test_incremental_rebakes_and_interruptions_match_a_full_bake(tmp_path):
+    """Ctrl-C mid-bake writes nothing; --incremental finishes it, re-uses unchanged chunks, and
+    every result is byte-identical to a full bake of the same stage."""
+    from usd_shexp.usd.bake_journal import journal_dir
+
+    src = box_scene(tmp_path)
+    clean = bake_stage(src, str(tmp_path / "a" / "p.usda"), BakeOptions(**FAST))
+    assert clean.exit_code == 0 and clean.chunks == 5  # 10 probes, 2 per chunk
+
+    out = str(tmp_path / "b" / "p.usda")
+
+    def interrupt(result, done, total):
+        if done == 4:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        bake_stage(src, out, BakeOptions(**FAST), progress=interrupt)
+    assert not os.path.exists(out)
+    assert len(os.listdir(journal_dir(out))) == 2  # the two finished chunks
+    resumed = bake_stage(src, out, BakeOptions(**FAST, incremental=True))
+    assert resumed.exit_code == 0 and resumed.chunks_run == 3
+    assert sum(p.reused == "coefficients" for p in resumed.probes) == 4
+    assert read_bytes(out) == read_bytes(tmp_path / "a" / "p.usda")
+    assert not os.path.exists(journal_dir(out))  # consumed by the final write
+
+    again = bake_stage(src, out, BakeOptions(**FAST, incremental=True))
+    assert again.chunks_run == 0 and all(p.reused == "coefficients" for p in again.probes)
+    assert read_bytes(out) == read_bytes(tmp_path / "a" / "p.usda")
+
+    # move one probe: only its chunk runs; its chunk-mate is refitted from its capture
+    stage = Usd.Stage.Open(src)
+    UsdGeom.Xformable(stage.GetPrimAtPath("/World/ProbeB")).GetOrderedXformOps()[0].Set(Gf.Vec3d(2.5, 0.7, -1))
+    stage.GetRootLayer().Save()
+    moved = bake_stage(src, out, BakeOptions(**FAST, incremental=True))
+    reused = {p.path: p.reused for p in moved.probes}
+    assert moved.chunks_run == 1 and reused["/World/ProbeB"] is None and list(reused.values()).count("capture") == 1
+    assert list(reused.values()).count("coefficients") == 8
+    fresh = bake_stage(src, str(tmp_path / "c" / "p.usda"), BakeOptions(**FAST))
+    assert read_bytes(out) == read_bytes(tmp_path / "c" / "p.usda")
+    assert capture_pixels(tmp_path / "b" / "p_captures") == capture_pixels(tmp_path / "c" / "p_captures")
+    assert fresh.probes[1].path == "/World/ProbeB" and not fresh.probes[1].probe.bit_equal(clean.probes[1].probe)
+
+
+def test_a_killed_worker_stops_the_bake_and_incremental_resumes(tmp_path):
+    import multiprocessing
+    import signal
+
+    src = box_scene(tmp_path)
+    out = str(tmp_path / "k" / "p.usda")
+
+    def kill_workers(result, done, total):
+        if done == 1:
+            for child in multiprocessing.active_children():
+                os.kill(child.pid, signal.SIGKILL)
+
+    report = bake_stage(src, out, BakeOptions(**{**FAST, "jobs": 1}), progress=kill_workers)
+    assert report.aborted and report.exit_code == 1 and "worker process died" in report.interrupted
+    assert not os.path.exists(out)
+    resumed = bake_stage(src, out, BakeOptions(**{**FAST, "jobs": 1, "incremental": True}))
+    assert resumed.exit_code == 0 and sum(p.reused == "coefficients" for p in resumed.probes) >= 2
+    clean = bake_stage(src, str(tmp_path / "a" / "p.usda"), BakeOptions(**FAST))
+    assert read_bytes(out) == read_bytes(tmp_path / "a" / "p.usda")
+    assert [p.path for p in clean.probes] == [p.path for p in resumed.probes]
+
+
+def test_dask_cluster_bake_is_identical_to_a_local_bake(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    src = box_scene(tmp_path)
+    local = bake_stage(src, str(tmp_path / "local" / "p.usda"), BakeOptions(**{**FAST, "chunk_size": 3}))
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        farm = bake_stage(src, str(tmp_path / "farm" / "p.usda"),
+                          BakeOptions(**{**FAST, "chunk_size": 3, "scheduler": cluster.scheduler_address}))
+    assert farm.exit_code == 0 and local.exit_code == 0 and farm.chunks_run == 4
+    assert read_bytes(tmp_path / "farm" / "p.usda") == read_bytes(tmp_path / "local" / "p.usda")
+    assert capture_pixels(tmp_path / "farm" / "p_captures") == capture_pixels(tmp_path / "local" / "p_captures")
+    for a, b in zip(local.probes, farm.probes):
+        assert a.probe.bit_equal(b.probe), a.path
+
+
+def test_cli_incremental_scheduler_and_chunk_options(tmp_path, capsys):
+    src = box_scene(tmp_path)
+    args = ("--capture-size", 8, "--supersample", 1, "--fit-samples", 256, "--bounces", 0, "--jobs", 0, "--chunk-size", 4)
+    code, out, _ = run_cli(capsys, src, "-o", tmp_path / "c" / "p.usdc", *args, "--json")
+    assert code == 0 and json.loads(out)["chunks"] == {"total": 3, "run": 3}
+    code, out, _ = run_cli(capsys, src, "-o", tmp_path / "c" / "p.usdc", *args, "--incremental", "--json")
+    summary = json.loads(out)
+    assert code == 0 and summary["chunks"]["run"] == 0 and summary["reused"]["coefficients"] == 10
+    code, _, err = run_cli(capsys, src, "-o", tmp_path / "d" / "p.usda", *args, "--scheduler", "tcp://127.0.0.1:9")
+    assert code == 2 and "tcp://127.0.0.1:9" in err
+    code, _, err = run_cli(capsys, src, "-o", tmp_path / "d" / "p.usda", "--chunk-size", 0)
+    assert code == 2 and "--chunk-size" in err

@@ -113,17 +113,29 @@ class DaskCluster:
 
         shared = self.client.scatter([self.shared], broadcast=True)[0]
         key = self.shared["key"][:12]
-        self.futures = [
-            self.client.submit(bake_worker.run_chunk_with, shared, c, key=f"usd-shexp-{key}-chunk-{c['index']}", pure=False)
-            for c in chunks
-        ]
-        for future in as_completed(self.futures):
+        window = max(4, 2 * sum(self.client.nthreads().values()))  # chunks in flight: bounded memory
+        pending = iter(chunks)
+        done = as_completed(loop=self.client.loop)
+
+        def submit_next() -> None:
+            chunk = next(pending, None)
+            if chunk is not None:
+                future = self.client.submit(bake_worker.run_chunk_with, shared, chunk,
+                                            key=f"usd-shexp-{key}-chunk-{chunk['index']}", pure=False)
+                self.futures.append(future)
+                done.add(future)
+
+        for _ in range(window):
+            submit_next()
+        for future in done:
             try:
                 yield future.result()
             except Exception as exc:  # KilledWorker after Dask's retries, or a task error
                 raise WorkerLost(f"Dask task {future.key} failed: {type(exc).__name__}: {exc}") from None
             finally:
+                self.futures.remove(future)
                 future.release()
+            submit_next()
 
     def cancel(self):
         if self.futures:
