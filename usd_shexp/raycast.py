@@ -667,9 +667,12 @@ class CaptureRenderer:
         """Exact distance ``(N,)`` from points ``(N, 3)`` to the nearest triangle (inf if none).
 
         Candidates come from a k-d tree over triangle centroids (scipy): the
-        nearest centroid bounds the distance from above, and every triangle
-        whose centroid lies within that bound plus the largest centroid-to-corner
-        radius is tested with the exact point-triangle distance.
+        nearest centroid bounds the distance from above by ``dn``, and a
+        triangle within ``dn`` has its centroid within ``dn`` plus its
+        centroid-to-corner radius.  Triangles are split at four times the
+        median radius: the few large ones (a ground plane) are tested for
+        every point, the small ones only within ``dn + 2 r_small`` (so one big
+        triangle does not make every triangle a candidate).
         """
         from scipy.spatial import cKDTree
 
@@ -678,13 +681,22 @@ class CaptureRenderer:
             return np.full(len(pts), np.inf)
         tri = self.vertices[self.faces]
         cen = tri.mean(axis=1)
-        rad = np.linalg.norm(tri - cen[:, None], axis=-1).max()
-        tree = self._kdtree if getattr(self, "_kdtree", None) is not None else cKDTree(cen)
-        self._kdtree = tree
+        radii = np.linalg.norm(tri - cen[:, None], axis=-1).max(axis=1)
+        large = radii > 4.0 * np.median(radii)
+        small = np.flatnonzero(~large)
+        r_small = radii[small].max() if small.size else 0.0
+        if getattr(self, "_kdtree", None) is None:
+            self._kdtree = (cKDTree(cen), cKDTree(cen[small]) if small.size else None)
+        tree, small_tree = self._kdtree
         dn, _ = tree.query(pts)
+        big = tri[large]
         out = np.empty(len(pts))
-        for i, cand in enumerate(tree.query_ball_point(pts, dn + 2 * rad)):
-            out[i] = np.sqrt(_point_triangle_sq(pts[i], tri[np.asarray(cand, np.int64)]).min())
+        near = small_tree.query_ball_point(pts, dn + 2 * r_small) if small_tree is not None else [[]] * len(pts)
+        for i, cand in enumerate(near):
+            cands = tri[small[np.asarray(cand, np.int64)]]
+            if len(big):
+                cands = np.concatenate([cands, big]) if len(cands) else big
+            out[i] = np.sqrt(_point_triangle_sq(pts[i], cands).min())
         return out
 
 
