@@ -219,6 +219,7 @@ class Environment:
         spec = oiio.ImageSpec(img.shape[1], img.shape[0], 3, fmt)
         spec.attribute("textureformat", "CubeFace Environment" if self.layout == CUBE else "LatLong Environment")
         spec.attribute("compression", "zip")
+        spec.attribute("DateTime", "")  # no time stamp: same pixels, same bytes
         ext = os.path.splitext(path)[1]
         tmp = f"{path}.tmp{os.getpid()}{ext}"
         out = oiio.ImageOutput.create(path)

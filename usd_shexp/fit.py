@@ -253,22 +253,32 @@ class Fitter:
         return x
 
     def _lm(self, x: np.ndarray, k: np.ndarray, target: np.ndarray, w: np.ndarray) -> np.ndarray:
-        """``refine_steps`` damped Gauss-Newton steps per problem, each with its own damping."""
+        """``refine_steps`` damped Gauss-Newton steps per problem, each with its own damping.
+
+        With ``p = exp(a.x)`` shared by the materials, the cost per sample is
+        ``sum_m w (k p - t)^2 = c2 p^2 - 2 c1 p + c0`` (``c2 = sum w k^2``,
+        ``c1 = sum w k t``, ``c0 = sum w t^2``), the Gauss-Newton weight is
+        ``c2 p^2`` and the gradient weight ``c2 p^2 - c1 p``: the materials
+        collapse into three ``(M, P)`` arrays before the iterations.
+        """
         a = self.design
         nk = a.shape[1]
+        c2 = np.sum(w * k * k, axis=0)
+        c1 = np.sum(w * k * target, axis=0)
+        c0 = np.sum(w * target * target, axis=0)
         mu = np.full(x.shape[1], 1e-3)
 
         def costs(x):
             pred = np.exp(np.minimum(a @ x, 80.0))
-            return np.sum(w * (k * pred[None] - target) ** 2, axis=(0, 1)), pred
+            return np.sum(pred * (c2 * pred - 2.0 * c1) + c0, axis=0), pred
 
         cost, pred = costs(x)
         eye = np.eye(nk)
         for _ in range(self.settings.refine_steps):
-            kp = k * pred[None]
-            c = np.sum(w * kp * kp, axis=0)  # (M, P)
-            u = np.sum(w * kp * (kp - target), axis=0)
-            packed = (c.T.astype(np.float32) @ self._outer).astype(np.float64)  # (P, K(K+1)/2)
+            c2p = c2 * pred
+            gn = c2p * pred  # (M, P)
+            u = gn - c1 * pred
+            packed = (gn.T.astype(np.float32) @ self._outer).astype(np.float64)  # (P, K(K+1)/2)
             jtj = np.empty((packed.shape[0], nk, nk))
             jtj[:, self._triu[0], self._triu[1]] = packed
             jtj[:, self._triu[1], self._triu[0]] = packed

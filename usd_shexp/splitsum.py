@@ -211,6 +211,7 @@ class SplitSum:
                 spec.attribute("openexr:roundingmode", 0)
                 spec.attribute("compression", "zip")
                 spec.attribute("shexp:splitsum:levels", len(self.levels))
+                spec.attribute("DateTime", "")  # no time stamp: same chain, same bytes
                 if not out.open(tmp, spec, "Create" if k == 0 else "AppendMIPLevel") or not out.write_image(img):
                     raise OSError(f"{path}: failed writing MIP level {k}: {out.geterror()}")
             out.close()
