@@ -306,7 +306,7 @@ def test_cli_bad_inputs(tmp_path, capsys):
     garbage = tmp_path / "garbage.usda"
     garbage.write_text("#usda 1.0\n(\n this is not usda {{{\n")
     code, _, err = run_cli(capsys, garbage, "-o", tmp_path / "o.usda")
-    assert code == 2 and "garbage.usda" in err and "cannot open stage" in err
+    assert code == 2 and "garbage.usda" in err and "cannot open the stage" in err
 
     empty = new_stage(str(tmp_path / "empty.usda"))
     empty.GetRootLayer().Save()
@@ -349,7 +349,7 @@ def test_missing_mesh_texture_warns_and_bakes(tmp_path):
 
 
 def test_bake_input_errors_are_exceptions(tmp_path):
-    with pytest.raises(BakeInputError, match="no such file"):
+    with pytest.raises(BakeInputError, match="no such stage file"):
         bake_stage(str(tmp_path / "nope.usda"), str(tmp_path / "o.usda"))
     with pytest.raises(BakeInputError, match="alpha-range"):
         bake_stage(box_scene(tmp_path), str(tmp_path / "o.usda"), BakeOptions(alpha_range=(0.5, 0.2)))

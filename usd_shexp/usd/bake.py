@@ -56,6 +56,7 @@ import numpy as np
 
 from ..fit import FitSettings
 from ..probe import ShExpProbe
+from .stage_io import open_stage
 
 CAPTURE_MODES = ("auto", "file", "dome", "raycast")
 LAYER_EXTENSIONS = (".usda", ".usdc", ".usd")
@@ -230,17 +231,7 @@ def _check_output(output_path: str, stage) -> str:
 
 
 def _open_stage(stage_path: str):
-    from pxr import Tf, Usd
-
-    if not os.path.isfile(stage_path):
-        raise BakeInputError(f"{stage_path}: no such file")
-    try:
-        stage = Usd.Stage.Open(stage_path, Usd.Stage.LoadAll)
-    except Tf.ErrorException as exc:
-        raise BakeInputError(f"{stage_path}: cannot open stage: {str(exc).strip()}") from None
-    if stage is None:
-        raise BakeInputError(f"{stage_path}: cannot open stage")
-    return stage
+    return open_stage(stage_path, BakeInputError)
 
 
 @contextlib.contextmanager

@@ -52,6 +52,7 @@ from pxr import Sdf, Tf, Usd, UsdValidation  # noqa: E402
 from ..colorspace import WORKING_SPACE, convert  # noqa: E402
 from ..thresholds import Thresholds, threshold_failures  # noqa: E402
 from . import validators as shexp  # noqa: E402
+from . import stage_io  # noqa: E402
 from .probe_io import CAPTURE, LEGACY_SPLIT_SUM, ProbeDataError, read_probe  # noqa: E402
 
 #: Split-sum encodings whose bytes per probe the report lists.
@@ -151,15 +152,7 @@ class ValidationReport:
 # -- opening -----------------------------------------------------------------------
 def open_stage(path: str) -> Usd.Stage:
     """Open ``path`` with every payload loaded; :class:`ValidateInputError` if it cannot be."""
-    if not os.path.isfile(path):
-        raise ValidateInputError(f"{path}: no such stage file")
-    try:
-        stage = Usd.Stage.Open(path, Usd.Stage.LoadAll)
-    except Tf.ErrorException as exc:
-        raise ValidateInputError(f"{path}: cannot open the stage: {str(exc).strip()}") from None
-    if stage is None:
-        raise ValidateInputError(f"{path}: cannot open the stage")
-    return stage
+    return stage_io.open_stage(path, ValidateInputError)
 
 
 # -- checks --------------------------------------------------------------------------
