@@ -17,24 +17,24 @@ probe with the same settings):
   so that the exact targets of a probe are two matrix products,
   ``E0 = W0 L`` and ``E1 = W1 L`` for the capture's texel radiance ``L``.
 
-Per probe:
+Per batch of probes (:meth:`Fitter.fit_many`; every probe-and-channel pair
+is an independent problem solved side by side):
 
-1. log fit: ``c = argmin |A c - log max(E0, floor)|^2`` per channel, with
-   ``floor = FLOOR_FRACTION * mean radiance`` so black texels never give -inf;
-2. refinement (Levenberg-Marquardt, ``refine_steps`` iterations) of the
-   linear-space error that the QA protocol measures.  For materials ``m``
-   (dielectric F0 = 0.04 and gold by default) the rendered reflectance is
-   ``k_m E0_hat`` with ``k_m = F0_m + (1 - F0_m) B/S``, against the truth
-   ``E_m = F0_m E0 + (1 - F0_m) E1``.  Minimising
-   ``sum_m lambda_m (k_m E0_hat - E_m)^2`` per sample equals minimising
-   ``(sum_m lambda_m k_m^2) (E0_hat - x*)^2`` with
-   ``x* = sum_m lambda_m k_m E_m / sum_m lambda_m k_m^2``; ``lambda_m`` is
-   ``1 / mean(E_m^2)`` so each material counts alike.  This removes the dark
-   (Jensen) bias of the log fit and lets E0_hat absorb the error of the
-   Fresnel-tail approximation where the viewer sees it.
+1. log fit: ``c = argmin |A c - log(max(E0, floor) / S)|^2`` with ``S`` the
+   directional albedo (the model is ``E0_hat = S PQ``, see
+   :mod:`usd_shexp.probe`) and ``floor = FLOOR_FRACTION * mean radiance`` so
+   black texels never give -inf;
+2. refinement (Levenberg-Marquardt, ``refine_steps`` iterations, repeated
+   ``reweight + 1`` times) of the linear-space error the QA protocol
+   measures: for materials ``m`` (dielectric F0 = 0.04 and gold by default)
+   the rendered reflectance ``(F0_m A + B) PQ`` against the truth
+   ``E_m = F0_m E0 + (1 - F0_m) E1``, with weights re-estimated per
+   (material, alpha band) between the rounds (see :meth:`Fitter._refine`).
+   This removes the dark (Jensen) bias of the log fit and lets PQ absorb the
+   error of the Fresnel-tail approximation where the viewer sees it.
 
 An environment whose mean radiance is zero (a closed dark room) fits to the
-*dark probe*: ``E0_hat = DARK_E0`` everywhere, with a warning.
+*dark probe*: ``PQ = DARK_E0`` everywhere (``E0_hat = DARK_E0 S``), with a warning.
 """
 
 from __future__ import annotations
