@@ -18,8 +18,7 @@ import sys
 COMMANDS = ("bake", "validate", "preview")
 
 
-class UsageError(Exception):
-    """Bad input a user can fix: reported on stderr, exit code 2."""
+from .commands import UsageError  # re-exported: ``usd_shexp.cli.UsageError`` still works
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -32,13 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"usd-shexp {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
-        try:
-            module = importlib.import_module(f"usd_shexp.commands.{name}")
-        except ModuleNotFoundError as exc:  # a command not built yet
-            if exc.name != f"usd_shexp.commands.{name}":
-                raise
-            continue
-        module.register(sub)
+        importlib.import_module(f"usd_shexp.commands.{name}").register(sub)
     return parser
 
 

@@ -7,7 +7,7 @@ import argparse
 import json
 import sys
 
-from ..cli import UsageError
+from . import UsageError
 
 EPILOG = """exit codes: 0 every probe baked; 1 some probes failed (the others are written,
 unless --strict) or a worker was lost (nothing written); 2 usage or input error

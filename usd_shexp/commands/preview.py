@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 import sys
 
-from ..cli import UsageError
+from . import UsageError
 
 EPILOG = """Writes the PNG and, beside it, a JSON legend (<stem>.json: tile positions,
 exposures, error numbers).  Exit codes: 0 every requested probe previewed; 1 some

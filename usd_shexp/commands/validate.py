@@ -8,7 +8,7 @@ import json
 import os
 import sys
 
-from ..cli import UsageError
+from . import UsageError
 
 #: QA cost defaults; the same numbers as usd_shexp.usd.validate's (a test keeps them equal;
 #: that module imports pxr, which ``--help`` should not wait for).
