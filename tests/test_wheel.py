@@ -67,6 +67,12 @@ def test_wheel_carries_the_plugins(wheel):
         assert zipfile.ZipFile(wheel).read(f"usd_shexp/_plugins/{rel}") == (REPO / "plugins" / rel).read_bytes()
 
 
+def test_wheel_carries_the_reference_shader(wheel):
+    """``usd-shexp export`` copies usd_shexp/shaders/shexp.glsl from the installed package."""
+    rel = "usd_shexp/shaders/shexp.glsl"
+    assert zipfile.ZipFile(wheel).read(rel) == (REPO / rel).read_bytes()
+
+
 def test_installed_wheel_reads_a_probe_back(wheel, tmp_path):
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)

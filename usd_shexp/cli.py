@@ -15,7 +15,7 @@ import argparse
 import importlib
 import sys
 
-COMMANDS = ("bake", "validate", "preview")
+COMMANDS = ("bake", "validate", "preview", "export")
 
 
 from .commands import UsageError  # re-exported: ``usd_shexp.cli.UsageError`` still works

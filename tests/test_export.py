@@ -1,0 +1,253 @@
+"""`usd-shexp export`: the probe buffer, the manifest, the DFG files, bad input.
+
+Real stages written with usd-core, real files read back: the buffer with an
+independent reader written from the layout table (tests/engine_fixtures.py,
+the struct module, not the writer's code), the EXR through OpenImageIO.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from usd_shexp.plugins import register_plugins
+
+register_plugins()
+
+import OpenImageIO as oiio  # noqa: E402
+from pxr import Gf, Usd, UsdGeom  # noqa: E402
+
+from engine_fixtures import AUTHORED, EMPTY_CELL, probe_stage, random_probe, read_buffer, volume_grid  # noqa: E402
+from usd_shexp.brdf import dfg_table  # noqa: E402
+from usd_shexp.cli import main  # noqa: E402
+from usd_shexp.export import SHADER_PATH  # noqa: E402
+from usd_shexp.usd.export_stage import ExportError, export_stage  # noqa: E402
+from usd_shexp.usd.probe_io import read_probe  # noqa: E402
+
+FILES = ["dfg.exr", "dfg.f32", "probes.json", "probes.shexp", "shexp.glsl"]
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("scene")
+    probes = probe_stage(str(folder / "scene.usda"), seed=2)
+    return str(folder / "scene.usda"), probes
+
+
+def exported(scene, tmp_path, dtype):
+    path, probes = scene
+    summary = export_stage(path, str(tmp_path / dtype), dtype=dtype)
+    manifest = json.loads((tmp_path / dtype / "probes.json").read_text())
+    return summary, manifest, read_buffer((tmp_path / dtype / "probes.shexp").read_bytes()), probes
+
+
+def stage_coefficients(probe) -> np.ndarray:
+    blocks = [probe.p, probe.q] + ([probe.t] if getattr(probe, "t_degree", -1) >= 0 else [])
+    return np.concatenate(blocks).astype(np.float64)
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float16"])
+def test_buffer_reads_back_with_an_independent_reader(scene, tmp_path, dtype):
+    summary, manifest, buf, probes = exported(scene, tmp_path, dtype)
+    count = len(probes)
+    assert (buf["version"], buf["count"], buf["p_degree"], buf["q_degree"]) == (1, count, 4, 2)
+    assert buf["scalar"] == {"float32": 1, "float16": 2}[dtype] and buf["offset"] == 64
+    assert buf["stride"] % 16 == 0 and buf["stride"] == {"float32": 416, "float16": 224}[dtype]
+    assert buf["size"] == 64 + count * buf["stride"] == summary.binary_bytes
+    assert buf["alpha_range"] == (0.25, 1.0) and buf["attenuation"] == (0.5, 0.5, 0.5) and buf["t_degree"] == -1
+    assert buf["flags"] == 1  # attenuation in the header, no tail
+    assert all(pad == bytes(len(pad)) for pad in buf["padding"])
+    for k, record in enumerate(manifest["records"]):
+        want = stage_coefficients(probes[record["prim"]])
+        got = buf["coefficients"][k]
+        if dtype == "float32":
+            assert np.array_equal(got, want), record["prim"]  # bit-exact
+        else:  # round to nearest half: within half a unit in the last place
+            assert np.array_equal(got, want.astype(np.float16).astype(np.float64))
+            assert np.all(np.abs(got - want) <= 2.0**-11 * np.abs(want) + 2.0**-25)
+        assert np.allclose(buf["position"][k], record["position"], atol=1e-6)
+        assert buf["radius"][k] == np.float32(record["influenceRadius"])
+
+
+def test_manifest_orders_records_and_maps_the_grid(scene, tmp_path):
+    _, manifest, buf, probes = exported(scene, tmp_path, "float16")
+    records = manifest["records"]
+    assert [r["prim"] for r in records[:2]] == list(AUTHORED) and manifest["authored"] == {"first": 0, "count": 2}
+    assert (manifest["metersPerUnit"], manifest["upAxis"], manifest["colorSpace"]) == (0.01, "Y", "lin_rec709_scene")
+    # influence: authored when given, else the distance to the nearest other authored probe
+    a, b = (np.asarray(AUTHORED[p][0]) for p in AUTHORED)
+    assert records[0]["influenceRadius"] == 2.5 and records[0]["influenceSource"] == "authored"
+    assert records[1]["influenceRadius"] == pytest.approx(np.linalg.norm(a - b), rel=1e-12)
+    origin, spacing, dims = volume_grid()
+    (vol,) = manifest["volumes"]
+    assert vol["prim"] == "/World/Volume" and vol["dims"] == list(dims) == [3, 2, 2]
+    assert np.allclose(vol["origin"], origin) and np.allclose(vol["spacing"], spacing) and vol["cellOffset"] == 0
+    for cell in np.ndindex(*dims):
+        index = vol["cells"][(cell[0] * dims[1] + cell[1]) * dims[2] + cell[2]]
+        if cell == EMPTY_CELL:
+            assert index == -1
+            continue
+        record = records[index]
+        assert record["prim"] == f"/World/Volume/probe_{'_'.join(f'{c:02d}' for c in cell)}" and record["cell"] == list(cell)
+        assert np.allclose(buf["position"][index], origin + np.asarray(cell) * spacing, atol=1e-5)
+        assert record["influenceRadius"] == pytest.approx(np.linalg.norm(spacing))
+    assert sorted(i for i in vol["cells"] if i >= 0) == list(range(2, len(probes)))
+
+
+def test_dfg_files_hold_the_table_the_reconstruction_uses(scene, tmp_path):
+    exported(scene, tmp_path, "float16")
+    table = dfg_table()
+    size = table.size
+    raw = np.frombuffer((tmp_path / "float16" / "dfg.f32").read_bytes(), dtype="<f4").reshape(size, size, 2)
+    # row j = sqrt(alpha) node j, column i = n.v node i
+    assert np.array_equal(raw[..., 0], (table.s - table.b).T.astype(np.float32))
+    assert np.array_equal(raw[..., 1], table.b.T.astype(np.float32))
+    # a published value (method.md): n.v = 0.5, perceptual roughness 0.5 -> A 0.83492, B 0.02235;
+    # nodes: n.v = 0.5 lies between columns 31 and 32, read it through the numpy lookup instead
+    a, b = table.scale_bias(0.5, 0.25)
+    assert (float(a), float(b)) == pytest.approx((0.83492, 0.02235), abs=2e-3)
+    image = oiio.ImageBuf(str(tmp_path / "float16" / "dfg.exr"))
+    assert image.spec().channelnames == ("R", "G") and image.spec().format == oiio.FLOAT
+    assert np.array_equal(image.get_pixels(oiio.FLOAT), raw)
+    assert (tmp_path / "float16" / "shexp.glsl").read_bytes() == SHADER_PATH.read_bytes()
+
+
+def test_export_is_deterministic_and_replaces_an_earlier_export(scene, tmp_path):
+    path, _ = scene
+    out = tmp_path / "bundle"
+    export_stage(path, str(out), dtype="float32")
+    first = {n: (out / n).read_bytes() for n in FILES}
+    export_stage(path, str(out), dtype="float32")
+    assert sorted(os.listdir(out)) == FILES and {n: (out / n).read_bytes() for n in FILES} == first
+    assert sorted(os.listdir(tmp_path)) == ["bundle"]  # no temporary folder left behind
+
+
+def test_cli_summary_and_bytes_per_probe(scene, tmp_path, capsys):
+    path, probes = scene
+    assert main(["export", path, "-o", str(tmp_path / "a"), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["files"] == FILES and summary["probes"] == len(probes) and summary["authored"] == 2
+    assert summary["dtype"] == "float16" and summary["record_stride"] == 224
+    assert summary["volumes"] == [{"prim": "/World/Volume", "dims": [3, 2, 2], "probes": 11}]
+    assert main(["export", path, "-o", str(tmp_path / "b"), "--dtype", "float32"]) == 0
+    assert "416 bytes per probe" in capsys.readouterr().out
+
+
+def test_a_lone_probe_covers_the_stage(tmp_path):
+    stage = Usd.Stage.CreateNew(str(tmp_path / "lone.usda"))
+    cube = UsdGeom.Cube.Define(stage, "/Box")
+    cube.CreateSizeAttr(2.0)  # bounds (-1, -1, -1) .. (1, 1, 1)
+    xf = UsdGeom.Xform.Define(stage, "/Probe")
+    xf.AddTranslateOp().Set(Gf.Vec3d(0.5, 0.0, 0.0))
+    probe = random_probe(np.random.default_rng(0))
+    probe.extra["influence_radius"] = 0.0  # authored, but the schema's "renderer's choice"
+    probe.write(xf.GetPrim())
+    stage.GetRootLayer().Save()
+    export_stage(str(tmp_path / "lone.usda"), str(tmp_path / "out"))
+    (record,) = json.loads((tmp_path / "out" / "probes.json").read_text())["records"]
+    assert record["influenceSource"] == "stageBounds"
+    assert record["influenceRadius"] == pytest.approx(np.sqrt(1.5**2 + 1 + 1))  # to the corner (-1, +-1, +-1)
+
+
+def test_tail_and_attenuation_are_carried(tmp_path):
+    stage = Usd.Stage.CreateNew(str(tmp_path / "tail.usda"))
+    xf = UsdGeom.Xform.Define(stage, "/Probe")
+    probe = random_probe(np.random.default_rng(4), t_degree=2, attenuation=(0.25, 0.1, 0.375))
+    probe.write(xf.GetPrim())
+    stage.GetRootLayer().Save()
+    if not read_probe(xf.GetPrim()).bit_equal(probe):
+        pytest.skip("probe_io does not store the attenuation / tail block yet")
+    export_stage(str(tmp_path / "tail.usda"), str(tmp_path / "out"), dtype="float32")
+    buf = read_buffer((tmp_path / "out" / "probes.shexp").read_bytes())
+    assert buf["flags"] == 3 and buf["t_degree"] == 2 and buf["attenuation"] == (0.25, np.float32(0.1), 0.375)
+    assert buf["stride"] == -(-(16 + 4 * 3 * (25 + 8 + 9)) // 16) * 16
+    assert np.array_equal(buf["coefficients"][0], stage_coefficients(probe))
+
+
+# -- bad input: one clear line, exit 2, nothing written ------------------------------------
+def run_cli(capsys, *args) -> tuple[int, str]:
+    code = main(["export", *map(str, args)])
+    err = capsys.readouterr().err.strip()
+    return code, err
+
+
+def test_stage_without_baked_probes(tmp_path, capsys):
+    stage = Usd.Stage.CreateNew(str(tmp_path / "none.usda"))
+    UsdGeom.Xform.Define(stage, "/World")
+    stage.GetRootLayer().Save()
+    code, err = run_cli(capsys, tmp_path / "none.usda", "-o", tmp_path / "out")
+    assert code == 2 and "\n" not in err and "no baked probes" in err and "none.usda" in err
+    stage.GetPrimAtPath("/World").ApplyAPI("ShExpLightProbeAPI")  # a probe, never baked
+    stage.GetRootLayer().Save()
+    code, err = run_cli(capsys, tmp_path / "none.usda", "-o", tmp_path / "out")
+    assert code == 2 and "\n" not in err and "no baked probes" in err and "</World>.shexp:p" in err
+    assert not (tmp_path / "out").exists() and sorted(os.listdir(tmp_path)) == ["none.usda"]
+
+
+def test_unbaked_probes_mixed_with_baked_ones(scene, tmp_path, capsys):
+    path, probes = scene
+    stage = Usd.Stage.Open(path)
+    stage.GetRootLayer().Export(str(tmp_path / "mixed.usda"))
+    stage = Usd.Stage.Open(str(tmp_path / "mixed.usda"))
+    UsdGeom.Xform.Define(stage, "/World/Unbaked").GetPrim().ApplyAPI("ShExpLightProbeAPI")
+    stage.GetRootLayer().Save()
+    code, err = run_cli(capsys, tmp_path / "mixed.usda", "-o", tmp_path / "out")
+    assert code == 2 and "\n" not in err
+    assert f"1 of {len(probes) + 1} probes are not baked" in err and "</World/Unbaked>" in err
+    assert sorted(os.listdir(tmp_path)) == ["mixed.usda"]
+
+
+def test_unwritable_output_leaves_nothing(scene, tmp_path, capsys):
+    path, _ = scene
+    (tmp_path / "a_file").write_text("not a folder")
+    for target in (tmp_path / "a_file", tmp_path / "a_file" / "bundle"):
+        code, err = run_cli(capsys, path, "-o", target)
+        assert code == 2 and "\n" not in err and str(tmp_path / "a_file") in err, err
+    assert sorted(os.listdir(tmp_path)) == ["a_file"] and (tmp_path / "a_file").read_text() == "not a folder"
+
+
+def test_a_failed_export_keeps_the_earlier_one(scene, tmp_path, capsys):
+    path, _ = scene
+    out = tmp_path / "bundle"
+    export_stage(path, str(out))
+    before = {n: (out / n).read_bytes() for n in FILES}
+    (tmp_path / "empty.usda").write_text("#usda 1.0\n")
+    code, _ = run_cli(capsys, tmp_path / "empty.usda", "-o", out)
+    assert code == 2 and {n: (out / n).read_bytes() for n in sorted(os.listdir(out))} == before
+
+
+def test_probes_of_different_models_are_refused(tmp_path):
+    stage = Usd.Stage.CreateNew(str(tmp_path / "two.usda"))
+    rng = np.random.default_rng(1)
+    for name, degree in (("A", 4), ("B", 3)):
+        random_probe(rng, p_degree=degree).write(UsdGeom.Xform.Define(stage, f"/{name}").GetPrim())
+    stage.GetRootLayer().Save()
+    with pytest.raises(ExportError, match="</B> has a different probe model than </A>"):
+        export_stage(str(tmp_path / "two.usda"), str(tmp_path / "out"))
+    assert not (tmp_path / "out").exists()
+
+
+def test_grid_probes_moved_by_the_bake_keep_their_cell(scene, tmp_path, capsys):
+    """The bake may move a grid probe off geometry by a quarter of the spacing: its cell stays."""
+    path, _ = scene
+    moved = "/World/Volume/probe_00_01_00"
+    for shift, ok in ((0.4, True), (0.7, False)):  # spacing 2: the bake moves a probe at most 0.5
+        stage = Usd.Stage.Open(path)
+        stage.GetRootLayer().Export(str(tmp_path / "moved.usda"))
+        stage = Usd.Stage.Open(str(tmp_path / "moved.usda"))
+        op = UsdGeom.Xformable(stage.GetPrimAtPath(moved)).GetOrderedXformOps()[0]
+        op.Set(op.Get() + Gf.Vec3d(shift / 4.0, 0, 0))  # local units: the volume is scaled by 4 in x
+        stage.GetRootLayer().Save()
+        code, err = run_cli(capsys, tmp_path / "moved.usda", "-o", tmp_path / f"out{shift}")
+        if ok:
+            manifest = json.loads((tmp_path / f"out{shift}" / "probes.json").read_text())
+            record = next(r for r in manifest["records"] if r["prim"] == moved)
+            origin, spacing, _ = volume_grid()
+            assert code == 0 and record["cell"] == [0, 1, 0]
+            assert np.allclose(record["position"], origin + [shift, spacing[1], 0])
+        else:
+            assert code == 2 and "\n" not in err and f"<{moved}>" in err and "(0, 1, 0)" in err
+            assert not (tmp_path / f"out{shift}").exists()

@@ -1,0 +1,310 @@
+"""The reference GLSL decoder (usd_shexp/shaders/shexp.glsl) on a real GPU driver.
+
+Mesa's software rasteriser (llvmpipe) through moderngl, headless EGL, GL 4.3
+compute shaders.  The shader reads the exported files as an engine would
+(probes.shexp as an SSBO, dfg.f32 as an RG32F texture, the manifest's cells
+as an int SSBO) and is compared with ``ShExpProbe.evaluate``, the numpy
+reference, at 4,096 random (n, v, alpha, F0) per probe.  A missing GL
+context is a failure, never a skip.
+
+Budgets (docs/engine.md): float32 records match within 1e-3 relative; float16
+records match the float16-rounded probe within 1e-3 and the float32 probe
+within the worst case of the rounding (:func:`float16_budget`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from usd_shexp.plugins import register_plugins
+
+register_plugins()
+
+from engine_fixtures import AUTHORED, probe_stage, random_probe, read_buffer  # noqa: E402
+from usd_shexp.export import SHADER_PATH  # noqa: E402
+from usd_shexp.export.dfg_files import dfg_texels  # noqa: E402
+from usd_shexp.export.probe_buffer import layout_of, pack_records, probe_coefficients  # noqa: E402
+from usd_shexp.probe import ShExpProbe  # noqa: E402
+from usd_shexp.usd.export_stage import export_stage  # noqa: E402
+
+SAMPLES = 4096
+FLOAT32_BUDGET = 1e-3
+
+
+
+def float16_budget(probe: ShExpProbe) -> np.ndarray:
+    """Worst-case relative error ``(3,)`` of float16 records against the float32 probe (docs/engine.md).
+
+    Rounding moves each coefficient by at most ``2^-11 |c| + 2^-25`` (the
+    second term for subnormals) and ``|g_l Y_i| <= sqrt((2l+1)/(4 pi))``, so
+    ``|delta log| <= beta = sum_i sqrt((2l+1)/(4 pi)) (2^-11 |c_i| + 2^-25)``
+    over P, Q and t, and E (a positive combination of PQ and PQ T) is off by
+    at most ``expm1(beta)``; 1e-5 more for float32 arithmetic.
+    """
+    beta = np.zeros(3)
+    blocks = [(probe.p, 0), (probe.q, 1)] + ([(probe.t, 0)] if getattr(probe, "t_degree", -1) >= 0 else [])
+    for block, first in blocks:
+        band = np.floor(np.sqrt(np.arange(len(block)) + first))
+        beta += (np.sqrt((2 * band + 1) / (4 * np.pi))[:, None] * (2.0**-11 * np.abs(block) + 2.0**-25)).sum(axis=0)
+    return np.expm1(beta) + 1e-5
+REPO = Path(__file__).resolve().parent.parent
+
+EVALUATE_MAIN = """
+layout(std430, binding = 2) readonly buffer Inputs { vec4 inputs[]; };
+layout(std430, binding = 3) writeonly buffer Outputs { vec4 outputs[]; };
+uniform uint sample_count;
+void main() {
+    uint i = gl_GlobalInvocationID.x;
+    if (i >= sample_count) return;
+    vec4 a = inputs[3u * i], b = inputs[3u * i + 1u], c = inputs[3u * i + 2u];
+    outputs[i] = vec4(shexp_evaluate(floatBitsToUint(c.w), a.xyz, b.xyz, a.w, c.xyz), 0.0);
+}
+"""
+
+BLEND_MAIN = """
+layout(std430, binding = 2) readonly buffer Inputs { vec4 inputs[]; };
+layout(std430, binding = 3) writeonly buffer Outputs { vec4 outputs[]; };
+uniform uint sample_count;
+uniform uint authored_count;
+uniform vec3 volume_origin;
+uniform vec3 volume_spacing;
+uniform ivec3 volume_dims;
+void main() {
+    uint i = gl_GlobalInvocationID.x;
+    if (i >= sample_count) return;
+    vec4 a = inputs[4u * i], b = inputs[4u * i + 1u], c = inputs[4u * i + 2u], x = inputs[4u * i + 3u];
+    ShexpVolume vol = ShexpVolume(volume_origin, volume_spacing, volume_dims, 0);
+    ShexpBlend blend = shexp_blend_at(x.xyz, 0u, authored_count, vol, true);
+    outputs[i] = vec4(shexp_evaluate_blend(blend, a.xyz, b.xyz, a.w, c.xyz), 0.0);
+}
+"""
+
+
+@pytest.fixture(scope="module")
+def gl():
+    import moderngl
+
+    try:
+        ctx = moderngl.create_standalone_context(backend="egl", require=430)
+    except Exception as exc:  # noqa: BLE001 - any failure to get a context fails the test loudly
+        pytest.fail(f"cannot create a headless EGL OpenGL 4.3 context ({exc}); the shader tests need "
+                    "Mesa's EGL and llvmpipe (apt: libegl1 libgl1-mesa-dri)", pytrace=False)
+    yield ctx
+    ctx.release()
+
+
+def run_shader(ctx, main: str, buffer: bytes, inputs: np.ndarray, count: int, cells=(-1,), uniforms=None) -> np.ndarray:
+    """Run ``shexp.glsl`` + ``main`` over ``count`` samples; returns ``(count, 3)`` float64."""
+    import moderngl
+
+    source = "#version 430\nlayout(local_size_x = 64) in;\n" + SHADER_PATH.read_text() + main
+    shader = ctx.compute_shader(source)
+    texels = dfg_texels()
+    size = texels.shape[0]
+    dfg = ctx.texture((size, size), 2, texels.astype("<f4").tobytes(), dtype="f4")
+    dfg.filter = (moderngl.NEAREST, moderngl.NEAREST)
+    dfg.use(location=0)
+    probes = ctx.buffer(buffer)
+    cell_buffer = ctx.buffer(np.asarray(cells, dtype="<i4").tobytes())
+    inp = ctx.buffer(np.ascontiguousarray(inputs, dtype="<f4").tobytes())
+    out = ctx.buffer(reserve=16 * count)
+    for binding, buf in enumerate((probes, cell_buffer, inp, out)):
+        buf.bind_to_storage_buffer(binding)
+    shader["sample_count"].value = count
+    for name, value in (uniforms or {}).items():
+        shader[name].value = value
+    shader.run(group_x=(count + 63) // 64)
+    ctx.finish()
+    result = np.frombuffer(out.read(), dtype="<f4").reshape(count, 4)[:, :3].astype(np.float64)
+    for obj in (probes, cell_buffer, inp, out, dfg, shader):
+        obj.release()
+    return result
+
+
+def random_inputs(rng, count: int, alpha_range) -> tuple[np.ndarray, ...]:
+    """Unit n, v with n.v > 0 (grazing included), alpha in the range, RGB F0 in [0.02, 1]."""
+    n = rng.standard_normal((count, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    v = rng.standard_normal((count, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    v = np.where(np.sum(n * v, axis=1, keepdims=True) < 0, -v, v)
+    alpha = rng.uniform(*alpha_range, count)
+    f0 = rng.uniform(0.02, 1.0, (count, 3))
+    return n, v, alpha, f0
+
+
+def relative_error(got: np.ndarray, want: np.ndarray) -> np.ndarray:
+    return np.abs(got - want) / np.abs(want)
+
+
+def probe_buffer(probes: list[ShExpProbe], dtype: str) -> bytes:
+    """The probes packed by the exporter's writer (positions and radii unused here)."""
+    return pack_records(layout_of(probes[0], dtype), np.zeros((len(probes), 3)), np.ones(len(probes)),
+                        np.stack([probe_coefficients(p) for p in probes]))
+
+
+def sample_sets(probes: list[ShExpProbe], seed: int = 1, samples: int = SAMPLES) -> list[tuple[np.ndarray, ...]]:
+    rng = np.random.default_rng(seed)
+    return [random_inputs(rng, samples, p.alpha_range) for p in probes]
+
+
+def gpu_evaluate(ctx, buffer: bytes, sets: list[tuple[np.ndarray, ...]]) -> np.ndarray:
+    """``shexp_evaluate`` of record k at ``sets[k]``; ``(sum of sizes, 3)``."""
+    rows = []
+    for k, (n, v, alpha, f0) in enumerate(sets):
+        m = len(alpha)
+        record = np.full(m, k, dtype="<u4").view("<f4")
+        rows.append(np.stack([np.c_[n, alpha], np.c_[v, np.zeros(m)], np.c_[f0, record]], axis=1))
+    inputs = np.concatenate(rows).reshape(-1, 4)
+    return run_shader(ctx, EVALUATE_MAIN, buffer, inputs, len(inputs) // 3)
+
+
+def numpy_evaluate(probes: list[ShExpProbe], sets) -> np.ndarray:
+    return np.concatenate([p.evaluate(*s) for p, s in zip(probes, sets)])
+
+
+def rounded(probe: ShExpProbe, dtype) -> ShExpProbe:
+    """``probe`` with every coefficient block rounded through ``dtype``."""
+    blocks = {k: getattr(probe, k).astype(dtype).astype(np.float32) for k in ("p", "q", "t") if hasattr(probe, k)}
+    return dataclasses.replace(probe, **blocks)
+
+
+def report(name: str, err: np.ndarray) -> None:
+    print(f"{name}: max relative {err.max():.3g}, median {np.median(err):.3g}")
+
+
+def budgets(probes: list[ShExpProbe], sets, dtype: str) -> np.ndarray:
+    """Per-sample relative budget ``(N, 3)``: 1e-3 for float32 records, :func:`float16_budget` else."""
+    per_probe = [np.full(3, FLOAT32_BUDGET) if dtype == "float32" else float16_budget(p) for p in probes]
+    return np.concatenate([np.broadcast_to(b, (len(s[2]), 3)) for b, s in zip(per_probe, sets)])
+
+
+def decode(ctx, probes: list[ShExpProbe], dtype: str):
+    """``(gpu, sets)``: the shader's E for each probe at its 4,096 random samples."""
+    sets = sample_sets(probes)
+    return gpu_evaluate(ctx, probe_buffer(probes, dtype), sets), sets
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float16"])
+def test_records_match_evaluate(gl, dtype):
+    rng = np.random.default_rng(5)
+    probes = [random_probe(rng) for _ in range(3)]
+    got, sets = decode(gl, probes, dtype)
+    err = relative_error(got, numpy_evaluate(probes, sets))
+    report(f"{dtype} records vs the float32 probe", err)
+    assert np.all(np.isfinite(got)) and np.all(err <= budgets(probes, sets, dtype))
+    # against the probe rounded to the stored type, decoding adds nothing beyond float32 arithmetic
+    stored = relative_error(got, numpy_evaluate([rounded(p, dtype) for p in probes], sets))
+    report(f"{dtype} records vs the probe rounded to {dtype}", stored)
+    assert stored.max() < FLOAT32_BUDGET
+
+
+def test_attenuation_tail_and_high_degrees_match_evaluate(gl):
+    rng = np.random.default_rng(7)
+    probes = [random_probe(rng, p_degree=8, q_degree=3, t_degree=2, attenuation=(0.25, 0.1, 0.4), scale=0.2)
+              for _ in range(2)]
+    got, sets = decode(gl, probes, "float32")
+    want = numpy_evaluate(probes, sets)
+    err = relative_error(got, want)
+    report("float32, degrees 8 / 3, tail 2, attenuation (0.25, 0.1, 0.4)", err)
+    assert err.max() < FLOAT32_BUDGET
+    # both new terms matter: without the tail, or with the talk's attenuation, the answer is far
+    # off (the tail only at grazing views, where (1 - F0) B carries the reflection)
+    no_tail = [dataclasses.replace(p, t=None, t_degree=-1) for p in probes]
+    talk = [dataclasses.replace(p, attenuation=(0.5, 0.5, 0.5)) for p in probes]
+    for other in (no_tail, talk):
+        assert relative_error(numpy_evaluate(other, sets), want).max() > 100 * FLOAT32_BUDGET
+
+
+def reference_blend(x: np.ndarray, manifest: dict, coefficients: np.ndarray) -> np.ndarray:
+    """Blended coefficients ``(T, 3)`` at ``x`` by the rules of docs/engine.md ("Blending")."""
+    weights: dict[int, float] = {}
+    records = manifest["records"]
+    authored = range(manifest["authored"]["first"], manifest["authored"]["first"] + manifest["authored"]["count"])
+    local = 0.0
+    for k in authored:
+        d2 = np.sum((x - np.asarray(records[k]["position"])) ** 2)
+        w = max(1.0 - d2 / records[k]["influenceRadius"] ** 2, 0.0) ** 2
+        if w > 0:
+            weights[k] = weights.get(k, 0.0) + w
+            local += w
+    vol = manifest["volumes"][0]
+    if local < 1.0:
+        dims = np.asarray(vol["dims"])
+        g = np.clip((x - np.asarray(vol["origin"])) / np.asarray(vol["spacing"]), 0, dims - 1)
+        i0 = np.minimum(np.floor(g).astype(int), np.maximum(dims - 2, 0))
+        f = g - i0
+        corners = []
+        for hi in np.ndindex(2, 2, 2):
+            c = np.where(hi, np.minimum(i0 + 1, dims - 1), i0)
+            w = np.prod(np.where(hi, f, 1 - f))
+            rec = vol["cells"][vol["cellOffset"] + (c[0] * dims[1] + c[1]) * dims[2] + c[2]]
+            if rec >= 0 and w > 0:
+                corners.append((rec, w))
+        present = sum(w for _, w in corners)
+        for rec, w in corners:
+            weights[rec] = weights.get(rec, 0.0) + w * (1.0 - local) / present
+    total = sum(weights.values())
+    return sum(w / total * coefficients[k] for k, w in weights.items())
+
+
+def test_blending_at_off_grid_points_matches_numpy(gl, tmp_path):
+    probes = probe_stage(str(tmp_path / "scene.usda"), seed=3)
+    export_stage(str(tmp_path / "scene.usda"), str(tmp_path / "out"), dtype="float32")
+    manifest = json.loads((tmp_path / "out" / "probes.json").read_text())
+    buffer = (tmp_path / "out" / "probes.shexp").read_bytes()
+    coefficients = read_buffer(buffer)["coefficients"]
+    vol = manifest["volumes"][0]
+    rng = np.random.default_rng(11)
+    count = 256
+    lo, hi = np.asarray(vol["origin"]) - 1.0, np.asarray(vol["origin"]) + np.asarray(vol["spacing"]) * (np.asarray(vol["dims"]) - 1) + 1.0
+    x = rng.uniform(lo, hi + [0, 2.0, 0], (count, 3))  # off-grid, inside and around the grid, near ProbeA
+    x[:40] = np.asarray(AUTHORED["/World/ProbeA"][0]) + rng.normal(0, 0.5, (40, 3))
+    n, v, alpha, f0 = random_inputs(rng, count, (0.25, 1.0))
+    inputs = np.stack([np.c_[n, alpha], np.c_[v, np.zeros(count)], np.c_[f0, np.zeros(count)], np.c_[x, np.zeros(count)]], axis=1)
+    got = run_shader(gl, BLEND_MAIN, buffer, inputs.reshape(-1, 4), count, cells=vol["cells"], uniforms={
+        "authored_count": manifest["authored"]["count"], "volume_origin": tuple(vol["origin"]),
+        "volume_spacing": tuple(vol["spacing"]), "volume_dims": tuple(vol["dims"])})
+    template = next(iter(probes.values()))
+    want = np.empty((count, 3))
+    blended_any_local = 0
+    for s in range(count):
+        c = reference_blend(x[s], manifest, coefficients)
+        blended = ShExpProbe(p=c[:25], q=c[25:], p_degree=template.p_degree, q_degree=template.q_degree)
+        want[s] = blended.evaluate(n[s:s + 1], v[s:s + 1], alpha[s], f0[s])[0]
+        blended_any_local += np.sum((x[s] - AUTHORED["/World/ProbeA"][0]) ** 2) < 2.5 ** 2
+    err = relative_error(got, want)
+    report("blend, off-grid points", err)
+    assert blended_any_local > 30 and err.max() < FLOAT32_BUDGET
+
+
+@pytest.mark.slow
+def test_shipped_sample_exports_and_decodes(gl, tmp_path):
+    """Bake the shipped courtyard (small settings), export it with the CLI, decode every probe."""
+    from pxr import Usd
+
+    from usd_shexp.cli import main
+    from usd_shexp.usd.bake import BakeOptions, bake_stage
+
+    layer = str(tmp_path / "baked" / "courtyard_probes.usda")
+    baked = bake_stage(str(REPO / "samples" / "courtyard" / "courtyard.usda"), layer,
+                       BakeOptions(capture_size=8, supersample=1, fit_samples=256, target_face=8, jobs=0))
+    assert baked.exit_code == 0
+    stage = Usd.Stage.Open(layer)
+    for dtype in ("float32", "float16"):
+        bundle = tmp_path / dtype
+        assert main(["export", layer, "-o", str(bundle), "--dtype", dtype]) == 0
+        assert sorted(os.listdir(bundle)) == ["dfg.exr", "dfg.f32", "probes.json", "probes.shexp", "shexp.glsl"]
+        manifest = json.loads((bundle / "probes.json").read_text())
+        probes = [ShExpProbe.read(stage.GetPrimAtPath(r["prim"])) for r in manifest["records"]]
+        assert len(probes) == manifest["probeCount"] == len(baked.baked) > 3
+        sets = sample_sets(probes, samples=512)
+        err = relative_error(gpu_evaluate(gl, (bundle / "probes.shexp").read_bytes(), sets), numpy_evaluate(probes, sets))
+        report(f"shipped sample, {dtype}", err)
+        assert np.all(err <= budgets(probes, sets, dtype))

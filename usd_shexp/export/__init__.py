@@ -1,0 +1,13 @@
+"""Engine export: the probe buffer, the DFG table files and the reference shader.
+
+The pxr-free half of ``usd-shexp export`` (docs/engine.md):
+:mod:`.probe_buffer` (the binary layout), :mod:`.dfg_files` (the DFG table),
+:mod:`.influence` (default influence radii), :mod:`.staged_folder` (atomic
+output).  Reading probes off a stage is :mod:`usd_shexp.usd.export_stage`.
+The shader itself is ``usd_shexp/shaders/shexp.glsl`` (:data:`SHADER_PATH`).
+"""
+
+from pathlib import Path
+
+#: The reference GLSL decoder shipped with the package.
+SHADER_PATH = Path(__file__).resolve().parent.parent / "shaders" / "shexp.glsl"

@@ -1,0 +1,313 @@
+// shexp.glsl: reference decoder for usd-shexp probe buffers (layout version 1).
+//
+// Plain GLSL 4.30 functions; paste or #include them after your own #version
+// line.  The file declares three resources (override the bindings by defining
+// the macros before this file):
+//
+//   SHEXP_PROBE_BINDING (0): std430 buffer holding probes.shexp byte for byte
+//   SHEXP_CELL_BINDING  (1): std430 buffer of int, every volume's "cells" array
+//                            from probes.json, concatenated in manifest order
+//   SHEXP_DFG_UNIT      (0): sampler2D of dfg.f32 / dfg.exr, RG32F, N x N,
+//                            texel (i, j) = (A, B) at n.v = i/(N-1),
+//                            sqrt(alpha) = j/(N-1)
+//
+// The model (docs/engine.md, docs/method.md), per colour channel:
+//
+//   r   = normalize(2 (n.v) n - v),  h_r = normalize(n + r)
+//   g_l(alpha; c) = exp(-l (l+1) c alpha)
+//   log PQ = sum_{i <  (Lp+1)^2} g_l(alpha; c_p) Y_i(r)   p_i
+//          + sum_{1 <= i < (Lq+1)^2} g_l(alpha; c_q) Y_i(h_r) q_i
+//   T      = exp(sum_{i < (Lt+1)^2} g_l(alpha; c_t) Y_i(r) t_i)   (1 without a tail)
+//   E      = F0 S PQ + (1 - F0) B PQ T,   S = A + B from the DFG table
+//
+// Y_i are the real spherical harmonics of usd-shexp (index i = l*l + l + m,
+// polar axis +Z, no Condon-Shortley phase), evaluated by the normalised
+// associated-Legendre recurrence, so any degree the header announces works.
+//
+// Blending: coefficients live in log space, so a weighted sum of coefficient
+// vectors is a weighted *geometric* mean of the probes' radiance (PQ and T);
+// the DFG factor does not depend on the probe.
+
+#ifndef SHEXP_PROBE_BINDING
+#define SHEXP_PROBE_BINDING 0
+#endif
+#ifndef SHEXP_CELL_BINDING
+#define SHEXP_CELL_BINDING 1
+#endif
+#ifndef SHEXP_DFG_UNIT
+#define SHEXP_DFG_UNIT 0
+#endif
+#ifndef SHEXP_MAX_BLEND
+#define SHEXP_MAX_BLEND 16
+#endif
+
+layout(std430, binding = SHEXP_PROBE_BINDING) readonly buffer ShexpProbeBuffer { uint shexp_words[]; };
+layout(std430, binding = SHEXP_CELL_BINDING) readonly buffer ShexpCellBuffer { int shexp_cells[]; };
+layout(binding = SHEXP_DFG_UNIT) uniform sampler2D shexp_dfg;
+
+const uint SHEXP_FLOAT32 = 1u;
+const uint SHEXP_FLOAT16 = 2u;
+const uint SHEXP_FLAG_ATTENUATION = 1u;  // header bytes 48-59: f32 c_p, c_q, c_t
+const uint SHEXP_FLAG_TAIL = 2u;         // header bytes 60-63: u32 tail degree; records carry t
+const float SHEXP_SQRT2 = 1.4142135623730951;
+const float SHEXP_Y00 = 0.28209479177387814;  // sqrt(1 / (4 pi))
+
+// -- header (64 bytes = words 0..15) -------------------------------------------
+uint shexp_probe_count() { return shexp_words[3]; }
+int shexp_p_degree() { return int(shexp_words[4]); }
+int shexp_q_degree() { return int(shexp_words[5]); }
+uint shexp_scalar_type() { return shexp_words[6]; }
+uint shexp_stride() { return shexp_words[7]; }
+uint shexp_first_record() { return shexp_words[8]; }
+vec2 shexp_alpha_range() { return vec2(uintBitsToFloat(shexp_words[9]), uintBitsToFloat(shexp_words[10])); }
+uint shexp_flags() { return shexp_words[11]; }
+
+// (c_p, c_q, c_t); 0.5 each when the attenuation flag is clear.
+vec3 shexp_attenuation() {
+    if ((shexp_flags() & SHEXP_FLAG_ATTENUATION) == 0u) return vec3(0.5);
+    return vec3(uintBitsToFloat(shexp_words[12]), uintBitsToFloat(shexp_words[13]), uintBitsToFloat(shexp_words[14]));
+}
+
+// Tail degree Lt, or -1 when the records carry no tail block.
+int shexp_t_degree() {
+    return (shexp_flags() & SHEXP_FLAG_TAIL) != 0u ? int(shexp_words[15]) : -1;
+}
+
+// -- records ---------------------------------------------------------------------
+// World position (stage units) in xyz, influence radius in w.
+vec4 shexp_position_radius(uint record) {
+    uint w = (shexp_first_record() + record * shexp_stride()) / 4u;
+    return uintBitsToFloat(uvec4(shexp_words[w], shexp_words[w + 1u], shexp_words[w + 2u], shexp_words[w + 3u]));
+}
+
+// Scalar s of a record's coefficient block (which starts 16 bytes into the record).
+float shexp_scalar(uint record, uint s) {
+    uint w = (shexp_first_record() + record * shexp_stride() + 16u) / 4u;
+    if (shexp_scalar_type() == SHEXP_FLOAT32) return uintBitsToFloat(shexp_words[w + s]);
+    vec2 pair = unpackHalf2x16(shexp_words[w + s / 2u]);  // .x: the lower address
+    return (s & 1u) == 0u ? pair.x : pair.y;
+}
+
+// RGB coefficient j of a record: P is j in [0, (Lp+1)^2), Q follows without
+// its constant term, then the tail block.
+vec3 shexp_coefficient(uint record, uint j) {
+    return vec3(shexp_scalar(record, 3u * j), shexp_scalar(record, 3u * j + 1u), shexp_scalar(record, 3u * j + 2u));
+}
+
+// -- blends: up to SHEXP_MAX_BLEND (record, weight) pairs ---------------------------
+struct ShexpBlend {
+    uint record[SHEXP_MAX_BLEND];
+    float weight[SHEXP_MAX_BLEND];
+    int count;
+};
+
+ShexpBlend shexp_blend_empty() {
+    ShexpBlend b;
+    b.count = 0;
+    for (int i = 0; i < SHEXP_MAX_BLEND; ++i) { b.record[i] = 0u; b.weight[i] = 0.0; }
+    return b;
+}
+
+ShexpBlend shexp_blend_single(uint record) {
+    ShexpBlend b = shexp_blend_empty();
+    b.record[0] = record;
+    b.weight[0] = 1.0;
+    b.count = 1;
+    return b;
+}
+
+// Add weight w to a record (merging with an entry already there).  When the
+// blend is full the entry of least weight is replaced if w is larger.
+void shexp_blend_add(inout ShexpBlend b, uint record, float w) {
+    if (!(w > 0.0)) return;
+    int least = 0;
+    for (int i = 0; i < b.count; ++i) {
+        if (b.record[i] == record) { b.weight[i] += w; return; }
+        if (b.weight[i] < b.weight[least]) least = i;
+    }
+    if (b.count < SHEXP_MAX_BLEND) {
+        b.record[b.count] = record;
+        b.weight[b.count] = w;
+        b.count += 1;
+    } else if (w > b.weight[least]) {
+        b.record[least] = record;
+        b.weight[least] = w;
+    }
+}
+
+float shexp_blend_total(ShexpBlend b) {
+    float total = 0.0;
+    for (int i = 0; i < b.count; ++i) total += b.weight[i];
+    return total;
+}
+
+// Weighted sum of coefficient j over the blend (weights already normalised).
+vec3 shexp_blend_coefficient(ShexpBlend b, uint j) {
+    vec3 c = vec3(0.0);
+    for (int i = 0; i < b.count; ++i) c += b.weight[i] * shexp_coefficient(b.record[i], j);
+    return c;
+}
+
+// -- influence of authored probes --------------------------------------------------
+// w = (1 - (d/R)^2)^2 inside the influence sphere of radius R, 0 outside:
+// 1 at the probe, falling smoothly to 0 (with zero slope) at R.
+float shexp_influence_weight(uint record, vec3 x) {
+    vec4 pr = shexp_position_radius(record);
+    vec3 d = x - pr.xyz;
+    float t = max(1.0 - dot(d, d) / (pr.w * pr.w), 0.0);
+    return t * t;
+}
+
+// -- probe volumes: a regular grid of records --------------------------------------
+// origin: world position of cell (0,0,0); cell (i,j,k) sits at origin + (i,j,k) * spacing;
+// its record is shexp_cells[cell_offset + (i * dims.y + j) * dims.z + k] (-1: no probe).
+struct ShexpVolume {
+    vec3 origin;
+    vec3 spacing;
+    ivec3 dims;
+    int cell_offset;
+};
+
+int shexp_volume_cell(ShexpVolume vol, ivec3 c) {
+    return shexp_cells[vol.cell_offset + (c.x * vol.dims.y + c.y) * vol.dims.z + c.z];
+}
+
+// Add the trilinear weights of the 8 grid probes around x, times scale.  x is
+// clamped into the grid's box; corners without a probe (-1) are dropped and
+// the remaining weights renormalised to sum to scale.  Returns false when no
+// corner has a probe.
+bool shexp_blend_add_volume(inout ShexpBlend b, ShexpVolume vol, vec3 x, float scale) {
+    vec3 g = clamp((x - vol.origin) / vol.spacing, vec3(0.0), vec3(vol.dims - 1));
+    ivec3 i0 = min(ivec3(floor(g)), max(vol.dims - 2, ivec3(0)));
+    ivec3 i1 = min(i0 + 1, vol.dims - 1);
+    vec3 f = g - vec3(i0);
+    int rec[8];
+    float wgt[8];
+    float present = 0.0;
+    for (int corner = 0; corner < 8; ++corner) {
+        bvec3 hi = bvec3((corner & 4) != 0, (corner & 2) != 0, (corner & 1) != 0);
+        ivec3 c = ivec3(hi.x ? i1.x : i0.x, hi.y ? i1.y : i0.y, hi.z ? i1.z : i0.z);
+        vec3 t = mix(vec3(1.0) - f, f, vec3(hi));
+        rec[corner] = shexp_volume_cell(vol, c);
+        wgt[corner] = rec[corner] >= 0 ? t.x * t.y * t.z : 0.0;
+        present += wgt[corner];
+    }
+    if (!(present > 0.0)) return false;
+    for (int corner = 0; corner < 8; ++corner) {
+        if (rec[corner] >= 0) shexp_blend_add(b, uint(rec[corner]), wgt[corner] * scale / present);
+    }
+    return true;
+}
+
+// The reference composition at a world point x: authored probes
+// [authored_first, authored_first + authored_count) by influence weight, one
+// volume (when use_volume) filling in with weight max(0, 1 - sum of the
+// authored weights); where nothing has weight, the nearest authored probe.
+ShexpBlend shexp_blend_at(vec3 x, uint authored_first, uint authored_count, ShexpVolume vol, bool use_volume) {
+    ShexpBlend b = shexp_blend_empty();
+    float local = 0.0;
+    uint nearest = authored_first;
+    float best = 3.4e38;
+    for (uint k = authored_first; k < authored_first + authored_count; ++k) {
+        float w = shexp_influence_weight(k, x);
+        shexp_blend_add(b, k, w);
+        local += w;
+        vec3 d = x - shexp_position_radius(k).xyz;
+        if (dot(d, d) < best) { best = dot(d, d); nearest = k; }
+    }
+    if (use_volume && local < 1.0) shexp_blend_add_volume(b, vol, x, 1.0 - local);
+    if (b.count == 0 && authored_count > 0u) b = shexp_blend_single(nearest);
+    return b;
+}
+
+// -- DFG table -----------------------------------------------------------------
+// (A, B)(n.v, alpha), bilinear between the table's nodes exactly as usd-shexp's
+// numpy code does (texelFetch, so no fixed-point filter weights).  With hardware
+// filtering the same lookup is texture(shexp_dfg, (vec2(x, y) + 0.5) / N).
+vec2 shexp_dfg_lookup(float n_dot_v, float alpha) {
+    int size = textureSize(shexp_dfg, 0).x;
+    float last = float(size - 1);
+    float x = clamp(n_dot_v, 0.0, 1.0) * last;
+    float y = sqrt(clamp(alpha, 0.0, 1.0)) * last;
+    int x0 = min(int(floor(x)), size - 2);
+    int y0 = min(int(floor(y)), size - 2);
+    float fx = x - float(x0);
+    float fy = y - float(y0);
+    vec2 t00 = texelFetch(shexp_dfg, ivec2(x0, y0), 0).xy;
+    vec2 t10 = texelFetch(shexp_dfg, ivec2(x0 + 1, y0), 0).xy;
+    vec2 t01 = texelFetch(shexp_dfg, ivec2(x0, y0 + 1), 0).xy;
+    vec2 t11 = texelFetch(shexp_dfg, ivec2(x0 + 1, y0 + 1), 0).xy;
+    return mix(mix(t00, t10, fx), mix(t01, t11, fx), fy);
+}
+
+// -- reconstruction --------------------------------------------------------------
+// sum over SH indices i in [first_index, (degree+1)^2) of
+// exp(-l(l+1) c alpha) Y_i(d) C_{block + i - first_index}, C from the blend.
+// Normalised recurrence (Ybar_l^m = K_l^m P_l^m, the sin^m theta factor taken
+// by (x + i y)^m):
+//   Ybar_0^0 = 1/sqrt(4 pi),  Ybar_m^m = sqrt((2m+1)/(2m)) Ybar_{m-1}^{m-1}
+//   Ybar_l^m = a (z Ybar_{l-1}^m - b Ybar_{l-2}^m),
+//   a = sqrt((4l^2-1)/(l^2-m^2)),  b = sqrt(((l-1)^2-m^2)/(4(l-1)^2-1))
+//   Y_l^0 = Ybar_l^0,  Y_l^{+m} = sqrt2 Ybar_l^m Re (x+iy)^m,  Y_l^{-m} = sqrt2 Ybar_l^m Im (x+iy)^m
+vec3 shexp_sh_sum(ShexpBlend b, uint block, int degree, int first_index, vec3 d, float alpha, float c) {
+    vec3 acc = vec3(0.0);
+    float cm = 1.0, sm = 0.0;  // Re and Im of (x + i y)^m
+    float ymm = SHEXP_Y00;
+    for (int m = 0; m <= degree; ++m) {
+        if (m > 0) {
+            float next = cm * d.x - sm * d.y;
+            sm = cm * d.y + sm * d.x;
+            cm = next;
+            ymm *= sqrt(float(2 * m + 1) / float(2 * m));
+        }
+        float y_prev = 0.0, y_cur = ymm;
+        for (int l = m; l <= degree; ++l) {
+            if (l > m) {
+                float a = sqrt(float(4 * l * l - 1) / float(l * l - m * m));
+                float bb = sqrt(float((l - 1) * (l - 1) - m * m) / float(4 * (l - 1) * (l - 1) - 1));
+                float y_next = a * (d.z * y_cur - bb * y_prev);
+                y_prev = y_cur;
+                y_cur = y_next;
+            }
+            float g = exp(-float(l * (l + 1)) * c * alpha);
+            int centre = l * l + l;
+            if (m == 0) {
+                if (centre >= first_index) acc += g * y_cur * shexp_blend_coefficient(b, block + uint(centre - first_index));
+            } else {
+                vec3 cpos = shexp_blend_coefficient(b, block + uint(centre + m - first_index));
+                vec3 cneg = shexp_blend_coefficient(b, block + uint(centre - m - first_index));
+                acc += g * SHEXP_SQRT2 * y_cur * (cm * cpos + sm * cneg);
+            }
+        }
+    }
+    return acc;
+}
+
+// E for a blend of probes (weights need not sum to 1: they are normalised here).
+// n, v: unit world-space normal and direction toward the viewer; alpha: GGX
+// alpha (perceptual roughness squared), clamped into the header's fitted
+// range; f0: Schlick reflectance at normal incidence.  Linear RGB radiance.
+vec3 shexp_evaluate_blend(ShexpBlend b, vec3 n, vec3 v, float alpha, vec3 f0) {
+    float total = shexp_blend_total(b);
+    if (!(total > 0.0)) return vec3(0.0);
+    for (int i = 0; i < b.count; ++i) b.weight[i] /= total;
+    vec2 range = shexp_alpha_range();
+    alpha = clamp(alpha, range.x, range.y);
+    float nv = clamp(dot(n, v), 0.0, 1.0);
+    vec3 r = normalize(2.0 * nv * n - v);
+    vec3 h = normalize(n + r);
+    vec3 c = shexp_attenuation();
+    int lp = shexp_p_degree(), lq = shexp_q_degree(), lt = shexp_t_degree();
+    uint np = uint((lp + 1) * (lp + 1));
+    uint nq = uint((lq + 1) * (lq + 1) - 1);
+    vec3 log_pq = shexp_sh_sum(b, 0u, lp, 0, r, alpha, c.x) + shexp_sh_sum(b, np, lq, 1, h, alpha, c.y);
+    vec3 pq = exp(min(log_pq, vec3(80.0)));
+    vec3 tail = lt >= 0 ? exp(min(shexp_sh_sum(b, np + nq, lt, 0, r, alpha, c.z), vec3(80.0))) : vec3(1.0);
+    vec2 ab = shexp_dfg_lookup(nv, alpha);
+    return f0 * (ab.x + ab.y) * pq + (vec3(1.0) - f0) * ab.y * pq * tail;
+}
+
+// E for one probe record.
+vec3 shexp_evaluate(uint record, vec3 n, vec3 v, float alpha, vec3 f0) {
+    return shexp_evaluate_blend(shexp_blend_single(record), n, v, alpha, f0);
+}
