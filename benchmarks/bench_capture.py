@@ -1,9 +1,14 @@
-"""Micro-benchmark: median ray-cast capture time per probe at face 64.
+"""Micro-benchmark: ray-cast capture throughput against raw Embree, at face 64.
 
 A pxr-free scene of a few thousand triangles (a ground plane, spheres and
 boxes; one textured), lit by a dome, a distant light and a sphere light.
-Prints the one-off renderer build (BVH + irradiance cache) and the median
-``CaptureRenderer.capture`` time over the probes, single-threaded.
+Prints the one-off renderer build (BVH + irradiance cache), the median
+``CaptureRenderer.capture`` time per probe, and, on the same scene and the
+same primary rays in the same run, the raw first-hit throughput of Embree:
+embreex's ``run`` on the renderer's own BVH (``output=1``: primID, t, u, v,
+what the capture reads) and trimesh's ``RayMeshIntersector.intersects_first``
+on the same triangles.  ``capture_vs_raw`` = capture rays/s / raw rays/s
+(shading, lights and the cube average included); medians over the probes.
 
     python benchmarks/bench_capture.py [--probes 32] [--face-size 64] [--supersample 2] [--bounces 1] [--json]
 """
@@ -68,11 +73,25 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(1)
     probes = np.stack([rng.uniform(-8, 8, args.probes), rng.uniform(0.5, 4, args.probes), rng.uniform(-8, 8, args.probes)], -1)
     renderer.capture(probes[0], args.face_size, args.bounces, args.supersample)  # warm the direction cache
-    times = []
-    for p in probes:
-        t = time.perf_counter()
+    dirs = renderer._sky(args.face_size, args.supersample, False, 0)[0]
+    rays = len(dirs)
+    mesh = trimesh.Trimesh(renderer.vertices, renderer.faces, process=False)
+    intersector = trimesh.ray.ray_pyembree.RayMeshIntersector(mesh)
+    times, cpu, raw, tm = [], [], [], []
+    for p in probes:  # interleaved, so that a busy machine slows all three alike
+        t, c = time.perf_counter(), time.process_time()
         renderer.capture(p, args.face_size, args.bounces, args.supersample)
         times.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+        o = np.ascontiguousarray(np.broadcast_to(p.astype(np.float32), dirs.shape))
+        t = time.perf_counter()
+        renderer.tracer.scene.run(o, dirs, output=1)
+        raw.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        intersector.intersects_first(o, dirs)
+        tm.append(time.perf_counter() - t)
+    capture_rps = rays / float(np.median(times))
+    raw_rps = rays / float(np.median(raw))
     result = {
         "triangles": scene.triangle_count,
         "render_triangles": int(len(renderer.faces)),
@@ -81,7 +100,13 @@ def main(argv=None) -> int:
         "face_size": args.face_size,
         "supersample": args.supersample,
         "bounces": args.bounces,
+        "rays_per_probe": rays,
         "median_ms_per_probe": round(1000 * float(np.median(times)), 2),
+        "capture_rays_per_s": round(capture_rps),
+        "embree_raw_rays_per_s": round(raw_rps),
+        "trimesh_first_hit_rays_per_s": round(rays / float(np.median(tm))),
+        "capture_vs_raw": round(capture_rps / raw_rps, 3),
+        "median_cpu_ms_per_probe": round(1000 * float(np.median(cpu)), 2),
     }
     if args.json:
         print(json.dumps(result))

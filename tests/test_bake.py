@@ -120,6 +120,7 @@ def test_grid_is_centred_and_counted():
     assert idx.tolist() == [[0, 0, 0], [1, 0, 0], [2, 0, 0]]
 
 
+@pytest.mark.slow
 def test_volume_drops_points_inside_or_near_geometry(tmp_path):
     from usd_shexp.raycast import CaptureRenderer
     from usd_shexp.usd.scene_reader import read_scene
@@ -172,6 +173,7 @@ def test_discovery_honours_payloads_instances_and_up_axis(tmp_path):
 
 
 # -- captures and the written layer ----------------------------------------------
+@pytest.mark.slow
 def test_dome_only_stage_reproduces_the_dome(tmp_path):
     """No geometry: auto -> dome; the written capture matches the sky function within 1 %."""
     write_sky(str(tmp_path / "sky.exr"), height=64)
@@ -189,6 +191,7 @@ def test_dome_only_stage_reproduces_the_dome(tmp_path):
     assert report.probes[0].probe.bit_equal(report.probes[1].probe)
 
 
+@pytest.mark.slow
 def test_probe_layer_structure_and_reproducible_captures(tmp_path):
     src = box_scene(tmp_path, up="Z")
     before = tree_digest(tmp_path / "src")
@@ -241,6 +244,7 @@ def test_probe_layer_structure_and_reproducible_captures(tmp_path):
             assert refit.bit_equal(written[path][0]), path
 
 
+@pytest.mark.slow
 def test_results_do_not_depend_on_jobs(tmp_path):
     src = box_scene(tmp_path)
     one = bake_stage(src, str(tmp_path / "j1" / "p.usda"), BakeOptions(**{**SMALL, "jobs": 1}))
@@ -253,6 +257,7 @@ def test_results_do_not_depend_on_jobs(tmp_path):
     assert probe_seed(0, "/World/ProbeA") != probe_seed(0, "/World/ProbeB") != probe_seed(1, "/World/ProbeB")
 
 
+@pytest.mark.slow
 def test_failed_probes_are_reported_and_the_rest_written(tmp_path):
     src = box_scene(tmp_path)
     (tmp_path / "src" / "broken.exr").write_bytes(b"not an image at all")
@@ -266,15 +271,15 @@ def test_failed_probes_are_reported_and_the_rest_written(tmp_path):
     report = bake_stage(src, out, BakeOptions(**SMALL))
     reasons = {p.path: p.reason for p in report.failed}
     assert set(reasons) == {"/World/Inside", "/World/Unreadable", "/World/Missing"}
-    assert reasons["/World/Inside"] == "probe is inside geometry"
+    assert reasons["/World/Inside"].startswith("probe is inside geometry (no free position within")
     assert "broken.exr" in reasons["/World/Unreadable"]
     assert "@./nowhere.exr@ does not resolve" in reasons["/World/Missing"]
     assert report.exit_code == 1
     stage = Usd.Stage.Open(out)
     assert read_probe(stage.GetPrimAtPath("/World/FromFile")).extra["capture"] == "./p_captures/World/FromFile.exr"
-    assert not stage.GetPrimAtPath("/World/Inside").HasAttribute("shexp:p") or not stage.GetPrimAtPath(
-        "/World/Inside"
-    ).GetAttribute("shexp:p").Get()
+    # the failed probe is not in the output layer, so nothing authors coefficients on it
+    assert not Sdf.Layer.FindOrOpen(out).GetPrimAtPath("/World/Inside")
+    assert not stage.GetPrimAtPath("/World/Inside").GetAttribute("shexp:p").HasAuthoredValue()
     # a file capture is the authored image, resampled to a cube
     fitted = Environment.load(str(tmp_path / "o" / "p_captures" / "World" / "FromFile.exr"))
     want = sky_function(cubemap.texel_directions(8))
@@ -291,6 +296,7 @@ def run_cli(capsys, *args) -> tuple[int, str, str]:
     return code, out, err
 
 
+@pytest.mark.slow
 def test_cli_json_summary_and_exit_codes(tmp_path, capsys):
     src = box_scene(tmp_path)
     code, out, err = run_cli(capsys, src, "-o", tmp_path / "c" / "p.usda", "--capture-size", 8, "--supersample", 1,
@@ -328,6 +334,7 @@ def test_cli_bad_inputs(tmp_path, capsys):
     assert code == 2 and "missing_sky.exr" in err
 
 
+@pytest.mark.slow
 def test_missing_mesh_texture_warns_and_bakes(tmp_path):
     src = box_scene(tmp_path)
     stage = Usd.Stage.Open(src)
@@ -385,14 +392,28 @@ def test_committed_sample_matches_its_generator(tmp_path):
     sky.close()
 
 
+@pytest.mark.slow
 def test_sample_bakes(tmp_path):
     report = bake_stage(os.path.join(REPO, "samples", "courtyard", "courtyard.usda"), str(tmp_path / "p.usda"),
                         BakeOptions(**SMALL))
-    assert report.exit_code == 0 and len(report.baked) == 18
+    # 3 authored probes and all 18 grid points: three were moved off geometry, none dropped
+    assert report.exit_code == 0 and len(report.baked) == 21
     paths = {p.path for p in report.probes}
     assert {"/World/Probes/Centre", "/World/Probes/NearWall", "/World/Probes/Corner"} <= paths
-    assert "/World/ProbeVolume/probe_01_00_01" not in paths  # inside the fountain
+    assert report.volumes["/World/ProbeVolume"] == {"grid": 18, "kept": 18, "moved": 3, "dropped": {}}
     assert all(p.mode == "raycast" for p in report.probes)
+    # the grid point inside the fountain (a cylinder of radius 1 over y in [0, 0.6]) moved above it, clear by
+    # the volume's clearance (0.3), by at most a quarter of the smallest spacing (2)
+    fountain = next(p for p in report.probes if p.path == "/World/ProbeVolume/probe_01_00_01")
+    assert fountain.moved_from == (0.0, 0.5, 0.0)
+    x, y, z = fountain.position
+    assert np.hypot(x, z) >= 1.3 - 1e-6 or y >= 0.9 - 1e-6
+    assert np.linalg.norm(np.subtract(fountain.position, fountain.moved_from)) <= 0.5 + 1e-9
+    record = Sdf.Layer.FindOrOpen(str(tmp_path / "p.usda")).customLayerData["usdShExp"]["moved"]
+    assert tuple(record["/World/ProbeVolume/probe_01_00_01"]["authored"]) == (0.0, 0.5, 0.0)
+    baked = Usd.Stage.Open(str(tmp_path / "p.usda"))
+    xf = UsdGeom.Xformable(baked.GetPrimAtPath(fountain.path))
+    np.testing.assert_allclose(xf.ComputeLocalToWorldTransform(0).ExtractTranslation(), fountain.position, atol=1e-9)
 
 
 # -- chunks, incremental rebakes, interruptions, Dask ----------------------------------
@@ -460,6 +481,7 @@ def test_sdf_writer_authors_what_write_probe_authors(tmp_path):
         (1.5, 2.0, 2.0))
 
 
+@pytest.mark.slow
 def test_incremental_rebakes_and_interruptions_match_a_full_bake(tmp_path):
     """Ctrl-C mid-bake writes nothing; --incremental finishes it, re-uses unchanged chunks, and
     every result is byte-identical to a full bake of the same stage."""
@@ -503,6 +525,7 @@ def test_incremental_rebakes_and_interruptions_match_a_full_bake(tmp_path):
     assert fresh.probes[1].path == "/World/ProbeB" and not fresh.probes[1].probe.bit_equal(clean.probes[1].probe)
 
 
+@pytest.mark.slow
 def test_a_killed_worker_stops_the_bake_and_incremental_resumes(tmp_path):
     import multiprocessing
     import signal
@@ -525,6 +548,7 @@ def test_a_killed_worker_stops_the_bake_and_incremental_resumes(tmp_path):
     assert [p.path for p in clean.probes] == [p.path for p in resumed.probes]
 
 
+@pytest.mark.slow
 def test_dask_cluster_bake_is_identical_to_a_local_bake(tmp_path):
     distributed = pytest.importorskip("distributed")
     src = box_scene(tmp_path)
@@ -540,6 +564,7 @@ def test_dask_cluster_bake_is_identical_to_a_local_bake(tmp_path):
         assert a.probe.bit_equal(b.probe), a.path
 
 
+@pytest.mark.slow
 def test_cli_incremental_scheduler_and_chunk_options(tmp_path, capsys):
     src = box_scene(tmp_path)
     args = ("--capture-size", 8, "--supersample", 1, "--fit-samples", 256, "--bounces", 0, "--jobs", 0, "--chunk-size", 4)

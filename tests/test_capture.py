@@ -7,7 +7,7 @@ import warnings
 import numpy as np
 import OpenImageIO as oiio
 import pytest
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt
 
 from usd_shexp import cubemap
 from usd_shexp.raycast import CaptureRenderer
@@ -161,6 +161,7 @@ def test_dome_orientation_marked_texel(tmp_path, up, schema, pole):
 
 
 # -- surfaces ------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_closed_emitting_sphere_sums_bounces(tmp_path):
     """Inside a closed diffuse sphere: L = Le (1 + rho + ... + rho^b)."""
     stage = new_stage(tmp_path)
@@ -332,6 +333,7 @@ def test_inside_and_distance_to_geometry(tmp_path):
     np.testing.assert_allclose(r.distance_to_geometry(pts), [1.0, 0.5, 2.0, np.sqrt(2.0), 0.5], atol=1e-9)
 
 
+@pytest.mark.slow
 def test_capture_is_deterministic_and_hash_tracks_content(tmp_path):
     stage = new_stage(tmp_path)
     bind(ground(stage).GetPrim(), preview_material(stage, "/Looks/G", diffuse=(0.3, 0.3, 0.3)))
@@ -398,3 +400,62 @@ def test_degenerate_and_broken_meshes(tmp_path):
     with pytest.raises(SceneInputError, match=r"/World/Broken.*faceVertexIndices"), warnings.catch_warnings():
         warnings.simplefilter("ignore", SceneWarning)
         read_scene(stage)
+
+
+# -- dense geometry and point instancers -------------------------------------------------------
+def test_irradiance_samples_are_bounded_by_space_not_vertex_count():
+    """A 1 m plane as 2 triangles and as 45,000: the same lighting, about as many samples.
+
+    Under a distant light at 30 degrees from the normal with nothing to shadow
+    it, E = E_n cos(30) exactly on the lit side and 0 behind it (closed form).
+    The dense plane's samples are (cell, normal) clusters of pitch spacing / 2:
+    at most (1 / (spacing / 2) + 1)^2 of them, however many vertices it has.
+    """
+    from usd_shexp.scene import DistantLight, Mesh, Scene
+
+    def plane(n):
+        x = np.linspace(-0.5, 0.5, n + 1)
+        gx, gz = np.meshgrid(x, x, indexing="ij")
+        v = np.stack([gx, np.zeros_like(gx), gz], -1).reshape(-1, 3)
+        i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+        a = (i * (n + 1) + j).ravel()
+        f = np.concatenate([np.stack([a, a + 1, a + n + 2], -1), np.stack([a, a + n + 2, a + n + 1], -1)])
+        return Mesh("/Plane", v, f, 0)
+
+    sun = DistantLight("/Sun", [0.0, np.cos(np.radians(30)), np.sin(np.radians(30))], [2.0, 2.0, 2.0], angle=0.0)
+    spacing = 0.1
+    out = {}
+    for n in (1, 150):
+        r = CaptureRenderer(Scene(meshes=[plane(n)], distant_lights=[sun]), spacing=spacing, gather_samples=16)
+        e = r.irradiance(1)
+        out[n] = (len(r.sample_pos), len(r.faces), e)
+        _, _, rows, cols, w = r._gather
+        assert len(rows) <= 2 * len(r.sample_pos) * 16 and rows.dtype == np.int32 and w.dtype == np.float32
+    (s_coarse, f_coarse, e_coarse), (s_dense, f_dense, e_dense) = out[1], out[150]
+    assert f_dense == 45_000 and f_dense > 50 * f_coarse  # the 2-triangle plane is refined to the spacing
+    assert s_dense <= (1 / (spacing / 2) + 1) ** 2 and s_dense <= 3 * s_coarse
+    for e in (e_coarse, e_dense):
+        np.testing.assert_allclose(e[0], 2.0 * np.cos(np.radians(30)), rtol=1e-9)  # lit side, no occluder
+        np.testing.assert_allclose(e[1], 0.0, atol=1e-12)  # the back sees neither the sun nor any surface
+
+
+def test_point_instancer_draws_each_prototype_at_each_instance(tmp_path):
+    stage = new_stage(tmp_path)
+    inst = UsdGeom.PointInstancer.Define(stage, "/World/Boxes")
+    inst.AddTranslateOp().Set(Gf.Vec3d(0.0, 10.0, 0.0))
+    proto = UsdGeom.Cube.Define(stage, "/World/Boxes/Protos/Box")
+    proto.CreateSizeAttr(2.0)
+    proto.AddTranslateOp().Set(Gf.Vec3d(0.0, 1.0, 0.0))  # the prototype root's own transform is kept
+    inst.CreatePrototypesRel().SetTargets([proto.GetPath()])
+    positions = np.array([[0, 0, 0], [5, 0, 0], [0, 0, -7]], np.float32)
+    inst.CreatePositionsAttr(Vt.Vec3fArray.FromNumpy(positions))
+    inst.CreateScalesAttr(Vt.Vec3fArray([(1, 1, 1), (2, 2, 2), (1, 1, 1)]))
+    inst.CreateProtoIndicesAttr([0, 0, 0])
+    scene = read_scene(stage)
+    assert [m.path for m in scene.meshes] == [f"/World/Boxes/Protos/Box[{k}]" for k in range(3)]
+    for mesh, p, s in zip(scene.meshes, positions, (1, 2, 1)):
+        lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
+        # world = instancer (y + 10) * instance (scale s, then position p) * prototype (y + 1, size 2)
+        centre = np.array([0.0, 10.0, 0.0]) + p + s * np.array([0.0, 1.0, 0.0])
+        np.testing.assert_allclose((lo + hi) / 2, centre, atol=1e-9)
+        np.testing.assert_allclose(hi - lo, [2.0 * s] * 3, atol=1e-9)

@@ -229,3 +229,46 @@ def test_wrong_array_shapes_rejected():
         Environment.from_latlong(np.ones((8, 8, 3)))
     with pytest.raises(EnvironmentInputError):
         Environment.from_cube(np.ones((5, 8, 8, 3)))
+
+
+def test_a_square_latlong_is_mapped_by_uv_with_one_warning(tmp_path):
+    """A 16 x 16 lat-long (McUsd authors a 128 x 128 one) read as renderers read it: by (u, v).
+
+    The image is linear in v (row) and in u (column) away from the seam, so
+    bilinear resampling onto the 32 x 16 grid is exact there: a texel at
+    (u, v) of the result holds what the source holds at (u, v).
+    """
+    from usd_shexp.environment import stretch_latlong
+
+    h = w = 16
+    u = (np.arange(w) + 0.5) / w
+    v = (np.arange(h) + 0.5) / h
+    src = np.stack(np.broadcast_arrays(u[None, :], v[:, None], np.full((h, w), 0.5)), -1).astype(np.float32)
+    path = write_image(tmp_path / "square.exr", src)
+    with pytest.warns(UserWarning, match=r"16 x 16 is not twice as wide as tall; mapped by its \(u, v\)"):
+        env = Environment.load(path, layout="latlong", stretch=True)
+    assert env.layout == "latlong" and env.data.shape == (16, 32, 3)
+    u2 = (np.arange(32) + 0.5) / 32
+    inner = (u2 > 0.5 / w) & (u2 < 1 - 0.5 / w)  # away from the wrap-around seam
+    np.testing.assert_allclose(env.data[:, inner, 0], np.broadcast_to(u2[inner], (16, inner.sum())), atol=1e-6)
+    np.testing.assert_allclose(env.data[:, :, 1], np.broadcast_to(v[:, None], (16, 32)), atol=1e-6)
+    np.testing.assert_array_equal(stretch_latlong(src), env.data)
+    with pytest.raises(EnvironmentInputError, match="twice as wide"):
+        Environment.load(path, layout="latlong")  # without stretch it stays an error
+
+
+def test_mcusd_dome_texture_is_stretched_not_refused():
+    """The real exporter's dome: a 128 x 128 PNG marked latlong, as shipped in shared/assets/McUsd."""
+    from usd_shexp.plugins import register_plugins
+
+    register_plugins()
+    from pxr import Usd
+
+    from usd_shexp.usd.dome import dome_lights
+
+    path = Path(__file__).resolve().parents[2] / "shared" / "assets" / "McUsd" / "McUsd.usda"
+    assert path.is_file(), f"{path}: the shared McUsd asset is missing"
+    with pytest.warns(UserWarning, match="128 x 128 is not twice as wide as tall") as caught:
+        (dome,) = dome_lights(Usd.Stage.Open(str(path)))
+    assert len([w for w in caught if "twice as wide" in str(w.message)]) == 1
+    assert dome.environment.data.shape == (128, 256, 3)

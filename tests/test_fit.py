@@ -1,13 +1,15 @@
 """The SHE fit: exact targets, closed forms, determinism, the dark probe, and QA against split-sum."""
 
 import warnings
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from envs import hdri, sun_and_sky
+from envs import sun_and_sky
 from usd_shexp import Environment, fit, qa, reflectance
-from usd_shexp.fit import DARK_E0, Fitter, FitSettings, get_fitter
+from usd_shexp.fit import DARK_E0, TALK, Fitter, FitSettings, get_fitter
 from usd_shexp.reference import reflectance_terms
 from usd_shexp.splitsum import SplitSum
 
@@ -17,14 +19,16 @@ def fitter():
     return get_fitter(FitSettings())
 
 
-def test_targets_match_exact_reflectance(fitter):
+@pytest.mark.parametrize("face, rtol", [(16, 1.2e-2), (32, 5e-3)])
+def test_targets_match_exact_reflectance(face, rtol):
+    fitter = get_fitter(FitSettings(samples=512, target_face=face))
     env = sun_and_sky(32)
     e0, e1 = fitter.targets(env)
     sel = slice(0, 200)
     r0, r1 = reflectance_terms(env, fitter.n[sel], fitter.v[sel], fitter.alpha[sel])
-    # Midpoint rule on the 32-face target grid vs the reference's finer cells: within 0.5 %.
-    np.testing.assert_allclose(e0[sel], r0, rtol=5e-3, atol=1e-3 * r0.max())
-    np.testing.assert_allclose(e1[sel], r1, rtol=5e-3, atol=1e-3 * r1.max())
+    # Midpoint rule on the target grid (face 16: also the 32 -> 16 box average) vs the reference's finer cells.
+    np.testing.assert_allclose(e0[sel], r0, rtol=rtol, atol=1e-3 * r0.max())
+    np.testing.assert_allclose(e1[sel], r1, rtol=rtol, atol=1e-3 * r1.max())
 
 
 def test_constant_environment_is_reproduced_exactly(fitter):
@@ -33,6 +37,9 @@ def test_constant_environment_is_reproduced_exactly(fitter):
     n, v, a = fitter.n[:300], fitter.v[:300], fitter.alpha[:300]
     np.testing.assert_allclose(probe.evaluate(n, v, a), reflectance(env, n, v, a), rtol=2e-3)
     np.testing.assert_allclose(probe.q, 0.0, atol=2e-3)  # only the DFG table's interpolation error is left
+    assert np.max(np.abs(probe.log_tail(n, v, a))) < 3e-3  # E1 = B exactly: T = 1 but for quadrature error
+    f0 = np.array([0.04, 0.5, 1.0])
+    np.testing.assert_allclose(probe.evaluate(n, v, a, f0=f0), reflectance(env, n, v, a, f0=f0), rtol=2e-3)
 
 
 def test_same_seed_gives_bit_identical_coefficients():
@@ -54,13 +61,44 @@ def test_black_environment_fits_the_documented_dark_probe(fitter):
 
 
 def test_linear_refinement_beats_the_plain_log_fit():
+    # The log fit leaves T = 1 (the talk's tail) and the Jensen bias; the refinement fits both away.
     env = sun_and_sky(32)
-    log_only = Fitter(FitSettings(refine_steps=0, reweight=0)).fit(env)
-    refined = Fitter(FitSettings()).fit(env)
+    log_only = Fitter(FitSettings(samples=2048, refine_steps=0, reweight=0)).fit(env)
+    refined = Fitter(FitSettings(samples=2048)).fit(env)
     views = qa.sphere_views(8)
     result = qa.compare(env, {"log": log_only, "refined": refined}, views=views)
-    for mat in qa.MATERIALS:
-        assert np.mean(np.log(result.ratio(mat, "refined", "log"))) < np.log(0.8)
+    assert np.mean(np.log(result.ratio("dielectric", "refined", "log"))) < np.log(0.6)
+    assert np.mean(np.log(result.ratio("gold", "refined", "log"))) < np.log(0.9)
+
+
+def test_fitted_tail_factor_beats_the_talks_tail():
+    env = sun_and_sky(32)
+    base = FitSettings(samples=1024)
+    no_tail = Fitter(replace(base, t_degree=-1)).fit(env)
+    tail = Fitter(base).fit(env)
+    assert no_tail.t.shape == (0, 3) and tail.t.shape == ((base.t_degree + 1) ** 2, 3)
+    result = qa.compare(env, {"tail": tail, "none": no_tail}, views=qa.sphere_views(8), materials={"dielectric": qa.MATERIALS["dielectric"]})
+    assert np.mean(np.log(result.ratio("dielectric", "tail", "none"))) < np.log(0.9)
+
+
+def test_talk_preset_is_the_talks_model():
+    assert FitSettings.preset("talk") is TALK and FitSettings.preset("default") == FitSettings()
+    assert (TALK.p_degree, TALK.q_degree, TALK.t_degree, TALK.attenuation) == (4, 2, -1, (0.5, 0.5, 0.5))
+    probe = fit(Environment.constant(1.0), settings=replace(TALK, samples=512, target_face=16))
+    assert probe.nbytes() == 396 and probe.attenuation == (0.5, 0.5, 0.5) and probe.t_degree == -1
+    with pytest.raises(ValueError, match="unknown fit preset 'fast'"):
+        FitSettings.preset("fast")
+
+
+def test_coefficients_do_not_depend_on_the_blas_thread_count():
+    from threadpoolctl import threadpool_limits
+
+    env = sun_and_sky(16)
+    probes = []
+    for threads in (1, 2, 4):
+        with threadpool_limits(limits=threads):
+            probes.append(Fitter(FitSettings(samples=512, target_face=16)).fit(env))
+    assert all(p.bit_equal(probes[0]) for p in probes[1:])
 
 
 def test_fit_rejects_bad_settings():
@@ -68,6 +106,10 @@ def test_fit_rejects_bad_settings():
         Fitter(FitSettings(alpha_range=(0.5, 0.2)))
     with pytest.raises(ValueError, match="too few"):
         Fitter(FitSettings(samples=16))
+    with pytest.raises(ValueError, match="t_degree"):
+        Fitter(FitSettings(t_degree=-2))
+    with pytest.raises(ValueError, match="attenuation"):
+        Fitter(FitSettings(q_attenuation=-0.1))
 
 
 def test_fit_function_shares_tables_between_calls():
@@ -78,8 +120,16 @@ def test_fit_function_shares_tables_between_calls():
     assert get_fitter(FitSettings(samples=512, target_face=16)) is get_fitter(FitSettings(samples=512, target_face=16))
 
 
+#: The project's real HDRIs, found from this file: <checkout>/../shared/hdri.
+HDRI = Path(__file__).resolve().parents[2] / "shared" / "hdri"
+
+
 def test_she_beats_split_sum_at_mid_and_high_roughness_on_a_real_hdri(fitter):
-    env = hdri("night")
+    path = HDRI / "night.exr"
+    assert path.is_file(), f"{path} is missing: the QA HDRIs live in ../shared/hdri beside the checkout"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # negative texels clamped
+        env = Environment.load(path)
     views = qa.sphere_views(8)
     alphas = (0.49, 0.64, 0.81, 1.0)
     probe = fitter.fit(env)

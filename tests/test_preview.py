@@ -242,7 +242,8 @@ def test_unresolvable_capture_falls_back_to_she_only(tmp_path):
     assert len(bad) == 1 and "missing.exr" in str(bad[0]) and "does not resolve" in str(bad[0])
 
 
-def test_cli_preview_writes_png_and_legend(probe_stage, tmp_path, capsys):
+def test_cli_preview_writes_png_and_legend(probe_stage, tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("USD_SHEXP_CACHE_DIR", str(tmp_path / "cache"))
     before = probe_stage.read_bytes()
     out = tmp_path / "preview.png"
     argv = ["preview", str(probe_stage), "-o", str(out), "--resolution", str(RES), "--alpha", "0.5",
@@ -256,18 +257,39 @@ def test_cli_preview_writes_png_and_legend(probe_stage, tmp_path, capsys):
     assert read_png(out).shape[:2] == (legend["height"], legend["width"])
     assert json.loads(preview.legend_path(out).read_text())["tiles"] == legend["tiles"]
     assert probe_stage.read_bytes() == before  # the source layer is never modified
+    assert not (tmp_path / "cache").exists()  # no capture, nothing cached
 
-    # One prim, with its capture: reference rows (split-sum when the module exists).
+    # One prim, with its capture: reference and split-sum rows, error numbers against an independent
+    # computation on the documented +z view (reference quadrature, split-sum chain, SHE).
+    from usd_shexp.splitsum import SplitSum
+
     argv = ["preview", str(probe_stage), "--prim", "/World/Probes/a", "-o", str(out), "--resolution", "12",
             "--alpha", "0.5", "--material", "gold", "--splitsum-face", "8", "--splitsum-samples", "16", "--json"]
-    try:
-        import usd_shexp.splitsum  # noqa: F401
-    except ModuleNotFoundError:
-        pytest.skip("usd_shexp.splitsum is not built yet")
     assert main(argv) == 0
     legend = json.loads(capsys.readouterr().out)
     assert legend["probes"][0]["methods"] == ["she", "reference", "splitsum"]
-    assert legend["probes"][0]["errors"][0]["ratio"] > 0
+    _, n, v = front_view(12)
+    gold = np.array(MATERIALS["gold"])
+    truth = reflectance(reference_environment(sky()), n, v, 0.5, f0=gold)
+    she = np.mean((make_probe(1).evaluate(n, v, 0.5, f0=gold) - truth) ** 2)
+    split = np.mean((SplitSum.from_environment(sky(), face_size=8, samples=16).evaluate(n, v, 0.5, f0=gold) - truth) ** 2)
+    (row,) = legend["probes"][0]["errors"]
+    assert (row["material"], row["alpha"]) == ("gold", 0.5)
+    assert row["mse_she"] == pytest.approx(she, rel=1e-5)
+    assert row["mse_splitsum"] == pytest.approx(split, rel=1e-5)
+    assert row["ratio"] == pytest.approx(she / split, rel=2e-5)
+    assert 1e-6 < split < 1e3 and row["ratio"] != 1.0
+
+    # The per-capture work went to the cache (reference terms, split-sum levels); a second run reads
+    # it and prints the same numbers; --no-cache neither reads nor writes it.
+    entries = sorted(p.name for p in (tmp_path / "cache").iterdir())
+    assert len(entries) == 2 and all(e.endswith(".npz") for e in entries)
+    assert main(argv) == 0
+    assert json.loads(capsys.readouterr().out)["probes"][0]["errors"] == legend["probes"][0]["errors"]
+    monkeypatch.setenv("USD_SHEXP_CACHE_DIR", str(tmp_path / "other"))
+    assert main(argv + ["--no-cache"]) == 0
+    assert json.loads(capsys.readouterr().out)["probes"][0]["errors"] == legend["probes"][0]["errors"]
+    assert not (tmp_path / "other").exists()
 
 
 @pytest.mark.parametrize(

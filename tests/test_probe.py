@@ -81,3 +81,85 @@ def test_alpha_outside_range_is_clamped_with_a_warning():
     with pytest.warns(UserWarning, match="clamped"):
         low = probe.evaluate(n, n, 0.05)
     np.testing.assert_array_equal(low, probe.evaluate(n, n, 0.25))
+
+
+def test_default_fit_budget_and_the_talks_size():
+    from usd_shexp.fit import TALK, FitSettings
+
+    def size(s):
+        n = (s.p_degree + 1) ** 2 + (s.q_degree + 1) ** 2 - 1 + ((s.t_degree + 1) ** 2 if s.t_degree >= 0 else 0)
+        return n * 3 * 4
+
+    assert size(TALK) == 396  # the talk's 33 x 3 float32
+    assert size(FitSettings()) <= 1024  # issue 10's budget per probe as float32
+
+
+def _frame(seed, count=40):
+    rng = np.random.default_rng(seed)
+    n = rng.normal(size=(count, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    v = rng.normal(size=(count, 3))
+    v -= 2 * np.minimum(np.sum(v * n, 1), 0)[:, None] * n
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    return n, v, rng.uniform(0.25, 1.0, count)
+
+
+def test_constant_tail_closed_form():
+    # PQ = c and T = tau everywhere: E = c (F0 S + (1 - F0) B tau), E0 = c S.
+    c, tau = np.array([2.0, 1.0, 0.5]), np.array([1.5, 0.8, 1.0])
+    p = np.zeros((25, 3))
+    p[0] = np.log(c) * np.sqrt(4 * np.pi)
+    t = np.zeros((4, 3))
+    t[0] = np.log(tau) * np.sqrt(4 * np.pi)
+    probe = ShExpProbe(p=p, q=np.zeros((8, 3)), t=t, t_degree=1, attenuation=(0.25, 0.1, 0.3))
+    n, v, alpha = _frame(4)
+    a, b = dfg_table().scale_bias(np.sum(n * v, 1), alpha)
+    f0 = np.array([1.0, 0.766, 0.336])
+    want = c * (f0 * (a + b)[:, None] + (1 - f0) * b[:, None] * tau)
+    np.testing.assert_allclose(probe.evaluate(n, v, alpha, f0=f0), want, rtol=1e-6)
+    np.testing.assert_allclose(probe.evaluate(n, v, alpha), c * (a + b)[:, None], rtol=1e-6)
+
+
+def test_band_attenuation_of_p_q_and_t_closed_form():
+    # One band-1 coefficient each: log PQ = exp(-2 c_p alpha) Y_1^0(r) p_2 + exp(-2 c_q alpha) Y_1^1(h) q_2,
+    # log T = exp(-2 c_t alpha) Y_1^-1(r) t_1, with Y_1^{-1,0,1} = sqrt(3 / 4 pi) (y, z, x).
+    cp, cq, ct = 0.25, 0.1, 0.4
+    p, q, t = np.zeros((25, 3)), np.zeros((8, 3)), np.zeros((4, 3))
+    p[2], q[2], t[1] = 0.7, -0.4, 0.9
+    probe = ShExpProbe(p=p, q=q, t=t, t_degree=1, attenuation=(cp, cq, ct))
+    n, v, alpha = _frame(5)
+    nv = np.sum(n * v, 1)
+    r = 2 * nv[:, None] * n - v
+    h = (n + r) / np.linalg.norm(n + r, axis=1, keepdims=True)
+    k = np.sqrt(3 / (4 * np.pi))
+    log_pq = np.exp(-2 * cp * alpha) * k * r[:, 2] * 0.7 + np.exp(-2 * cq * alpha) * k * h[:, 0] * -0.4
+    log_t = np.exp(-2 * ct * alpha) * k * r[:, 1] * 0.9
+    a, b = dfg_table().scale_bias(nv, alpha)
+    f0 = 0.04
+    want = np.exp(log_pq) * (f0 * (a + b) + (1 - f0) * b * np.exp(log_t))
+    np.testing.assert_allclose(probe.evaluate(n, v, alpha, f0=f0), np.repeat(want[:, None], 3, 1), rtol=1e-6)
+
+
+def test_tail_and_attenuation_round_trip_and_validation():
+    probe = random_probe(4, 5, 3)
+    probe.t_degree, probe.t, probe.attenuation = 1, np.arange(12.0).reshape(4, 3) * 0.1, (0.25, 0.1, 0.0)
+    probe = ShExpProbe.from_dict(probe.to_dict())
+    back = ShExpProbe.from_json(probe.to_json())
+    assert back.bit_equal(probe) and back.t_degree == 1
+    assert back.attenuation == (0.25, float(np.float32(0.1)), 0.0)  # float32, as USD stores it
+    assert back.coefficient_count == 36 + 15 + 4 and back.nbytes("float32") == 660
+    talk = ShExpProbe.from_dict({k: v for k, v in random_probe().to_dict().items() if k not in ("t", "t_degree", "attenuation")})
+    assert talk.t_degree == -1 and talk.t.shape == (0, 3) and talk.attenuation == (0.5, 0.5, 0.5)
+    with pytest.raises(ValueError, match=r"t must have shape \(4, 3\) for t_degree 1"):
+        ShExpProbe(p=np.zeros((25, 3)), q=np.zeros((8, 3)), t=np.zeros((3, 3)), t_degree=1)
+    with pytest.raises(ValueError, match="attenuation"):
+        ShExpProbe(p=np.zeros((25, 3)), q=np.zeros((8, 3)), attenuation=(0.5, -0.1, 0.5))
+
+
+def test_float16_copy_rounds_every_block():
+    probe = random_probe(6)
+    probe = ShExpProbe(probe.p, probe.q, t=np.full((1, 3), 0.1), t_degree=0)
+    half = probe.astype(np.float16)
+    for name in ("p", "q", "t"):
+        np.testing.assert_array_equal(getattr(half, name), getattr(probe, name).astype(np.float16).astype(np.float32))
+    assert half.t_degree == 0 and half.attenuation == probe.attenuation

@@ -39,8 +39,9 @@ def run_python(code: str, env_extra: dict | None = None, cwd=None) -> subprocess
     )
 
 
-def random_probe(p_degree=4, q_degree=2, seed=0) -> ShExpProbe:
+def random_probe(p_degree=4, q_degree=2, seed=0, t_degree=1) -> ShExpProbe:
     rng = np.random.default_rng(seed)
+    n_t = (t_degree + 1) ** 2 if t_degree >= 0 else 0
     lo = np.float32(rng.uniform(0.05, 0.5))
     hi = np.float32(rng.uniform(0.6, 1.0))
     return ShExpProbe(
@@ -53,6 +54,9 @@ def random_probe(p_degree=4, q_degree=2, seed=0) -> ShExpProbe:
         seed=int(rng.integers(0, 1 << 62)),
         fit_error=float(rng.uniform(0, 0.2)),
         extra={"capture": "captures/probe_0.exr", "influence_radius": 2.5, "legacy_split_sum": "legacy/probe_0.exr"},
+        attenuation=tuple(float(np.float32(c)) for c in rng.uniform(0.0, 0.6, 3)),
+        t=rng.standard_normal((n_t, 3)).astype(np.float32) * 0.5,
+        t_degree=t_degree,
     )
 
 
@@ -100,6 +104,11 @@ LIGHT_PROBE_PROPERTIES = {
     names.Q_DEGREE: ("int", True, 2),
     names.P: ("color3f[]", False, []),
     names.Q: ("color3f[]", False, []),
+    names.T_DEGREE: ("int", True, -1),
+    names.T: ("color3f[]", False, []),
+    names.P_ATTENUATION: ("float", True, 0.5),
+    names.Q_ATTENUATION: ("float", True, 0.5),
+    names.T_ATTENUATION: ("float", True, 0.5),
     names.ALPHA_RANGE: ("float2", True, (0.25, 1.0)),
     names.CAPTURE: ("asset", False, ""),
     names.FIT_SAMPLES: ("int", True, 0),
@@ -143,6 +152,34 @@ def test_schema_properties_types_fallbacks_and_docs(api, expected):
         assert len(definition.GetPropertyDocumentation(name)) > 30, f"{name} has no doc string"
 
 
+def test_docs_say_what_the_coefficients_encode():
+    definition = Usd.SchemaRegistry().FindAppliedAPIPrimDefinition(names.LIGHT_PROBE_API)
+    api_doc = " ".join(definition.GetDocumentation().split())
+    assert "E = F0 S PQ + (1 - F0) B PQ T" in api_doc
+    assert "albedo-normalised" in api_doc and "E0 = S PQ" in api_doc
+    for name in (names.P, names.Q):
+        doc = " ".join(definition.GetPropertyDocumentation(name).split())
+        assert "albedo-normalised" in doc and "E0 = S PQ" in doc and "not log E0" in doc, name
+        assert "Attenuation" in doc, name
+    for name in (names.P_ATTENUATION, names.Q_ATTENUATION, names.T_ATTENUATION):
+        assert "exp(-l (l+1) c alpha)" in " ".join(definition.GetPropertyDocumentation(name).split()), name
+    assert "T = 1" in " ".join(definition.GetPropertyDocumentation(names.T_DEGREE).split())
+
+
+def test_a_probe_without_the_new_attributes_reads_as_the_talks_model(tmp_path):
+    """A layer written before the tail and attenuation attributes existed (plain attributes only)."""
+    stage, prim = new_xform(tmp_path)
+    probe = random_probe(t_degree=-1)
+    probe.attenuation = (0.5, 0.5, 0.5)
+    probe.write(prim)
+    for name in (names.T_DEGREE, names.T, names.P_ATTENUATION, names.Q_ATTENUATION, names.T_ATTENUATION):
+        assert prim.RemoveProperty(name)
+    stage, prim = reopen(stage)
+    back = read_probe(prim)
+    assert back.t_degree == -1 and back.t.shape == (0, 3) and back.attenuation == (0.5, 0.5, 0.5)
+    assert back.bit_equal(probe)
+
+
 def test_fallbacks_on_a_prim_and_where_the_apis_apply(tmp_path):
     stage, xform = new_xform(tmp_path)
     assert xform.ApplyAPI(names.LIGHT_PROBE_API)
@@ -162,9 +199,9 @@ def test_fallbacks_on_a_prim_and_where_the_apis_apply(tmp_path):
 
 # -- round trip -------------------------------------------------------------------
 @pytest.mark.parametrize("fmt", ["usda", "usdc"])
-@pytest.mark.parametrize("degrees", [(4, 2), (2, 1), (6, 3)])
+@pytest.mark.parametrize("degrees", [(4, 2, -1), (2, 1, 0), (6, 3, 2)])
 def test_round_trip_is_bit_identical(tmp_path, fmt, degrees):
-    probe = random_probe(*degrees, seed=sum(degrees))
+    probe = random_probe(degrees[0], degrees[1], seed=sum(degrees), t_degree=degrees[2])
     stage, prim = new_xform(tmp_path, f"probes.{fmt}")
     probe.write(prim)
     stage, prim = reopen(stage)
@@ -175,6 +212,7 @@ def test_round_trip_is_bit_identical(tmp_path, fmt, degrees):
     assert (back.samples, back.seed, back.fit_error) == (probe.samples, probe.seed, probe.fit_error)
     assert back.color_space == "lin_rec709_scene"
     assert back.extra == probe.extra
+    assert back.t_degree == probe.t_degree and back.attenuation == probe.attenuation
 
 
 def test_unknown_fit_error_and_optional_attributes(tmp_path):
@@ -299,6 +337,18 @@ def _negative_degree(prim):
     prim.GetAttribute(names.P_DEGREE).Set(-1)
 
 
+def _corrupt_t_length(prim):
+    prim.GetAttribute(names.T).Set(Vt.Vec3fArray(3))
+
+
+def _bad_t_degree(prim):
+    prim.GetAttribute(names.T_DEGREE).Set(-3)
+
+
+def _negative_attenuation(prim):
+    prim.GetAttribute(names.Q_ATTENUATION).Set(-0.25)
+
+
 def _negative_radius(prim):
     prim.GetAttribute(names.INFLUENCE_RADIUS).Set(-2.0)
 
@@ -318,6 +368,9 @@ def _negative_radius(prim):
         (_not_baked, names.P, "has 0 entries.*not baked"),
         (_negative_degree, names.P_DEGREE, "must be in"),
         (_negative_radius, names.INFLUENCE_RADIUS, "finite and >= 0, got -2.0"),
+        (_corrupt_t_length, names.T, "has 3 entries, expected 4 for shexp:tDegree = 1"),
+        (_bad_t_degree, names.T_DEGREE, "must be -1 .no tail. or an SH degree"),
+        (_negative_attenuation, names.Q_ATTENUATION, "finite and >= 0, got -0.25"),
     ],
 )
 def test_read_errors_name_the_prim_and_attribute(tmp_path, corrupt, attribute, message):

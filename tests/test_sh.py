@@ -52,6 +52,25 @@ def test_vmf_attenuation_closed_form():
     np.testing.assert_allclose(g, np.exp(-0.5 * l * (l + 1) * np.array([[0.25], [1.0]])))
 
 
+def test_attenuation_constant_scales_the_exponent():
+    alpha = np.array([0.25, 0.5, 1.0])
+    l = np.floor(np.sqrt(np.arange(36)))
+    for c in (0.0, 0.1, 0.25):
+        np.testing.assert_allclose(vmf_attenuation(36, alpha, c), np.exp(-c * l * (l + 1) * alpha[:, None]), rtol=1e-15)
+
+
+def test_talk_attenuation_is_the_vmf_lobe_for_sharp_lobes():
+    # SH band ratios of a vMF lobe exp(kappa d.w): I_{l+1/2}(kappa) / I_{1/2}(kappa) (modified Bessel),
+    # which tends to exp(-l (l+1) / (2 kappa)) for large kappa; alpha = 1 / kappa.
+    from scipy.special import ive
+
+    kappa = 200.0
+    l = np.arange(6)
+    exact = ive(l + 0.5, kappa) / ive(0.5, kappa)
+    g = vmf_attenuation(36, 1.0 / kappa)[[0, 2, 6, 12, 20, 30]]
+    np.testing.assert_allclose(g, exact, rtol=2e-3)
+
+
 def test_degree_limits_are_explicit():
     with pytest.raises(ValueError, match="stable"):
         real_sh(31, np.array([[0.0, 0.0, 1.0]]))

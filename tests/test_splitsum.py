@@ -84,3 +84,30 @@ def test_save_load_round_trip_as_mipmapped_openexr_cube(tmp_path, env_and_chain)
 def test_face_size_must_be_a_power_of_two(env_and_chain):
     with pytest.raises(ValueError, match="power of two"):
         SplitSum.from_environment(env_and_chain[0], face_size=48)
+
+
+def test_lazy_chain_builds_only_the_levels_lookups_read_and_matches_the_full_chain():
+    env = sun_and_sky(16)
+    views = qa.sphere_views(8)
+    lazy = SplitSum.from_environment(env, face_size=16, samples=64)
+    full = SplitSum(SplitSum.from_environment(env, face_size=16, samples=64).levels)  # every level, eagerly
+    assert lazy.built_levels() == {}
+    for a in qa.QA_ALPHAS:
+        for f0 in qa.MATERIALS.values():
+            got = lazy.evaluate(views.n, views.v, a, np.asarray(f0))
+            assert np.array_equal(got, full.evaluate(views.n, views.v, a, np.asarray(f0)))
+    # 5 levels: lod = sqrt(alpha) * 4 = 2, 2.4, 2.8, 3.2, 3.6, 4 reads levels 2, 3 and 4 only.
+    assert sorted(lazy.built_levels()) == [2, 3, 4]
+    assert lazy.levels_for([0.0, 1 / 16, 0.3]) == [0, 1, 2, 3]  # lod 0, 1 exactly, 2.19
+
+
+def test_prefiltered_levels_can_be_handed_back_and_must_fit():
+    env = sun_and_sky(16)
+    views = qa.sphere_views(8)
+    first = SplitSum.from_environment(env, face_size=16, samples=64, alphas=qa.QA_ALPHAS)
+    again = SplitSum.from_environment(env, face_size=16, samples=64, levels=first.built_levels())
+    for a in qa.QA_ALPHAS:
+        assert np.array_equal(again.evaluate(views.n, views.v, a), first.evaluate(views.n, views.v, a))
+    assert again.built_levels().keys() == first.built_levels().keys()  # nothing new had to be built
+    with pytest.raises(ValueError, match="does not fit a 16 chain"):
+        SplitSum.from_environment(env, face_size=16, levels={2: np.zeros((6, 8, 8, 3), np.float32)})

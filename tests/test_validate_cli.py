@@ -113,7 +113,7 @@ def test_good_stage_passes_and_reports_every_number(qa_run):
         # bytes: an authored chain's own; a built baseline's are the engine's 128 chain, whatever face QA built
         face = 16 if item["path"] == "/World/SkyAuthored" else 128
         assert item["bytes"] == {
-            "she_float32": 396, "she_float16": 198,
+            "she_float32": 720, "she_float16": 360,  # the default fit: Lp 5, Lq 3, Lt 2 = 60 RGB coefficients
             "splitsum_bc6h": SplitSum.nbytes_chain(face, "bc6h"), "splitsum_rgba16f": SplitSum.nbytes_chain(face, "rgba16f"),
         }
         assert set(item["mse"]["mse"]) == {"she", "splitsum"} and item["summary"]["cases"] == 12
@@ -125,9 +125,9 @@ def test_good_stage_passes_and_reports_every_number(qa_run):
     assert 0 < data["timings"]["qa_shared_s"] < data["timings"]["qa_s"] < data["timings"]["total_s"]
     agg = data["aggregate"]
     assert agg["cases"] == 3 * 6 * 2 and agg["alphas"] == list(qa.QA_ALPHAS)
-    assert data["bytes"]["she_float32"]["total"] == 3 * 396
+    assert data["bytes"]["she_float32"]["total"] == 3 * 720
     assert "QA: all 3 of 3 baked probe(s) (2 distinct capture(s)), spheres 8 px" in err
-    assert "bytes per probe: SHE 396 (float32) / 198 (float16)" in err
+    assert "bytes per probe: SHE 720 (float32) / 360 (float16)" in err
 
 
 def test_qa_numbers_are_the_protocols(qa_stage, qa_run):
@@ -262,7 +262,9 @@ def test_unbaked_sample_passes_with_warnings_and_says_nothing_was_compared(capsy
     source = REPO / "samples" / "courtyard" / "courtyard.usda"
     code, data, err = run(capsys, source, "--json")
     assert code == 0, err
-    assert "usdShadeValidators:ShaderSdrCompliance" in data["core_validators"]
+    # by default the core checks that concern probes, not the asset's shading (that is --all)
+    assert "usdValidation:CompositionErrorTest" in data["core_validators"]
+    assert "usdShadeValidators:ShaderSdrCompliance" not in data["core_validators"]
     assert {(f["name"], f["severity"]) for f in data["findings"]} == {("ShExpNotBaked", "warning")}
     assert sorted(f["prim"] for f in data["findings"]) == [f"/World/Probes/{n}" for n in ("Centre", "Corner", "NearWall")]
     assert (data["probes"], data["baked"], data["volumes"], data["aggregate"]) == (3, 0, 1, None)
@@ -315,10 +317,15 @@ def test_missing_capture_is_an_error_and_skips_qa(tmp_path, capsys):
     code, data, err = run(capsys, path, "--json")
     assert code == 1
     names = {f["name"]: f for f in data["findings"]}
-    assert set(names) == {"ShExpUnresolvableCapture", "UnresolvableDependency"}  # ours, and usd-core's
+    assert set(names) == {"ShExpUnresolvableCapture"}  # ours; usd-core's own finding is on the layer, not the probe
     assert names["ShExpUnresolvableCapture"]["attribute"] == CAPTURE and "@./gone.exr@" in names["ShExpUnresolvableCapture"]["message"]
-    assert names["UnresolvableDependency"]["validator"] == "usdUtilsValidators:MissingReferenceValidator"
     assert data["qa"] == [{**data["qa"][0], "skipped": "validation errors on this probe"}]
+    code, data, _ = run(capsys, path, "--json", "--all", "--no-qa")
+    names = {f["name"]: f for f in data["findings"]}
+    assert set(names) == {"ShExpUnresolvableCapture", "UnresolvableDependency"}  # ours, and usd-core's
+    assert names["UnresolvableDependency"]["validator"] == "usdUtilsValidators:MissingReferenceValidator"
+    assert data["families"] == {"ShExp": {"error": 1, "warning": 0, "info": 0},
+                                "usdUtilsValidators": {"error": 1, "warning": 0, "info": 0}}
 
 
 def test_core_usd_validators_run_too(tmp_path, capsys):
@@ -330,11 +337,14 @@ def test_core_usd_validators_run_too(tmp_path, capsys):
     assert material
     stage.Save()
     code, data, _ = run(capsys, tmp_path / "shading.usda", "--no-qa", "--json")
+    assert (code, data["findings"]) == (0, [])  # shading is not probe data: only --all looks at it
+    code, data, err = run(capsys, tmp_path / "shading.usda", "--no-qa", "--json", "--all")
     assert code == 1
+    assert "usdShadeValidators: 1 error(s), 0 warning(s)" in err  # the report is grouped by validator family
     (finding,) = data["findings"]
     assert finding["validator"] == "usdShadeValidators:ShaderSdrCompliance"
     assert (finding["prim"], finding["attribute"]) == ("/World/Looks/M/St", "inputs:varname")
-    assert main(["validate", str(tmp_path / "shading.usda"), "--no-qa", "--no-core"]) == 0
+    assert main(["validate", str(tmp_path / "shading.usda"), "--no-qa", "--no-core", "--all"]) == 0
 
 
 # -- fixes -------------------------------------------------------------------------------------

@@ -211,10 +211,67 @@ def _break_volume_count(stage):
     return ("ShExpVolumeTooManyProbes", "/World/Volume", VOLUME_SPACING, "Error"), set()  # 41^3 > 4096
 
 
+def _break_volume_overflow(stage):
+    """A huge extent over a tiny spacing: 2e20 points per axis overflows int64 unless counted exactly."""
+    prim = stage.GetPrimAtPath("/World/Volume")
+    prim.GetAttribute(VOLUME_SPACING).Set(Gf.Vec3f(1e-20, 1e-20, 1e-20))
+    prim.CreateAttribute(v.VOLUME_MAX_PROBES, Sdf.ValueTypeNames.Int).Set(2**31 - 1)  # the stage allows anything
+    return ("ShExpVolumeTooManyProbes", "/World/Volume", VOLUME_SPACING, "Error"), set()
+
+
+def _break_position(stage):
+    UsdGeom.Xformable(stage.GetPrimAtPath("/World/Probe")).GetOrderedXformOps()[0].Set(Gf.Vec3d(float("nan"), 1, 0))
+    return ("ShExpNonFinitePosition", "/World/Probe", None, "Error"), set()
+
+
+def _truncated_exr(path: Path, width: int, height: int) -> str:
+    from usd_shexp.environment import Environment
+
+    data = np.full((height, width, 3), 0.5, np.float32)
+    data += np.linspace(0, 1, width, dtype=np.float32)[None, :, None]  # not constant: compresses less
+    Environment.from_latlong(data).save(str(path))
+    raw = path.read_bytes()
+    path.write_bytes(raw[: len(raw) * 2 // 3])  # a copy cut short, as by a full disk
+    return path.name
+
+
+def _break_damaged_capture(stage):
+    folder = Path(stage.GetRootLayer().realPath).parent
+    name = _truncated_exr(folder / "capture.exr", 64, 32)
+    stage.GetPrimAtPath("/World/Probe").GetAttribute(CAPTURE).Set(Sdf.AssetPath(f"./{name}"))
+    return ("ShExpDamagedCapture", "/World/Probe", CAPTURE, "Error"), set()
+
+
+def _add_dome(stage, texture: str):
+    from pxr import UsdLux
+
+    dome = UsdLux.DomeLight.Define(stage, "/World/Sky")
+    dome.CreateTextureFileAttr(Sdf.AssetPath(texture))
+    dome.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
+
+
+def _break_dome_damaged(stage):
+    folder = Path(stage.GetRootLayer().realPath).parent
+    _add_dome(stage, "./" + _truncated_exr(folder / "dome.exr", 64, 32))
+    return ("ShExpDomeTextureUnreadable", "/World/Sky", "inputs:texture:file", "Error"), set()
+
+
+def _break_dome_square(stage):
+    import OpenImageIO as oiio
+
+    folder = Path(stage.GetRootLayer().realPath).parent
+
+    buf = oiio.ImageBuf(np.ones((16, 16, 3), np.float32))  # 16 x 16: a square "lat-long", as McUsd authors
+    assert buf.write(str(folder / "square.exr"))
+    _add_dome(stage, "./square.exr")
+    return ("ShExpDomeNotLatLong", "/World/Sky", "inputs:texture:file", "Warn"), set()
+
+
 BREAKERS = [
     _break_not_xformable, _break_not_baked, _break_count, _break_type, _break_nan, _break_alpha, _break_float32,
     _break_float16, _break_capture, _break_splitsum, _break_color_space, _break_volume_target,
-    _break_volume_bounds, _break_volume_spacing, _break_volume_count,
+    _break_volume_bounds, _break_volume_spacing, _break_volume_count, _break_volume_overflow, _break_position,
+    _break_damaged_capture, _break_dome_damaged, _break_dome_square,
 ]
 
 
@@ -245,6 +302,16 @@ def test_probe_inside_geometry_only_behind_its_flag(tmp_path):
     assert registry_findings(stage, v.GEOMETRY_KEYWORD) == [("ShExpProbeInsideGeometry", "/World/Probe", None, "Error")]
     box.AddTranslateOp(opSuffix="away").Set(Gf.Vec3d(5.0, 0.0, 0.0))  # probe now outside the box
     assert direct_findings(stage, geometry=True) == []
+
+
+def test_inside_geometry_uses_the_back_face_rule_in_a_closed_room():
+    """In the single-sided room sample only the probe in the solid box and the one behind a wall are inside."""
+    stage = Usd.Stage.Open(str(REPO / "samples" / "rooms" / "room_single.usda"))
+    found = v.check_inside_geometry(stage)
+    assert sorted(f.prim for f in found) == ["/World/Probes/InBox", "/World/Probes/InWall"]
+    assert all(f.name == "ShExpProbeInsideGeometry" and "back face" in f.message for f in found)
+    double = Usd.Stage.Open(str(REPO / "samples" / "rooms" / "room_double.usda"))
+    assert [f.prim for f in v.check_inside_geometry(double)] == ["/World/Probes/InBox"]
 
 
 # -- the numbers behind the shader-range check --------------------------------------------

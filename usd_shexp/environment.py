@@ -70,6 +70,28 @@ def _directions(layout: str, shape: tuple[int, ...]) -> np.ndarray:
     return cubemap.texel_directions(shape[1])
 
 
+def stretch_latlong(img: np.ndarray) -> np.ndarray:
+    """An ``(H, W, C)`` image of any aspect as an ``(H', 2H', C)`` lat-long, mapped by ``(u, v)``.
+
+    A renderer reads a lat-long texture at ``u = longitude / 2 pi``, ``v =
+    latitude / pi`` whatever its size, so a texel ``(x, y)`` covers the same
+    ``(u, v)`` cell after the resampling.  ``H' = max(H, ceil(W / 2))`` (no
+    axis loses resolution); bilinear in ``(u, v)`` at texel centres,
+    wrapping in ``u`` and clamped in ``v``.
+    """
+    h, w = img.shape[:2]
+    h2 = max(h, (w + 1) // 2)
+    x = (np.arange(2 * h2) + 0.5) / (2 * h2) * w - 0.5
+    y = np.clip((np.arange(h2) + 0.5) / h2 * h - 0.5, 0.0, h - 1.0)
+    x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
+    fx, fy = (x - x0)[None, :, None], (y - y0)[:, None, None]
+    xa, xb = np.mod(x0, w), np.mod(x0 + 1, w)
+    ya, yb = y0, np.minimum(y0 + 1, h - 1)
+    top = img[ya][:, xa] * (1 - fx) + img[ya][:, xb] * fx
+    bottom = img[yb][:, xa] * (1 - fx) + img[yb][:, xb] * fx
+    return (top * (1 - fy) + bottom * fy).astype(np.float32)
+
+
 class Environment:
     """Distant radiance, ``data``: lat-long ``(H, W, 3)`` or cube ``(6, F, F, 3)`` float32."""
 
@@ -139,6 +161,7 @@ class Environment:
         layout: str | None = None,
         nonfinite: str = "error",
         working_space: str = colorspace.WORKING_SPACE,
+        stretch: bool = False,
     ) -> "Environment":
         """Read an environment image through OpenImageIO.
 
@@ -150,6 +173,9 @@ class Environment:
         (``lin_rec709_scene`` unless told otherwise).  ``nonfinite``: ``'error'`` (default)
         or ``'zero'`` to replace NaN/Inf by 0 with a warning.  Negative
         radiance is clamped to 0 with a warning that counts the pixels.
+        ``stretch``: a lat-long that is not twice as wide as tall is mapped by
+        its texture coordinates, as renderers map a DomeLight's texture
+        (:func:`stretch_latlong`), with a warning; otherwise it is an error.
         """
         import OpenImageIO as oiio
 
@@ -178,7 +204,7 @@ class Environment:
                 layout = LATLONG
         if layout == CUBE and spec.height != 6 * spec.width:
             raise EnvironmentInputError(f"{path}: a cube map is F wide and 6F tall; got {spec.width} x {spec.height}")
-        if layout == LATLONG and spec.width != 2 * spec.height:
+        if layout == LATLONG and spec.width != 2 * spec.height and not stretch:
             raise EnvironmentInputError(
                 f"{path}: a lat-long environment is twice as wide as tall; got {spec.width} x {spec.height}"
             )
@@ -202,6 +228,11 @@ class Environment:
             pixels = np.maximum(pixels, 0.0)
         if layout == CUBE:
             return cls(cubemap.from_image(pixels), CUBE, path)
+        if pixels.shape[1] != 2 * pixels.shape[0]:
+            pixels = stretch_latlong(pixels)
+            warnings.warn(f"{path}: a lat-long texture of {spec.width} x {spec.height} is not twice as wide as "
+                          f"tall; mapped by its (u, v) as renderers do (resampled to {pixels.shape[1]} x "
+                          f"{pixels.shape[0]})", stacklevel=2)
         return cls(pixels, LATLONG, path)
 
     def save(self, path: str | os.PathLike, dtype: str = "half") -> None:

@@ -10,7 +10,8 @@ probe with the same settings):
   stratified and drawn from ``numpy.random.default_rng(seed)``.
 * the design matrix ``A`` (``M x K``, ``K = (Lp+1)^2 + (Lq+1)^2 - 1``, see
   :func:`usd_shexp.probe.design_matrix`) and its least-squares solver,
-  shared by the three colour channels;
+  shared by the three colour channels, and the tail factor's design ``Bt``
+  (``M x (Lt+1)^2``, :func:`usd_shexp.probe.tail_matrix`);
 * target quadrature weights on a cube grid of face ``target_face``:
   ``W0[s, t] = w_t D V max(n.l, 0)`` and ``W1[s, t] = W0[s, t] (1 - v.h)^5``
   (:mod:`usd_shexp.reference` with the environment replaced by unit texels),
@@ -27,11 +28,15 @@ is an independent problem solved side by side):
 2. refinement (Levenberg-Marquardt, ``refine_steps`` iterations, repeated
    ``reweight + 1`` times) of the linear-space error the QA protocol
    measures: for materials ``m`` (dielectric F0 = 0.04 and gold by default)
-   the rendered reflectance ``(F0_m A + B) PQ`` against the truth
-   ``E_m = F0_m E0 + (1 - F0_m) E1``, with weights re-estimated per
+   the rendered reflectance ``F0_m S PQ + (1 - F0_m) B PQ T`` against the
+   truth ``E_m = F0_m E0 + (1 - F0_m) E1``, P, Q and the tail factor T
+   jointly from ``T = 1`` (the talk's tail), with weights re-estimated per
    (material, alpha band) between the rounds (see :meth:`Fitter._refine`).
-   This removes the dark (Jensen) bias of the log fit and lets PQ absorb the
-   error of the Fresnel-tail approximation where the viewer sees it.
+   This removes the dark (Jensen) bias of the log fit and fits the Fresnel
+   tail where the viewer sees it.
+
+The heavy products run with BLAS held to one thread (:func:`one_blas_thread`),
+so coefficients are bit-identical whatever the machine's BLAS thread count.
 
 An environment whose mean radiance is zero (a closed dark room) fits to the
 *dark probe*: ``PQ = DARK_E0`` everywhere (``E0_hat = DARK_E0 S``), with a warning.
@@ -40,15 +45,18 @@ An environment whose mean radiance is zero (a closed dark room) fits to the
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from functools import lru_cache
 
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from . import cubemap
 from .brdf import dfg_table, ggx_d, schlick_weight, smith_v
 from .environment import CUBE, Environment
-from .probe import ShExpProbe, design_matrix, reflect_frame
-from .sh import num_coefficients
+from .probe import ShExpProbe, design_matrix, reflect_frame, tail_matrix
+from .refine import EXP_CAP, Refiner
+from .sh import TALK_ATTENUATION, num_coefficients
 
 #: Target floor as a fraction of the capture's mean radiance (max over channels).
 FLOOR_FRACTION = 1e-4
@@ -56,6 +64,22 @@ FLOOR_FRACTION = 1e-4
 DARK_E0 = 2.0 ** -20
 #: Materials the refinement balances: name -> RGB F0 (method.md's QA set).
 DEFAULT_MATERIALS = {"dielectric": (0.04, 0.04, 0.04), "gold": (1.0, 0.766, 0.336)}
+
+
+@lru_cache(maxsize=1)
+def _blas_controller() -> ThreadpoolController:
+    return ThreadpoolController()
+
+
+def one_blas_thread():
+    """Context holding the BLAS library to one thread.
+
+    The fit's matrix products run inside it, so coefficients are
+    bit-identical whatever the BLAS thread count (a threaded BLAS splits
+    reductions differently), and small products do not pay for a spinning
+    thread pool on a busy machine.
+    """
+    return _blas_controller().limit(limits=1, user_api="blas")
 
 
 def fit_samples(count: int, alpha_range: tuple[float, float], seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -109,16 +133,70 @@ def target_weights(n, v, alpha, face_size: int, chunk: int = 256) -> tuple[np.nd
 
 @dataclass(frozen=True)
 class FitSettings:
-    p_degree: int = 4
-    q_degree: int = 2
+    """Every setting of the fit, stated once; the defaults are the measured ones.
+
+    Model (see :mod:`usd_shexp.probe`): degrees ``p_degree``/``q_degree`` of P
+    and Q, ``t_degree`` of the tail factor T (-1: no tail, ``T = 1``), and the
+    band attenuation constants ``p_attenuation``, ``q_attenuation``,
+    ``t_attenuation`` of ``g_l(alpha; c) = exp(-l (l+1) c alpha)``.
+    Fit: ``samples`` fit samples drawn with ``seed`` over ``alpha_range``;
+    ``target_face``: the cube face (texels per edge) on which the capture is
+    resampled (area-averaged, an exact box mip when the capture's face is
+    ``target_face * 2^k``) and the exact targets are integrated by the
+    midpoint rule; Levenberg-Marquardt with ``refine_steps`` steps, repeated
+    ``reweight + 1`` times with weights ``MSE^-reweight_power`` per
+    (material, alpha bin), ``alpha_bins`` bins uniform in sqrt(alpha), times
+    ``(alpha / alpha_lo)^-alpha_emphasis`` per sample (more weight on the
+    sharp lobes).
+
+    ``FitSettings()`` is the measured default (benchmarks/bench_core.py, issue
+    10's log): Lp 5, Lq 3, Lt 2 (60 coefficients a channel, 720 bytes as
+    float32), ``c = (0.25, 0.10, 0)``, 8,192 samples, face-16 targets,
+    3 x 4 Levenberg-Marquardt steps, power 1 (the geometric mean of per-case
+    MSE the QA reports) and emphasis 1.
+    ``FitSettings.preset("talk")`` (:data:`TALK`) is the talk's model with
+    the fit as it was before (the numbers of issue 10's first row): ``Lp = 4``,
+    ``Lq = 2``, ``c = 1/2`` for all bands, no tail, 2,048 samples, face-32
+    targets, 3 x 5 steps, power 1/2, no emphasis.  (The steps reuse one
+    normal matrix per round, see :meth:`usd_shexp.refine.Refiner.run`.)
+    The first six fields keep their positions (callers pass them positionally).
+    """
+
+    p_degree: int = 5
+    q_degree: int = 3
     alpha_range: tuple[float, float] = (0.25, 1.0)
-    samples: int = 2048
+    samples: int = 8192
     seed: int = 0
-    target_face: int = 32
-    refine_steps: int = 5
+    target_face: int = 16
+    refine_steps: int = 4
     reweight: int = 2
-    reweight_power: float = 0.5
+    reweight_power: float = 1.0
     alpha_bins: int = 6
+    t_degree: int = 2
+    p_attenuation: float = 0.25
+    q_attenuation: float = 0.10
+    t_attenuation: float = 0.0
+    alpha_emphasis: float = 1.0
+
+    @property
+    def attenuation(self) -> tuple[float, float, float]:
+        """``(c_p, c_q, c_t)``, as stored on a probe."""
+        return (self.p_attenuation, self.q_attenuation, self.t_attenuation)
+
+    @classmethod
+    def preset(cls, name: str) -> "FitSettings":
+        """Named settings: ``"default"`` (measured) or ``"talk"`` (the talk's model)."""
+        if name not in PRESETS:
+            raise ValueError(f"unknown fit preset {name!r}; choose one of {sorted(PRESETS)}")
+        return PRESETS[name]
+
+
+#: The talk's model (HPG 2025): Lp 4, Lq 2, g_l = exp(-l (l+1) alpha / 2), no tail factor.
+TALK = FitSettings(
+    p_degree=4, q_degree=2, samples=2048, target_face=32, refine_steps=5, reweight_power=0.5, t_degree=-1,
+    p_attenuation=TALK_ATTENUATION, q_attenuation=TALK_ATTENUATION, t_attenuation=TALK_ATTENUATION, alpha_emphasis=0.0,
+)
+PRESETS = {"default": FitSettings(), "talk": TALK}
 
 
 class Fitter:
@@ -129,18 +207,31 @@ class Fitter:
         lo, hi = settings.alpha_range
         if not (0.0 < lo < hi <= 1.0):
             raise ValueError(f"alpha_range must satisfy 0 < lo < hi <= 1, got {settings.alpha_range}")
-        if settings.samples < 4 * (num_coefficients(settings.p_degree) + num_coefficients(settings.q_degree)):
-            raise ValueError(f"samples={settings.samples} is too few for degrees {settings.p_degree}/{settings.q_degree}")
+        if settings.t_degree < -1:
+            raise ValueError(f"t_degree must be -1 (no tail) or a degree >= 0, got {settings.t_degree}")
+        if not all(np.isfinite(c) and c >= 0.0 for c in settings.attenuation):
+            raise ValueError(f"attenuation constants must be finite and >= 0, got {settings.attenuation}")
+        if settings.target_face < 1:
+            raise ValueError(f"target_face must be >= 1, got {settings.target_face}")
+        n_t = num_coefficients(settings.t_degree) if settings.t_degree >= 0 else 0
+        n_coeffs = num_coefficients(settings.p_degree) + num_coefficients(settings.q_degree) + n_t
+        if settings.samples < 4 * n_coeffs:
+            raise ValueError(
+                f"samples={settings.samples} is too few for degrees {settings.p_degree}/{settings.q_degree}/{settings.t_degree}"
+            )
         self.settings = settings
+        with one_blas_thread():
+            self._build(settings, materials)
+
+    def _build(self, settings: FitSettings, materials: dict | None) -> None:
         self.n, self.v, self.alpha = fit_samples(settings.samples, settings.alpha_range, settings.seed)
         r, h, nv = reflect_frame(self.n, self.v)
-        self.design = design_matrix(r, h, self.alpha, settings.p_degree, settings.q_degree)
+        c_p, c_q, c_t = settings.attenuation
+        self.design = design_matrix(r, h, self.alpha, settings.p_degree, settings.q_degree, c_p, c_q)
+        self.tail = tail_matrix(r, self.alpha, settings.t_degree, c_t)
         q, r_ = np.linalg.qr(self.design)
         self._r_inv_qt = np.linalg.solve(r_, q.T)  # least-squares solver of the log fit, (K, M)
-        kc = self.design.shape[1]
-        self._triu = np.triu_indices(kc)
-        # Upper triangles of a_s a_s^T (float32: only the Gauss-Newton matrix uses them).
-        self._outer = (self.design[:, self._triu[0]] * self.design[:, self._triu[1]]).astype(np.float32)
+        self.refiner = Refiner(self.design, self.tail)
         self.w0, self.w1 = target_weights(self.n, self.v, self.alpha, settings.target_face)
         table = dfg_table()
         self.albedo = table.albedo(nv, self.alpha)  # S(n.v, alpha)
@@ -156,7 +247,11 @@ class Fitter:
 
     # -- targets --------------------------------------------------------------
     def capture_radiance(self, env: Environment) -> np.ndarray:
-        """The capture's texel radiance on the target grid, ``(6F^2, 3)``."""
+        """The capture's texel radiance on the target grid, ``(6F^2, 3)``, ``F = target_face``.
+
+        Area-averaged resampling (:meth:`Environment.to_cube`), an exact box mip
+        when the capture is a cube of face ``target_face * 2^k``.
+        """
         face = self.settings.target_face
         if env.layout == CUBE and env.shape[1] == face:
             return env.radiance()
@@ -165,7 +260,8 @@ class Fitter:
     def targets(self, env: Environment) -> tuple[np.ndarray, np.ndarray]:
         """Exact-quadrature ``E0, E1`` at the fit samples, ``(M, 3)`` each."""
         lrad = self.capture_radiance(env)
-        return (self.w0 @ lrad).astype(np.float64), (self.w1 @ lrad).astype(np.float64)
+        with one_blas_thread():
+            return (self.w0 @ lrad).astype(np.float64), (self.w1 @ lrad).astype(np.float64)
 
     # -- solve ----------------------------------------------------------------
     def fit(self, env: Environment) -> ShExpProbe:
@@ -175,15 +271,17 @@ class Fitter:
     def fit_many(self, envs: list[Environment], return_exceptions: bool = False) -> list:
         """Fit a batch of probes at once (one set of matrix products for all).
 
-        Results are deterministic for a given batch; a probe whose fit fails
-        (non-finite coefficients) raises, or with ``return_exceptions`` comes
-        back as the exception so the others are kept.
+        Results are deterministic for a given batch and do not depend on the
+        BLAS thread count (the heavy products run on one thread); a probe
+        whose fit fails (non-finite coefficients) raises, or with
+        ``return_exceptions`` comes back as the exception so the others are kept.
         """
         rad = np.stack([self.capture_radiance(e) for e in envs], axis=-1)  # (T, 3, B)
         t, c, b = rad.shape
         flat = rad.reshape(t, c * b)
-        e0 = (self.w0 @ flat).astype(np.float64).reshape(-1, c, b).transpose(2, 0, 1)  # (B, M, 3)
-        e1 = (self.w1 @ flat).astype(np.float64).reshape(-1, c, b).transpose(2, 0, 1)
+        with one_blas_thread():
+            e0 = (self.w0 @ flat).astype(np.float64).reshape(-1, c, b).transpose(2, 0, 1)  # (B, M, 3)
+            e1 = (self.w1 @ flat).astype(np.float64).reshape(-1, c, b).transpose(2, 0, 1)
         levels = np.array([np.max(e.mean_radiance()) for e in envs])
         return self.fit_targets(e0, e1, levels, [e.source for e in envs], return_exceptions)
 
@@ -205,97 +303,57 @@ class Fitter:
         # Problems are (probe, channel) pairs: columns p = 3 b + c.
         t0 = e0c.transpose(1, 0, 2).reshape(e0.shape[1], -1)  # (M, P)
         t1 = np.maximum(e1, 0.0).transpose(1, 0, 2).reshape(e1.shape[1], -1)
-        x = self._r_inv_qt @ np.log(t0 / self.albedo[:, None])  # log fit, (K, P)
-        x = self._refine(x, t0, t1, count)
-        coeffs = x.reshape(x.shape[0], count, 3).transpose(1, 0, 2)  # (B, K, 3)
+        with one_blas_thread():
+            x = self._r_inv_qt @ np.log(t0 / self.albedo[:, None])  # log fit, (K, P)
+            tt = np.zeros((self.tail.shape[1], x.shape[1]))  # T = 1: the talk's tail to start from
+            x, tt = self._refine(x, tt, t0, t1, count)
+            coeffs = x.reshape(x.shape[0], count, 3).transpose(1, 0, 2)  # (B, K, 3)
+            tails = tt.reshape(tt.shape[0], count, 3).transpose(1, 0, 2)  # (B, Kt, 3)
+            pred = np.exp(np.minimum(np.einsum("mk,bkc->bmc", self.design, coeffs), EXP_CAP)) * self.albedo[None, :, None]
+        errs = np.sqrt(np.mean((pred - e0) ** 2, axis=(1, 2)) / np.maximum(np.mean(e0 * e0, axis=(1, 2)), 1e-30))
         dark_coeffs = np.zeros(coeffs.shape[1:])
         dark_coeffs[0] = np.log(DARK_E0) * np.sqrt(4.0 * np.pi)  # exp(p_0 Y_0) = DARK_E0
-        pred = np.exp(np.minimum(np.einsum("mk,bkc->bmc", self.design, coeffs), 80.0)) * self.albedo[None, :, None]
-        errs = np.sqrt(np.mean((pred - e0) ** 2, axis=(1, 2)) / np.maximum(np.mean(e0 * e0, axis=(1, 2)), 1e-30))
         out = []
         for i in range(count):
             if dark[i]:
-                out.append(self._probe(dark_coeffs, 0.0))
-            elif not np.all(np.isfinite(coeffs[i])):
+                out.append(self._probe(dark_coeffs, np.zeros(tails.shape[1:]), 0.0))
+            elif not (np.all(np.isfinite(coeffs[i])) and np.all(np.isfinite(tails[i]))):
                 exc = FloatingPointError(f"{sources[i] or 'environment'}: SHE fit produced non-finite coefficients")
                 if not return_exceptions:
                     raise exc
                 out.append(exc)
             else:
-                out.append(self._probe(coeffs[i], float(errs[i])))
+                out.append(self._probe(coeffs[i], tails[i], float(errs[i])))
         return out
 
-    def _refine(self, x: np.ndarray, t0: np.ndarray, t1: np.ndarray, count: int) -> np.ndarray:
-        """Batched Levenberg-Marquardt on the linear-space error of all materials.
+    def _refine(self, x, tt, t0: np.ndarray, t1: np.ndarray, count: int):
+        """Levenberg-Marquardt (:mod:`usd_shexp.refine`) on the linear-space error of all materials.
 
-        For problem p (a probe's colour channel c) and material m, the
-        residual at sample s is ``sqrt(w) ((F0_mc A_s + B_s) exp(a_s.x) - E_ms)``
-        with ``E_m = F0_mc E0 + (1 - F0_mc) E1``.  Since every residual of a
-        sample shares the row ``a_s``, ``J^T J = sum_s c_s a_s a_s^T`` with
-        ``c_s = sum_m w k^2 exp(2 a_s.x)``: one matrix product with the
-        probe-independent table of outer products ``a_s a_s^T`` serves all
-        problems.  The weights are re-estimated ``reweight`` times as
-        ``MSE^-reweight_power`` of the current fit within the sample's
-        (material, alpha-bin) cell: iteratively reweighted least squares
-        toward the geometric mean of per-case errors the QA protocol reports.
+        For problem p (a probe's colour channel c) and material m the
+        prediction at sample s is ``F0_mc S_s PQ + (1 - F0_mc) B_s PQ T``
+        against ``E_m = F0_mc E0 + (1 - F0_mc) E1``.  The weights are
+        re-estimated ``reweight`` times as ``MSE^-reweight_power`` of the
+        current fit within the sample's (material, alpha-bin) cell:
+        iteratively reweighted least squares toward the geometric mean of
+        per-case errors the QA protocol reports.
         """
         s = self.settings
         f0 = np.tile(self.f0, (1, count))  # (m, P): channel c of every probe
-        k = f0[:, None, :] * self.scale[None, :, None] + self.bias[None, :, None]  # (m, M, P)
+        k1 = f0[:, None, :] * self.albedo[None, :, None]  # (m, M, P)
+        k2 = (1.0 - f0[:, None, :]) * self.bias[None, :, None]
         target = f0[:, None, :] * t0[None] + (1.0 - f0[:, None, :]) * t1[None]
         scale2 = np.maximum(np.mean(target * target, axis=1, keepdims=True), 1e-30)
-        w = np.broadcast_to(1.0 / scale2, target.shape)
+        emphasis = (self.alpha / s.alpha_range[0]) ** -s.alpha_emphasis  # (M,)
+        w = emphasis[None, :, None] / scale2
         for _ in range(s.reweight + 1):
-            x = self._lm(x, k, target, w)
-            err = (k * np.exp(np.minimum(self.design @ x, 80.0))[None] - target) ** 2
+            x, tt = self.refiner.run(x, tt, k1, k2, target, w, s.refine_steps)
+            u, uw = self.refiner.predict(x, tt)
+            err = (k1 * u[None] + k2 * uw[None] - target) ** 2
             cell = np.einsum("msp,sb->mbp", err, self._bin_onehot) / self._bin_counts[None, :, None]
-            w = np.maximum(cell, 1e-6 * scale2)[:, self.alpha_bin, :] ** -s.reweight_power
-        return x
+            w = emphasis[None, :, None] * np.maximum(cell, 1e-6 * scale2)[:, self.alpha_bin, :] ** -s.reweight_power
+        return x, tt
 
-    def _lm(self, x: np.ndarray, k: np.ndarray, target: np.ndarray, w: np.ndarray) -> np.ndarray:
-        """``refine_steps`` damped Gauss-Newton steps per problem, each with its own damping.
-
-        With ``p = exp(a.x)`` shared by the materials, the cost per sample is
-        ``sum_m w (k p - t)^2 = c2 p^2 - 2 c1 p + c0`` (``c2 = sum w k^2``,
-        ``c1 = sum w k t``, ``c0 = sum w t^2``), the Gauss-Newton weight is
-        ``c2 p^2`` and the gradient weight ``c2 p^2 - c1 p``: the materials
-        collapse into three ``(M, P)`` arrays before the iterations.
-        """
-        a = self.design
-        nk = a.shape[1]
-        c2 = np.sum(w * k * k, axis=0)
-        c1 = np.sum(w * k * target, axis=0)
-        c0 = np.sum(w * target * target, axis=0)
-        mu = np.full(x.shape[1], 1e-3)
-
-        def costs(x):
-            pred = np.exp(np.minimum(a @ x, 80.0))
-            return np.sum(pred * (c2 * pred - 2.0 * c1) + c0, axis=0), pred
-
-        cost, pred = costs(x)
-        eye = np.eye(nk)
-        for _ in range(self.settings.refine_steps):
-            c2p = c2 * pred
-            gn = c2p * pred  # (M, P)
-            u = gn - c1 * pred
-            packed = (gn.T.astype(np.float32) @ self._outer).astype(np.float64)  # (P, K(K+1)/2)
-            jtj = np.empty((packed.shape[0], nk, nk))
-            jtj[:, self._triu[0], self._triu[1]] = packed
-            jtj[:, self._triu[1], self._triu[0]] = packed
-            g = u.T @ a  # (P, K)
-            diag = np.diagonal(jtj, axis1=1, axis2=2)
-            damped = jtj + (mu[:, None] * (diag + 1e-12))[:, :, None] * eye
-            step = np.linalg.solve(damped, -g[:, :, None])[:, :, 0].T
-            trial = x + step
-            tcost, tpred = costs(trial)
-            better = tcost < cost
-            x = np.where(better, trial, x)
-            pred = np.where(better, tpred, pred)
-            cost = np.where(better, tcost, cost)
-            mu = np.clip(np.where(better, mu * 0.3, mu * 10.0), 1e-7, 1e8)
-        return x
-
-    def _probe(self, coeffs: np.ndarray, err: float) -> ShExpProbe:
+    def _probe(self, coeffs: np.ndarray, tail: np.ndarray, err: float) -> ShExpProbe:
         s = self.settings
         return ShExpProbe(
             p=coeffs[: self.n_p],
@@ -306,6 +364,9 @@ class Fitter:
             samples=s.samples,
             seed=s.seed,
             fit_error=err,
+            attenuation=s.attenuation,
+            t=tail,
+            t_degree=s.t_degree,
         )
 
 
@@ -319,12 +380,18 @@ def get_fitter(settings: FitSettings) -> Fitter:
     return _FITTERS[settings]
 
 
-def fit(env: Environment, p_degree: int = 4, q_degree: int = 2, alpha_range=(0.25, 1.0), seed: int = 0, **kwargs) -> ShExpProbe:
+def fit(env: Environment, settings: FitSettings | None = None, **kwargs) -> ShExpProbe:
     """Fit SHE coefficients to ``env`` (see the module docstring).
 
-    Extra keywords: ``samples``, ``target_face``, ``refine_steps`` (:class:`FitSettings`).
+    ``settings`` (default: the measured :class:`FitSettings`), or any of its
+    fields as keywords (``samples``, ``target_face``, ``p_degree``, ...).
     The probe-independent tables are cached per settings, so fitting many
     probes with the same settings pays for them once.
     """
-    settings = FitSettings(p_degree, q_degree, (float(alpha_range[0]), float(alpha_range[1])), seed=seed, **kwargs)
+    if settings is None:
+        if "alpha_range" in kwargs:
+            kwargs["alpha_range"] = (float(kwargs["alpha_range"][0]), float(kwargs["alpha_range"][1]))
+        settings = FitSettings(**kwargs)
+    elif kwargs:
+        settings = replace(settings, **kwargs)
     return get_fitter(settings).fit(env)

@@ -58,7 +58,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import qa
+from . import capture_cache, qa
 from .colorspace import WORKING_SPACE, convert
 
 #: Camera name -> index into :func:`usd_shexp.qa.camera_directions`.
@@ -69,6 +69,9 @@ DISPLAY_SPACE = "srgb_rec709_scene"
 #: Mean SHE luminance maps to this display-linear value under auto exposure.
 AUTO_KEY = 0.18
 LUMA = np.array([0.2126, 0.7152, 0.0722])
+
+#: zlib level of the PNG (3: half the time of the default 6 for ~10 % more bytes).
+PNG_COMPRESSION = 3
 
 # Layout, pixels.
 MARGIN, GAP, LABEL_W = 8, 4, 128
@@ -134,8 +137,9 @@ def render_probe(
     resolution: int = 64,
     view: str = "+z",
     splitsum=True,
-    splitsum_face: int = 128,
+    splitsum_face: int | None = None,
     splitsum_samples: int = 1024,
+    cache=None,
 ) -> ProbeRender:
     """Render ``probe`` (an :class:`ShExpProbe`) across ``alphas`` and ``materials``.
 
@@ -143,9 +147,13 @@ def render_probe(
     or None.  With it, the reference and (unless ``splitsum`` is False) the
     split-sum rows are added and the errors computed.  ``splitsum``: True
     (build :class:`usd_shexp.splitsum.SplitSum` from ``env`` with
-    ``splitsum_face`` / ``splitsum_samples``), False, or an object with
-    ``evaluate(n, v, alpha, f0)``.  The reference quadrature is the slow
-    part (sphere pixels x 32768 texels per alpha).
+    ``splitsum_face`` -- None: the capture's own face, at most 128,
+    :func:`usd_shexp.splitsum.capture_face` -- and ``splitsum_samples``),
+    False, or an object with ``evaluate(n, v, alpha, f0)``.  ``cache``: an
+    :class:`usd_shexp.capture_cache.ArrayCache` for the per-capture work (the
+    reference terms and the prefiltered levels, keyed by the capture's
+    content), or None.  The reference quadrature is the slow part (sphere
+    pixels x 32768 texels per alpha).
     """
     materials = dict(qa.MATERIALS if materials is None else materials)
     alphas = tuple(float(a) for a in alphas)
@@ -155,27 +163,24 @@ def render_probe(
     methods = {"she": probe}
     terms = None
     if env is not None:
-        terms = qa.reference_terms(env, views, alphas)
+        content = capture_cache.content_hash(env) if cache is not None else None
+        terms = _reference_terms(env, views, view, alphas, cache, content)
         if splitsum is True:
-            from .splitsum import SplitSum
-
-            splitsum = SplitSum.from_environment(env, face_size=splitsum_face, samples=splitsum_samples)
+            splitsum = _splitsum(env, splitsum_face, splitsum_samples, alphas, cache, content)
         if splitsum is not False and splitsum is not None:
             methods["splitsum"] = splitsum
     images = {}
+    errors = None if terms is None else qa.QAResult(alphas, {name: {} for name in methods})
     for mat, f0 in materials.items():
         f0 = np.asarray(f0, dtype=np.float64)
+        truths = None if terms is None else [f0 * e0 + (1.0 - f0) * e1 for e0, e1 in terms]
         for method, model in methods.items():
-            images[(method, mat)] = np.stack(
-                [_scatter(views, model.evaluate(views.n, views.v, a, f0=f0)) for a in alphas]
-            )
-        if terms is not None:
-            images[("reference", mat)] = np.stack(
-                [_scatter(views, f0 * e0 + (1.0 - f0) * e1) for e0, e1 in terms]
-            )
-    errors = None
-    if terms is not None:
-        errors = qa.compare(env, methods, alphas, materials, views, terms)
+            values = [model.evaluate(views.n, views.v, a, f0=f0) for a in alphas]
+            images[(method, mat)] = np.stack([_scatter(views, x) for x in values])
+            if errors is not None:  # qa.compare's MSE, from the same values
+                errors.mse[method][mat] = np.array([np.mean((x - t) ** 2) for x, t in zip(values, truths)])
+        if truths is not None:
+            images[("reference", mat)] = np.stack([_scatter(views, t) for t in truths])
     info = {
         "p_degree": probe.p_degree,
         "q_degree": probe.q_degree,
@@ -183,6 +188,35 @@ def render_probe(
         "alpha_range": list(probe.alpha_range),
     }
     return ProbeRender(name, alphas, materials, views, view, images, errors, info)
+
+
+def _reference_terms(env, views, view, alphas, cache, content):
+    """:func:`usd_shexp.qa.reference_terms` over ``views``, through ``cache`` when given."""
+    if cache is None:
+        return qa.reference_terms(env, views, alphas)
+    key = cache.key("reference", content, resolution=views.resolution, view=view, alphas=list(alphas))
+    hit = cache.load(key)
+    if hit is None:
+        terms = qa.reference_terms(env, views, alphas)
+        cache.store(key, {"e0": np.stack([t[0] for t in terms]), "e1": np.stack([t[1] for t in terms])})
+        return terms
+    return list(zip(hit["e0"], hit["e1"]))
+
+
+def _splitsum(env, face, samples, alphas, cache, content):
+    """The split-sum baseline of ``env`` with the levels ``alphas`` read, through ``cache`` when given."""
+    from .splitsum import SplitSum, capture_face
+
+    face = int(face or capture_face(env))
+    if cache is None:
+        return SplitSum.from_environment(env, face_size=face, samples=samples, alphas=alphas)
+    key = cache.key("splitsum", content, face=face, samples=int(samples))
+    cached = {int(k[len("level"):]): v for k, v in (cache.load(key) or {}).items()}
+    chain = SplitSum.from_environment(env, face_size=face, samples=samples, alphas=alphas, levels=cached)
+    built = chain.built_levels()
+    if set(built) != set(cached):
+        cache.store(key, {f"level{k}": v for k, v in built.items()})
+    return chain
 
 
 def error_rows(render: ProbeRender) -> list[dict]:
@@ -379,7 +413,9 @@ def write_png(preview: Preview, path: str | os.PathLike, legend: bool = True) ->
         if out is None:
             raise OSError(f"{path}: OpenImageIO cannot create a PNG writer: {oiio.geterror()}")
         height, width = preview.image.shape[:2]
-        ok = out.open(tmp, oiio.ImageSpec(width, height, 3, oiio.UINT8)) and out.write_image(preview.image)
+        spec = oiio.ImageSpec(width, height, 3, oiio.UINT8)
+        spec.attribute("png:compressionLevel", PNG_COMPRESSION)
+        ok = out.open(tmp, spec) and out.write_image(preview.image)
         error = out.geterror()
         out.close()
         if not ok:

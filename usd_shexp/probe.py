@@ -4,20 +4,27 @@ Model (method.md, "The SHE model"), per colour channel::
 
     r   = 2 (n.v) n - v                     reflection
     h_r = normalize(n + r)                  half-reflection
-    log PQ = sum_{i < (Lp+1)^2}     g_l(i)(alpha) Y_i(r)   p_i
-           + sum_{1 <= i < (Lq+1)^2} g_l(i)(alpha) Y_i(h_r) q_i
+    g_l(alpha; c) = exp(-l (l+1) c alpha)   band attenuation
+    log PQ = sum_{i < (Lp+1)^2}     g_l(i)(alpha; c_p) Y_i(r)   p_i
+           + sum_{1 <= i < (Lq+1)^2} g_l(i)(alpha; c_q) Y_i(h_r) q_i
+    log T  = sum_{i < (Lt+1)^2}     g_l(i)(alpha; c_t) Y_i(r)   t_i   (T = 1 without a tail block)
     E0_hat = S(n.v, alpha) PQ
-    E_hat  = F0 E0_hat + (1 - F0) E0_hat B / S  =  (F0 A + B)(n.v, alpha) PQ
+    E1_hat = B(n.v, alpha) PQ T
+    E_hat  = F0 E0_hat + (1 - F0) E1_hat = F0 S PQ + (1 - F0) B PQ T
 
-with ``g_l(alpha) = exp(-l (l+1) alpha / 2)`` and S, A = S - B, B the DFG
-integrals.  The directional albedo S is factored out of E0 before the SH
+with S, A = S - B, B the DFG integrals and ``(c_p, c_q, c_t)`` the probe's
+``attenuation``.  The talk's model is ``c = 1/2`` for all (the von
+Mises-Fisher attenuation of concentration 1/alpha) and ``T = 1``, i.e.
+``E_hat = (F0 A + B) PQ``; the fit's default uses weaker attenuation and a
+fitted tail factor T (see :mod:`usd_shexp.fit`).  The directional albedo S is
+factored out of E0 before the SH
 exponential: method.md's literal ``E0_hat = PQ`` cannot represent even a
 constant environment, whose E0 = S(n.v, alpha) varies threefold over the
 alpha range at normal incidence and depends on n.v, which is a function of
 neither r nor h_r alone.  With S factored out a constant environment is the
-single coefficient p_0, the tail is the talk's ``E1 = E0 B / S``, and the
-shader needs the same DFG LUT (A, B) as split-sum; the stored coefficients
-encode the *normalised* reflected radiance PQ.
+single coefficient p_0, and the shader needs the same DFG LUT (A, B) as
+split-sum; the stored coefficients encode the *albedo-normalised* reflected
+radiance PQ (E0 = S PQ), not log E0.
 Coefficients are stored as float32 (the precision USD's ``color3f[]``
 carries), so a probe round-trips bit-identically through a prim or JSON.
 Roughness outside ``alpha_range`` is clamped into it: the model extrapolates
@@ -28,13 +35,13 @@ from __future__ import annotations
 
 import json
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from .brdf import dfg_table
-from .sh import num_coefficients, real_sh, vmf_attenuation
+from .sh import TALK_ATTENUATION, num_coefficients, real_sh, vmf_attenuation
 
 #: Working colour space of every coefficient unless a probe says otherwise.
 WORKING_SPACE = "lin_rec709_scene"
@@ -55,17 +62,35 @@ def reflect_frame(n: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray,
     return r, h, nv
 
 
-def design_matrix(r: np.ndarray, h: np.ndarray, alpha: np.ndarray, p_degree: int, q_degree: int) -> np.ndarray:
-    """Rows ``[g(alpha) Y(r), g(alpha) Y(h_r) without DC]``: ``[N, P + Q]``.
+def design_matrix(
+    r: np.ndarray,
+    h: np.ndarray,
+    alpha: np.ndarray,
+    p_degree: int,
+    q_degree: int,
+    c_p: float = TALK_ATTENUATION,
+    c_q: float = TALK_ATTENUATION,
+) -> np.ndarray:
+    """Rows ``[g(alpha; c_p) Y(r), g(alpha; c_q) Y(h_r) without DC]``: ``[N, P + Q]``.
 
-    The matrix that maps the stacked coefficients ``[p; q]`` to log E0.
+    The matrix that maps the stacked coefficients ``[p; q]`` to log PQ.
     """
     npc, nqc = num_coefficients(p_degree), num_coefficients(q_degree)
     alpha = np.broadcast_to(np.asarray(alpha, dtype=np.float64), r.shape[:-1])
-    gp = vmf_attenuation(npc, alpha)
-    yp = real_sh(p_degree, r) * gp
-    yq = (real_sh(q_degree, h) * vmf_attenuation(nqc, alpha))[..., 1:]
+    yp = real_sh(p_degree, r) * vmf_attenuation(npc, alpha, c_p)
+    yq = (real_sh(q_degree, h) * vmf_attenuation(nqc, alpha, c_q))[..., 1:]
     return np.concatenate([yp, yq], axis=-1)
+
+
+def tail_matrix(r: np.ndarray, alpha: np.ndarray, t_degree: int, c_t: float = TALK_ATTENUATION) -> np.ndarray:
+    """Rows ``g(alpha; c_t) Y(r)`` of the tail factor's exponent: ``[N, (Lt+1)^2]``.
+
+    ``t_degree = -1`` (no tail term) gives ``[N, 0]``.
+    """
+    alpha = np.broadcast_to(np.asarray(alpha, dtype=np.float64), r.shape[:-1])
+    if t_degree < 0:
+        return np.zeros(r.shape[:-1] + (0,))
+    return real_sh(t_degree, r) * vmf_attenuation(num_coefficients(t_degree), alpha, c_t)
 
 
 def broadcast_inputs(n, v, alpha, f0):
@@ -87,14 +112,6 @@ def broadcast_inputs(n, v, alpha, f0):
     return n, v, alpha, f0
 
 
-def dfg_factor(n_dot_v: np.ndarray, alpha: np.ndarray, f0: np.ndarray | None) -> np.ndarray:
-    """``F0 A + B`` per sample, ``(N, 3)``; ``S = A + B`` when ``f0`` is None (E0)."""
-    scale, bias = dfg_table().scale_bias(n_dot_v, alpha)
-    if f0 is None:
-        return np.repeat((scale + bias)[:, None], 3, axis=1)
-    return f0 * scale[:, None] + bias[:, None]
-
-
 @dataclass
 class ShExpProbe:
     """SHE coefficients of one probe.
@@ -102,6 +119,10 @@ class ShExpProbe:
     ``p``: ``((p_degree+1)^2, 3)`` float32, SH index order ``l*l + l + m``.
     ``q``: ``((q_degree+1)^2 - 1, 3)`` float32, Q without its DC term.
     ``alpha_range``: ``(lo, hi)``, the GGX alpha range the fit covers.
+    ``attenuation``: ``(c_p, c_q, c_t)``, the band attenuation constants of
+    ``g_l(alpha; c) = exp(-l (l+1) c alpha)`` (talk: 1/2 each).
+    ``t``: ``((t_degree+1)^2, 3)`` float32, the tail factor's coefficients;
+    ``t_degree = -1`` means no tail term (``T = 1``, ``t`` of shape ``(0, 3)``).
     ``color_space``: colour space of the reconstructed radiance.
     Provenance: ``samples`` (fit sample count), ``seed``, ``fit_error``
     (relative RMS error of E0 over the fit samples).
@@ -117,22 +138,32 @@ class ShExpProbe:
     seed: int = 0
     fit_error: float = float("nan")
     extra: dict[str, Any] = field(default_factory=dict)
+    attenuation: tuple[float, float, float] = (TALK_ATTENUATION,) * 3
+    t: np.ndarray | None = None
+    t_degree: int = -1
 
     def __post_init__(self):
         self.p = np.ascontiguousarray(self.p, dtype=np.float32)
         self.q = np.ascontiguousarray(self.q, dtype=np.float32)
-        self.p_degree, self.q_degree = int(self.p_degree), int(self.q_degree)
-        # float32, the precision of USD's float2 shexp:alphaRange, so ranges round-trip.
+        self.p_degree, self.q_degree, self.t_degree = int(self.p_degree), int(self.q_degree), int(self.t_degree)
+        self.t = np.ascontiguousarray(np.zeros((0, 3)) if self.t is None else self.t, dtype=np.float32).reshape(-1, 3)
+        # float32, the precision of USD's float2 shexp:alphaRange and float shexp:*Attenuation, so they round-trip.
         self.alpha_range = tuple(float(np.float32(a)) for a in self.alpha_range)
+        self.attenuation = tuple(float(np.float32(c)) for c in self.attenuation)
         want_p = (num_coefficients(self.p_degree), 3)
         want_q = (num_coefficients(self.q_degree) - 1, 3)
+        want_t = (num_coefficients(self.t_degree) if self.t_degree >= 0 else 0, 3)
         if self.p.shape != want_p:
             raise ValueError(f"ShExpProbe.p must have shape {want_p} for p_degree {self.p_degree}, got {self.p.shape}")
         if self.q.shape != want_q:
             raise ValueError(f"ShExpProbe.q must have shape {want_q} for q_degree {self.q_degree}, got {self.q.shape}")
+        if self.t_degree < -1 or self.t.shape != want_t:
+            raise ValueError(f"ShExpProbe.t must have shape {want_t} for t_degree {self.t_degree}, got {self.t.shape}")
         lo, hi = self.alpha_range
         if not (0.0 < lo < hi <= 1.0):
             raise ValueError(f"ShExpProbe.alpha_range must satisfy 0 < lo < hi <= 1, got {self.alpha_range}")
+        if len(self.attenuation) != 3 or not all(np.isfinite(c) and c >= 0.0 for c in self.attenuation):
+            raise ValueError(f"ShExpProbe.attenuation must be three finite constants >= 0, got {self.attenuation}")
 
     # -- reconstruction ---------------------------------------------------
     def clamp_alpha(self, alpha: np.ndarray) -> np.ndarray:
@@ -153,39 +184,67 @@ class ShExpProbe:
         coeffs = np.concatenate([self.p, self.q]).astype(np.float64)
         return a @ coeffs
 
+    def log_tail(self, n: np.ndarray, v: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+        """log T, ``(N, 3)`` (zeros without a tail block)."""
+        r, _, _ = reflect_frame(n, v)
+        return tail_matrix(r, alpha, self.t_degree, self.attenuation[2]) @ self.t.astype(np.float64)
+
     def design(self, r: np.ndarray, h: np.ndarray, alpha: np.ndarray) -> np.ndarray:
         """This probe's design matrix ``[N, P + Q]`` (see :func:`design_matrix`)."""
-        return design_matrix(r, h, alpha, self.p_degree, self.q_degree)
+        c_p, c_q, _ = self.attenuation
+        return design_matrix(r, h, alpha, self.p_degree, self.q_degree, c_p, c_q)
+
+    def terms(self, n, v, alpha) -> tuple[np.ndarray, np.ndarray]:
+        """``(E0_hat, E1_hat) = (S PQ, B PQ T)``, each ``(N, 3)``, alpha clamped."""
+        n, v, alpha, _ = broadcast_inputs(n, v, alpha, None)
+        alpha = self.clamp_alpha(alpha)
+        pq = np.exp(np.minimum(self.log_radiance(n, v, alpha), 80.0))
+        _, _, nv = reflect_frame(n, v)
+        scale, bias = dfg_table().scale_bias(nv, alpha)
+        tail = np.exp(np.minimum(self.log_tail(n, v, alpha), 80.0)) if self.t_degree >= 0 else 1.0
+        return pq * (scale + bias)[:, None], pq * tail * bias[:, None]
 
     def evaluate(self, n, v, alpha, f0=None) -> np.ndarray:
         """Reconstructed reflectance ``(N, 3)``: E0_hat, or E_hat when ``f0`` is given.
 
-        ``n, v``: ``(N, 3)`` unit vectors (v toward the viewer); ``alpha``:
-        scalar or ``(N,)``; ``f0``: None, scalar, RGB or ``(N, 3)``.
+        ``E_hat = F0 S PQ + (1 - F0) B PQ T`` (the reference implementation of
+        the model in the module docstring).  ``n, v``: ``(N, 3)`` unit vectors
+        (v toward the viewer); ``alpha``: scalar or ``(N,)``; ``f0``: None,
+        scalar, RGB or ``(N, 3)``.
         """
         n, v, alpha, f0 = broadcast_inputs(n, v, alpha, f0)
-        alpha = self.clamp_alpha(alpha)
-        radiance = np.exp(np.minimum(self.log_radiance(n, v, alpha), 80.0))
-        _, _, nv = reflect_frame(n, v)
-        return radiance * dfg_factor(nv, alpha, f0)
+        e0, e1 = self.terms(n, v, alpha)
+        if f0 is None:
+            return e0
+        return f0 * e0 + (1.0 - f0) * e1
 
     # -- storage ----------------------------------------------------------
     @property
     def coefficient_count(self) -> int:
-        """Coefficients per colour channel (33 for the default degrees)."""
-        return self.p.shape[0] + self.q.shape[0]
+        """Coefficients per colour channel (P + Q + T; 33 for the talk's degrees)."""
+        return self.p.shape[0] + self.q.shape[0] + self.t.shape[0]
 
     def nbytes(self, dtype="float32") -> int:
-        """Bytes of the coefficients stored as ``dtype`` (float32 -> 396 by default)."""
+        """Bytes of the coefficients stored as ``dtype`` (float32: 396 for the talk's model)."""
         return self.coefficient_count * 3 * np.dtype(dtype).itemsize
+
+    def astype(self, dtype) -> "ShExpProbe":
+        """This probe with its coefficients rounded through ``dtype`` (e.g. float16 storage)."""
+        def cast(a):
+            return a.astype(dtype).astype(np.float32)
+
+        return replace(self, p=cast(self.p), q=cast(self.q), t=cast(self.t), extra=dict(self.extra))
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-Python dict (JSON-safe); float32 values survive exactly."""
         return {
             "p": self.p.astype(np.float64).tolist(),
             "q": self.q.astype(np.float64).tolist(),
+            "t": self.t.astype(np.float64).tolist(),
             "p_degree": self.p_degree,
             "q_degree": self.q_degree,
+            "t_degree": self.t_degree,
+            "attenuation": list(self.attenuation),
             "alpha_range": list(self.alpha_range),
             "color_space": self.color_space,
             "samples": self.samples,
@@ -196,7 +255,7 @@ class ShExpProbe:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "ShExpProbe":
-        """Inverse of :meth:`to_dict`."""
+        """Inverse of :meth:`to_dict` (a dict without tail or attenuation is the talk's model)."""
         fe = data.get("fit_error")
         return cls(
             p=np.asarray(data["p"], dtype=np.float32),
@@ -209,6 +268,9 @@ class ShExpProbe:
             seed=data.get("seed", 0),
             fit_error=float("nan") if fe is None else float(fe),
             extra=dict(data.get("extra", {})),
+            attenuation=tuple(data.get("attenuation", (TALK_ATTENUATION,) * 3)),
+            t=np.asarray(data.get("t", []), dtype=np.float32).reshape(-1, 3),
+            t_degree=data.get("t_degree", -1),
         )
 
     def to_json(self) -> str:
@@ -219,13 +281,16 @@ class ShExpProbe:
         return cls.from_dict(json.loads(text))
 
     def bit_equal(self, other: "ShExpProbe") -> bool:
-        """True when coefficients, degrees and range are bit-identical."""
+        """True when coefficients, degrees, attenuation and range are bit-identical."""
         return (
             self.p_degree == other.p_degree
             and self.q_degree == other.q_degree
+            and self.t_degree == other.t_degree
             and self.alpha_range == other.alpha_range
+            and self.attenuation == other.attenuation
             and self.p.tobytes() == other.p.tobytes()
             and self.q.tobytes() == other.q.tobytes()
+            and self.t.tobytes() == other.t.tobytes()
         )
 
     # -- USD (imports pxr lazily; the core stays pxr-free) ------------------

@@ -9,8 +9,8 @@ angle w_t, centre direction l_t)::
 
 with ``h = (v + l) / |v + l|``.  Only the dot products ``n.l`` and ``v.l``
 are needed: ``|v + l|^2 = 2 + 2 v.l``, ``n.h = (n.v + n.l) / |v + l|`` and
-``v.h = (1 + v.l) / |v + l|``, so each chunk of samples costs two matrix
-products with the texel directions plus element-wise BRDF terms.
+``v.h = (1 + v.l) / |v + l|``; the loop over samples, texels and alphas is
+the compiled :func:`usd_shexp.quadrature_kernel.texel_terms`.
 
 The midpoint rule is exact for the piecewise-constant integral once the GGX
 lobe spans several texels.  Sharper lobes (``alpha`` below
@@ -21,9 +21,6 @@ nearest-texel radiance (:func:`_sampled_terms`).
 """
 
 from __future__ import annotations
-
-import os
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -37,10 +34,6 @@ RESOLVE_FACTOR = 8.0
 MAX_SUBDIVISION = 4
 #: Gauss-Legendre nodes per dimension of that half-vector quadrature.
 SHARP_NODES = 160
-#: Working-set bound: samples x texels per chunk.
-CHUNK_ELEMENTS = 2_000_000
-#: Threads for the quadrature (numpy kernels release the GIL).
-THREADS = max(1, min(4, os.cpu_count() or 1))
 #: Below this alpha the quadrature runs in float64.
 FLOAT32_ALPHA_MIN = 0.2
 
@@ -102,50 +95,11 @@ def _sampled_terms(env: Environment, n, v, alpha, nodes: int = SHARP_NODES):
     return e0, e1
 
 
-def _chunk_terms(n, v, alphas, dirs, lw):
-    """E0, E1 for one chunk of samples and each alpha in ``alphas``.
-
-    ``alphas``: list of scalars or of ``(c,)`` arrays.  float32 element-wise
-    work, float32 BLAS products; returns float64 ``(len(alphas), c, 3)`` x 2.
-    """
-    nl = n @ dirs.T  # (c, T)
-    vl = v @ dirs.T
-    dtype = dirs.dtype
-    nv = np.clip(np.sum(n * v, axis=-1), 1e-4, 1.0)[:, None].astype(dtype)
-    inv2 = 1.0 / np.maximum(2.0 + 2.0 * vl, 1e-12)  # 1 / |v + l|^2
-    nh2 = nv + nl
-    nh2 *= nh2
-    nh2 *= inv2  # (n.h)^2
-    fw = (1.0 + vl) * np.sqrt(inv2)  # v.h
-    fw = schlick_weight(fw).astype(dtype)
-    np.maximum(nl, 0.0, out=nl)
-    nl2 = nl * nl
-    e0 = np.empty((len(alphas), n.shape[0], 3))
-    e1 = np.empty_like(e0)
-    for i, alpha in enumerate(alphas):
-        a2 = (np.asarray(alpha, dtype=dtype) ** 2).reshape(-1, 1)
-        t = nh2 * (a2 - 1.0)
-        t += 1.0
-        t *= t  # pi D = a2 / t
-        g = nl2 * (1.0 - a2)
-        g += a2
-        np.sqrt(g, out=g)
-        g *= nv
-        g += nl * np.sqrt(nv * nv * (1.0 - a2) + a2)  # 0.5 / V
-        g *= t
-        w = np.divide(nl, g, out=g)
-        w *= a2 * dtype.type(0.5 / np.pi)  # D V max(n.l, 0)
-        e0[i] = w @ lw
-        w *= fw
-        e1[i] = w @ lw
-    return e0, e1
-
-
 def reflectance_terms_multi(env: Environment, n, v, alphas) -> list[tuple[np.ndarray, np.ndarray]]:
     """``[(E0, E1), ...]`` for each scalar in ``alphas``, sharing the geometry.
 
-    ``n, v``: ``(N, 3)``; each E is ``(N, 3)`` float64.  Chunks of samples run
-    on a thread pool (numpy releases the GIL in its kernels).
+    ``n, v``: ``(N, 3)``; each E is ``(N, 3)`` float64.  The samples are
+    spread over numba's threads (:mod:`usd_shexp.quadrature_kernel`).
     """
     n, v, _, _ = broadcast_inputs(n, v, 1.0, None)
     alphas = [float(a) for a in alphas]
@@ -154,6 +108,8 @@ def reflectance_terms_multi(env: Environment, n, v, alphas) -> list[tuple[np.nda
 
 
 def _terms(env, n, v, alphas, alpha_min):
+    from .quadrature_kernel import texel_terms  # numba (and the scipy it loads) only once needed
+
     quad = _quadrature_env(env, alpha_min)
     # float32 unless a sharp lobe needs float64 against the cancellation in
     # 1 - (n.h)^2 (1 - alpha^2).
@@ -161,23 +117,13 @@ def _terms(env, n, v, alphas, alpha_min):
     dirs = quad.texel_directions().astype(dtype)
     lw = (quad.radiance().astype(np.float64) * quad.solid_angles()[:, None]).astype(dtype)
     count = n.shape[0]
-    chunk = max(1, CHUNK_ELEMENTS // dirs.shape[0])
     n32, v32 = n.astype(dtype), v.astype(dtype)
+    a2 = np.empty((len(alphas), count), dtype=dtype)
+    for i, a in enumerate(alphas):
+        a2[i] = np.asarray(a, dtype=np.float64) ** 2
     e0 = np.empty((len(alphas), count, 3))
     e1 = np.empty_like(e0)
-
-    def run(start):
-        sl = slice(start, min(start + chunk, count))
-        al = [a if np.ndim(a) == 0 else a[sl] for a in alphas]
-        e0[:, sl], e1[:, sl] = _chunk_terms(n32[sl], v32[sl], al, dirs, lw)
-
-    starts = range(0, count, chunk)
-    if len(starts) > 1 and THREADS > 1:
-        with ThreadPoolExecutor(THREADS) as pool:
-            list(pool.map(run, starts))
-    else:
-        for s0 in starts:
-            run(s0)
+    texel_terms(n32, v32, a2, dirs, lw, e0, e1)
     return e0, e1
 
 
@@ -205,8 +151,8 @@ def reflectance(env: Environment, n, v, alpha, f0=None) -> np.ndarray:
     """Ground-truth E0 (``f0`` None) or E = F0 E0 + (1 - F0) E1, ``(N, 3)``.
 
     ``n, v``: ``(N, 3)`` unit vectors (v toward the viewer); ``alpha``: scalar
-    or ``(N,)`` GGX alpha; ``f0``: scalar, RGB or ``(N, 3)``.  Memory is
-    bounded by chunking the samples (``CHUNK_ELEMENTS``).
+    or ``(N,)`` GGX alpha; ``f0``: scalar, RGB or ``(N, 3)``.  The working
+    set is a few per-texel arrays per thread, whatever ``N``.
     """
     n, v, alpha, f0 = broadcast_inputs(n, v, alpha, f0)
     e0, e1 = reflectance_terms(env, n, v, alpha)

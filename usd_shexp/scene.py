@@ -104,8 +104,11 @@ class Mesh:
 
     ``vertices`` ``(V, 3)`` float64, ``faces`` ``(F, 3)`` int64, ``material``
     ``(F,)`` int32 indices into :attr:`Scene.materials`, ``st`` face-varying
-    texture coordinates ``(F, 3, 2)`` float32 or None.  Surfaces are shaded
-    two-sided.
+    texture coordinates ``(F, 3, 2)`` float32 or None.  Faces are wound
+    right-handed: the front is the side the normal ``(b - a) x (c - a)``
+    points to.  Surfaces are shaded two-sided; ``double_sided`` (UsdGeom's
+    ``doubleSided``) makes the back front-facing too, which probe placement
+    reads (:mod:`usd_shexp.placement`).
     """
 
     path: str
@@ -113,11 +116,13 @@ class Mesh:
     faces: np.ndarray
     material: np.ndarray
     st: np.ndarray | None = None
+    double_sided: bool = False
 
     def __post_init__(self):
         self.vertices = np.ascontiguousarray(self.vertices, np.float64).reshape(-1, 3)
         self.faces = np.ascontiguousarray(self.faces, np.int64).reshape(-1, 3)
         self.material = np.broadcast_to(np.asarray(self.material, np.int32), (len(self.faces),)).copy()
+        self.double_sided = bool(self.double_sided)
         if self.st is not None:
             self.st = np.ascontiguousarray(self.st, np.float32).reshape(len(self.faces), 3, 2)
 
@@ -305,7 +310,7 @@ class Scene:
                 h.update(repr(x).encode())
 
         for m in self.meshes:
-            for x in ("mesh", m.path, m.vertices, m.faces, m.material, m.st):
+            for x in ("mesh", m.path, m.vertices, m.faces, m.material, m.st, bool(m.double_sided)):
                 put(x)
         for m in self.materials:
             for x in ("mat", m.name, m.diffuse, m.emissive, m.texture, m.texture_scale, m.texture_bias, m.wrap):

@@ -78,13 +78,19 @@ def real_sh(degree: int, d: np.ndarray) -> np.ndarray:
     return out
 
 
-def vmf_attenuation(count: int, alpha: np.ndarray | float) -> np.ndarray:
-    """Band attenuation ``g_l(alpha) = exp(-l (l+1) alpha / 2)`` per SH index.
+#: The talk's attenuation constant: ``g_l = exp(-l (l+1) alpha / 2)``.
+TALK_ATTENUATION = 0.5
 
-    The SH coefficients of a von Mises-Fisher lobe of concentration
-    ``kappa = 1/alpha`` fall off as ``exp(-l(l+1) / (2 kappa))`` for large kappa.
+
+def vmf_attenuation(count: int, alpha: np.ndarray | float, c: float = TALK_ATTENUATION) -> np.ndarray:
+    """Band attenuation ``g_l(alpha; c) = exp(-l (l+1) c alpha)`` per SH index.
+
+    With ``c = 1/2`` (the talk's model) these are the SH coefficients of a
+    von Mises-Fisher lobe of concentration ``kappa = 1/alpha``, which fall off
+    as ``exp(-l(l+1) / (2 kappa))`` for large kappa.  Smaller ``c`` attenuates
+    the higher bands less (a fitted setting, see :mod:`usd_shexp.fit`).
     ``alpha``: scalar or ``[...]``.  Returns ``[..., count]``.
     """
     l = band_of_index(count).astype(np.float64)
     a = np.asarray(alpha, dtype=np.float64)[..., None]
-    return np.exp(-0.5 * l * (l + 1.0) * a)
+    return np.exp(-float(c) * l * (l + 1.0) * a)

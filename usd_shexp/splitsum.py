@@ -74,6 +74,14 @@ def level_samples(alpha: float, samples: int, source_face: int) -> tuple[np.ndar
     return l[keep], nl[keep], lod[keep]
 
 
+def capture_face(env: Environment, largest: int = 128) -> int:
+    """The split-sum face a capture supports: its own cube face (lat-long ``H x 2H``:
+    the largest power of two <= ``H / 2``), at most ``largest`` (the engine's 128).
+    A larger chain built from it would only upsample the capture."""
+    size = env.data.shape[1] if env.layout == CUBE else env.data.shape[0] // 2
+    return int(min(largest, 1 << max(int(size).bit_length() - 1, 0)))
+
+
 def chain_levels(face_size: int) -> int:
     """Levels of a full chain from ``face_size`` down to 1: log2(F) + 1."""
     if face_size < 1 or face_size & (face_size - 1):
@@ -120,29 +128,104 @@ def prefilter_level(source: Environment, face: int, alpha: float, samples: int) 
 
 
 class SplitSum:
-    """A prefiltered cube chain plus the DFG LUT (see the module docstring)."""
+    """A prefiltered cube chain plus the DFG LUT (see the module docstring).
+
+    A chain from :meth:`from_environment` prefilters its levels on demand:
+    :meth:`evaluate` builds the levels its lookups read (at the QA alphas
+    0.25 ... 1.0 only levels ``log2(F) / 2`` and coarser, a few percent of
+    the work of the full chain), :attr:`levels` and :meth:`save` build the
+    rest.  Each level depends only on the source, so the values are those of
+    the full chain whatever the order in which levels are built.
+    """
 
     def __init__(self, levels: list[np.ndarray]):
         if not levels or levels[0].ndim != 4:
             raise ValueError("SplitSum needs at least one (6, F, F, 3) level")
-        self.levels = [np.ascontiguousarray(l, dtype=np.float32) for l in levels]
-        self.face_size = self.levels[0].shape[1]
-        self.chain = Environment.from_cube_mips(self.levels)
+        self._levels = [np.ascontiguousarray(l, dtype=np.float32) for l in levels]
+        self.face_size = self._levels[0].shape[1]
+        self._env, self._source, self._samples = None, None, 0
+        self._chain = None
 
     @classmethod
-    def from_environment(cls, env: Environment, face_size: int = 128, samples: int = 1024) -> "SplitSum":
-        """Prefilter ``env`` into a full chain of face ``face_size``."""
+    def from_environment(cls, env: Environment, face_size: int = 128, samples: int = 1024, alphas=None,
+                         levels: dict | None = None) -> "SplitSum":
+        """Prefilter ``env`` into a chain of face ``face_size``.
+
+        ``alphas``: build now the levels that :meth:`evaluate` reads at these
+        GGX alphas (None: none yet, each built when first needed).
+        ``levels``: ``{k: (6, F/2^k, F/2^k, 3)}`` levels prefiltered before
+        from the same ``env``, ``face_size`` and ``samples`` (a cache's, see
+        :meth:`built_levels`); they are used as they are.
+        """
         count = chain_levels(face_size)
-        source = env.to_cube(face_size)
-        levels = [source.data]
-        for k in range(1, count):
+        levels = {int(k): l for k, l in (levels or {}).items()}
+        self = cls.__new__(cls)
+        self._env, self._source, self._samples = env, None, int(samples)
+        self.face_size = face_size
+        self._levels = [None] * count
+        for k, level in levels.items():
+            if not 0 <= k < count or level.shape != (6, face_size >> k, face_size >> k, 3):
+                raise ValueError(f"split-sum level {k} of shape {level.shape} does not fit a {face_size} chain")
+            self._levels[k] = np.ascontiguousarray(level, dtype=np.float32)
+        self._chain = None
+        if alphas is not None:
+            self._build(self.levels_for(alphas))
+        return self
+
+    def _cube_source(self) -> Environment:
+        """The capture as a cube of this chain's face (level 0; what the levels are filtered from)."""
+        if self._source is None:
+            self._source = self._env.to_cube(self.face_size)
+        return self._source
+
+    def levels_for(self, alphas) -> list[int]:
+        """Chain levels a runtime lookup reads at GGX ``alphas`` (floor and, off a level, ceil of the lod)."""
+        lod = np.clip(np.sqrt(np.clip(np.asarray(alphas, dtype=np.float64).ravel(), 0.0, 1.0)) * (self.level_count - 1),
+                      0.0, self.level_count - 1)
+        lo = np.floor(lod).astype(np.int64)
+        hi = np.where((lod > lo) & (lo < self.level_count - 1), lo + 1, lo)
+        return sorted(set(lo.tolist()) | set(hi.tolist()))
+
+    def built_levels(self) -> dict[int, np.ndarray]:
+        """The levels built so far, ``{k: level}`` (level 0, the capture as a cube, once a lookup read it)."""
+        return {k: l for k, l in enumerate(self._levels) if l is not None}
+
+    def _build(self, wanted) -> None:
+        missing = [k for k in wanted if self._levels[k] is None]
+        if not missing:
+            return
+        count = self.level_count
+        for k in missing:
+            if k == 0:
+                self._levels[0] = self._cube_source().data
+                continue
             r = k / (count - 1)
-            levels.append(prefilter_level(source, face_size >> k, r * r, samples))
-        return cls(levels)
+            self._levels[k] = prefilter_level(self._cube_source(), self.face_size >> k, r * r, self._samples)
+        self._chain = None
+
+    @property
+    def levels(self) -> list[np.ndarray]:
+        """The full chain, ``levels[k]``: ``(6, F / 2^k, F / 2^k, 3)`` float32 (builds what is missing)."""
+        self._build(range(self.level_count))
+        return self._levels
+
+    @property
+    def chain(self) -> Environment:
+        """The chain as a cube :class:`Environment` with these levels as its mips (the full chain)."""
+        self._build(range(self.level_count))
+        return self._lookup_chain()
+
+    def _lookup_chain(self) -> Environment:
+        """The chain for lookups; levels not built yet (level 0 included) are zeros that no lookup reads."""
+        if self._chain is None:
+            levels = [l if l is not None else np.zeros((6, self.face_size >> k, self.face_size >> k, 3), np.float32)
+                      for k, l in enumerate(self._levels)]
+            self._chain = Environment.from_cube_mips(levels)
+        return self._chain
 
     @property
     def level_count(self) -> int:
-        return len(self.levels)
+        return len(self._levels)
 
     def evaluate(self, n, v, alpha, f0=None) -> np.ndarray:
         """Split-sum reflectance ``(N, 3)``: ``L_pref(r, lod) (F0 A + B)``.
@@ -152,7 +235,8 @@ class SplitSum:
         n, v, alpha, f0 = broadcast_inputs(n, v, alpha, f0)
         r, _, nv = reflect_frame(n, v)
         lod = np.sqrt(np.clip(alpha, 0.0, 1.0)) * (self.level_count - 1)
-        pref = self.chain.lookup(r, lod)
+        self._build(self.levels_for(np.unique(alpha)))
+        pref = self._lookup_chain().lookup(r, lod)
         scale, bias = dfg_table().scale_bias(nv, alpha)
         if f0 is None:
             return pref * (scale + bias)[:, None]

@@ -10,10 +10,17 @@ import sys
 from . import UsageError
 
 EPILOG = """exit codes: 0 every probe baked; 1 some probes failed (the others are written,
-unless --strict) or a worker was lost (nothing written); 2 usage or input error
-(stage does not open, no probes, output not writable, scheduler unreachable);
+unless --strict) or a worker was lost (nothing written); 2 usage, input or I/O error
+(stage does not open, no probes, output not writable or locked by another bake,
+scheduler unreachable, disk full mid-bake: temporary files are removed);
 130 interrupted (nothing written).  An interrupted bake keeps its finished chunks
-in .OUT.journal/: rerun with --incremental to continue."""
+in .OUT.journal/: rerun with --incremental to continue.
+
+Placement: a probe inside geometry (more than 25 % of 96 rays from it first hit a
+back face; doubleSided prims have none) or on a surface is moved a short way to the
+nearest free position, else it fails; a volume's grid points likewise, else dropped.
+The output lists each volume's points kept, moved and dropped by reason; warnings are
+one line per cause (every message is in --json)."""
 
 
 def register(subparsers) -> None:
@@ -98,10 +105,13 @@ def run(args) -> int:
     finally:
         if bar is not None:
             bar.close()
-    for message in report.warnings:
-        print(f"usd-shexp bake: warning: {message}", file=sys.stderr)
-    for failure in report.failed:
-        print(f"usd-shexp bake: failed: {failure.path}: {failure.reason}", file=sys.stderr)
+    for cause in report.diagnostics:  # one line per cause; every message is in --json
+        print(f"usd-shexp bake: {cause.line()}", file=sys.stderr)
+    for line in _failure_lines(report.failed):
+        print(f"usd-shexp bake: failed: {line}", file=sys.stderr)
+    out = sys.stderr if args.json else sys.stdout
+    for line in _placement_lines(report):
+        print(line, file=out)
     if args.json:
         json.dump(report.to_dict(), sys.stdout, indent=2)
         print()
@@ -112,3 +122,36 @@ def run(args) -> int:
         note = f" ({reused} re-used)" if args.incremental else ""
         print(f"baked {len(report.baked)}/{len(report.probes)} probes{note} in {t.get('total_s', 0.0):.1f} s -> {where}")
     return report.exit_code
+
+
+def _failure_lines(failed) -> list[str]:
+    """Failed probes, one line per reason (with a count and the first probe as the example)."""
+    from ..usd.diagnostics import classify
+
+    groups: dict[str, list] = {}
+    for f in failed:
+        groups.setdefault(classify(f.reason or "")[1], []).append(f)
+    lines = []
+    for items in groups.values():
+        first = items[0]
+        more = f" (and {len(items) - 1} more probe(s) for the same reason)" if len(items) > 1 else ""
+        lines.append(f"{first.path}: {first.reason}{more}")
+    return lines
+
+
+def _placement_lines(report) -> list[str]:
+    """Per volume: grid points kept, moved and dropped by reason; the authored probes that were moved."""
+    lines = []
+    for path, v in report.volumes.items():
+        dropped = sum(v["dropped"].values())
+        why = ", ".join(f"{n} {reason}" for reason, n in v["dropped"].items())
+        lines.append(f"volume {path}: kept {v['kept']} of {v['grid']} grid points ({v['moved']} moved off geometry)"
+                     + (f"; dropped {dropped}: {why}" if dropped else ""))
+    moved = [p for p in report.moved if not p.generated]
+    if moved:
+        import math
+
+        far = max(moved, key=lambda p: math.dist(p.moved_from, p.position))
+        lines.append(f"moved {len(moved)} authored probe(s) off geometry (the layer records where they were authored),"
+                     f" at most {math.dist(far.moved_from, far.position):.4g} stage units: e.g. {far.path}")
+    return lines

@@ -40,8 +40,14 @@ def register(subparsers) -> None:
     p.add_argument("--exposure", type=float, default=None,
                    help="exposure in stops for every tile (default: automatic per probe and material)")
     p.add_argument("--no-reference", action="store_true", help="SHE rows only, even for probes with a capture")
-    p.add_argument("--splitsum-face", type=int, default=128, help="face size of the split-sum baseline (default: 128, the method's)")
+    p.add_argument("--splitsum-face", type=int, default=None,
+                   help="face size of the split-sum baseline (default: the capture's own face, at most 128; "
+                   "128 is the method's full chain, a 128 chain from a 64-face capture only upsamples it)")
     p.add_argument("--splitsum-samples", type=int, default=1024, help="GGX samples per texel of the split-sum baseline (default: 1024)")
+    p.add_argument("--no-cache", action="store_true",
+                   help="do not read or write the on-disk cache of per-capture work (reference terms, split-sum "
+                   "levels; keyed by the capture's pixels, in $USD_SHEXP_CACHE_DIR, else $XDG_CACHE_HOME/usd-shexp, "
+                   "else ~/.cache/usd-shexp)")
     p.add_argument("--time", type=float, default=None, help="time code (default: the default time)")
     p.add_argument("--json", action="store_true", help="print the legend (layout, exposures, errors) on stdout")
     p.set_defaults(func=run)
@@ -85,6 +91,7 @@ def _probe_prims(stage, args) -> list:
 def run(args) -> int:
     from pxr import Usd
 
+    from ..capture_cache import ArrayCache, default_dir
     from ..preview import compose, legend_path, write_png
     from ..qa import MATERIALS, QA_ALPHAS
     from ..usd.inspect import render_prims
@@ -94,7 +101,7 @@ def run(args) -> int:
         raise UsageError(f"--alpha must be in (0, 1], got {list(alphas)}")
     if args.resolution < 8 or args.resolution > 1024:
         raise UsageError(f"--resolution must be in [8, 1024], got {args.resolution}")
-    if args.splitsum_face < 1 or args.splitsum_samples < 1:
+    if (args.splitsum_face is not None and args.splitsum_face < 1) or args.splitsum_samples < 1:
         raise UsageError("--splitsum-face and --splitsum-samples must be >= 1")
     if not args.output.lower().endswith(".png"):
         raise UsageError(f"-o {args.output}: the preview is a PNG; name a .png file")
@@ -105,7 +112,7 @@ def run(args) -> int:
     renders, bad = render_prims(
         prims, reference=not args.no_reference, progress=True, time=time, alphas=alphas, materials=materials,
         resolution=args.resolution, view=args.view, splitsum_face=args.splitsum_face,
-        splitsum_samples=args.splitsum_samples,
+        splitsum_samples=args.splitsum_samples, cache=ArrayCache(None if args.no_cache else default_dir()),
     )
     for b in bad:
         print(f"usd-shexp preview: failed: {b}", file=sys.stderr)

@@ -80,7 +80,11 @@ def register(subparsers) -> None:
     p.add_argument("--strict", action="store_true", help="count warnings as errors")
     p.add_argument("--geometry", action="store_true",
                    help="also check that no probe sits inside closed geometry (ray casts)")
-    p.add_argument("--no-core", action="store_true", help="skip usd-core's own validators")
+    p.add_argument("--no-core", action="store_true", help="skip usd-core's validators (run usd-shexp's only)")
+    p.add_argument("--all", dest="every", action="store_true",
+                   help="run every registered validator, as usdchecker would (shading, physics, ...); by default "
+                        "only usd-shexp's and the core checks the probes depend on (composition, stage metadata, "
+                        "probes' unresolvable dependencies)")
     p.add_argument("--fix", action="store_true",
                    help="apply the fixers of fixable findings into the layer given by -o (the stage is untouched)")
     p.add_argument("-o", "--output", help="with --fix: the new layer (it sublayers STAGE) that holds the fixes")
@@ -91,9 +95,13 @@ def register(subparsers) -> None:
 
 
 def _summary(report) -> str:
-    from ..usd.validate import NOT_BAKED
+    from ..usd.validate import NOT_BAKED, validator_family
 
-    lines = [str(f) for f in report.findings]
+    lines = []
+    families = report.families()
+    for family, counts in families.items():  # grouped by validator family
+        lines.append(f"{family}: {counts['error']} error(s), {counts['warning']} warning(s)")
+        lines += [f"  {f}" for f in report.findings if validator_family(f.validator) == family]
     skipped = {}
     for item in report.qa:
         if item.skipped and (report.baked or item.skipped != NOT_BAKED):  # nothing baked: one line below says so
@@ -163,6 +171,7 @@ def run(args) -> int:
             seed=args.seed,
             geometry=args.geometry,
             core=not args.no_core,
+            every=args.every,
             thresholds=thresholds,
             fix_output=args.output,
             resolution=args.qa_resolution,

@@ -4,6 +4,12 @@ Data flows one way (``bake_stage``)::
 
     stage --find_probes--> sites --chunks--> [capture -> EXR -> fit_many] --> journal --> layer
 
+* Probes: :func:`usd_shexp.usd.probes.find_probes` (volumes placed with
+  :mod:`usd_shexp.placement`; their drops are counted by reason in
+  ``report.volumes``); :func:`usd_shexp.usd.bake_plan.plan` gives each
+  probe its capture mode and moves an authored ray-cast probe off
+  geometry (the authored position is kept in the layer's record,
+  ``customLayerData["usdShExp"]["moved"]``).
 * Captures (``--capture``): ``file`` reads the probe's authored
   ``shexp:capture`` (lat-long or cube, in its colour-space metadata);
   ``raycast`` renders a cube of face ``capture_size`` with
@@ -40,22 +46,24 @@ Data flows one way (``bake_stage``)::
   in ``customLayerData["usdShExp"]``.  It is saved to a temporary file in
   the output folder and renamed over the output, only once every chunk is
   back.
+* Faults (:mod:`usd_shexp.usd.bake_guard`): a lock on the output (a second
+  bake of it fails naming the holder); any I/O failure (disk full, a
+  read-only folder) is one :class:`BakeIOError` (CLI exit 2) with the
+  temporary files removed; usd-core's diagnostics are trapped and, like
+  every warning, summarised by cause (:mod:`usd_shexp.usd.diagnostics`).
 """
 
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import os
 import time as _time
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from typing import Callable
 
-import numpy as np
-
-from ..fit import FitSettings
-from ..probe import ShExpProbe
+from .bake_plan import capture_file, probe_seed  # noqa: F401  (public here since the first release)
+from .bake_report import BakeOptions, BakeReport, ProbeResult, layer_record  # noqa: F401
 from .stage_io import open_stage
 
 CAPTURE_MODES = ("auto", "file", "dome", "raycast")
@@ -70,142 +78,8 @@ class BakeInputError(Exception):
     """The bake cannot start: unreadable stage, no probes, unwritable output (CLI exit 2)."""
 
 
-@dataclass(frozen=True)
-class BakeOptions:
-    """Settings of one bake (the CLI flags of ``usd-shexp bake``).
-
-    ``time``: bake time code (None: the default time); ``capture_size``: face
-    of ray-cast and resampled captures; ``fit_samples``/``target_face``: the
-    fit's sample count and target-quadrature cube face (:class:`FitSettings`);
-    ``chunk_size``: probes per chunk (captured and fitted together);
-    ``incremental``: re-use unchanged probes of an earlier bake of this
-    output; ``scheduler``: a Dask scheduler address (``tcp://host:8786``) to
-    run the chunks on instead of ``jobs`` local processes.
-    """
-
-    capture: str = "auto"
-    capture_size: int = 64
-    bounces: int = 1
-    supersample: int = 2
-    p_degree: int = 4
-    q_degree: int = 2
-    alpha_range: tuple[float, float] = (0.25, 1.0)
-    seed: int = 0
-    fit_samples: int = 2048
-    target_face: int = 32
-    chunk_size: int = 64
-    jobs: int = 1
-    strict: bool = False
-    time: float | None = None
-    incremental: bool = False
-    scheduler: str | None = None
-
-    def fit_settings(self) -> FitSettings:
-        lo, hi = self.alpha_range
-        return FitSettings(
-            self.p_degree, self.q_degree, (float(lo), float(hi)), self.fit_samples, self.seed, self.target_face
-        )
-
-
-@dataclass
-class ProbeResult:
-    """One probe's outcome; ``capture`` is the written file relative to the output layer.
-
-    ``reused``: for an incremental rebake, ``"coefficients"`` (taken from the
-    earlier bake) or ``"capture"`` (its capture re-used, refitted); None when
-    baked from scratch.
-    """
-
-    path: str
-    mode: str | None = None
-    generated: bool = False
-    ok: bool = False
-    reason: str | None = None
-    capture: str | None = None
-    capture_s: float = 0.0
-    fit_s: float = 0.0
-    fit_error: float | None = None
-    probe: ShExpProbe | None = field(default=None, repr=False)
-    reused: str | None = None
-    fingerprint: str | None = field(default=None, repr=False)
-    chunk: str | None = field(default=None, repr=False)
-
-
-@dataclass
-class BakeReport:
-    """What a bake did: per-probe results, timings (seconds), outputs, warnings."""
-
-    stage: str
-    output: str | None
-    captures_dir: str
-    options: BakeOptions
-    probes: list[ProbeResult] = field(default_factory=list)
-    timings: dict[str, float] = field(default_factory=dict)
-    warnings: list[str] = field(default_factory=list)
-    aborted: bool = False
-    scene_hash: str | None = None
-    chunks: int = 0
-    chunks_run: int = 0
-    interrupted: str | None = None
-
-    @property
-    def failed(self) -> list[ProbeResult]:
-        return [p for p in self.probes if not p.ok]
-
-    @property
-    def baked(self) -> list[ProbeResult]:
-        return [p for p in self.probes if p.ok]
-
-    @property
-    def exit_code(self) -> int:
-        """0 when every probe baked and the layer was written, else 1."""
-        return 0 if (not self.failed and self.output and not self.aborted) else 1
-
-    def to_dict(self) -> dict:
-        """JSON-safe summary (the CLI's ``--json``)."""
-        return {
-            "stage": self.stage,
-            "output": self.output,
-            "captures_dir": self.captures_dir,
-            "found": len(self.probes),
-            "baked": len(self.baked),
-            "reused": {k: sum(p.reused == k for p in self.probes) for k in ("coefficients", "capture")},
-            "chunks": {"total": self.chunks, "run": self.chunks_run},
-            "failed": [{"path": p.path, "reason": p.reason} for p in self.failed],
-            "aborted": self.aborted,
-            "interrupted": self.interrupted,
-            "timings": dict(self.timings),
-            "options": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self.options).items()},
-            "warnings": list(self.warnings),
-            "scene_hash": self.scene_hash,
-            "probes": [
-                {
-                    "path": p.path,
-                    "mode": p.mode,
-                    "generated": p.generated,
-                    "ok": p.ok,
-                    "reason": p.reason,
-                    "capture": p.capture,
-                    "capture_s": p.capture_s,
-                    "fit_s": p.fit_s,
-                    "fit_error": p.fit_error,
-                    "reused": p.reused,
-                }
-                for p in self.probes
-            ],
-            "exit_code": self.exit_code,
-        }
-
-
-def probe_seed(seed: int, path: str) -> int:
-    """Deterministic 63-bit seed of one probe: sha256 of ``"<seed>:<prim path>"``."""
-    digest = hashlib.sha256(f"{int(seed)}:{path}".encode()).digest()
-    return int.from_bytes(digest[:8], "little") >> 1
-
-
-def capture_file(captures_dir: str, path: str) -> str:
-    """Capture file of prim ``path``: ``captures_dir/<path's names as folders>.exr``."""
-    return os.path.join(captures_dir, *path.strip("/").split("/")) + ".exr"
+class BakeIOError(BakeInputError):
+    """Reading or writing failed mid-bake (disk full, read-only folder): one line, exit 2, temporaries removed."""
 
 
 # -- main side (pxr) -----------------------------------------------------------------
@@ -230,8 +104,11 @@ def _check_output(output_path: str, stage) -> str:
     return output
 
 
-def _open_stage(stage_path: str):
-    return open_stage(stage_path, BakeInputError)
+def _open_stage(stage_path: str, sink: list):
+    from .diagnostics import trap_usd
+
+    with trap_usd(sink):
+        return open_stage(stage_path, BakeInputError)
 
 
 @contextlib.contextmanager
@@ -246,152 +123,12 @@ def _input_errors(stage_path: str):
         raise BakeInputError(f"{stage_path}: {exc}") from None
 
 
-def _plan(sites, mode, scene, dome_env, renderer, captures_dir, seed):
-    """Capture mode per site -> (tasks, dome_sites, failures)."""
-    has_geometry = scene is not None and scene.triangle_count > 0
-    tasks, dome_sites, failed = [], [], []
-    inside = None
-    if renderer is not None:
-        ray_points = np.array([s.position for s in sites if not s.generated] or np.zeros((0, 3)))
-        inside = dict(zip([s.path for s in sites if not s.generated], renderer.inside_geometry(ray_points)))
-    for site in sites:
-        m = mode
-        if m == "auto":
-            m = "file" if site.capture_asset else ("raycast" if has_geometry else "dome")
-        result = ProbeResult(site.path, m, site.generated)
-        if m == "file" and not site.capture_asset:
-            result.reason = "no shexp:capture is authored (--capture file)"
-        elif m == "file" and not site.capture:
-            result.reason = f"capture unreadable: @{site.capture_asset}@ does not resolve to a file"
-        elif m == "dome" and dome_env is None:
-            result.reason = "the stage has no DomeLight with an environment (--capture dome)"
-        elif m == "raycast" and inside is not None and inside.get(site.path, False):
-            result.reason = "probe is inside geometry"
-        if result.reason:
-            failed.append(result)
-        elif m == "dome":
-            dome_sites.append(site)
-        else:
-            out = capture_file(captures_dir, site.path)
-            tasks.append(
-                {
-                    "path": site.path,
-                    "mode": m,
-                    "position": site.position,
-                    "source": site.capture,
-                    "color_space": site.capture_color_space,
-                    "capture_out": out,
-                    "seed": probe_seed(seed, site.path),
-                    "generated": site.generated,
-                }
-            )
-    return tasks, dome_sites, failed
-
-
-
-
-# -- fingerprints and chunks -----------------------------------------------------------
-def _fingerprint_base(options: BakeOptions) -> dict:
-    from .. import __version__
-
-    capture = {"size": options.capture_size, "bounces": options.bounces, "supersample": options.supersample,
-               "seed": options.seed}
-    return {"version": __version__, "capture": capture, "fit": asdict(options.fit_settings())}
-
-
-def _task_fingerprint(task: dict, base: dict, scene_hash: str | None) -> str:
-    """The probe's input fingerprint (see :mod:`usd_shexp.usd.bake_journal`)."""
-    from .bake_journal import file_digest, fingerprint
-
-    record = {**base, "path": task["path"], "mode": task["mode"], "position": list(task["position"])}
-    if task["mode"] == "raycast":
-        record["scene"] = scene_hash
-    elif task["mode"] == "file":
-        try:
-            record["source"] = file_digest(task["source"])
-        except OSError:
-            return ""  # never matches: the capture fails and is reported
-        record["color_space"] = task["color_space"]
-    return fingerprint(record)
-
-
-def _chunks(tasks: list[dict], size: int) -> list[dict]:
-    """Tasks sorted by prim path, cut into consecutive chunks of ``size`` (the last may be shorter)."""
-    from .bake_journal import chunk_fingerprint
-
-    ordered = sorted(tasks, key=lambda t: t["path"])
-    chunks = []
-    for index, start in enumerate(range(0, len(ordered), size)):
-        members = ordered[start : start + size]
-        fp = chunk_fingerprint([t["fingerprint"] for t in members])
-        for t in members:
-            t["chunk"] = fp
-        chunks.append({"index": index, "probes": members, "fingerprint": fp})
-    return chunks
-
-
-def _reuse(chunk: dict, previous: dict, folder: str) -> bool:
-    """Mark the chunk's probes whose earlier bake still holds; True when the whole chunk is re-usable.
-
-    A probe holds when its fingerprint matches and its capture file exists;
-    such probes become ``written`` (refit from the capture) unless every
-    member holds with the same chunk fingerprint: then the coefficients
-    themselves are re-used.
-    """
-    holds = []
-    for t in chunk["probes"]:
-        b = previous.get(t["path"])
-        ok = (b is not None and b.fingerprint == t["fingerprint"] and b.capture == t["capture_rel"]
-              and os.path.isfile(os.path.join(folder, b.capture)))
-        holds.append(ok)
-    if all(holds) and all(previous[t["path"]].chunk == chunk["fingerprint"] for t in chunk["probes"]):
-        return True
-    for t, ok in zip(chunk["probes"], holds):
-        if ok:
-            t["reused"] = "capture"
-            t["mode"] = "written"
-    return False
-
-
-def _remote_chunk(chunk: dict) -> dict:
-    """The chunk as a farm worker needs it: re-used captures travel as bytes."""
-    probes = []
-    for t in chunk["probes"]:
-        t = dict(t)
-        if t["mode"] == "written":
-            with open(t["capture_out"], "rb") as fh:
-                t["capture_data"] = fh.read()
-        probes.append(t)
-    return {**chunk, "probes": probes, "remote": True}
-
-
 def _write_bytes(path: str, data: bytes) -> None:
     os.makedirs(os.path.dirname(path), exist_ok=True)
     tmp = f"{path}.tmp{os.getpid()}.exr"
     with open(tmp, "wb") as fh:
         fh.write(data)
     os.replace(tmp, path)
-
-
-def _layer_record(report: BakeReport) -> dict:
-    """``customLayerData["usdShExp"]``: bake settings, the full FitSettings, version, scene hash.
-
-    ``FitSettings(**record["fit"])`` rebuilds the fit exactly (the validator's reproduction).
-    """
-    from pxr import Gf
-
-    from .. import __version__
-
-    def vt(d: dict) -> dict:
-        return {k: (Gf.Vec2d(*v) if isinstance(v, tuple) else v) for k, v in d.items() if v is not None}
-
-    bake = {k: v for k, v in asdict(report.options).items() if k not in RUN_OPTIONS}
-    return {
-        "settings": vt(bake),
-        "fit": vt(asdict(report.options.fit_settings())),
-        "version": __version__,
-        "sceneHash": report.scene_hash or "",
-    }
 
 
 # -- the bake ----------------------------------------------------------------------------
@@ -406,8 +143,10 @@ def bake_stage(
     ``progress(result, done, total)`` is called after each probe (as its
     chunk comes back).  Raises :class:`BakeInputError` when the bake cannot
     start (the stage does not open, it has no probes, the output cannot be
-    written, the scheduler cannot be reached).  Failed probes are listed in
-    the report (``exit_code`` 1); the others are still written, unless
+    written or another bake holds its lock, the scheduler cannot be
+    reached) and :class:`BakeIOError` when reading or writing fails midway
+    (temporary files removed).  Failed probes are listed in the report
+    (``exit_code`` 1); the others are still written, unless
     ``options.strict``, which stops at the first failure and writes no
     layer.  A lost worker stops the bake without a layer (``interrupted``);
     Ctrl-C raises KeyboardInterrupt; either way the finished chunks are
@@ -416,12 +155,8 @@ def bake_stage(
     from ..plugins import register_plugins
 
     register_plugins()
-    from pxr import Usd
-
+    from .bake_guard import LockHeld, OutputLock, remove_temporaries
     from .bake_journal import Journal
-    from .dome import dome_environment
-    from .probes import find_probes, has_volumes
-    from .scene_reader import read_scene
 
     options = options or BakeOptions()
     if options.capture not in CAPTURE_MODES:
@@ -432,13 +167,51 @@ def bake_stage(
     if options.chunk_size < 1:
         raise BakeInputError(f"--chunk-size must be >= 1, got {options.chunk_size}")
     t_start = _time.perf_counter()
-    stage = _open_stage(stage_path)
+    opening: list[str] = []
+    stage = _open_stage(stage_path, opening)
     output = _check_output(output_path, stage)
-    folder = os.path.dirname(output)
     captures_dir = os.path.splitext(output)[0] + "_captures"
     report = BakeReport(os.path.abspath(stage_path), None, captures_dir, options)
-    when = Usd.TimeCode.Default() if options.time is None else Usd.TimeCode(options.time)
+    report.warnings += opening
+    lock = OutputLock(output)
+    try:
+        lock.acquire()
+    except LockHeld as exc:
+        raise BakeInputError(str(exc)) from None
+    from .diagnostics import trap_usd
 
+    usd_messages = []
+    try:
+        with trap_usd(usd_messages):
+            _bake(stage, stage_path, output, report, options, progress, t_start)
+        return report
+    except OSError as exc:
+        remove_temporaries(captures_dir, Journal(output).folder)
+        raise BakeIOError(f"{output_path}: the bake stopped: {_io_message(exc)}; nothing was written "
+                          "(finished chunks are journaled: rerun with --incremental)") from None
+    finally:
+        report.warnings[:0] = usd_messages
+        lock.release()
+
+
+def _io_message(exc: OSError) -> str:
+    """One line for an I/O failure: what failed on which file."""
+    where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
+    return f"{exc.strerror or exc}{where}"
+
+
+def _bake(stage, stage_path, output, report, options, progress, t_start) -> BakeReport:
+    from pxr import Tf, Usd
+
+    from .bake_journal import Journal
+    from .bake_plan import fingerprint_base, make_chunks, plan, reuse, task_fingerprint
+    from .dome import dome_environment
+    from .probes import find_probes, has_volumes
+    from .scene_reader import read_scene
+
+    folder = os.path.dirname(output)
+    captures_dir = report.captures_dir
+    when = Usd.TimeCode.Default() if options.time is None else Usd.TimeCode(options.time)
     with warnings.catch_warnings(record=True) as caught, _input_errors(stage_path):
         warnings.simplefilter("always")
         need_scene = options.capture in ("auto", "raycast") or has_volumes(stage)
@@ -450,14 +223,14 @@ def bake_stage(
             renderer = CaptureRenderer(scene, seed=options.seed)
         report.scene_hash = scene.content_hash() if scene is not None else None
         report.timings["scene_s"] = _time.perf_counter() - t_start
-        sites, discovery_failures = find_probes(stage, when, renderer)
+        sites, discovery_failures = find_probes(stage, when, renderer, report.volumes)
         if not sites and not discovery_failures:
             raise BakeInputError(
                 f"{stage_path}: no probes found: apply ShExpLightProbeAPI to an Xformable prim "
                 "or ShExpProbeVolumeAPI to a boundable prim"
             )
         dome_env = dome_environment(stage, when) if options.capture in ("auto", "dome") else None
-        tasks, dome_sites, plan_failed = _plan(
+        tasks, dome_sites, plan_failed = plan(
             sites, options.capture, scene, dome_env, renderer, captures_dir, options.seed
         )
     report.warnings += [str(w.message) for w in caught]
@@ -470,12 +243,12 @@ def bake_stage(
 
     # Fingerprints, chunks, and what an earlier bake of this output still holds.
     t_plan = _time.perf_counter()
-    base = _fingerprint_base(options)
+    base = fingerprint_base(options)
     for t in tasks:
-        t["fingerprint"] = _task_fingerprint(t, base, report.scene_hash)
+        t["fingerprint"] = task_fingerprint(t, base, report.scene_hash)
         t["capture_rel"] = _relative(t["capture_out"], folder)
         t["planned_mode"] = t["mode"]
-    chunks = _chunks(tasks, options.chunk_size)
+    chunks = make_chunks(tasks, options.chunk_size)
     if dome_sites:  # one shared capture, fitted alone
         from .bake_journal import chunk_fingerprint, file_digest, fingerprint
 
@@ -498,20 +271,25 @@ def bake_stage(
         previous.update(journal.load())
         pending = []
         for chunk in chunks:
-            if chunk.get("dome") or not _reuse(chunk, previous, folder):
+            if chunk.get("dome") or not reuse(chunk, previous, folder):
                 pending.append(chunk)
                 continue
             for t in chunk["probes"]:
                 b = previous[t["path"]]
                 result = ProbeResult(t["path"], t["planned_mode"], t["generated"], True, None, b.capture,
                                      fit_error=b.probe.fit_error, probe=b.probe, reused="coefficients",
-                                     fingerprint=b.fingerprint, chunk=b.chunk)
+                                     fingerprint=b.fingerprint, chunk=b.chunk, moved_from=t.get("moved_from"),
+                                     position=tuple(t["position"]) if t.get("position") is not None else None)
                 report.probes.append(result)
                 done += 1
                 if progress:
                     progress(result, done, total)
     else:
-        journal.clear()
+        left = journal.chunk_count()
+        if left:  # kept: an --incremental rerun can still use them
+            report.warnings.append(
+                f"{journal.folder}: {left} finished chunk(s) of an interrupted bake are journaled; this bake starts "
+                "over (rerun with --incremental to re-use them)")
         pending = chunks
     report.timings["plan_s"] = _time.perf_counter() - t_plan
 
@@ -536,7 +314,10 @@ def bake_stage(
         site = by_path[r.path]
         items.append({"path": r.path, "probe": r.probe, "capture": r.capture, "fingerprint": r.fingerprint or "",
                       "chunk": r.chunk or "", "local_position": site.local_position if site.generated else None})
-    write_layer(stage_path, output, _layer_record(report), items)
+    try:
+        write_layer(stage_path, output, layer_record(report), items)
+    except Tf.ErrorException as exc:
+        raise OSError(f"USD could not save the layer: {str(exc).strip().splitlines()[-1]}") from None
     journal.clear()
     report.output = output
     report.timings["write_s"] = _time.perf_counter() - t_write
@@ -587,16 +368,20 @@ def _run_chunks(pending, report, options, scene, renderer, dome_sites, journal, 
     """Run the pending chunks; journal each as it comes back; fill ``report``.  Returns ``done``."""
     from .bake_executors import WorkerLost
     from .bake_journal import Baked
+    from .bake_plan import remote_chunk
 
     t0 = _time.perf_counter()
     shared = _shared_state(options, scene, renderer, pending)
     report.timings["shared_s"] = _time.perf_counter() - t0
     by_index = {c["index"]: c for c in pending}
     with _executor(options, shared, renderer, pending) as executor:
-        jobs = map(_remote_chunk, pending) if executor.remote else pending
+        jobs = map(remote_chunk, pending) if executor.remote else pending
         try:
             for raw in executor.run(jobs):
                 chunk = by_index[raw["index"]]
+                failed_io = next((r["io_error"] for r in raw["probes"] if r.get("io_error")), None)
+                if failed_io:
+                    raise OSError(failed_io)
                 report.chunks_run += 1
                 results = []
                 for task, r in zip(chunk["probes"], raw["probes"]):
@@ -643,6 +428,8 @@ def _results(task: dict, raw: dict, chunk: dict, dome_sites) -> list[ProbeResult
             task.get("reused"),
             task["fingerprint"],
             chunk["fingerprint"],
+            task.get("moved_from"),
+            tuple(task["position"]) if task.get("position") is not None else None,
         )
         for path, generated in targets
     ]

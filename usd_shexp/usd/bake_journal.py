@@ -86,6 +86,12 @@ class Journal:
             json.dump({"chunk": chunk_fp, "probes": records}, fh)
         os.replace(tmp, os.path.join(self.folder, name))
 
+    def chunk_count(self) -> int:
+        """How many finished chunks the journal holds (0 when there is none)."""
+        if not os.path.isdir(self.folder):
+            return 0
+        return sum(1 for n in os.listdir(self.folder) if n.startswith("chunk-") and n.endswith(".json"))
+
     def load(self) -> dict[str, Baked]:
         """Every journaled probe by prim path (unreadable files are ignored: a rebake redoes them)."""
         found: dict[str, Baked] = {}

@@ -28,10 +28,16 @@ from .probe_io import (
     FIT_SAMPLES,
     FIT_SEED,
     LIGHT_PROBE_API,
+    MODEL_FALLBACKS,
     P,
+    P_ATTENUATION,
     P_DEGREE,
     Q,
+    Q_ATTENUATION,
     Q_DEGREE,
+    T,
+    T_ATTENUATION,
+    T_DEGREE,
 )
 from ..probe import ShExpProbe
 
@@ -63,6 +69,10 @@ def _author_probe(spec, probe: ShExpProbe, capture: str | None) -> None:
     _attr(spec, Q_DEGREE, vt.Int, int(probe.q_degree), True)
     _attr(spec, P, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(probe.p, np.float32)), False, probe.color_space)
     _attr(spec, Q, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(probe.q, np.float32)), False, probe.color_space)
+    _attr(spec, T_DEGREE, vt.Int, int(probe.t_degree), True)
+    _attr(spec, T, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(probe.t, np.float32)), False, probe.color_space)
+    for name, c in zip((P_ATTENUATION, Q_ATTENUATION, T_ATTENUATION), probe.attenuation):
+        _attr(spec, name, vt.Float, float(c), True)
     _attr(spec, ALPHA_RANGE, vt.Float2, Gf.Vec2f(*probe.alpha_range), True)
     _attr(spec, FIT_SAMPLES, vt.Int, int(probe.samples), True)
     _attr(spec, FIT_SEED, vt.Int64, int(probe.seed), True)
@@ -122,6 +132,12 @@ def _value(spec, name: str):
     return None if attr is None else attr.default
 
 
+def _model_value(spec, name: str):
+    """A model attribute added after the first release, else its schema fallback (talk's model)."""
+    value = _value(spec, name)
+    return MODEL_FALLBACKS[name] if value is None else value
+
+
 def read_baked(output: str) -> dict[str, Baked]:
     """The probes of an earlier bake's layer ``output`` that carry a bake record, by prim path.
 
@@ -154,6 +170,9 @@ def read_baked(output: str) -> dict[str, Baked]:
                 q=q,
                 p_degree=int(_value(spec, P_DEGREE)),
                 q_degree=int(_value(spec, Q_DEGREE)),
+                t=np.asarray(_value(spec, T) or [], dtype=np.float32).reshape(-1, 3),
+                t_degree=int(_model_value(spec, T_DEGREE)),
+                attenuation=tuple(float(_model_value(spec, n)) for n in (P_ATTENUATION, Q_ATTENUATION, T_ATTENUATION)),
                 alpha_range=tuple(float(x) for x in _value(spec, ALPHA_RANGE)),
                 color_space=str(spec.attributes[P].GetInfo("colorSpace")),
                 samples=int(_value(spec, FIT_SAMPLES)),

@@ -21,6 +21,13 @@ path.  On a farm (``remote=True``) the worker has no access to the output
 folder: it writes each capture to a private temporary folder, reads it back
 for the fit and returns the file's bytes, which the client writes.
 
+A worker whose parent dies (the bake killed with SIGKILL, or by the
+kernel for memory) exits too (:func:`exit_with_parent`: ``PR_SET_PDEATHSIG``
+on Linux, and a thread that watches ``os.getppid()`` everywhere).  An
+``OSError`` while writing a capture (disk full) is reported as the chunk's
+``io_error``, which stops the bake with one message instead of failing
+every probe.
+
 No pxr here: workers receive the pickled :class:`usd_shexp.scene.Scene`.
 State is cached per process (:func:`setup`), keyed by the bake, so a Dask
 worker that runs many chunks of one bake builds its Embree BVH and its
@@ -32,7 +39,9 @@ from __future__ import annotations
 import os
 import shutil
 import signal
+import sys
 import tempfile
+import threading
 import time as _time
 import warnings
 
@@ -43,6 +52,29 @@ from ..fit import get_fitter
 
 #: Per-process state: the bake key, renderer, fitter, capture arguments, set-up error.
 _WORKER: dict = {}
+
+
+def exit_with_parent(poll_s: float = 1.0) -> None:
+    """End this process when its parent dies (module doc).  Call once, in a spawned worker."""
+    parent = os.getppid()
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # the parent died before the signal was armed
+        os._exit(1)
+
+    def watch():
+        while True:
+            _time.sleep(poll_s)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="usd-shexp-parent-watch", daemon=True).start()
 
 
 def setup(shared: dict, renderer=None, ignore_sigint: bool = False) -> None:
@@ -58,12 +90,16 @@ def setup(shared: dict, renderer=None, ignore_sigint: bool = False) -> None:
     chunk instead of raised (an exception escaping a pool initialiser makes
     the pool respawn workers forever).
     """
-    if ignore_sigint:  # Ctrl-C is the client's to handle: it cancels the pool
+    if ignore_sigint:  # a pool worker: Ctrl-C is the client's to handle (it cancels the pool)
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        if not _WORKER.get("watched"):
+            exit_with_parent()
+            _WORKER["watched"] = True
     if _WORKER.get("key") == shared["key"] and (renderer is None or _WORKER.get("renderer") is renderer):
         return
+    watched = _WORKER.get("watched", False)
     _WORKER.clear()
-    _WORKER.update(key=shared["key"], capture_args=shared["capture_args"], error=None, renderer=renderer, fitter=None)
+    _WORKER.update(watched=watched, key=shared["key"], capture_args=shared["capture_args"], error=None, renderer=renderer, fitter=None)
     try:
         _WORKER["fitter"] = shared.get("fitter") or get_fitter(shared["fit_settings"])
         if renderer is None and shared["scene"] is not None:
@@ -135,6 +171,9 @@ def run_chunk(chunk: dict) -> dict:
                     if remote and task["mode"] != "written":
                         with open(target, "rb") as fh:
                             result["capture_data"] = fh.read()
+                except OSError as exc:  # disk full, read-only folder: the bake stops (module doc)
+                    result["reason"] = result["io_error"] = str(exc)
+                    break
                 except Exception as exc:  # a failed probe never stops the others
                     result["reason"] = f"{type(exc).__name__}: {exc}"
                 result["capture_s"] = _time.perf_counter() - t0
@@ -166,4 +205,4 @@ def run_chunk_with(shared: dict, chunk: dict) -> dict:
     return run_chunk(chunk)
 
 
-__all__ = ["setup", "run_chunk", "run_chunk_with", "write_capture"]
+__all__ = ["setup", "run_chunk", "run_chunk_with", "write_capture", "exit_with_parent"]

@@ -20,7 +20,10 @@ domes (UsdLux).  A dome with no texture is a constant environment of that
 emission.  Several domes add.  Texture colour space: the ``colorSpace``
 metadata of ``inputs:texture:file`` if authored, else an authored
 ``inputs:texture:sourceColorSpace`` (``sRGB``/``raw``), else by file type:
-float data (EXR, HDR) is linear, 8/16-bit integer data is sRGB.
+float data (EXR, HDR) is linear, 8/16-bit integer data is sRGB.  A lat-long
+texture that is not twice as wide as tall (McUsd's 128 x 128 PNG) is mapped
+by its ``(u, v)`` as renderers do, with one warning
+(:func:`usd_shexp.environment.stretch_latlong`).
 """
 
 from __future__ import annotations
@@ -94,7 +97,7 @@ def _texture(prim: Usd.Prim, time) -> Environment | None:
         space = token if token in ("sRGB", "raw") else None
     try:
         space = space or auto_color_space(path)
-        return Environment.load(path, color_space=space, layout="latlong" if fmt == "latlong" else None)
+        return Environment.load(path, color_space=space, layout="latlong" if fmt == "latlong" else None, stretch=True)
     except (EnvironmentInputError, SceneInputError, ValueError) as exc:
         raise SceneInputError(f"{where}: {exc}") from None
 

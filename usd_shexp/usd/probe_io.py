@@ -10,8 +10,12 @@ naming the prim and the attribute.
 
 Where `ShExpProbe` fields go (attribute, type):
 
-* ``p_degree``, ``q_degree``: ``shexp:pDegree``, ``shexp:qDegree``, uniform int
-* ``p`` ``(P, 3)``, ``q`` ``(Q, 3)``: ``shexp:p``, ``shexp:q``, color3f[]
+* ``p_degree``, ``q_degree``, ``t_degree``: ``shexp:pDegree``, ``shexp:qDegree``,
+  ``shexp:tDegree`` (fallback -1: no tail), uniform int
+* ``p`` ``(P, 3)``, ``q`` ``(Q, 3)``, ``t`` ``(T, 3)``: ``shexp:p``, ``shexp:q``,
+  ``shexp:t`` (fallback []), color3f[]
+* ``attenuation`` ``(c_p, c_q, c_t)``: ``shexp:pAttenuation``, ``shexp:qAttenuation``,
+  ``shexp:tAttenuation``, uniform float (fallback 0.5, the talk's model)
 * ``alpha_range``: ``shexp:alphaRange``, uniform float2
 * ``color_space``: ``colorSpace`` metadata of ``shexp:p`` and ``shexp:q``
   (read back as USD resolves it: the metadata, else ColorSpaceAPI, else
@@ -45,6 +49,13 @@ P_DEGREE = "shexp:pDegree"
 Q_DEGREE = "shexp:qDegree"
 P = "shexp:p"
 Q = "shexp:q"
+T_DEGREE = "shexp:tDegree"
+T = "shexp:t"
+P_ATTENUATION = "shexp:pAttenuation"
+Q_ATTENUATION = "shexp:qAttenuation"
+T_ATTENUATION = "shexp:tAttenuation"
+#: Fallbacks of the model attributes added after the first release (probes baked before read as the talk's model).
+MODEL_FALLBACKS = {T_DEGREE: -1, P_ATTENUATION: 0.5, Q_ATTENUATION: 0.5, T_ATTENUATION: 0.5}
 ALPHA_RANGE = "shexp:alphaRange"
 CAPTURE = "shexp:capture"
 FIT_SAMPLES = "shexp:fit:samples"
@@ -128,6 +139,11 @@ def write_probe(probe: ShExpProbe, prim, time=Usd.TimeCode.Default()) -> None:
         (Q_DEGREE, vt.Int, _checked_int(prim, Q_DEGREE, probe.q_degree, _INT32), uniform, default),
         (P, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(probe.p), varying, time),
         (Q, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(probe.q), varying, time),
+        (T_DEGREE, vt.Int, _checked_int(prim, T_DEGREE, probe.t_degree, (-1, 32)), uniform, default),
+        (T, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(probe.t), varying, time),
+        (P_ATTENUATION, vt.Float, probe.attenuation[0], uniform, default),
+        (Q_ATTENUATION, vt.Float, probe.attenuation[1], uniform, default),
+        (T_ATTENUATION, vt.Float, probe.attenuation[2], uniform, default),
         (ALPHA_RANGE, vt.Float2, probe.alpha_range, uniform, default),
         (FIT_SAMPLES, vt.Int, _checked_int(prim, FIT_SAMPLES, probe.samples, (0, _INT32[1])), uniform, default),
         (FIT_SEED, vt.Int64, _checked_int(prim, FIT_SEED, probe.seed, _INT64), uniform, default),
@@ -151,7 +167,7 @@ def write_probe(probe: ShExpProbe, prim, time=Usd.TimeCode.Default()) -> None:
         attr = prim.CreateAttribute(name, type_name, False, variability)
         if not attr.Set(value, at):
             raise ProbeDataError(f"{_where(prim, name)}: USD refused the value {value!r}")
-        if name in (P, Q):
+        if name in (P, Q, T):
             attr.SetColorSpace(probe.color_space)
 
 
@@ -196,6 +212,36 @@ def _degree(prim, name: str) -> int:
     return degree
 
 
+def _model_value(prim, name: str, type_name):
+    """A model attribute added after the first release: its value, else its schema fallback."""
+    value = _value(prim, name, type_name, Usd.TimeCode.Default(), required=False)
+    return MODEL_FALLBACKS[name] if value is None else value
+
+
+def _tail(prim, time) -> tuple[int, np.ndarray]:
+    """``(t_degree, t)``: -1 and an empty array for a probe without a tail block."""
+    t_degree = int(_model_value(prim, T_DEGREE, Sdf.ValueTypeNames.Int))
+    if t_degree == -1:
+        attr = prim.GetAttribute(T)
+        if attr and attr.HasValue():
+            _coefficients(prim, T, 0, T_DEGREE, t_degree, time)  # must be empty
+        return t_degree, np.zeros((0, 3), dtype=np.float32)
+    if not 0 <= t_degree <= 32:
+        raise ProbeDataError(f"{_where(prim, T_DEGREE)}: must be -1 (no tail) or an SH degree in [0, 32], got {t_degree}")
+    return t_degree, _coefficients(prim, T, num_coefficients(t_degree), T_DEGREE, t_degree, time)
+
+
+def read_attenuation(prim) -> tuple[float, float, float]:
+    """``(c_p, c_q, c_t)`` of the prim (schema fallback 0.5 each); :class:`ProbeDataError` when not finite and >= 0."""
+    values = []
+    for name in (P_ATTENUATION, Q_ATTENUATION, T_ATTENUATION):
+        c = float(_model_value(prim, name, Sdf.ValueTypeNames.Float))
+        if not (math.isfinite(c) and c >= 0.0):
+            raise ProbeDataError(f"{_where(prim, name)}: band attenuation constant must be finite and >= 0, got {c}")
+        values.append(c)
+    return tuple(values)
+
+
 def _color_space(prim) -> str:
     spaces = {name: Usd.ColorSpaceAPI.ComputeColorSpaceName(prim.GetAttribute(name), None) or WORKING_SPACE for name in (P, Q)}
     if spaces[P] != spaces[Q]:
@@ -221,6 +267,7 @@ def read_probe(prim, time=Usd.TimeCode.Default()) -> ShExpProbe:
     p_degree, q_degree = _degree(prim, P_DEGREE), _degree(prim, Q_DEGREE)
     p = _coefficients(prim, P, num_coefficients(p_degree), P_DEGREE, p_degree, time)
     q = _coefficients(prim, Q, num_coefficients(q_degree) - 1, Q_DEGREE, q_degree, time)
+    t_degree, t = _tail(prim, time)
     lo, hi = (float(x) for x in _value(prim, ALPHA_RANGE, vt.Float2, default))
     if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi <= 1.0):
         raise ProbeDataError(f"{_where(prim, ALPHA_RANGE)}: must satisfy 0 < lo < hi <= 1, got ({lo}, {hi})")
@@ -252,4 +299,7 @@ def read_probe(prim, time=Usd.TimeCode.Default()) -> ShExpProbe:
         seed=int(seed),
         fit_error=float(fit_error),
         extra=extra,
+        attenuation=read_attenuation(prim),
+        t=t,
+        t_degree=t_degree,
     )

@@ -5,10 +5,16 @@ Two sources of probe sites, both at a bake time code:
 * every prim with ``ShExpLightProbeAPI`` applied: the probe sits at the
   prim's world-space origin, ``localToWorld(time) * (0, 0, 0)``;
 * every prim with ``ShExpProbeVolumeAPI`` applied: a regular grid over the
-  prim's world-space axis-aligned bounds (see :func:`grid_points`), minus the
-  points inside geometry or closer than ``shexp:volume:clearance`` to it.
-  Generated probes are named ``probe_<i>_<j>_<k>`` after their grid indices
-  (zero-padded), so a name never depends on which neighbours were dropped.
+  prim's world-space axis-aligned bounds (see :func:`grid_points`).  A point
+  inside geometry or closer than ``shexp:volume:clearance`` to it is moved
+  to the nearest free position within a quarter of the spacing
+  (:meth:`usd_shexp.placement.Placement.relocate`: the back-face rule, so
+  the open air of a closed room is free), else dropped; the drops are
+  counted by reason (``stats`` of :func:`find_probes`).  Generated probes
+  are named ``probe_<i>_<j>_<k>`` after their grid indices (zero-padded), so
+  a name never depends on which neighbours were dropped or moved.  A grid
+  is counted in Python integers and capped at :data:`GRID_LIMIT` points
+  whatever ``shexp:volume:maxProbes`` says.
 
 Traversal honours composition as a user sees it: payloads must be loaded by
 the caller (``Usd.Stage.LoadAll``), inactive prims are skipped, and instance
@@ -20,6 +26,7 @@ its ``upAxis``: the captures use the same frame.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -27,6 +34,13 @@ import numpy as np
 from pxr import Gf, Usd, UsdGeom
 
 from .probe_io import LIGHT_PROBE_API, VOLUME_API, CAPTURE, VOLUME_SPACING, VOLUME_CLEARANCE, VOLUME_MAX_PROBES
+
+#: no volume grid may hold more points than this, whatever its shexp:volume:maxProbes
+GRID_LIMIT = 100_000
+#: a volume point is moved at most this fraction of its smallest spacing
+VOLUME_MAX_SHIFT = 0.25
+#: reason of a grid point left out because an authored probe has its name
+NAME_TAKEN = "an authored probe has its name"
 
 
 @dataclass(frozen=True)
@@ -40,7 +54,8 @@ class ProbeSite:
     messages; set even when it does not resolve) and ``capture_color_space``
     its colour-space metadata; ``local_position``: for generated probes, the
     translate that puts the child prim's origin at ``position`` under the
-    volume's transform.
+    volume's transform; ``moved_from``: the grid point (or authored
+    position) when placement moved the probe off geometry, else None.
     """
 
     path: str
@@ -51,6 +66,7 @@ class ProbeSite:
     generated: bool = False
     volume: str | None = None
     local_position: tuple[float, float, float] | None = None
+    moved_from: tuple[float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -62,20 +78,28 @@ class Failure:
 
 
 class Geometry(Protocol):
-    """What volume filling needs from the scene (``points``: ``(N, 3)``)."""
+    """What volume filling needs from the scene: :class:`usd_shexp.placement.Placement`'s relocation."""
 
-    def inside_geometry(self, points: np.ndarray) -> np.ndarray: ...  # (N,) bool
-
-    def distance_to_geometry(self, points: np.ndarray) -> np.ndarray: ...  # (N,) float
+    def relocate(self, points: np.ndarray, clearance: float, max_shift: float): ...  # -> placement.Relocation
 
 
 def grid_counts(lo, hi, spacing) -> np.ndarray:
-    """Grid points per axis ``(3,)`` int: ``floor((hi - lo) / spacing) + 1``.
+    """Grid points per axis ``(3,)`` (Python ints): ``floor((hi - lo) / spacing) + 1``.
 
-    Shared with the validator, so that both count a volume the same way.
+    Counted in Python integers, so a huge extent over a tiny spacing gives its
+    true (huge) count instead of wrapping around int64; a count that is not
+    finite raises OverflowError.  Shared with the validator, so that both
+    count a volume the same way.
     """
     lo, hi, spacing = (np.asarray(x, dtype=np.float64) for x in (lo, hi, spacing))
-    return (np.floor(np.maximum(hi - lo, 0.0) / spacing + 1e-9) + 1).astype(np.int64)
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        ratio = np.maximum(hi - lo, 0.0) / spacing + 1e-9
+    return np.array([math.floor(float(r)) + 1 for r in ratio], dtype=object)
+
+
+def grid_total(counts) -> int:
+    """Exact number of points of a grid of ``counts`` (a Python int)."""
+    return math.prod(int(c) for c in counts)
 
 
 def grid_points(lo, hi, spacing) -> tuple[np.ndarray, np.ndarray]:
@@ -87,6 +111,9 @@ def grid_points(lo, hi, spacing) -> tuple[np.ndarray, np.ndarray]:
     """
     lo, hi, spacing = (np.asarray(x, dtype=np.float64) for x in (lo, hi, spacing))
     counts = grid_counts(lo, hi, spacing)
+    if grid_total(counts) > GRID_LIMIT:
+        raise ValueError(f"a grid of {grid_total(counts)} points exceeds the limit of {GRID_LIMIT}")
+    counts = counts.astype(np.int64)
     start = lo + 0.5 * ((hi - lo) - (counts - 1) * spacing)
     idx = np.stack(np.meshgrid(*[np.arange(c) for c in counts], indexing="ij"), axis=-1).reshape(-1, 3)
     return idx, start + idx * spacing
@@ -125,7 +152,7 @@ def _world_bounds(prim: Usd.Prim, time) -> tuple[np.ndarray, np.ndarray] | None:
     return lo, hi
 
 
-def _volume_sites(prim, time, xcache, geometry, taken) -> tuple[list[ProbeSite], list[Failure]]:
+def _volume_sites(prim, time, xcache, geometry, taken, stats) -> tuple[list[ProbeSite], list[Failure]]:
     path = str(prim.GetPath())
     spacing = np.array(prim.GetAttribute(VOLUME_SPACING).Get(time) or (1, 1, 1), dtype=np.float64)
     clearance = prim.GetAttribute(VOLUME_CLEARANCE).Get(time)
@@ -140,45 +167,69 @@ def _volume_sites(prim, time, xcache, geometry, taken) -> tuple[list[ProbeSite],
     if bounds is None:
         return [], [Failure(path, "probe volume has empty or invalid world-space bounds")]
     lo, hi = bounds
-    counts = grid_counts(lo, hi, spacing)
-    total = int(np.prod(counts))
-    if total > max_probes:
-        return [], [
-            Failure(
-                path,
-                f"grid of {'x'.join(map(str, counts))} = {total} probes exceeds {VOLUME_MAX_PROBES} = {max_probes}; "
-                "raise the spacing or the maximum",
-            )
-        ]
+    failure = grid_failure(lo, hi, spacing, max_probes)
+    if failure:
+        return [], [Failure(path, failure)]
+    counts = grid_counts(lo, hi, spacing).astype(np.int64)
     idx, points = grid_points(lo, hi, spacing)
-    keep = np.ones(len(points), dtype=bool)
+    record = {"grid": len(points), "kept": 0, "moved": 0, "dropped": {}}
+    stats[path] = record
+    moved = np.zeros(len(points), bool)
     if geometry is not None and len(points):
-        keep &= ~np.asarray(geometry.inside_geometry(points), dtype=bool)
-        if clearance > 0 and keep.any():
-            dist = np.asarray(geometry.distance_to_geometry(points[keep]), dtype=np.float64)
-            keep[np.flatnonzero(keep)[dist < clearance]] = False
+        placed = geometry.relocate(points, clearance, VOLUME_MAX_SHIFT * float(spacing.min()))
+        keep, moved, original = placed.ok, placed.moved, points
+        for reason in placed.reason[~keep]:
+            record["dropped"][reason] = record["dropped"].get(reason, 0) + 1
+        points = placed.points
+    else:
+        keep, original = np.ones(len(points), bool), points
     to_local = xcache.GetLocalToWorldTransform(prim).GetInverse()
     sites = []
-    for index, point in zip(idx[keep], points[keep]):
-        child = f"{path}/{_name(index, counts)}"
+    for i in np.flatnonzero(keep):
+        child = f"{path}/{_name(idx[i], counts)}"
         if child in taken:  # already an authored probe (for example a re-bake)
+            record["dropped"][NAME_TAKEN] = record["dropped"].get(NAME_TAKEN, 0) + 1
             continue
-        local = to_local.Transform(Gf.Vec3d(*point))
-        sites.append(
-            ProbeSite(child, tuple(map(float, point)), generated=True, volume=path, local_position=tuple(local))
-        )
+        local = to_local.Transform(Gf.Vec3d(*points[i]))
+        sites.append(ProbeSite(child, tuple(map(float, points[i])), generated=True, volume=path,
+                               local_position=tuple(local),
+                               moved_from=tuple(map(float, original[i])) if moved[i] else None))
+        record["moved"] += bool(moved[i])
+    record["kept"] = len(sites)
     return sites, []
 
 
+def grid_failure(lo, hi, spacing, max_probes: int) -> str | None:
+    """Why a volume's grid cannot be baked (too many points for ``max_probes`` or :data:`GRID_LIMIT`), or None."""
+    try:
+        counts = grid_counts(lo, hi, spacing)
+        total = grid_total(counts)
+        shape = "x".join(map(str, counts))
+    except (OverflowError, ValueError):
+        total, shape = math.inf, "an unbounded number of"
+    if total > GRID_LIMIT:
+        return (f"grid of {shape} = {total} probes exceeds the limit of {GRID_LIMIT} probes per volume "
+                f"(whatever {VOLUME_MAX_PROBES} says); raise the spacing")
+    if total > max_probes:
+        return (f"grid of {shape} = {total} probes exceeds {VOLUME_MAX_PROBES} = {max_probes}; "
+                "raise the spacing or the maximum")
+    return None
+
+
 def find_probes(
-    stage: Usd.Stage, time=Usd.TimeCode.Default(), geometry: Geometry | None = None
+    stage: Usd.Stage, time=Usd.TimeCode.Default(), geometry: Geometry | None = None, stats: dict | None = None
 ) -> tuple[list[ProbeSite], list[Failure]]:
     """All probe sites of ``stage`` at ``time``, and the prims that cannot be baked.
 
-    ``geometry`` answers the inside / distance queries of volume filling;
-    None keeps every grid point (a stage without geometry).  Authored probes
-    come first in traversal order, then each volume's grid in index order.
+    ``geometry`` (a :class:`usd_shexp.placement.Placement`, or anything with
+    a ``placement`` of one, such as a CaptureRenderer) places the volumes'
+    grid points; None keeps every grid point (a stage without geometry).
+    ``stats``, when given, receives per volume path ``{"grid", "kept",
+    "moved", "dropped": {reason: count}}``.  Authored probes come first in
+    traversal order, then each volume's grid in index order.
     """
+    geometry = getattr(geometry, "placement", geometry)
+    stats = {} if stats is None else stats
     xcache = UsdGeom.XformCache(time)
     sites: list[ProbeSite] = []
     failures: list[Failure] = []
@@ -197,6 +248,10 @@ def find_probes(
             failures.append(Failure(path, f"{LIGHT_PROBE_API} is applied to a prim that is not Xformable"))
             continue
         origin = xcache.GetLocalToWorldTransform(prim).ExtractTranslation()
+        if not all(math.isfinite(x) for x in origin):
+            failures.append(Failure(path, f"probe position {tuple(origin)} is not finite (NaN or inf in its "
+                                          "transform); fix its xformOps"))
+            continue
         capture, asset, space = _authored_capture(prim, time)
         sites.append(ProbeSite(path, tuple(map(float, origin)), capture, asset, space))
     taken = {s.path for s in sites}
@@ -204,7 +259,7 @@ def find_probes(
         if prim.IsInstanceProxy():
             failures.append(Failure(str(prim.GetPath()), "probe volume is inside an instance; make it non-instanceable"))
             continue
-        found, bad = _volume_sites(prim, time, xcache, geometry, taken)
+        found, bad = _volume_sites(prim, time, xcache, geometry, taken, stats)
         sites.extend(found)
         failures.extend(bad)
     return sites, failures
@@ -216,4 +271,5 @@ def has_volumes(stage: Usd.Stage) -> bool:
     return any(VOLUME_API in p.GetAppliedSchemas() for p in Usd.PrimRange.Stage(stage, predicate))
 
 
-__all__ = ["ProbeSite", "Failure", "Geometry", "grid_counts", "grid_points", "find_probes", "has_volumes"]
+__all__ = ["ProbeSite", "Failure", "Geometry", "grid_counts", "grid_total", "grid_points", "grid_failure",
+           "find_probes", "has_volumes", "GRID_LIMIT"]

@@ -7,7 +7,8 @@ visited, so instanced geometry appears at every instance):
 * geometry: ``UsdGeomMesh`` (polygons fan-triangulated, holes dropped,
   ``leftHanded`` orientation and mirroring transforms re-wound) and the
   implicit shapes Sphere, Cube, Cylinder, Cone, Capsule and Plane, tessellated
-  with trimesh; world transforms from ``UsdGeom.XformCache``; only prims of
+  with trimesh; UsdGeomPointInstancer prototypes at every instance;
+  ``doubleSided`` (for probe placement; shading is two-sided anyway); world transforms from ``UsdGeom.XformCache``; only prims of
   purpose ``default`` or ``render`` whose computed visibility is not
   ``invisible``;
 * materials: ``UsdShadeMaterialBindingAPI.ComputeBoundMaterial`` (purpose
@@ -30,17 +31,14 @@ Every warning and error names the prim path (and the file, for textures).
 
 from __future__ import annotations
 
-import os
 import warnings
 
 import numpy as np
 from pxr import Usd, UsdGeom, UsdLux, UsdShade
 
-from .. import colorspace
 from ..scene import (
     DiskLight,
     DistantLight,
-    Material,
     Mesh,
     RectLight,
     Scene,
@@ -49,10 +47,10 @@ from ..scene import (
     area_light_radiance,
     distant_light_illuminance,
 )
-from .dome import auto_color_space, dome_lights, prim_emission
+from .dome import dome_lights, prim_emission
+from .material_reader import MaterialTable
 
 _RENDERABLE_PURPOSES = (UsdGeom.Tokens.default_, UsdGeom.Tokens.render)
-_WRAPS = {"repeat", "clamp", "mirror", "black"}
 
 
 class SceneWarning(UserWarning):
@@ -70,159 +68,6 @@ def _world(cache: UsdGeom.XformCache, prim: Usd.Prim) -> np.ndarray:
 
 def _transform(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return pts @ m[:3, :3].T + m[:3, 3]
-
-
-# -- textures and materials ---------------------------------------------------
-class _MaterialTable:
-    """Materials by path, index 0 = default grey; textures read once."""
-
-    def __init__(self, time):
-        self.time = time
-        self.scene_materials = [Material("<default>")]
-        self.index: dict[str, int] = {}
-        self.primvar: dict[int, str] = {0: "st"}
-        self._textures: dict[tuple, np.ndarray | None] = {}
-
-    def lookup(self, material: UsdShade.Material, prim_path: str) -> int:
-        if not material:
-            return 0
-        key = str(material.GetPath())
-        if key not in self.index:
-            self.index[key] = self._read(material, prim_path)
-        return self.index[key]
-
-    def _read(self, material: UsdShade.Material, prim_path: str) -> int:
-        shader = material.ComputeSurfaceSource()[0]
-        name = str(material.GetPath())
-        shader_id = shader.GetShaderId() if shader else None
-        if shader_id != "UsdPreviewSurface":
-            what = f"surface shader {shader.GetPath()} ({shader_id or 'no id'})" if shader else "no surface shader"
-            _warn(f"{prim_path}: material {name} has {what}, not UsdPreviewSurface; using the default grey")
-            return 0
-        mat = Material(name)
-        varname = "st"
-        diffuse = self._input(shader, "diffuseColor", (0.18, 0.18, 0.18))
-        if isinstance(diffuse, dict):
-            mat.texture, mat.texture_scale, mat.texture_bias, mat.wrap = (
-                diffuse["texture"], diffuse["scale"], diffuse["bias"], diffuse["wrap"])
-            mat.diffuse = diffuse["fallback"]
-            varname = diffuse["varname"]
-            if mat.texture is None:
-                mat.texture_scale, mat.texture_bias = np.ones(3), np.zeros(3)
-        else:
-            mat.diffuse = np.asarray(diffuse, np.float64)
-        emissive = self._input(shader, "emissiveColor", (0.0, 0.0, 0.0))
-        if isinstance(emissive, dict):
-            tex = emissive["texture"]
-            mean = tex.reshape(-1, 3).mean(0) if tex is not None else emissive["fallback"]
-            _warn(f"{prim_path}: material {name}: emissiveColor is textured; using the texture's mean {np.round(mean, 4).tolist()}")
-            emissive = mean * emissive["scale"] + emissive["bias"]
-        mat.emissive = np.asarray(emissive, np.float64)
-        self.scene_materials.append(mat)
-        idx = len(self.scene_materials) - 1
-        self.primvar[idx] = varname
-        return idx
-
-    def _input(self, shader: UsdShade.Shader, name: str, default):
-        """A constant ``(3,)`` value or a dict describing a connected UsdUVTexture."""
-        inp = shader.GetInput(name)
-        if not inp:
-            return default
-        attrs = inp.GetValueProducingAttributes()
-        if not attrs:
-            return default
-        attr = attrs[0]
-        if UsdShade.Output.IsOutput(attr):
-            src = UsdShade.Shader(attr.GetPrim())
-            if src.GetShaderId() != "UsdUVTexture":
-                _warn(f"{shader.GetPath()}: inputs:{name} is connected to {src.GetPath()} "
-                      f"({src.GetShaderId()}), which is not supported; using {default}")
-                return default
-            return self._uv_texture(src, UsdShade.Output(attr).GetBaseName())
-        value = attr.Get(self.time)
-        return default if value is None else tuple(value)
-
-    def _uv_texture(self, tex: UsdShade.Shader, output: str) -> dict:
-        def val(n, d):
-            i = tex.GetInput(n)
-            if not i:
-                return d
-            a = i.GetValueProducingAttributes()
-            v = a[0].Get(self.time) if a and not UsdShade.Output.IsOutput(a[0]) else None
-            return d if v is None else v
-
-        scale = np.array(val("scale", (1, 1, 1, 1)), np.float64)
-        bias = np.array(val("bias", (0, 0, 0, 0)), np.float64)
-        fallback = np.array(val("fallback", (0, 0, 0, 1)), np.float64)
-        channel = {"r": 0, "g": 1, "b": 2, "a": 3}.get(output)
-        wrap = []
-        for n in ("wrapS", "wrapT"):
-            w = val(n, "useMetadata")
-            wrap.append(w if w in _WRAPS else "repeat")
-        varname = "st"
-        st_in = tex.GetInput("st")
-        if st_in:
-            for a in st_in.GetValueProducingAttributes():
-                if UsdShade.Output.IsOutput(a):
-                    reader = UsdShade.Shader(a.GetPrim())
-                    vi = reader.GetInput("varname")
-                    v = vi.GetValueProducingAttributes() if vi else []
-                    if v and v[0].Get(self.time):
-                        varname = str(v[0].Get(self.time))
-        file_in = tex.GetInput("file")
-        file_attrs = file_in.GetValueProducingAttributes() if file_in else []
-        asset = file_attrs[0].Get(self.time) if file_attrs else None
-        image = None
-        if asset is None or not asset.path:
-            _warn(f"{tex.GetPath()}: UsdUVTexture has no inputs:file; using its fallback {fallback[:3].tolist()}")
-        else:
-            space_token = val("sourceColorSpace", "auto")
-            meta = file_attrs[0].GetColorSpace() if file_attrs[0].HasColorSpace() else ""
-            image = self._image(tex, asset, str(space_token), str(meta))
-        sel = slice(0, 3) if channel is None else [channel] * 3
-        if image is not None and channel is not None:
-            image = np.repeat(image[..., channel : channel + 1], 3, axis=-1) if image.shape[2] > channel else None
-        elif image is not None:
-            image = image[..., :3]
-        return {
-            "texture": None if image is None else np.ascontiguousarray(image, np.float32),
-            "scale": scale[sel], "bias": bias[sel], "fallback": fallback[sel], "wrap": tuple(wrap), "varname": varname,
-        }
-
-    def _image(self, tex, asset, space_token: str, meta: str) -> np.ndarray | None:
-        """RGBA-or-fewer float image in the working space, or None (with a warning) when unreadable."""
-        import OpenImageIO as oiio
-
-        where = f"{tex.GetPath()}: inputs:file @{asset.path}@"
-        path = asset.resolvedPath
-        key = (path, space_token, meta)
-        if key in self._textures:
-            return self._textures[key]
-        img = None
-        if not path or not os.path.isfile(path):
-            _warn(f"{where}: texture file not found; using the texture's fallback")
-        else:
-            buf = oiio.ImageBuf(path)
-            if buf.has_error:
-                _warn(f"{where}: cannot read {path}: {buf.geterror()}; using the texture's fallback")
-            else:
-                px = np.asarray(buf.get_pixels(oiio.FLOAT), np.float32)
-                px = px.reshape(buf.spec().height, buf.spec().width, -1)
-                if px.shape[2] < 3:
-                    px = np.concatenate([np.repeat(px[..., :1], 3, -1), px[..., 1:]], -1)
-                if space_token == "raw":
-                    space = "raw"
-                elif space_token == "sRGB":
-                    space = "sRGB"
-                else:
-                    space = meta or auto_color_space(path)
-                try:
-                    px[..., :3] = colorspace.convert(px[..., :3], space)
-                except colorspace.ColorSpaceError as exc:
-                    _warn(f"{where}: {exc}; reading it as linear")
-                img = px
-        self._textures[key] = img
-        return img
 
 
 # -- geometry ---------------------------------------------------------------------
@@ -377,6 +222,77 @@ def _area_radiance(emission, normalize, area, path):
 
 
 # -- the reader ------------------------------------------------------------------
+def _gprim_meshes(prim, time, table, segments: int, worlds) -> list[Mesh]:
+    """The Mesh or implicit shape ``prim`` placed by each world matrix of ``worlds`` ``[(4, 4), ...]``."""
+    path = str(prim.GetPath())
+    mat = table.lookup(_bound_material(prim), path)
+    orientation = None
+    if prim.IsA(UsdGeom.Mesh):
+        varname = table.primvar.get(mat, "st")
+        arrays = _mesh_arrays(prim, time, varname)
+        if arrays is None:
+            return []
+        pts, tri, face, st, orientation = arrays
+        mats = np.full(len(tri), mat, np.int32)
+        for subset in UsdShade.MaterialBindingAPI(prim).GetMaterialBindSubsets():
+            idx = np.asarray(subset.GetIndicesAttr().Get(time) or [], np.int64)
+            sub_mat = table.lookup(UsdShade.MaterialBindingAPI(subset.GetPrim()).ComputeBoundMaterial(UsdShade.Tokens.full)[0], str(subset.GetPath()))
+            mats[np.isin(face, idx)] = sub_mat
+        if st is None and any(table.scene_materials[i].texture is not None for i in np.unique(mats)):
+            _warn(f"{path}: bound material is textured but the mesh has no usable primvars:{varname}; texture read at st = (0, 0)")
+    else:
+        pts, tri = _implicit(prim, time, segments)
+        st, mats = None, np.full(len(tri), mat, np.int32)
+    double = bool(UsdGeom.Gprim(prim).GetDoubleSidedAttr().Get(time))
+    out = []
+    for k, m in enumerate(worlds):
+        flip = (np.linalg.det(m[:3, :3]) < 0) ^ (orientation == UsdGeom.Tokens.leftHanded)
+        t, s_ = (tri[:, ::-1], None if st is None else st[:, ::-1]) if flip else (tri, st)
+        name = path if len(worlds) == 1 and k == 0 else f"{path}[{k}]"
+        out.append(Mesh(name, _transform(m, pts), t, mats, s_, double))
+    return out
+
+
+def _instancer_meshes(prim, time, cache, table, segments: int) -> list[Mesh]:
+    """The geometry a UsdGeomPointInstancer draws: every prototype's gprims at every instance.
+
+    Instance ``i`` of prototype ``protoIndices[i]`` places a gprim ``g`` of that
+    prototype at ``M_world(instancer) M_instance(i) M(g relative to the prototype root)``;
+    ``M_instance`` (``ComputeInstanceTransformsAtTime``) includes the
+    prototype root's own transform and honours positions, orientations,
+    scales, invisibleIds and the mask.
+    """
+    instancer = UsdGeom.PointInstancer(prim)
+    protos = instancer.GetPrototypesRel().GetTargets()
+    indices = np.asarray(instancer.GetProtoIndicesAttr().Get(time) or [], np.int64)
+    if not protos or not len(indices):
+        return []
+    xforms = instancer.ComputeInstanceTransformsAtTime(time, time)
+    inst = np.array([np.array(x, dtype=np.float64).T for x in xforms]) if xforms else np.zeros((0, 4, 4))
+    ids = np.asarray(instancer.ComputeMaskAtTime(time) or [True] * len(indices), bool)[: len(indices)]
+    base = _world(cache, prim)
+    out = []
+    stage = prim.GetStage()
+    for p_index, proto_path in enumerate(protos):
+        proto = stage.GetPrimAtPath(proto_path)
+        chosen = np.flatnonzero((indices == p_index) & ids)[: len(inst)]
+        if not proto or not len(chosen):
+            continue
+        to_proto = np.linalg.inv(_world(cache, proto))  # the instance transforms hold the root's own xform
+        it = iter(Usd.PrimRange(proto, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)))
+        for g in it:
+            img = UsdGeom.Imageable(g)
+            if img and (img.ComputeVisibility(time) == UsdGeom.Tokens.invisible
+                        or img.ComputePurpose() not in _RENDERABLE_PURPOSES):
+                it.PruneChildren()
+                continue
+            if not (g.IsA(UsdGeom.Mesh) or any(g.IsA(t) for t in _IMPLICIT)):
+                continue
+            rel = to_proto @ _world(cache, g)
+            out += _gprim_meshes(g, time, table, segments, [base @ inst[i] @ rel for i in chosen])
+    return out
+
+
 def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), segments: int = 32) -> Scene:
     """Read ``stage`` at ``time`` into a world-space :class:`~usd_shexp.scene.Scene`.
 
@@ -386,7 +302,7 @@ def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), segments: int = 32
     """
     cache = UsdGeom.XformCache(time)
     scene = Scene()
-    table = _MaterialTable(time)
+    table = MaterialTable(time)
     scene.materials = table.scene_materials
     it = iter(Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)))
     for prim in it:
@@ -402,34 +318,12 @@ def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), segments: int = 32
                 continue
             _warn(f"{prim.GetPath()}: LightAPI on geometry (mesh lights) is not supported as a light; "
                   "the geometry is read with its material's emissiveColor")
-        is_mesh = prim.IsA(UsdGeom.Mesh)
-        if not (is_mesh or any(prim.IsA(t) for t in _IMPLICIT)):
+        if prim.IsA(UsdGeom.PointInstancer):
+            scene.meshes += _instancer_meshes(prim, time, cache, table, segments)
+            it.PruneChildren()  # prototypes are drawn through the instancer only
             continue
-        path = str(prim.GetPath())
-        mat = table.lookup(_bound_material(prim), path)
-        m = _world(cache, prim)
-        flip = np.linalg.det(m[:3, :3]) < 0
-        if is_mesh:
-            varname = table.primvar.get(mat, "st")
-            arrays = _mesh_arrays(prim, time, varname)
-            if arrays is None:
-                continue
-            pts, tri, face, st, orientation = arrays
-            flip ^= orientation == UsdGeom.Tokens.leftHanded
-            mats = np.full(len(tri), mat, np.int32)
-            for subset in UsdShade.MaterialBindingAPI(prim).GetMaterialBindSubsets():
-                idx = np.asarray(subset.GetIndicesAttr().Get(time) or [], np.int64)
-                sub_mat = table.lookup(UsdShade.MaterialBindingAPI(subset.GetPrim()).ComputeBoundMaterial(UsdShade.Tokens.full)[0], str(subset.GetPath()))
-                mats[np.isin(face, idx)] = sub_mat
-            if st is None and any(table.scene_materials[i].texture is not None for i in np.unique(mats)):
-                _warn(f"{path}: bound material is textured but the mesh has no usable primvars:{varname}; texture read at st = (0, 0)")
-        else:
-            shape = _implicit(prim, time, segments)
-            pts, tri = shape
-            st, mats = None, np.full(len(tri), mat, np.int32)
-        if flip:
-            tri = tri[:, ::-1]
-            st = None if st is None else st[:, ::-1]
-        scene.meshes.append(Mesh(path, _transform(m, pts), tri, mats, st))
+        if not (prim.IsA(UsdGeom.Mesh) or any(prim.IsA(t) for t in _IMPLICIT)):
+            continue
+        scene.meshes += _gprim_meshes(prim, time, table, segments, [_world(cache, prim)])
     scene.domes = dome_lights(stage, time, cache)
     return scene

@@ -2,11 +2,15 @@
 
 :func:`validate_stage` opens a stage and answers two questions:
 
-1. Is the data well-formed?  OpenUSD's own validators that ship with usd-core
-   and apply to the stage (usdz-only ones only for ``.usdz``), plus usd-shexp's
-   (:mod:`usd_shexp.usd.validators`) -- through ``UsdValidation``'s registry,
-   or, where that route fails, by calling the same check functions directly
-   (the report says which route ran).
+1. Is the probe data well-formed?  usd-shexp's validators
+   (:mod:`usd_shexp.usd.validators`) and the core checks the probes depend
+   on (:data:`PROBE_CORE_VALIDATORS`: composition errors, the stage metadata
+   that places them, unresolvable dependencies of probe prims) -- through
+   ``UsdValidation``'s registry, or, where that route fails, by calling the
+   same check functions directly (the report says which route ran).  With
+   ``every`` (``--all``) every registered validator runs, as ``usdchecker``
+   would (usdz-only ones only for ``.usdz``), shading and all.  Findings are
+   counted by validator family (the part of the name before ``:``).
 2. Do the reflections hold up?  For a deterministic sample of the baked,
    error-free probes (``qa_sample``, default :data:`DEFAULT_QA_SAMPLE`; 0 or
    None: all), the QA protocol of method.md (:mod:`usd_shexp.qa`): sphere
@@ -47,12 +51,18 @@ from ..plugins import register_plugins
 
 register_plugins()  # before pxr: the schemas and validators must be known when OpenUSD starts
 
-from pxr import Sdf, Tf, Usd, UsdValidation  # noqa: E402
+from pxr import Sdf, Usd  # noqa: E402
 
 from ..colorspace import WORKING_SPACE, convert  # noqa: E402
 from ..thresholds import Thresholds, threshold_failures  # noqa: E402
 from . import validators as shexp  # noqa: E402
 from . import stage_io  # noqa: E402
+from .check_runner import (  # noqa: E402,F401  (part of this module's interface)
+    PROBE_CORE_VALIDATORS,
+    core_validator_names,
+    run_checks,
+    validator_family,
+)
 from .probe_io import CAPTURE, LEGACY_SPLIT_SUM, ProbeDataError, read_probe  # noqa: E402
 
 #: Split-sum encodings whose bytes per probe the report lists.
@@ -61,12 +71,11 @@ SPLITSUM_ENCODINGS = ("bc6h", "rgba16f")
 ENGINE_FACE = 128
 #: Sphere-render pixels per side by default (method.md's protocol and the benchmarks: 32).
 DEFAULT_RESOLUTION = 16
+#: The per-capture work goes to a process pool only above this many distinct captures per job.
+POOL_MIN_CAPTURES_PER_JOB = 2
 #: Probes QA'd by default (``--qa-sample``); None or 0: all.
 DEFAULT_QA_SAMPLE = 4
 NOT_BAKED = "not baked (shexp:p and shexp:q are empty)"
-_USD_SEVERITY = {"Error": "error", "Warn": "warning", "Info": "info", "None": "info"}
-
-
 class ValidateInputError(Exception):
     """The stage (or an output path) cannot be used at all: the CLI's exit code 2."""
 
@@ -117,6 +126,14 @@ class ValidationReport:
     def count(self, severity: str) -> int:
         return sum(1 for f in self.findings if f.severity == severity)
 
+    def families(self) -> dict:
+        """Finding counts by validator family and severity: ``{family: {"error": n, ...}}``, sorted."""
+        out: dict = {}
+        for f in self.findings:
+            family = validator_family(f.validator)
+            out.setdefault(family, {s: 0 for s in shexp.SEVERITIES})[f.severity] += 1
+        return dict(sorted(out.items()))
+
     @property
     def exit_code(self) -> int:
         """0 all good; 1 an error finding (or a warning with ``strict``) or a failed threshold."""
@@ -132,6 +149,7 @@ class ValidationReport:
             "exit_code": self.exit_code,
             "route": self.route,
             "counts": {s: self.count(s) for s in shexp.SEVERITIES},
+            "families": self.families(),
             "findings": [f.to_dict() for f in self.findings],
             "core_validators": list(self.core_validators),
             "probes": self.probes,
@@ -153,95 +171,6 @@ class ValidationReport:
 def open_stage(path: str) -> Usd.Stage:
     """Open ``path`` with every payload loaded; :class:`ValidateInputError` if it cannot be."""
     return stage_io.open_stage(path, ValidateInputError)
-
-
-# -- checks --------------------------------------------------------------------------
-def core_validator_names(stage_path: str) -> list[str]:
-    """usd-core's own validators (those shipped inside the ``pxr`` package) that apply to the stage."""
-    import pxr
-
-    core_root = os.path.dirname(os.path.abspath(pxr.__file__))
-    usdz = stage_path.lower().endswith(".usdz")
-    names = []
-    for md in UsdValidation.ValidationRegistry().GetAllValidatorMetadata():
-        plugin = md.plugin
-        if md.isSuite or plugin is None or not os.path.abspath(plugin.resourcePath).startswith(core_root):
-            continue
-        if "UsdzValidators" in md.GetKeywords() and not usdz:
-            continue
-        names.append(md.name)
-    return sorted(set(names))
-
-
-def _finding_from_usd(error, fixable) -> shexp.Finding:
-    prim, attr = "/", None
-    layer = None
-    for site in error.GetSites():
-        if site.IsProperty():
-            prop = site.GetProperty()
-            prim, attr = str(prop.GetPrimPath()), prop.GetName()
-            break
-        if site.IsPrim():
-            prim = str(site.GetPrim().GetPath())
-            break
-        if site.GetLayer():
-            layer = site.GetLayer().identifier
-    where = f"<{prim}>" + (f".{attr}" if attr else "")
-    message = error.GetMessage()
-    if message.startswith(where + ": "):
-        message = message[len(where) + 2 :]
-    elif layer:
-        message = f"layer {layer}: {message}"
-    severity = _USD_SEVERITY.get(str(error.GetType()).rsplit(".", 1)[-1], "error")
-    name = error.GetName() or error.GetIdentifier()
-    validator = error.GetValidator().GetMetadata().name if error.GetValidator() else ""
-    return shexp.Finding(name, severity, prim, attr, message, fixable(name, prim), validator)
-
-
-def _run_registry(stage, names: list[str], fixable) -> list:
-    registry = UsdValidation.ValidationRegistry()
-    validators = registry.GetOrLoadValidatorsByName(names)
-    if len(validators) != len(names):
-        raise RuntimeError(f"UsdValidation returned {len(validators)} of {len(names)} validators")
-    errors = UsdValidation.ValidationContext(validators).Validate(stage)
-    return [_finding_from_usd(e, fixable) for e in errors if not e.HasNoError()]
-
-
-def _fixable_on(stage):
-    fixes = {c.errors[i]: c for c in shexp.CHECKS if c.fix for i in range(len(c.errors))}
-
-    def fixable(name: str, prim_path: str) -> bool:
-        check = fixes.get(name)
-        if check is None or name != "ShExpCoefficientCount":
-            return False
-        prim = stage.GetPrimAtPath(prim_path)
-        return bool(prim) and any(f.fixable for f in check.run(prim) if f.name == name)
-
-    return fixable
-
-
-def run_checks(stage, stage_path: str, geometry: bool = False, core: bool = True) -> tuple[list, str, list[str]]:
-    """``(findings, route, core validator names)``: usd-core's validators and usd-shexp's.
-
-    usd-shexp's checks go through the UsdValidation registry; if that fails
-    (plugin not found, registration refused) they run directly and the route
-    says why.  Findings are sorted by prim, attribute and name.
-    """
-    fixable = _fixable_on(stage)
-    core_names = core_validator_names(stage_path) if core else []
-    findings = _run_registry(stage, core_names, fixable) if core_names else []
-    shexp.register_with_usd()
-    names = [c.validator_name for c in shexp.CHECKS if c.keyword == shexp.KEYWORD or geometry]
-    try:
-        if not all(UsdValidation.ValidationRegistry().GetValidatorMetadata(n) for n in names):
-            raise RuntimeError(f"plugin {shexp.PLUGIN_NAME} is not registered with Plug")
-        findings += _run_registry(stage, names, fixable)
-        route = "UsdValidation registry"
-    except (RuntimeError, Tf.ErrorException) as exc:
-        findings += shexp.check_stage(stage, geometry=geometry)
-        route = f"direct (UsdValidation route failed: {str(exc).strip()})"
-    findings.sort(key=lambda f: (f.prim, f.attribute or "", f.name, f.message))
-    return findings, route, core_names
 
 
 # -- fixes -------------------------------------------------------------------------------
@@ -307,17 +236,17 @@ def _asset(prim, name: str):
 
 
 def capture_face(env) -> int:
-    """The split-sum face a capture supports: its own cube face (lat-long ``H x 2H``: the
-    largest power of two <= ``H / 2``), at most :data:`ENGINE_FACE`.  A larger chain
-    built from it would only upsample the capture."""
-    size = env.data.shape[1] if env.layout == "cube" else env.data.shape[0] // 2
-    return int(min(ENGINE_FACE, 1 << max(int(size).bit_length() - 1, 0)))
+    """The split-sum face a capture supports (:func:`usd_shexp.splitsum.capture_face`, at most :data:`ENGINE_FACE`)."""
+    from ..splitsum import capture_face as face
+
+    return face(env, ENGINE_FACE)
 
 
 def _content_key(env) -> str:
-    """Identical captures (dome-only probes, say) share one key: sha256 of layout, shape and pixels."""
-    data = np.ascontiguousarray(env.data, dtype=np.float32)
-    return hashlib.sha256(f"{env.layout}:{data.shape}".encode() + data.tobytes()).hexdigest()
+    """Identical captures (dome-only probes, say) share one key (:func:`usd_shexp.capture_cache.content_hash`)."""
+    from ..capture_cache import content_hash
+
+    return content_hash(env)
 
 
 @dataclass
@@ -331,6 +260,13 @@ class _Capture:
     built: object = None
     needs_built: bool = False
     error: str | None = None
+
+
+def _one_thread() -> None:
+    """Pool initializer: one thread per worker for the compiled quadrature (the workers share the CPUs)."""
+    import numba
+
+    numba.set_num_threads(1)
 
 
 def _compute(tasks: list, jobs: int, progress: bool) -> list:
@@ -359,7 +295,7 @@ def _compute(tasks: list, jobs: int, progress: bool) -> list:
             return results
         import multiprocessing
 
-        with multiprocessing.get_context("spawn").Pool(min(jobs, len(tasks))) as pool:
+        with multiprocessing.get_context("spawn").Pool(min(jobs, len(tasks)), _one_thread) as pool:
             pending = [pool.apply_async(fn, args) for fn, args in tasks]
             for i, item in enumerate(pending):
                 try:
@@ -406,8 +342,11 @@ def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, spl
     (:func:`_content_key`), and each distinct capture gets one reference
     (:func:`usd_shexp.qa.reference_terms`) and, when a probe of it has no
     authored split-sum, one built chain of face ``splitsum_face`` (None: the
-    capture's own, :func:`capture_face`); these run in ``jobs`` processes.
-    ``stats`` (a dict) receives the counts of captures and tasks and the
+    capture's own, :func:`capture_face`; only the levels the QA alphas
+    read are prefiltered); these run in ``jobs`` processes when there are
+    more than :data:`POOL_MIN_CAPTURES_PER_JOB` distinct captures per job,
+    else in this process.  ``stats`` (a dict) receives the counts of
+    captures, tasks and ``workers`` (processes used) and the
     wall time of that shared work (``shared_s``); a probe's ``seconds`` is
     its own comparison only.
     """
@@ -456,10 +395,13 @@ def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, spl
         tasks.append((qa.reference_terms, (cap.env, views)))
         owners.append((key, "terms"))
         if cap.needs_built:
-            tasks.append((SplitSum.from_environment, (cap.env, cap.face, splitsum_samples)))
+            # the levels the QA alphas read, built in the worker (the others are never looked up)
+            tasks.append((SplitSum.from_environment, (cap.env, cap.face, splitsum_samples, qa.QA_ALPHAS)))
             owners.append((key, "built"))
     t0 = time.perf_counter()
-    computed = _compute(tasks, jobs, progress)
+    # A spawn worker costs seconds of imports; few captures run here (the quadrature is multi-threaded).
+    workers = jobs if len(captures) > POOL_MIN_CAPTURES_PER_JOB * jobs else 1
+    computed = _compute(tasks, workers, progress)
     shared_s = time.perf_counter() - t0
     for (key, what), value in zip(owners, computed):
         if isinstance(value, Exception):
@@ -467,7 +409,8 @@ def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, spl
         else:
             setattr(captures[key], what, value)
     if stats is not None:
-        stats.update(captures=len(captures), capture_files=len(loaded), tasks=len(tasks), shared_s=shared_s)
+        stats.update(captures=len(captures), capture_files=len(loaded), tasks=len(tasks), workers=workers,
+                     shared_s=shared_s)
 
     for item, probe, key, authored in todo:
         start = time.perf_counter()
@@ -512,6 +455,7 @@ def validate_stage(
     seed: int = 0,
     geometry: bool = False,
     core: bool = True,
+    every: bool = False,
     thresholds: Thresholds = Thresholds(),
     fix_output: str | None = None,
     resolution: int = DEFAULT_RESOLUTION,
@@ -528,12 +472,13 @@ def validate_stage(
     pixels per side (the protocol's is 32); ``splitsum_face``: face of the
     built baseline (None: each capture's own, at most 128); ``jobs``: worker
     processes for the per-capture work (None: one per CPU; 0 or 1: this
-    process); ``renders``: how many probes get images for the HTML report.
+    process); ``renders``: how many probes get images for the HTML report;
+    ``every``: run every registered validator, not only the probes' (module doc).
     """
     t0 = time.perf_counter()
     stage = open_stage(stage_path)
     report = ValidationReport(stage=stage_path, thresholds=thresholds)
-    findings, report.route, report.core_validators = run_checks(stage, stage_path, geometry, core)
+    findings, report.route, report.core_validators = run_checks(stage, stage_path, geometry, core, every)
     fix_tmp = None
     try:
         if fix_output:
@@ -541,7 +486,7 @@ def validate_stage(
             stage, fix_tmp = _fix_stage(stage, stage_path, fix_output)
             with Usd.EditContext(stage, stage.GetRootLayer()):
                 report.fixed = shexp.apply_fixes(stage, fixable)
-            findings, report.route, report.core_validators = run_checks(stage, stage_path, geometry, core)
+            findings, report.route, report.core_validators = run_checks(stage, stage_path, geometry, core, every)
         report.findings = findings
         t1 = time.perf_counter()
         prims = shexp.probe_prims(stage)

@@ -1,6 +1,8 @@
 """usd-shexp's checks of a stage, as plain functions and as OpenUSD validators.
 
-Every check is a plain function ``check(prim) -> list[Finding]`` (or
+The checks of positions, files, volumes and domes live in
+:mod:`usd_shexp.usd.scene_checks`, registration in
+:mod:`usd_shexp.usd.validator_registration`.  Every check is a plain function ``check(prim) -> list[Finding]`` (or
 ``check(stage, prims) -> list[Finding]`` for stage-wide ones), usable
 directly (:func:`check_stage`, what ``usd-shexp validate`` falls back to) and
 registered with ``UsdValidation`` as a Python validator plugin
@@ -24,14 +26,18 @@ error name                              severity  fires when
 ``ShExpInvalidAlphaRange``              error     not ``0 < lo < hi <= 1``
 ``ShExpFloat32Range``                   error     exp(log PQ) over/underflows float32 somewhere
 ``ShExpFloat16Range``                   warning   ... over/underflows float16 (a half-float shader)
+``ShExpNonFinitePosition``              error     the probe's world-space position is NaN or infinite
 ``ShExpUnresolvableCapture``            error     ``shexp:capture`` is authored but does not resolve
+``ShExpDamagedCapture``                 error     ``shexp:capture`` resolves but does not read as an image
 ``ShExpUnresolvableSplitSum``           error     ``shexp:legacySplitSum`` authored, not resolvable
 ``ShExpUnknownColorSpace``              error     the coefficients' or capture's colour space is unknown
 ``ShExpVolumeNotBoundable``             error     ``ShExpProbeVolumeAPI`` on a prim that is not Boundable
 ``ShExpVolumeEmptyBounds``              error     the volume's world-space bounds are empty
 ``ShExpVolumeInvalidSpacing``           error     a spacing component is not a positive number
-``ShExpVolumeTooManyProbes``            error     the grid would hold more than ``maxProbes`` probes
-``ShExpProbeInsideGeometry``            error     (opt-in, ray casts) a probe sits inside closed geometry
+``ShExpVolumeTooManyProbes``            error     the grid would hold more than ``maxProbes`` (or 100,000) probes
+``ShExpDomeTextureUnreadable``          error     a DomeLight texture does not resolve or does not read
+``ShExpDomeNotLatLong``                 warning   a DomeLight lat-long texture is not 2:1 (mapped by (u, v))
+``ShExpProbeInsideGeometry``            error     (opt-in, ray casts) a probe sits inside geometry (back faces)
 ======================================  ========  =================================================
 
 Shader range: a shader evaluates ``exp(log PQ)`` (the normalised reflected
@@ -45,26 +51,38 @@ terms, so it overflows when ``log PQ > log(max)`` and flushes to zero below
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from functools import lru_cache
 from typing import Callable
 
 import numpy as np
-from pxr import Sdf, Usd, UsdGeom, Vt
+from pxr import Sdf, Usd, Vt
 
 from ..probe import WORKING_SPACE, ShExpProbe, design_matrix, reflect_frame
+from .findings import SEVERITIES, Finding, applied, finding  # noqa: F401  (part of this module's interface)
+from .scene_checks import (  # noqa: F401
+    _int_value,
+    check_api_target,
+    check_assets,
+    check_domes,
+    check_inside_geometry,
+    check_position,
+    check_volume_grid,
+    check_volume_target,
+)
+from .validator_registration import register_with_usd
+from .probe_io import read_attenuation
 from .probe_io import (
     ALPHA_RANGE,
     CAPTURE,
-    LEGACY_SPLIT_SUM,
     LIGHT_PROBE_API,
     P,
     P_DEGREE,
     Q,
     Q_DEGREE,
     VOLUME_API,
-    VOLUME_MAX_PROBES,
-    VOLUME_SPACING,
+    VOLUME_MAX_PROBES,  # noqa: F401  (re-exported)
+    VOLUME_SPACING,  # noqa: F401
 )
 
 #: Plug's name for this plugin: the module Plug imports to load it.
@@ -80,68 +98,14 @@ LOG_RANGE = {
     dtype: (math.log(float(np.finfo(dtype).tiny)), math.log(float(np.finfo(dtype).max)))
     for dtype in ("float16", "float32")
 }
-SEVERITIES = ("error", "warning", "info")
 #: Sphere-render resolution of the shader-range check (14 views, ~730 samples per alpha).
 RANGE_RESOLUTION = 8
 
 
-@dataclass(frozen=True)
-class Finding:
-    """One problem: stable ``name``, ``severity``, where (``prim``, ``attribute``), what (``message``).
-
-    ``fixable``: a fixer exists (applied with ``usd-shexp validate --fix``);
-    ``validator``: the validator that reported it (``plugin:Name``).
-    """
-
-    name: str
-    severity: str
-    prim: str
-    attribute: str | None
-    message: str
-    fixable: bool = False
-    validator: str = ""
-
-    def __str__(self) -> str:
-        where = f"<{self.prim}>" + (f".{self.attribute}" if self.attribute else "")
-        return f"{self.severity}: {self.name}: {where}: {self.message}"
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-
-def _finding(name, severity, prim, attribute, message, fixable=False) -> Finding:
-    return Finding(name, severity, str(prim.GetPath()), attribute, message, fixable)
-
-
-def applied(prim: Usd.Prim, schema: str) -> bool:
-    """True when ``schema`` is in the prim's applied API schemas (registered or not)."""
-    return schema in prim.GetPrimTypeInfo().GetAppliedAPISchemas()
+_finding = finding
 
 
 # -- probe checks ----------------------------------------------------------------
-def check_api_target(prim: Usd.Prim) -> list[Finding]:
-    """``ShExpLightProbeAPI`` must sit on an Xformable: the probe is at its origin."""
-    if prim.IsA(UsdGeom.Xformable):
-        return []
-    kind = prim.GetTypeName() or "typeless"
-    return [
-        _finding(
-            "ShExpApiNotXformable", "error", prim, None,
-            f"{LIGHT_PROBE_API} is applied to a {kind} prim, which is not Xformable; the probe has no position "
-            "(apply it to an Xform)",
-        )
-    ]
-
-
-def _int_value(prim, name):
-    attr = prim.GetAttribute(name)
-    value = attr.Get() if attr else None
-    try:
-        return None if value is None or isinstance(value, str) else int(value)
-    except (TypeError, ValueError):
-        return None
-
-
 def _wrong_types(prim) -> dict[str, str]:
     """Coefficient attributes whose value is not a ``color3f[]``: name -> the value's type.
 
@@ -277,13 +241,20 @@ def _probe_if_sound(prim) -> ShExpProbe | None:
     if check_coefficients(prim) or check_alpha_range(prim):
         return None
     arrays = _coefficient_arrays(prim)
+    try:
+        attenuation = read_attenuation(prim)
+    except ValueError:
+        return None
     return ShExpProbe(
-        arrays[P], arrays[Q], _int_value(prim, P_DEGREE), _int_value(prim, Q_DEGREE), _alpha_range(prim)
+        arrays[P], arrays[Q], _int_value(prim, P_DEGREE), _int_value(prim, Q_DEGREE), _alpha_range(prim),
+        attenuation=attenuation,
     )
 
 
 @lru_cache(maxsize=16)
-def _range_design(p_degree: int, q_degree: int, alpha_range: tuple[float, float], alpha_count: int) -> np.ndarray:
+def _range_design(
+    p_degree: int, q_degree: int, alpha_range: tuple[float, float], alpha_count: int, attenuation=(0.5, 0.5)
+) -> np.ndarray:
     """Design matrix ``(alpha_count * N, K)`` of the QA sphere samples at alphas across the range.
 
     Probe-independent (degrees and range only), so built once for every
@@ -294,14 +265,14 @@ def _range_design(p_degree: int, q_degree: int, alpha_range: tuple[float, float]
     views = sphere_views(RANGE_RESOLUTION)
     r, h, _ = reflect_frame(views.n, views.v)
     return np.concatenate(
-        [design_matrix(r, h, np.full(len(r), a), p_degree, q_degree) for a in np.linspace(*alpha_range, alpha_count)]
+        [design_matrix(r, h, np.full(len(r), a), p_degree, q_degree, *attenuation) for a in np.linspace(*alpha_range, alpha_count)]
     )
 
 
 def log_radiance_extent(probe: ShExpProbe, alpha_count: int = 4) -> tuple[float, float]:
     """(min, max) of ``log PQ`` (what :meth:`ShExpProbe.log_radiance` computes) over the QA sphere
     samples and ``alpha_count`` alphas across the fitted range."""
-    design = _range_design(probe.p_degree, probe.q_degree, tuple(probe.alpha_range), alpha_count)
+    design = _range_design(probe.p_degree, probe.q_degree, tuple(probe.alpha_range), alpha_count, probe.attenuation[:2])
     log = design @ np.concatenate([probe.p, probe.q]).astype(np.float64)
     return float(log.min()), float(log.max())
 
@@ -326,30 +297,6 @@ def check_shader_range(prim: Usd.Prim) -> list[Finding]:
             )
             break  # float32 out of range implies float16 out of range: report the worse once
     return found
-
-
-def _asset_finding(prim, attr_name: str, name: str, what: str) -> list[Finding]:
-    attr = prim.GetAttribute(attr_name)
-    value = attr.Get() if attr and attr.HasAuthoredValue() else None
-    if value is None or not value.path:
-        return []
-    if value.resolvedPath:
-        return []
-    return [_finding(name, "error", prim, attr_name, f"{what} @{value.path}@ does not resolve to a file (from {_layer_of(attr)})")]
-
-
-def _layer_of(attr) -> str:
-    for spec in attr.GetPropertyStack():
-        if spec.HasDefaultValue() or spec.layer.GetNumTimeSamplesForPath(spec.path):
-            return spec.layer.identifier
-    return "?"
-
-
-def check_assets(prim: Usd.Prim) -> list[Finding]:
-    """``shexp:capture`` and ``shexp:legacySplitSum``, where authored, must resolve."""
-    return _asset_finding(prim, CAPTURE, "ShExpUnresolvableCapture", "capture") + _asset_finding(
-        prim, LEGACY_SPLIT_SUM, "ShExpUnresolvableSplitSum", "split-sum texture"
-    )
 
 
 def check_color_space(prim: Usd.Prim) -> list[Finding]:
@@ -384,92 +331,6 @@ def check_color_space(prim: Usd.Prim) -> list[Finding]:
     return found
 
 
-# -- probe-volume checks -----------------------------------------------------------
-def check_volume_target(prim: Usd.Prim) -> list[Finding]:
-    """``ShExpProbeVolumeAPI`` must sit on a Boundable: its bounds are the volume."""
-    if prim.IsA(UsdGeom.Boundable):
-        return []
-    kind = prim.GetTypeName() or "typeless"
-    return [
-        _finding(
-            "ShExpVolumeNotBoundable", "error", prim, None,
-            f"{VOLUME_API} is applied to a {kind} prim, which is not Boundable (apply it to a Cube or another gprim)",
-        )
-    ]
-
-
-def check_volume_grid(prim: Usd.Prim) -> list[Finding]:
-    """Positive spacing, non-empty bounds, and a grid no larger than ``shexp:volume:maxProbes``.
-
-    Counts the grid exactly as the bake does (:func:`usd_shexp.usd.probes.grid_counts`).
-    """
-    from .probes import _world_bounds, grid_counts
-
-    attr = prim.GetAttribute(VOLUME_SPACING)
-    value = attr.Get() if attr else None
-    spacing = np.array((1.0, 1.0, 1.0) if value is None else value, dtype=np.float64).ravel()
-    if spacing.shape != (3,) or not np.all(np.isfinite(spacing)) or np.any(spacing <= 0):
-        return [
-            _finding(
-                "ShExpVolumeInvalidSpacing", "error", prim, VOLUME_SPACING,
-                f"every component must be a positive number, got {tuple(spacing.tolist())}",
-            )
-        ]
-    if not prim.IsA(UsdGeom.Boundable):
-        return []  # reported by check_volume_target
-    bounds = _world_bounds(prim, Usd.TimeCode.Default())
-    if bounds is None:
-        return [
-            _finding(
-                "ShExpVolumeEmptyBounds", "error", prim, None,
-                "the volume's world-space bounds are empty (author an extent or geometry with a size)",
-            )
-        ]
-    counts = grid_counts(bounds[0], bounds[1], spacing)
-    total = int(np.prod(counts))
-    limit = _int_value(prim, VOLUME_MAX_PROBES)
-    limit = 4096 if limit is None else limit
-    if total > limit:
-        return [
-            _finding(
-                "ShExpVolumeTooManyProbes", "error", prim, VOLUME_SPACING,
-                f"a grid of {'x'.join(map(str, counts))} = {total} probes exceeds {VOLUME_MAX_PROBES} = {limit}; "
-                "raise the spacing or the maximum",
-            )
-        ]
-    return []
-
-
-# -- stage-wide, opt-in ----------------------------------------------------------
-def check_inside_geometry(stage: Usd.Stage, prims: list[Usd.Prim] | None = None) -> list[Finding]:
-    """Probes inside closed geometry (majority of three ray-parity tests with Embree).
-
-    Costs one scene read and a few ray casts per probe; opt-in
-    (``usd-shexp validate --geometry``, keyword ``ShExpGeometry``).
-    """
-    from ..raycast import CaptureRenderer
-    from .scene_reader import read_scene
-
-    probes = [p for p in (prims if prims is not None else probe_prims(stage)) if p.IsA(UsdGeom.Xformable)]
-    if not probes:
-        return []
-    scene = read_scene(stage)
-    if not any(len(m.faces) for m in scene.meshes):
-        return []
-    cache = UsdGeom.XformCache(Usd.TimeCode.Default())
-    points = np.array([list(cache.GetLocalToWorldTransform(p).ExtractTranslation()) for p in probes])
-    inside = CaptureRenderer(scene).inside_geometry(points)
-    return [
-        _finding(
-            "ShExpProbeInsideGeometry", "error", prim, None,
-            f"the probe at {tuple(round(float(x), 4) for x in point)} is inside closed geometry: its capture sees "
-            "only the inside of a mesh (move the probe)",
-        )
-        for prim, point, bad in zip(probes, points, inside)
-        if bad
-    ]
-
-
 # -- the catalogue -------------------------------------------------------------------
 @dataclass(frozen=True)
 class Check:
@@ -497,8 +358,11 @@ CHECKS: tuple[Check, ...] = (
           ("ShExpInvalidAlphaRange",), check_alpha_range),
     Check("ProbeShaderRange", "The SHE reconstruction must not over- or underflow float32/float16 shaders.",
           LIGHT_PROBE_API, ("ShExpFloat32Range", "ShExpFloat16Range"), check_shader_range),
-    Check("ProbeAssets", "shexp:capture and shexp:legacySplitSum must resolve where authored.", LIGHT_PROBE_API,
-          ("ShExpUnresolvableCapture", "ShExpUnresolvableSplitSum"), check_assets),
+    Check("ProbePosition", "A probe's world-space position must be finite.", LIGHT_PROBE_API,
+          ("ShExpNonFinitePosition",), check_position),
+    Check("ProbeAssets", "shexp:capture and shexp:legacySplitSum must resolve where authored; a capture must read.",
+          LIGHT_PROBE_API, ("ShExpUnresolvableCapture", "ShExpDamagedCapture", "ShExpUnresolvableSplitSum"),
+          check_assets),
     Check("ProbeColorSpace", "The coefficients' and the capture's colour spaces must be known.", LIGHT_PROBE_API,
           ("ShExpUnknownColorSpace",), check_color_space),
     Check("VolumeApiTarget", "ShExpProbeVolumeAPI must be applied to a Boundable prim.", VOLUME_API,
@@ -506,7 +370,9 @@ CHECKS: tuple[Check, ...] = (
     Check("VolumeGrid", "A probe volume needs non-empty bounds, positive spacing and a grid within maxProbes.",
           VOLUME_API, ("ShExpVolumeEmptyBounds", "ShExpVolumeInvalidSpacing", "ShExpVolumeTooManyProbes"),
           check_volume_grid),
-    Check("ProbeInsideGeometry", "Probes must not sit inside closed geometry (ray casts; opt-in).", None,
+    Check("DomeTexture", "A DomeLight texture must resolve and read; a lat-long should be 2:1.", None,
+          ("ShExpDomeTextureUnreadable", "ShExpDomeNotLatLong"), check_domes),
+    Check("ProbeInsideGeometry", "Probes must not sit inside geometry (back-face rule, ray casts; opt-in).", None,
           ("ShExpProbeInsideGeometry",), check_inside_geometry, keyword=GEOMETRY_KEYWORD),
 )
 FIXERS = {c.name: c.fix for c in CHECKS if c.fix}
@@ -533,9 +399,9 @@ def check_stage(stage: Usd.Stage, geometry: bool = False) -> list[Finding]:
         for check in CHECKS:
             if check.schema and applied(prim, check.schema):
                 found += _stamped(check, check.run(prim))
-    if geometry:
-        check = next(c for c in CHECKS if c.keyword == GEOMETRY_KEYWORD)
-        found += _stamped(check, check.run(stage))
+    for check in CHECKS:
+        if check.schema is None and (check.keyword == KEYWORD or geometry):
+            found += _stamped(check, check.run(stage))
     return found
 
 
@@ -551,95 +417,6 @@ def apply_fixes(stage: Usd.Stage, findings: list[Finding]) -> list[Finding]:
         if check.fix(stage.GetPrimAtPath(f.prim)):
             fixed.append(f)
     return fixed
-
-
-# -- UsdValidation registration ------------------------------------------------------
-_SEVERITY_TO_USD = {"error": "Error", "warning": "Warn", "info": "Info"}
-
-
-def _to_usd_errors(findings: list[Finding], stage):
-    from pxr import UsdValidation
-
-    errors = []
-    for f in findings:
-        path = Sdf.Path(f.prim)
-        site = UsdValidation.ValidationErrorSite(stage, path.AppendProperty(f.attribute) if f.attribute else path)
-        kind = getattr(UsdValidation.ValidationErrorType, _SEVERITY_TO_USD[f.severity])
-        where = f"<{f.prim}>" + (f".{f.attribute}" if f.attribute else "")
-        errors.append(UsdValidation.ValidationError(f.name, kind, [site], f"{where}: {f.message}"))
-    return errors
-
-
-def _prim_task(check: Check):
-    def task(prim, time_range=None):
-        return _to_usd_errors(check.run(prim), prim.GetStage())
-
-    return task
-
-
-def _stage_task(check: Check):
-    def task(stage, time_range=None):
-        return _to_usd_errors(check.run(stage), stage)
-
-    return task
-
-
-def _usd_fixer(check: Check):
-    from pxr import UsdValidation
-
-    def prim_of(error, edit_target):
-        for site in error.GetSites():
-            prim = site.GetProperty().GetPrim() if site.IsProperty() else site.GetPrim()
-            if prim:
-                return prim
-        return None
-
-    def can_apply(error, edit_target, time_code):
-        prim = prim_of(error, edit_target)
-        if prim is None:
-            return False
-        arrays = _coefficient_arrays(prim)
-        return degrees_from_lengths(*(0 if arrays[k] is None else len(arrays[k]) for k in (P, Q))) is not None
-
-    def apply(error, edit_target, time_code):
-        prim = prim_of(error, edit_target)
-        if prim is None:
-            return False
-        with Usd.EditContext(prim.GetStage(), edit_target):
-            return check.fix(prim)
-
-    return UsdValidation.ValidationFixer(
-        name=f"{check.name}Fix",
-        description="Re-author shexp:pDegree and shexp:qDegree from the coefficient array lengths.",
-        fixerImplFn=apply,
-        canApplyFn=can_apply,
-        keywords=[KEYWORD],
-        errorName="ShExpCoefficientCount",
-    )
-
-
-def register_with_usd() -> list[str]:
-    """Register the task functions of the validators plugInfo.json declares (idempotent).
-
-    A no-op (returning []) when the plugin is not registered with Plug: the
-    registry only accepts validators whose metadata it has.  Returns the
-    validator names registered by this call.
-    """
-    from pxr import UsdValidation
-
-    registry = UsdValidation.ValidationRegistry()
-    done = []
-    for check in CHECKS:
-        name = check.validator_name
-        if registry.HasValidator(name) or not registry.GetValidatorMetadata(name):
-            continue
-        fixers = [_usd_fixer(check)] if check.fix else []
-        if check.schema is None:
-            registry.RegisterPluginStageValidator(name, _stage_task(check), fixers=fixers)
-        else:
-            registry.RegisterPluginPrimValidator(name, _prim_task(check), fixers=fixers)
-        done.append(name)
-    return done
 
 
 register_with_usd()
