@@ -212,7 +212,7 @@ def test_probe_layer_structure_and_reproducible_captures(tmp_path):
     assert settings["capture_size"] == 8 and settings["fit_samples"] == 256 and settings["seed"] == 0
     record = dict(layer.customLayerData["usdShExp"]["fit"])
     record["alpha_range"] = tuple(record["alpha_range"])
-    assert FitSettings(**record) == options.fit_settings()
+    assert FitSettings.from_record(record) == FitSettings(**record) == options.fit_settings()
     specs = []
     layer.Traverse(Sdf.Path.absoluteRootPath, lambda p: specs.append(p) if p.IsPrimPath() else None)
     for path in specs:

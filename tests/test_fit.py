@@ -137,3 +137,18 @@ def test_she_beats_split_sum_at_mid_and_high_roughness_on_a_real_hdri(fitter):
     result = qa.compare(env, {"she": probe, "splitsum": ss}, alphas=alphas, views=views)
     assert np.all(result.ratio("gold") < 0.8)
     assert np.mean(np.log(result.ratio("dielectric"))) < 0.0
+
+
+def test_a_record_from_before_the_tail_and_attenuation_reads_as_the_model_it_was():
+    """Layers baked before issue 10 record no t_degree / attenuation: they were the talk's model."""
+    from usd_shexp.fit import TALK, FitSettings
+
+    old = {"p_degree": 4, "q_degree": 2, "alpha_range": [0.25, 1.0], "samples": 2048, "seed": 3, "target_face": 32,
+           "refine_steps": 5, "reweight": 2, "reweight_power": 0.5, "alpha_bins": 6}
+    settings = FitSettings.from_record(old)
+    assert settings.t_degree == -1 and settings.attenuation == (0.5, 0.5, 0.5) and settings.alpha_emphasis == 0.0
+    assert settings.seed == 3 and settings.alpha_range == (0.25, 1.0)
+    assert settings == FitSettings(**{**old, "alpha_range": (0.25, 1.0)}, t_degree=TALK.t_degree,
+                                   p_attenuation=0.5, q_attenuation=0.5, t_attenuation=0.5, alpha_emphasis=0.0)
+    with pytest.raises(ValueError, match="unknown fit settings"):
+        FitSettings.from_record({**old, "lobes": 2})

@@ -190,6 +190,22 @@ class FitSettings:
             raise ValueError(f"unknown fit preset {name!r}; choose one of {sorted(PRESETS)}")
         return PRESETS[name]
 
+    @classmethod
+    def from_record(cls, record: dict) -> "FitSettings":
+        """The settings a layer's ``customLayerData["usdShExp"]["fit"]`` records.
+
+        A field that an older layer does not record did not exist when it was
+        baked, so it takes the value the fit had then, the :data:`TALK`
+        model's (no tail, ``c = 1/2``); unknown fields are an error.
+        """
+        unknown = set(record) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f"unknown fit settings {sorted(unknown)} (a newer usd-shexp wrote this layer?)")
+        values = dict(record)
+        if "alpha_range" in values:
+            values["alpha_range"] = tuple(float(a) for a in values["alpha_range"])
+        return replace(TALK, **values)
+
 
 #: The talk's model (HPG 2025): Lp 4, Lq 2, g_l = exp(-l (l+1) alpha / 2), no tail factor.
 TALK = FitSettings(

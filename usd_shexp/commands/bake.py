@@ -7,7 +7,11 @@ import argparse
 import json
 import sys
 
+from ..fit import PRESETS, FitSettings
+from ..usd.diagnostics import classify
 from . import UsageError
+
+_D = FitSettings()  # the default preset, for --help
 
 EPILOG = """exit codes: 0 every probe baked; 1 some probes failed (the others are written,
 unless --strict) or a worker was lost (nothing written); 2 usage, input or I/O error
@@ -38,11 +42,24 @@ def register(subparsers) -> None:
     p.add_argument("--capture-size", type=int, default=64, help="cube-map face size of written captures")
     p.add_argument("--bounces", type=int, default=1, help="diffuse bounces of ray-cast captures")
     p.add_argument("--supersample", type=int, default=2, help="rays per texel edge of ray-cast captures")
-    p.add_argument("--p-degree", type=int, default=4, help="SH degree of the reflection term P")
-    p.add_argument("--q-degree", type=int, default=2, help="SH degree of the half-reflection term Q")
-    p.add_argument("--alpha-range", type=float, nargs=2, default=(0.25, 1.0), metavar=("LO", "HI"),
-                   help="GGX alpha range the fit covers")
-    p.add_argument("--fit-samples", type=int, default=2048, help="(n, v, alpha) samples of the fit")
+    fit = p.add_argument_group(
+        "fit", "the fit's settings (usd_shexp.fit.FitSettings): a preset, and overrides of its fields")
+    fit.add_argument("--fit-preset", choices=sorted(PRESETS), default="default",
+                     help="'default': the measured model and fit; 'talk': the HPG 2025 talk's model (Lp 4, Lq 2, "
+                          "g_l = exp(-l(l+1) alpha/2), no tail factor)")
+    fit.add_argument("--p-degree", type=int, default=argparse.SUPPRESS,
+                     help=f"SH degree of the reflection term P (default: the preset's: {_D.p_degree} for 'default')")
+    fit.add_argument("--q-degree", type=int, default=argparse.SUPPRESS,
+                     help=f"SH degree of the half-reflection term Q (default: the preset's: {_D.q_degree})")
+    fit.add_argument("--t-degree", type=int, default=argparse.SUPPRESS,
+                     help=f"SH degree of the Fresnel-tail factor T, -1 for none (default: the preset's: {_D.t_degree})")
+    fit.add_argument("--alpha-range", type=float, nargs=2, default=argparse.SUPPRESS, metavar=("LO", "HI"),
+                     help=f"GGX alpha range the fit covers (default: the preset's: {_D.alpha_range})")
+    fit.add_argument("--fit-samples", type=int, default=argparse.SUPPRESS,
+                     help=f"(n, v, alpha) samples of the fit (default: the preset's: {_D.samples})")
+    fit.add_argument("--target-face", type=int, default=argparse.SUPPRESS,
+                     help="cube face the capture is resampled to (area-averaged) before the fit's target "
+                          f"integrals (default: the preset's: {_D.target_face})")
     p.add_argument("--seed", type=int, default=0, help="base seed (per-probe seeds derive from it and the prim path)")
     p.add_argument("--time", type=float, default=None, help="bake time code (default: the default time)")
     p.add_argument("-j", "--jobs", type=int, default=1, help="worker processes (0: run in this process)")
@@ -60,20 +77,26 @@ def register(subparsers) -> None:
 def run(args) -> int:
     from ..usd.bake import BakeInputError, BakeOptions, bake_stage
 
-    if (args.capture_size < 1 or args.bounces < 0 or args.supersample < 1 or args.jobs < 0 or args.fit_samples < 1
-            or args.chunk_size < 1):
-        raise UsageError("--capture-size, --supersample, --fit-samples and --chunk-size must be >= 1; "
+    for name in ("p_degree", "q_degree", "t_degree", "alpha_range", "fit_samples", "target_face"):
+        setattr(args, name, getattr(args, name, None))  # None: the preset's value
+    if (args.capture_size < 1 or args.bounces < 0 or args.supersample < 1 or args.jobs < 0 or args.chunk_size < 1
+            or (args.fit_samples is not None and args.fit_samples < 1)
+            or (args.target_face is not None and args.target_face < 1)):
+        raise UsageError("--capture-size, --supersample, --fit-samples, --target-face and --chunk-size must be >= 1; "
                          "--bounces, --jobs >= 0")
     options = BakeOptions(
         capture=args.capture,
         capture_size=args.capture_size,
         bounces=args.bounces,
         supersample=args.supersample,
+        fit_preset=args.fit_preset,
         p_degree=args.p_degree,
         q_degree=args.q_degree,
-        alpha_range=tuple(args.alpha_range),
+        t_degree=args.t_degree,
+        alpha_range=None if args.alpha_range is None else tuple(args.alpha_range),
         seed=args.seed,
         fit_samples=args.fit_samples,
+        target_face=args.target_face,
         chunk_size=args.chunk_size,
         jobs=args.jobs,
         strict=args.strict,
@@ -126,8 +149,6 @@ def run(args) -> int:
 
 def _failure_lines(failed) -> list[str]:
     """Failed probes, one line per reason (with a count and the first probe as the example)."""
-    from ..usd.diagnostics import classify
-
     groups: dict[str, list] = {}
     for f in failed:
         groups.setdefault(classify(f.reason or "")[1], []).append(f)

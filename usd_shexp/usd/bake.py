@@ -62,16 +62,32 @@ import warnings
 from dataclasses import asdict
 from typing import Callable
 
+from pxr import Tf, Usd
+
+from ..atomic_write import write_bytes
+from ..environment import EnvironmentInputError
+from ..plugins import register_plugins
+from ..raycast import CaptureRenderer
+from ..scene import SceneInputError
+from . import bake_executors
+from .bake_guard import LockHeld, OutputLock, remove_temporaries
+from .bake_journal import Baked, Journal, chunk_fingerprint, file_digest, fingerprint
+from .bake_layer import read_baked, write_layer
 from .bake_plan import capture_file, probe_seed  # noqa: F401  (public here since the first release)
-from .bake_report import BakeOptions, BakeReport, ProbeResult, layer_record  # noqa: F401
+from .bake_plan import fingerprint_base, make_chunks, plan, remote_chunk, reuse, task_fingerprint
+from .bake_report import RUN_OPTIONS, BakeOptions, BakeReport, ProbeResult, layer_record  # noqa: F401
+from .bake_worker import write_capture
+from .diagnostics import trap_usd
+from .dome import dome_environment
+from .probes import find_probes, has_volumes
+from .scene_reader import read_scene
 from .stage_io import open_stage
+from .sublayer import relative
 
 CAPTURE_MODES = ("auto", "file", "dome", "raycast")
 LAYER_EXTENSIONS = (".usda", ".usdc", ".usd")
 #: Name of the shared dome capture in the captures folder ('-' never occurs in a prim name).
 DOME_CAPTURE = "dome-environment.exr"
-#: Options that change where or how a bake runs, never its result (left out of the layer's record).
-RUN_OPTIONS = ("jobs", "strict", "incremental", "scheduler")
 
 
 class BakeInputError(Exception):
@@ -105,8 +121,6 @@ def _check_output(output_path: str, stage) -> str:
 
 
 def _open_stage(stage_path: str, sink: list):
-    from .diagnostics import trap_usd
-
     with trap_usd(sink):
         return open_stage(stage_path, BakeInputError)
 
@@ -114,9 +128,6 @@ def _open_stage(stage_path: str, sink: list):
 @contextlib.contextmanager
 def _input_errors(stage_path: str):
     """Scene and dome input errors (missing texture, bad geometry) stop the bake with exit 2."""
-    from ..environment import EnvironmentInputError
-    from ..scene import SceneInputError
-
     try:
         yield
     except (SceneInputError, EnvironmentInputError) as exc:
@@ -125,10 +136,7 @@ def _input_errors(stage_path: str):
 
 def _write_bytes(path: str, data: bytes) -> None:
     os.makedirs(os.path.dirname(path), exist_ok=True)
-    tmp = f"{path}.tmp{os.getpid()}.exr"
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-    os.replace(tmp, path)
+    write_bytes(path, data)
 
 
 # -- the bake ----------------------------------------------------------------------------
@@ -152,16 +160,15 @@ def bake_stage(
     Ctrl-C raises KeyboardInterrupt; either way the finished chunks are
     journaled for ``incremental``.
     """
-    from ..plugins import register_plugins
-
     register_plugins()
-    from .bake_guard import LockHeld, OutputLock, remove_temporaries
-    from .bake_journal import Journal
-
     options = options or BakeOptions()
     if options.capture not in CAPTURE_MODES:
         raise BakeInputError(f"--capture must be one of {', '.join(CAPTURE_MODES)}, got {options.capture!r}")
-    lo, hi = options.alpha_range
+    try:
+        fit_settings = options.fit_settings()
+    except ValueError as exc:  # an unknown preset
+        raise BakeInputError(str(exc)) from None
+    lo, hi = fit_settings.alpha_range
     if not (0.0 < lo < hi <= 1.0):
         raise BakeInputError(f"--alpha-range must satisfy 0 < lo < hi <= 1, got {lo} {hi}")
     if options.chunk_size < 1:
@@ -178,8 +185,6 @@ def bake_stage(
         lock.acquire()
     except LockHeld as exc:
         raise BakeInputError(str(exc)) from None
-    from .diagnostics import trap_usd
-
     usd_messages = []
     try:
         with trap_usd(usd_messages):
@@ -201,14 +206,6 @@ def _io_message(exc: OSError) -> str:
 
 
 def _bake(stage, stage_path, output, report, options, progress, t_start) -> BakeReport:
-    from pxr import Tf, Usd
-
-    from .bake_journal import Journal
-    from .bake_plan import fingerprint_base, make_chunks, plan, reuse, task_fingerprint
-    from .dome import dome_environment
-    from .probes import find_probes, has_volumes
-    from .scene_reader import read_scene
-
     folder = os.path.dirname(output)
     captures_dir = report.captures_dir
     when = Usd.TimeCode.Default() if options.time is None else Usd.TimeCode(options.time)
@@ -218,8 +215,6 @@ def _bake(stage, stage_path, output, report, options, progress, t_start) -> Bake
         scene = read_scene(stage, when) if need_scene else None
         renderer = None
         if scene is not None and scene.triangle_count > 0:
-            from ..raycast import CaptureRenderer
-
             renderer = CaptureRenderer(scene, seed=options.seed)
         report.scene_hash = scene.content_hash() if scene is not None else None
         report.timings["scene_s"] = _time.perf_counter() - t_start
@@ -246,27 +241,21 @@ def _bake(stage, stage_path, output, report, options, progress, t_start) -> Bake
     base = fingerprint_base(options)
     for t in tasks:
         t["fingerprint"] = task_fingerprint(t, base, report.scene_hash)
-        t["capture_rel"] = _relative(t["capture_out"], folder)
+        t["capture_rel"] = relative(t["capture_out"], folder)
         t["planned_mode"] = t["mode"]
     chunks = make_chunks(tasks, options.chunk_size)
     if dome_sites:  # one shared capture, fitted alone
-        from .bake_journal import chunk_fingerprint, file_digest, fingerprint
-
         dome_out = os.path.join(captures_dir, DOME_CAPTURE)
-        from .bake_worker import write_capture
-
         write_capture(dome_env.to_cube(options.capture_size), dome_out)
         fp = fingerprint({**base, "mode": "dome", "dome": file_digest(dome_out)})
         chunks.append({"index": len(chunks), "fingerprint": chunk_fingerprint([fp]), "dome": True, "probes": [
             {"path": dome_sites[0].path, "mode": "written", "planned_mode": "dome", "capture_out": dome_out,
-             "capture_rel": _relative(dome_out, folder), "fingerprint": fp, "generated": dome_sites[0].generated}
+             "capture_rel": relative(dome_out, folder), "fingerprint": fp, "generated": dome_sites[0].generated}
         ]})
     report.chunks = len(chunks)
     journal = Journal(output)
     done = len(report.probes)
     if options.incremental:
-        from .bake_layer import read_baked
-
         previous = read_baked(output)
         previous.update(journal.load())
         pending = []
@@ -305,8 +294,6 @@ def _bake(stage, stage_path, output, report, options, progress, t_start) -> Bake
         report.timings["total_s"] = _time.perf_counter() - t_start
         return report
     t_write = _time.perf_counter()
-    from .bake_layer import write_layer
-
     by_path = {s.path: s for s in sites}
     items = []
     for r in report.baked:
@@ -325,16 +312,8 @@ def _bake(stage, stage_path, output, report, options, progress, t_start) -> Bake
     return report
 
 
-def _relative(path: str, start: str) -> str:
-    from .bake_layer import relative
-
-    return relative(path, start)
-
-
 def _shared_state(options: BakeOptions, scene, renderer, pending: list[dict]) -> dict:
     """What every worker needs once: the scene and its lighting solve (when ray casting), fit settings."""
-    from .bake_journal import fingerprint
-
     raycast = any(t["mode"] == "raycast" for c in pending for t in c["probes"])
     capture_args = {"face_size": options.capture_size, "bounces": options.bounces, "supersample": options.supersample}
     irradiance = {options.bounces: renderer.irradiance(options.bounces)} if raycast and renderer else {}
@@ -351,8 +330,6 @@ def _shared_state(options: BakeOptions, scene, renderer, pending: list[dict]) ->
 
 
 def _executor(options: BakeOptions, shared: dict, renderer, pending: list[dict]):
-    from . import bake_executors
-
     if options.scheduler:
         try:
             return bake_executors.DaskCluster(shared, options.scheduler)
@@ -366,10 +343,6 @@ def _executor(options: BakeOptions, shared: dict, renderer, pending: list[dict])
 
 def _run_chunks(pending, report, options, scene, renderer, dome_sites, journal, folder, progress, done, total) -> int:
     """Run the pending chunks; journal each as it comes back; fill ``report``.  Returns ``done``."""
-    from .bake_executors import WorkerLost
-    from .bake_journal import Baked
-    from .bake_plan import remote_chunk
-
     t0 = _time.perf_counter()
     shared = _shared_state(options, scene, renderer, pending)
     report.timings["shared_s"] = _time.perf_counter() - t0
@@ -402,7 +375,7 @@ def _run_chunks(pending, report, options, scene, renderer, dome_sites, journal, 
                     executor.cancel()
                     report.aborted = True
                     break
-        except WorkerLost as exc:
+        except bake_executors.WorkerLost as exc:
             report.aborted = True
             report.interrupted = f"{exc}; {report.chunks_run} finished chunks are journaled: rerun with --incremental"
             report.warnings.append(report.interrupted)

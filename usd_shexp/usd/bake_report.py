@@ -8,10 +8,15 @@ also grouped by cause (``diagnostics``).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
+from .. import __version__
 from ..fit import FitSettings
 from ..probe import ShExpProbe
+from .diagnostics import summarise
+
+#: Options that change where or how a bake runs, never its result (left out of the layer's record).
+RUN_OPTIONS = ("jobs", "strict", "incremental", "scheduler")
 
 
 @dataclass(frozen=True)
@@ -19,8 +24,12 @@ class BakeOptions:
     """Settings of one bake (the CLI flags of ``usd-shexp bake``).
 
     ``time``: bake time code (None: the default time); ``capture_size``: face
-    of ray-cast and resampled captures; ``fit_samples``/``target_face``: the
-    fit's sample count and target-quadrature cube face (:class:`FitSettings`);
+    of ray-cast and resampled captures.  The fit's settings are stated once,
+    in :class:`FitSettings`: ``fit_preset`` names one of its presets
+    (``"default"``, the measured one, or ``"talk"``), and ``p_degree``,
+    ``q_degree``, ``t_degree``, ``alpha_range``, ``fit_samples`` (its
+    ``samples``) and ``target_face`` override the preset where they are not
+    None; ``seed`` is the bake's base seed, also the fit's;
     ``chunk_size``: probes per chunk (captured and fitted together);
     ``incremental``: re-use unchanged probes of an earlier bake of this
     output; ``scheduler``: a Dask scheduler address (``tcp://host:8786``) to
@@ -31,24 +40,29 @@ class BakeOptions:
     capture_size: int = 64
     bounces: int = 1
     supersample: int = 2
-    p_degree: int = 4
-    q_degree: int = 2
-    alpha_range: tuple[float, float] = (0.25, 1.0)
+    p_degree: int | None = None
+    q_degree: int | None = None
+    alpha_range: tuple[float, float] | None = None
     seed: int = 0
-    fit_samples: int = 2048
-    target_face: int = 32
+    fit_samples: int | None = None
+    target_face: int | None = None
     chunk_size: int = 64
     jobs: int = 1
     strict: bool = False
     time: float | None = None
     incremental: bool = False
     scheduler: str | None = None
+    t_degree: int | None = None
+    fit_preset: str = "default"
 
     def fit_settings(self) -> FitSettings:
-        lo, hi = self.alpha_range
-        return FitSettings(
-            self.p_degree, self.q_degree, (float(lo), float(hi)), self.fit_samples, self.seed, self.target_face
-        )
+        """The preset with this bake's overrides (``ValueError`` for an unknown preset)."""
+        overrides = {"p_degree": self.p_degree, "q_degree": self.q_degree, "t_degree": self.t_degree,
+                     "samples": self.fit_samples, "target_face": self.target_face}
+        overrides = {k: int(v) for k, v in overrides.items() if v is not None}
+        if self.alpha_range is not None:
+            overrides["alpha_range"] = (float(self.alpha_range[0]), float(self.alpha_range[1]))
+        return replace(FitSettings.preset(self.fit_preset), seed=self.seed, **overrides)
 
 
 @dataclass
@@ -99,8 +113,6 @@ class BakeReport:
     @property
     def diagnostics(self) -> list:
         """:attr:`warnings` grouped by cause (:func:`usd_shexp.usd.diagnostics.summarise`)."""
-        from .diagnostics import summarise
-
         return summarise(self.warnings)
 
     @property
@@ -164,12 +176,9 @@ class BakeReport:
 def layer_record(report: BakeReport) -> dict:
     """``customLayerData["usdShExp"]``: bake settings, the full FitSettings, version, scene hash.
 
-    ``FitSettings(**record["fit"])`` rebuilds the fit exactly (the validator's reproduction).
+    ``FitSettings.from_record(record["fit"])`` rebuilds the fit exactly (the validator's reproduction).
     """
     from pxr import Gf
-
-    from .. import __version__
-    from .bake import RUN_OPTIONS
 
     def vt(d: dict) -> dict:
         return {k: (Gf.Vec2d(*v) if isinstance(v, tuple) else v) for k, v in d.items() if v is not None}
