@@ -15,6 +15,7 @@ import numpy as np
 from pxr import Gf, Usd, UsdGeom
 
 from usd_shexp.probe import ShExpProbe
+from usd_shexp.usd.probe_io import write_probe
 
 #: The volume of :func:`probe_stage`: centre, size, spacing -> a 3 x 2 x 2 grid.
 VOLUME = dict(centre=(1.0, 1.0, 0.0), size=(4.0, 2.0, 2.0), spacing=(2.0, 2.0, 2.0))
@@ -57,7 +58,7 @@ def probe_stage(path: str, seed: int = 0, **probe_kwargs) -> dict[str, ShExpProb
         probe = random_probe(rng, **probe_kwargs)
         if radius is not None:
             probe.extra["influence_radius"] = radius
-        probe.write(xf.GetPrim())
+        write_probe(probe, xf.GetPrim())
         probes[prim_path] = probe
     cube = UsdGeom.Cube.Define(stage, "/World/Volume")
     cube.CreateSizeAttr(1.0)
@@ -75,7 +76,7 @@ def probe_stage(path: str, seed: int = 0, **probe_kwargs) -> dict[str, ShExpProb
         xf = UsdGeom.Xform.Define(stage, f"/World/Volume/probe_{'_'.join(f'{c:02d}' for c in cell)}")
         xf.AddTranslateOp().Set(Gf.Vec3d(*((world - centre) / size)))  # local: under the volume's scale
         probe = random_probe(rng, **probe_kwargs)
-        probe.write(xf.GetPrim())
+        write_probe(probe, xf.GetPrim())
         probes[str(xf.GetPath())] = probe
     stage.GetRootLayer().Save()
     return probes

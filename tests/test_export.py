@@ -25,7 +25,7 @@ from usd_shexp.brdf import dfg_table  # noqa: E402
 from usd_shexp.cli import main  # noqa: E402
 from usd_shexp.export import SHADER_PATH  # noqa: E402
 from usd_shexp.usd.export_stage import ExportError, export_stage  # noqa: E402
-from usd_shexp.usd.probe_io import read_probe  # noqa: E402
+from usd_shexp.usd.probe_io import read_probe, write_probe  # noqa: E402
 
 FILES = ["dfg.exr", "dfg.f32", "probes.json", "probes.shexp", "shexp.glsl"]
 
@@ -144,7 +144,7 @@ def test_a_lone_probe_covers_the_stage(tmp_path):
     xf.AddTranslateOp().Set(Gf.Vec3d(0.5, 0.0, 0.0))
     probe = random_probe(np.random.default_rng(0))
     probe.extra["influence_radius"] = 0.0  # authored, but the schema's "renderer's choice"
-    probe.write(xf.GetPrim())
+    write_probe(probe, xf.GetPrim())
     stage.GetRootLayer().Save()
     export_stage(str(tmp_path / "lone.usda"), str(tmp_path / "out"))
     (record,) = json.loads((tmp_path / "out" / "probes.json").read_text())["records"]
@@ -156,7 +156,7 @@ def test_tail_and_attenuation_are_carried(tmp_path):
     stage = Usd.Stage.CreateNew(str(tmp_path / "tail.usda"))
     xf = UsdGeom.Xform.Define(stage, "/Probe")
     probe = random_probe(np.random.default_rng(4), t_degree=2, attenuation=(0.25, 0.1, 0.375))
-    probe.write(xf.GetPrim())
+    write_probe(probe, xf.GetPrim())
     stage.GetRootLayer().Save()
     if not read_probe(xf.GetPrim()).bit_equal(probe):
         pytest.skip("probe_io does not store the attenuation / tail block yet")
@@ -223,7 +223,7 @@ def test_probes_of_different_models_are_refused(tmp_path):
     stage = Usd.Stage.CreateNew(str(tmp_path / "two.usda"))
     rng = np.random.default_rng(1)
     for name, degree in (("A", 4), ("B", 3)):
-        random_probe(rng, p_degree=degree).write(UsdGeom.Xform.Define(stage, f"/{name}").GetPrim())
+        write_probe(random_probe(rng, p_degree=degree), UsdGeom.Xform.Define(stage, f"/{name}").GetPrim())
     stage.GetRootLayer().Save()
     with pytest.raises(ExportError, match="</B> has a different probe model than </A>"):
         export_stage(str(tmp_path / "two.usda"), str(tmp_path / "out"))

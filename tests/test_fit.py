@@ -152,3 +152,42 @@ def test_a_record_from_before_the_tail_and_attenuation_reads_as_the_model_it_was
                                    p_attenuation=0.5, q_attenuation=0.5, t_attenuation=0.5, alpha_emphasis=0.0)
     with pytest.raises(ValueError, match="unknown fit settings"):
         FitSettings.from_record({**old, "lobes": 2})
+
+
+def test_grouped_target_tables_equal_the_dense_products():
+    from usd_shexp.fit import fit_samples, target_weights
+    from usd_shexp.target_tables import TargetTables
+
+    n, v, alpha = fit_samples(512, (0.25, 1.0), seed=3)
+    w0, w1 = target_weights(n, v, alpha, 8)
+    tables = TargetTables(n, w0, w1)
+    assert sorted(np.concatenate([rows for rows, _, _ in tables.groups]).tolist()) == list(range(512))
+    assert tables.nbytes < 0.8 * (w0.nbytes + w1.nbytes)  # the exact zeros below the surface are gone
+    radiance = np.random.default_rng(0).random((w0.shape[1], 5)).astype(np.float32)
+    e0, e1 = tables.products(radiance)
+    np.testing.assert_allclose(e0, w0.astype(np.float64) @ radiance, rtol=1e-5)
+    np.testing.assert_allclose(e1, w1.astype(np.float64) @ radiance, rtol=1e-5)
+
+
+def test_factored_and_tabulated_normal_matrices_agree_with_the_dense_sum():
+    from usd_shexp.refine import TABLE_MIN_PROBLEMS, Refiner
+
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(size=(300, 6)), rng.normal(size=(300, 3))
+    refiner = Refiner(a, b)
+    p = TABLE_MIN_PROBLEMS
+    u, w = (rng.random((300, p)).astype(np.float32) + 0.5 for _ in range(2))
+    c11, c22 = (rng.random((300, p)).astype(np.float32) + 0.1 for _ in range(2))
+    c12 = (0.9 * np.sqrt(c11 * c22) * rng.uniform(-1, 1, (300, p))).astype(np.float32)  # a PSD 2 x 2 per sample
+    sqrt_det = np.sqrt(c11 * c22 - c12 * c12)
+    table = refiner._normal_matrix(u, w, c11, c12, c22, sqrt_det)  # p problems: the outer-product table
+    factored = refiner._normal_matrix(u[:, :3], w[:, :3], c11[:, :3], c12[:, :3], c22[:, :3], sqrt_det[:, :3])
+    for q in range(3):  # J^T J = sum_s [h_xx a a^T, h_xt a b^T; ., h_tt b b^T]
+        u64, w64 = u[:, q].astype(np.float64), w[:, q].astype(np.float64)
+        h_tt = c22[:, q] * w64 * w64
+        h_xt = c12[:, q] * u64 * w64 + h_tt
+        h_xx = c11[:, q] * u64 * u64 + c12[:, q] * u64 * w64 + h_xt
+        dense = np.block([[(a * h_xx[:, None]).T @ a, (a * h_xt[:, None]).T @ b],
+                          [(b * h_xt[:, None]).T @ a, (b * h_tt[:, None]).T @ b]])
+        np.testing.assert_allclose(table[q], dense, rtol=1e-4, atol=1e-4 * np.abs(dense).max())
+        np.testing.assert_allclose(factored[q], dense, rtol=1e-4, atol=1e-4 * np.abs(dense).max())

@@ -434,3 +434,43 @@ def test_plugin_registers_with_usdview_standin(probe_stage):
     assert result["count"] == 4
     assert result["selected"] == ["/World/Probes/a", "/World/Probes/b", "/World/Probes/c", "/World/Probes/broken"]
     assert result["status"] == ["SHE Probes: selected 4 probes"]
+
+
+def _spots(count: int):
+    """``count`` small lat-long captures that differ in one texel, and a copy of the first."""
+    envs = []
+    for i in range(count):
+        data = sky().data.copy()
+        data[5, i] = (4.0, 3.0, 2.0)
+        envs.append(Environment.from_latlong(data))
+    return envs + [Environment.from_latlong(envs[0].data.copy())]
+
+
+def _precompute_then_render(envs, jobs):
+    from usd_shexp.capture_cache import ArrayCache
+    from usd_shexp.preview_captures import precompute
+
+    cache = ArrayCache(None)
+    opts = dict(alphas=(0.5,), resolution=12, splitsum_face=8, splitsum_samples=16)
+    done = precompute(envs, cache, preview.view_samples(12), "+z", (0.5,), face=8, samples=16, jobs=jobs)
+    misses = cache.misses
+    renders = [preview.render_probe(make_probe(1), "/p", env, cache=cache, **opts) for env in envs]
+    assert cache.misses == misses  # every capture's work was there
+    fresh = [preview.render_probe(make_probe(1), "/p", env, **opts) for env in envs]
+    for r, f in zip(renders, fresh):
+        assert preview.error_rows(r) == preview.error_rows(f)
+        for key in f.images:
+            assert np.array_equal(r.images[key], f.images[key])
+    return done
+
+
+def test_precompute_fills_the_cache_once_per_distinct_capture():
+    from usd_shexp import task_pool
+
+    assert _precompute_then_render(_spots(2), jobs=2) == 2  # 3 captures, 2 distinct; few: in this process
+    assert [task_pool.pool_size(n, 2) for n in (1, 4, 5, 40)] == [1, 1, 2, 2]
+
+
+@pytest.mark.slow
+def test_precompute_in_a_process_pool_gives_the_same_pixels():
+    assert _precompute_then_render(_spots(5), jobs=2) == 5  # 5 distinct captures > 2 per job: spawn pool

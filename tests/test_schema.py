@@ -171,7 +171,7 @@ def test_a_probe_without_the_new_attributes_reads_as_the_talks_model(tmp_path):
     stage, prim = new_xform(tmp_path)
     probe = random_probe(t_degree=-1)
     probe.attenuation = (0.5, 0.5, 0.5)
-    probe.write(prim)
+    write_probe(probe, prim)
     for name in (names.T_DEGREE, names.T, names.P_ATTENUATION, names.Q_ATTENUATION, names.T_ATTENUATION):
         assert prim.RemoveProperty(name)
     stage, prim = reopen(stage)
@@ -203,10 +203,10 @@ def test_fallbacks_on_a_prim_and_where_the_apis_apply(tmp_path):
 def test_round_trip_is_bit_identical(tmp_path, fmt, degrees):
     probe = random_probe(degrees[0], degrees[1], seed=sum(degrees), t_degree=degrees[2])
     stage, prim = new_xform(tmp_path, f"probes.{fmt}")
-    probe.write(prim)
+    write_probe(probe, prim)
     stage, prim = reopen(stage)
     assert prim.HasAPI(names.LIGHT_PROBE_API)
-    back = ShExpProbe.read(prim)
+    back = read_probe(prim)
     assert back.bit_equal(probe)
     assert back.p.dtype == np.float32 and back.p.tobytes() == probe.p.tobytes()
     assert (back.samples, back.seed, back.fit_error) == (probe.samples, probe.seed, probe.fit_error)
@@ -229,9 +229,9 @@ def test_unknown_fit_error_and_optional_attributes(tmp_path):
 
 def test_rewriting_a_probe_replaces_it(tmp_path):
     stage, prim = new_xform(tmp_path)
-    random_probe(seed=1).write(prim)
+    write_probe(random_probe(seed=1), prim)
     second = random_probe(2, 1, seed=2)
-    second.write(prim)
+    write_probe(second, prim)
     assert read_probe(prim).bit_equal(second)
     assert prim.GetAppliedSchemas().count(names.LIGHT_PROBE_API) == 1
 
@@ -241,7 +241,7 @@ def test_colour_space_is_usd_metadata(tmp_path):
     probe = random_probe()
     probe.color_space = "lin_ap1_scene"
     stage, prim = new_xform(tmp_path)
-    probe.write(prim)
+    write_probe(probe, prim)
     for name in (names.P, names.Q):
         assert prim.GetAttribute(name).GetColorSpace() == "lin_ap1_scene"
     stage, prim = reopen(stage)
@@ -250,7 +250,7 @@ def test_colour_space_is_usd_metadata(tmp_path):
 
 def test_colour_space_from_colorspaceapi_and_default(tmp_path):
     stage, prim = new_xform(tmp_path)
-    random_probe().write(prim)
+    write_probe(random_probe(), prim)
     for name in (names.P, names.Q):
         prim.GetAttribute(name).ClearMetadata("colorSpace")
     assert read_probe(prim).color_space == "lin_rec709_scene"  # nothing authored anywhere
@@ -265,7 +265,7 @@ def test_unknown_colour_space_is_refused(tmp_path):
     probe.color_space = "acescg-ish"
     _, prim = new_xform(tmp_path)
     with pytest.raises(ProbeDataError, match=r"</World/Probe>\.shexp:p.*acescg-ish"):
-        probe.write(prim)
+        write_probe(probe, prim)
     assert not prim.HasAPI(names.LIGHT_PROBE_API)  # nothing authored
 
 
@@ -294,7 +294,7 @@ def test_write_refuses_a_prim_without_a_transform(tmp_path):
     stage, _ = new_xform(tmp_path)
     scope = stage.DefinePrim("/World/Scope", "Scope")
     with pytest.raises(ProbeDataError, match=r"</World/Scope>.*Xformable"):
-        random_probe().write(scope)
+        write_probe(random_probe(), scope)
 
 
 # -- read errors ------------------------------------------------------------------------
@@ -375,11 +375,11 @@ def _negative_radius(prim):
 )
 def test_read_errors_name_the_prim_and_attribute(tmp_path, corrupt, attribute, message):
     stage, prim = new_xform(tmp_path)
-    random_probe().write(prim)
+    write_probe(random_probe(), prim)
     corrupt(prim)
     stage, prim = reopen(stage)
     with pytest.raises(ProbeDataError, match=message) as err:
-        ShExpProbe.read(prim)
+        read_probe(prim)
     assert f"</World/Probe>.{attribute}" in str(err.value)
     assert isinstance(err.value, ValueError)
 
@@ -450,7 +450,8 @@ def test_write_probe_without_registration_says_how_to_fix_it(tmp_path):
         prim = UsdGeom.Xform.Define(stage, "/Probe").GetPrim()
         import numpy as np
         from usd_shexp import ShExpProbe
-        ShExpProbe(p=np.zeros((25, 3)), q=np.zeros((8, 3))).write(prim)
+        from usd_shexp.usd.probe_io import write_probe
+        write_probe(ShExpProbe(p=np.zeros((25, 3)), q=np.zeros((8, 3))), prim)
         """
     )
     assert run.returncode != 0
@@ -492,7 +493,7 @@ def test_root_plugin_info_includes_sibling_plugins(tmp_path):
 def test_stage_without_the_plugin_opens_and_reads_as_plain_attributes(tmp_path):
     probe = random_probe(seed=5)
     stage, prim = new_xform(tmp_path)
-    probe.write(prim)
+    write_probe(probe, prim)
     stage.Save()
     run = run_python(
         f"""

@@ -32,6 +32,7 @@ from usd_shexp.export.dfg_files import dfg_texels  # noqa: E402
 from usd_shexp.export.probe_buffer import layout_of, pack_records, probe_coefficients  # noqa: E402
 from usd_shexp.probe import ShExpProbe  # noqa: E402
 from usd_shexp.usd.export_stage import export_stage  # noqa: E402
+from usd_shexp.usd.probe_io import read_probe  # noqa: E402
 
 SAMPLES = 4096
 FLOAT32_BUDGET = 1e-3
@@ -302,7 +303,7 @@ def test_shipped_sample_exports_and_decodes(gl, tmp_path):
         assert main(["export", layer, "-o", str(bundle), "--dtype", dtype]) == 0
         assert sorted(os.listdir(bundle)) == ["dfg.exr", "dfg.f32", "probes.json", "probes.shexp", "shexp.glsl"]
         manifest = json.loads((bundle / "probes.json").read_text())
-        probes = [ShExpProbe.read(stage.GetPrimAtPath(r["prim"])) for r in manifest["records"]]
+        probes = [read_probe(stage.GetPrimAtPath(r["prim"])) for r in manifest["records"]]
         assert len(probes) == manifest["probeCount"] == len(baked.baked) > 3
         sets = sample_sets(probes, samples=512)
         err = relative_error(gpu_evaluate(gl, (bundle / "probes.shexp").read_bytes(), sets), numpy_evaluate(probes, sets))

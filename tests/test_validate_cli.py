@@ -27,7 +27,7 @@ from usd_shexp.environment import Environment
 from usd_shexp.fit import fit
 from usd_shexp.probe import ShExpProbe
 from usd_shexp.splitsum import SplitSum
-from usd_shexp.usd.probe_io import CAPTURE, LEGACY_SPLIT_SUM, P, read_probe
+from usd_shexp.usd.probe_io import CAPTURE, LEGACY_SPLIT_SUM, P, read_probe, write_probe
 from usd_shexp.usd.validate import DEFAULT_QA_SAMPLE, NOT_BAKED, capture_face, sample_probes, validate_stage
 
 REPO = Path(__file__).resolve().parent.parent
@@ -54,7 +54,7 @@ def new_stage(path: Path) -> Usd.Stage:
 
 def add_probe(stage, path: str, probe: ShExpProbe, capture: str | None = None, splitsum: str | None = None):
     prim = UsdGeom.Xform.Define(stage, path).GetPrim()
-    probe.write(prim)
+    write_probe(probe, prim)
     if capture:
         prim.GetAttribute(CAPTURE).Set(Sdf.AssetPath(capture))
     if splitsum:

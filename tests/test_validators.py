@@ -18,7 +18,9 @@ from pxr import Gf, Plug, Sdf, Usd, UsdGeom, UsdValidation, Vt
 
 from usd_shexp.probe import ShExpProbe
 from usd_shexp.usd import validators as v
-from usd_shexp.usd.probe_io import ALPHA_RANGE, CAPTURE, LEGACY_SPLIT_SUM, P, P_DEGREE, Q, VOLUME_SPACING
+from usd_shexp.usd.probe_io import (
+    ALPHA_RANGE, CAPTURE, LEGACY_SPLIT_SUM, P, P_DEGREE, Q, VOLUME_SPACING, write_probe,
+)
 
 REPO = Path(__file__).resolve().parent.parent
 PLUGIN_DIR = REPO / "plugins" / "shexpValidators"
@@ -41,7 +43,7 @@ def good_stage(folder: Path, capture: str | None = None) -> Usd.Stage:
     stage.SetDefaultPrim(world.GetPrim())
     probe = UsdGeom.Xform.Define(stage, "/World/Probe")
     probe.AddTranslateOp().Set(Gf.Vec3d(0.0, 1.0, 0.0))
-    good_probe().write(probe.GetPrim())
+    write_probe(good_probe(), probe.GetPrim())
     if capture:
         probe.GetPrim().GetAttribute(CAPTURE).Set(Sdf.AssetPath(capture))
     volume = UsdGeom.Cube.Define(stage, "/World/Volume")

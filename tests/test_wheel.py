@@ -33,14 +33,15 @@ from usd_shexp.plugins import register_plugins
 paths = register_plugins()
 from pxr import Usd, UsdGeom
 from usd_shexp import ShExpProbe
+from usd_shexp.usd.probe_io import read_probe, write_probe
 rng = np.random.default_rng(3)
 probe = ShExpProbe(p=rng.standard_normal((25, 3)), q=rng.standard_normal((8, 3)), samples=99, seed=4)
 stage = Usd.Stage.CreateNew("installed.usdc")
-probe.write(UsdGeom.Xform.Define(stage, "/Probe").GetPrim())
+write_probe(probe, UsdGeom.Xform.Define(stage, "/Probe").GetPrim())
 stage.Save()
 del stage
 reopened = Usd.Stage.Open("installed.usdc")
-back = ShExpProbe.read(reopened.GetPrimAtPath("/Probe"))
+back = read_probe(reopened.GetPrimAtPath("/Probe"))
 print(json.dumps({"module": usd_shexp.__file__, "paths": paths, "bit_equal": back.bit_equal(probe)}))
 """
 

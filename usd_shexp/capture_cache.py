@@ -35,6 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .atomic_write import atomic_path
+
 #: Bumped when the layout of an entry changes.
 FORMAT = 1
 #: Modules whose source determines cached values (their hash is part of every key).
@@ -47,6 +49,7 @@ CODE_MODULES = (
     "usd_shexp.reference",
     "usd_shexp.quadrature_kernel",
     "usd_shexp.qa",
+    "usd_shexp.preview_captures",
 )
 
 
@@ -114,14 +117,11 @@ class ArrayCache:
         if self.root is None:
             return
         target = self.path(key)
-        tmp = target.with_name(f".{target.stem}.{os.getpid()}.tmp.npz")
         try:
             self.root.mkdir(parents=True, exist_ok=True)
-            np.savez(tmp, **arrays)
-            os.replace(tmp, target)
+            with atomic_path(target) as tmp:
+                np.savez(tmp, **arrays)
         except OSError as exc:
-            if tmp.exists():
-                tmp.unlink()
             warnings.warn(f"usd-shexp cache {self.root}: cannot write an entry ({exc}); going on without it",
                           stacklevel=2)
 

@@ -15,15 +15,14 @@ import argparse
 import importlib
 import sys
 
+from . import __version__
+from .commands import UsageError  # noqa: F401  (re-exported: ``usd_shexp.cli.UsageError`` still works)
+from .plugins import register_plugins
+
 COMMANDS = ("bake", "validate", "preview", "export")
 
 
-from .commands import UsageError  # re-exported: ``usd_shexp.cli.UsageError`` still works
-
-
 def build_parser() -> argparse.ArgumentParser:
-    from . import __version__
-
     parser = argparse.ArgumentParser(
         prog="usd-shexp",
         description="Spherical Harmonic Exponential (SHE) glossy reflection probes for OpenUSD.",
@@ -37,8 +36,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     # Register usd-shexp's USD plugins before anything imports pxr.
-    from .plugins import register_plugins
-
     register_plugins()
     parser = build_parser()
     args = parser.parse_args(argv)

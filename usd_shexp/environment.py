@@ -20,6 +20,7 @@ from functools import cached_property, lru_cache
 import numpy as np
 
 from . import colorspace, cubemap, latlong
+from .atomic_write import atomic_path
 
 LATLONG, CUBE = "latlong", "cube"
 
@@ -251,17 +252,14 @@ class Environment:
         spec.attribute("textureformat", "CubeFace Environment" if self.layout == CUBE else "LatLong Environment")
         spec.attribute("compression", "zip")
         spec.attribute("DateTime", "")  # no time stamp: same pixels, same bytes
-        ext = os.path.splitext(path)[1]
-        tmp = f"{path}.tmp{os.getpid()}{ext}"
-        out = oiio.ImageOutput.create(path)
-        if out is None or not out.open(tmp, spec):
-            raise OSError(f"{path}: cannot write image: {oiio.geterror()}")
-        ok = out.write_image(np.ascontiguousarray(img, dtype=np.float32))
-        out.close()
-        if not ok:
-            os.unlink(tmp)
-            raise OSError(f"{path}: failed writing image: {oiio.geterror()}")
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            out = oiio.ImageOutput.create(path)
+            if out is None or not out.open(tmp, spec):
+                raise OSError(f"{path}: cannot write image: {oiio.geterror()}")
+            ok = out.write_image(np.ascontiguousarray(img, dtype=np.float32))
+            out.close()
+            if not ok:
+                raise OSError(f"{path}: failed writing image: {oiio.geterror()}")
 
     # -- geometry -----------------------------------------------------------
     @property

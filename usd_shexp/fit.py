@@ -16,7 +16,9 @@ probe with the same settings):
   ``W0[s, t] = w_t D V max(n.l, 0)`` and ``W1[s, t] = W0[s, t] (1 - v.h)^5``
   (:mod:`usd_shexp.reference` with the environment replaced by unit texels),
   so that the exact targets of a probe are two matrix products,
-  ``E0 = W0 L`` and ``E1 = W1 L`` for the capture's texel radiance ``L``.
+  ``E0 = W0 L`` and ``E1 = W1 L`` for the capture's texel radiance ``L``
+  (held without their exact zeros, grouped by the samples' normals:
+  :class:`usd_shexp.target_tables.TargetTables`).
 
 Per batch of probes (:meth:`Fitter.fit_many`; every probe-and-channel pair
 is an independent problem solved side by side):
@@ -56,6 +58,8 @@ from .brdf import dfg_table, ggx_d, schlick_weight, smith_v
 from .environment import CUBE, Environment
 from .probe import ShExpProbe, design_matrix, reflect_frame, tail_matrix
 from .refine import EXP_CAP, Refiner
+from .target_tables import TargetTables
+from .sampling import tangent_frames
 from .sh import TALK_ATTENUATION, num_coefficients
 
 #: Target floor as a fraction of the capture's mean radiance (max over channels).
@@ -95,10 +99,7 @@ def fit_samples(count: int, alpha_range: tuple[float, float], seed: int) -> tupl
     # Cosine-distributed v about n: n.v = sqrt(u), azimuth uniform.
     mu = np.sqrt(u[:, 2])
     psi = 2.0 * np.pi * u[:, 3]
-    helper = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-    t1 = np.cross(n, helper)
-    t1 /= np.linalg.norm(t1, axis=-1, keepdims=True)
-    t2 = np.cross(n, t1)
+    t1, t2 = tangent_frames(n)
     st = np.sqrt(np.maximum(0.0, 1.0 - mu * mu))
     v = mu[:, None] * n + st[:, None] * (np.cos(psi)[:, None] * t1 + np.sin(psi)[:, None] * t2)
     lo, hi = np.sqrt(alpha_range[0]), np.sqrt(alpha_range[1])
@@ -248,7 +249,7 @@ class Fitter:
         q, r_ = np.linalg.qr(self.design)
         self._r_inv_qt = np.linalg.solve(r_, q.T)  # least-squares solver of the log fit, (K, M)
         self.refiner = Refiner(self.design, self.tail)
-        self.w0, self.w1 = target_weights(self.n, self.v, self.alpha, settings.target_face)
+        self.target_tables = TargetTables(self.n, *target_weights(self.n, self.v, self.alpha, settings.target_face))
         table = dfg_table()
         self.albedo = table.albedo(nv, self.alpha)  # S(n.v, alpha)
         self.scale, self.bias = table.scale_bias(nv, self.alpha)  # A, B
@@ -277,7 +278,8 @@ class Fitter:
         """Exact-quadrature ``E0, E1`` at the fit samples, ``(M, 3)`` each."""
         lrad = self.capture_radiance(env)
         with one_blas_thread():
-            return (self.w0 @ lrad).astype(np.float64), (self.w1 @ lrad).astype(np.float64)
+            e0, e1 = self.target_tables.products(lrad)
+        return e0.astype(np.float64), e1.astype(np.float64)
 
     # -- solve ----------------------------------------------------------------
     def fit(self, env: Environment) -> ShExpProbe:
@@ -296,8 +298,9 @@ class Fitter:
         t, c, b = rad.shape
         flat = rad.reshape(t, c * b)
         with one_blas_thread():
-            e0 = (self.w0 @ flat).astype(np.float64).reshape(-1, c, b).transpose(2, 0, 1)  # (B, M, 3)
-            e1 = (self.w1 @ flat).astype(np.float64).reshape(-1, c, b).transpose(2, 0, 1)
+            e0, e1 = self.target_tables.products(flat)
+        e0 = e0.astype(np.float64).reshape(-1, c, b).transpose(2, 0, 1)  # (B, M, 3)
+        e1 = e1.astype(np.float64).reshape(-1, c, b).transpose(2, 0, 1)
         levels = np.array([np.max(e.mean_radiance()) for e in envs])
         return self.fit_targets(e0, e1, levels, [e.source for e in envs], return_exceptions)
 
@@ -325,7 +328,7 @@ class Fitter:
             x, tt = self._refine(x, tt, t0, t1, count)
             coeffs = x.reshape(x.shape[0], count, 3).transpose(1, 0, 2)  # (B, K, 3)
             tails = tt.reshape(tt.shape[0], count, 3).transpose(1, 0, 2)  # (B, Kt, 3)
-            pred = np.exp(np.minimum(np.einsum("mk,bkc->bmc", self.design, coeffs), EXP_CAP)) * self.albedo[None, :, None]
+            pred = (np.exp(np.minimum(self.design @ x, EXP_CAP)) * self.albedo[:, None]).reshape(-1, count, 3).transpose(1, 0, 2)
         errs = np.sqrt(np.mean((pred - e0) ** 2, axis=(1, 2)) / np.maximum(np.mean(e0 * e0, axis=(1, 2)), 1e-30))
         dark_coeffs = np.zeros(coeffs.shape[1:])
         dark_coeffs[0] = np.log(DARK_E0) * np.sqrt(4.0 * np.pi)  # exp(p_0 Y_0) = DARK_E0
@@ -351,22 +354,46 @@ class Fitter:
         re-estimated ``reweight`` times as ``MSE^-reweight_power`` of the
         current fit within the sample's (material, alpha-bin) cell:
         iteratively reweighted least squares toward the geometric mean of
-        per-case errors the QA protocol reports.
+        per-case errors the QA protocol reports.  Since ``k1``, ``k2`` and
+        the weight factor into per-sample and per-(material, bin, problem)
+        parts, the sums over materials the refiner needs are formed from
+        ``(bins, P)`` mixes of the weights, never as ``(m, M, P)`` arrays.
         """
         s = self.settings
-        f0 = np.tile(self.f0, (1, count))  # (m, P): channel c of every probe
-        k1 = f0[:, None, :] * self.albedo[None, :, None]  # (m, M, P)
-        k2 = (1.0 - f0[:, None, :]) * self.bias[None, :, None]
-        target = f0[:, None, :] * t0[None] + (1.0 - f0[:, None, :]) * t1[None]
-        scale2 = np.maximum(np.mean(target * target, axis=1, keepdims=True), 1e-30)
-        emphasis = (self.alpha / s.alpha_range[0]) ** -s.alpha_emphasis  # (M,)
-        w = emphasis[None, :, None] / scale2
+        f0 = np.tile(self.f0, (1, count))[:, None, :]  # (m, 1, P): channel c of every probe
+        # Per material: k1 = F0 S, k2 = (1 - F0) B, E = F0 E0 + (1 - F0) E1, and the weight is
+        # emphasis(s) w[m, bin(s), p]; so the sums over materials of the module docstring of
+        # :mod:`usd_shexp.refine` are S^2, S B, B^2 (times emphasis) times these per-bin mixes.
+        mix11, mix12, mix22 = f0 * f0, f0 * (1.0 - f0), (1.0 - f0) ** 2  # (m, 1, P)
+        emphasis = ((self.alpha / s.alpha_range[0]) ** -s.alpha_emphasis).astype(np.float32)[:, None]  # (M, 1)
+        # E_m^2 = mix11 E0^2 + 2 mix12 E0 E1 + mix22 E1^2
+        scale2 = np.maximum(mix11 * np.mean(t0 * t0, axis=0) + 2.0 * mix12 * np.mean(t0 * t1, axis=0)
+                            + mix22 * np.mean(t1 * t1, axis=0), 1e-30)  # (m, 1, P): mean E_m^2
+        # float32 per-sample terms (the LM cost sums accumulate in float64): half the memory traffic
+        sa, sb = self.albedo.astype(np.float32)[:, None], self.bias.astype(np.float32)[:, None]
+        t0, t1 = t0.astype(np.float32), t1.astype(np.float32)
+        onehot = self._bin_onehot.T.astype(np.float32)  # (bins, M)
+        w = np.broadcast_to(1.0 / scale2, (scale2.shape[0], s.alpha_bins, scale2.shape[2]))  # (m, bins, P)
         for _ in range(s.reweight + 1):
-            x, tt = self.refiner.run(x, tt, k1, k2, target, w, s.refine_steps)
-            u, uw = self.refiner.predict(x, tt)
-            err = (k1 * u[None] + k2 * uw[None] - target) ** 2
-            cell = np.einsum("msp,sb->mbp", err, self._bin_onehot) / self._bin_counts[None, :, None]
-            w = emphasis[None, :, None] * np.maximum(cell, 1e-6 * scale2)[:, self.alpha_bin, :] ** -s.reweight_power
+            mixed = [np.sum(w * mix, axis=0) for mix in (mix11, mix12, mix22)]  # (bins, P)
+            root_det = np.sqrt(np.maximum(mixed[0] * mixed[2] - mixed[1] ** 2, 0.0))
+            o11, o12, o22, od = (v.astype(np.float32)[self.alpha_bin] * emphasis for v in (*mixed, root_det))
+            d1 = o11 * t0
+            d1 += o12 * t1
+            d1 *= sa
+            d2 = o12 * t0
+            d2 += o22 * t1
+            d2 *= sb
+            terms = (o11 * (sa * sa), o12 * (sa * sb), o22 * (sb * sb), d1, d2, od * (sa * sb))
+            del o11, o12, o22, od, d1, d2
+            x, tt = self.refiner.run(x, tt, terms, s.refine_steps)
+            del terms
+            u, uw = self.refiner.predict32(x, tt)
+            ea = sa * u - t0  # E0 error and E1 error: the error of material m is F0 ea + (1 - F0) eb
+            eb = sb * uw - t1
+            means = [(onehot @ v).astype(np.float64) / self._bin_counts[:, None] for v in (ea * ea, ea * eb, eb * eb)]
+            cell = mix11 * means[0] + 2.0 * mix12 * means[1] + mix22 * means[2]  # (m, bins, P)
+            w = np.maximum(cell, 1e-6 * scale2) ** -s.reweight_power
         return x, tt
 
     def _probe(self, coeffs: np.ndarray, tail: np.ndarray, err: float) -> ShExpProbe:

@@ -55,16 +55,66 @@ def shade_rays(prim, u, v, dirs, sky, normals, corners, samples, irradiance, emi
 
 @numba.njit(nogil=True, cache=True)
 def hit_st(prim, u, v, face_st, out):  # pragma: no cover - compiled
-    """Texture coordinates at hits: ``out[j] = (1 - u - v) st[p, 0] + u st[p, 1] + v st[p, 2]``, float32.
+    """Texture coordinates at hits: ``out[j] = (1 - u - v) st[p, 0] + u st[p, 1] + v st[p, 2]``.
 
-    ``prim (H,)``, ``u, v (H,)`` float32, ``face_st (T, 3, 2)`` float32 corner
-    coordinates; ``out (H, 2)``.  The arithmetic of ``einsum("nk,nkc->nc",
-    bary, st[prim])``, bit for bit.
+    ``prim (H,)``, ``u, v (H,)`` float32 (captures) or float64 (the
+    irradiance gather), ``face_st (T, 3, 2)`` float32 corner coordinates;
+    ``out (H, 2)`` of the dtype of ``u``.  The arithmetic of
+    ``einsum("nk,nkc->nc", bary, st[prim])`` in that dtype, bit for bit.
     """
-    one = np.float32(1.0)
+    one = np.ones(1, u.dtype)[0]
     for j in range(prim.shape[0]):
         p = prim[j]
         b1, b2 = u[j], v[j]
         b0 = one - b1 - b2
         for c in range(2):
             out[j, c] = b0 * face_st[p, 0, c] + b1 * face_st[p, 1, c] + b2 * face_st[p, 2, c]
+
+
+#: UsdUVTexture wrap modes as the codes :func:`texture_bilinear` takes (anything else repeats).
+WRAP_CODES = {"repeat": 0, "clamp": 1, "mirror": 2, "black": 3}
+
+
+@numba.njit(nogil=True, cache=True)
+def _wrap_index(i, n, mode):  # pragma: no cover - compiled
+    """Texel index and 0/1 validity of integer coordinate ``i`` on an axis of ``n`` texels."""
+    if mode == 1:
+        return min(max(i, 0), n - 1), 1.0
+    if mode == 2:
+        m = i % (2 * n)
+        return (m if m < n else 2 * n - 1 - m), 1.0
+    if mode == 3:
+        return min(max(i, 0), n - 1), (1.0 if 0 <= i < n else 0.0)
+    return i % n, 1.0
+
+
+@numba.njit(nogil=True, cache=True)
+def texture_bilinear(tex, st, wrap_s, wrap_t, out):  # pragma: no cover - compiled
+    """Bilinear lookup of ``tex (H, W, C)`` at ``st (N, 2)`` into ``out (N, C)`` float64.
+
+    :func:`usd_shexp.tracer.sample_texture` (USD ``t = 0`` is the bottom
+    row; texel centres at half-integers; ``wrap_s, wrap_t``:
+    :data:`WRAP_CODES`), with its arithmetic: the pixel coordinates in the
+    dtype of ``st``, the weights in float64, the four taps summed in the order
+    (x0, y0), (x0, y1), (x1, y0), (x1, y1); bit for bit.
+    """
+    h, w, channels = tex.shape
+    k = np.empty(4, st.dtype)  # constants in the dtype of st, as numpy's scalar promotion has them
+    k[0], k[1], k[2], k[3] = 1.0, 0.5, w, h
+    one, half, wf, hf = k[0], k[1], k[2], k[3]
+    for j in range(st.shape[0]):
+        x = st[j, 0] * wf - half
+        y = (one - st[j, 1]) * hf - half
+        x0, y0 = np.int64(np.floor(x)), np.int64(np.floor(y))
+        fx, fy = np.float64(x) - x0, np.float64(y) - y0
+        for c in range(channels):
+            out[j, c] = 0.0
+        for dx in range(2):
+            wx = fx if dx else 1.0 - fx
+            xi, mx = _wrap_index(x0 + dx, w, wrap_s)
+            for dy in range(2):
+                wy = fy if dy else 1.0 - fy
+                yi, my = _wrap_index(y0 + dy, h, wrap_t)
+                weight = wx * wy * (mx * my)
+                for c in range(channels):
+                    out[j, c] = out[j, c] + tex[yi, xi, c] * weight

@@ -35,7 +35,9 @@ from __future__ import annotations
 import numpy as np
 
 from . import cubemap
-from .tracer import hammersley, normalize, onb
+from .environment import Environment
+from .sampling import hammersley, tangent_frames
+from .tracer import normalize
 
 #: refinement for the irradiance samples stops before the mesh would exceed this many triangles
 MAX_REFINED_TRIANGLES = 400_000
@@ -164,7 +166,7 @@ class LightingSolve:
         for lt in self.scene.distant_lights:
             k = self.distant_samples if lt.angle > 1.0 else 1
             cos_max = np.cos(lt.half_angle)
-            t, b = onb(lt.to_light[None])
+            t, b = tangent_frames(lt.to_light[None])
             for j in range(k):
                 if k == 1:
                     w = lt.to_light
@@ -178,7 +180,7 @@ class LightingSolve:
                 vis = self.tracer.visible(o[lit], np.broadcast_to(w, (len(lit), 3)))
                 e[lit[vis]] += np.outer(cos[lit[vis]], lt.illuminance) / k
         k = self.light_samples
-        grid = (hammersley(k) + rng.random(2)) % 1.0
+        grid = (hammersley(k, centred=True) + rng.random(2)) % 1.0
         for lt in self.scene.sphere_lights:
             to_c = lt.center - pos
             d = np.linalg.norm(to_c, axis=-1)
@@ -186,7 +188,7 @@ class LightingSolve:
             w0 = to_c / np.maximum(d, 1e-300)[:, None]
             cos_a = np.sqrt(np.clip(1 - (lt.radius / np.maximum(d, 1e-300)) ** 2, 0, 1))
             omega = 2 * np.pi * (1 - cos_a)
-            t, b = onb(w0)
+            t, b = tangent_frames(w0)
             for u1, u2 in grid:
                 ct = 1 - u1 * (1 - cos_a)
                 st_ = np.sqrt(np.clip(1 - ct * ct, 0, 1))
@@ -230,8 +232,6 @@ class LightingSolve:
         """
         if not self.scene.domes:
             return None, []
-        from .environment import Environment
-
         f, k = 32, 4
         dirs = cubemap.texel_directions(f * k).reshape(-1, 3)
         omega_fine = cubemap.texel_solid_angles(f * k).reshape(-1, 1)
@@ -271,8 +271,8 @@ class LightingSolve:
             vis = lit[self.tracer.visible(o[lit], np.broadcast_to(w_peak, (len(lit), 3)))]
             e_direct[vis] += np.outer(cos[vis], e_peak)
         rows, cols, weights, emitted = [], [], [], np.zeros((2 * ns, 3))
-        base = hammersley(n)
-        t, b = onb(nrm)
+        base = hammersley(n, centred=True)
+        t, b = tangent_frames(nrm)
         chunk = max(1, GATHER_BATCH // n)
         for s0 in range(0, 2 * ns, chunk):
             sl = slice(s0, min(2 * ns, s0 + chunk))

@@ -58,7 +58,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import capture_cache, qa
+from . import capture_cache, preview_captures, qa
+from .atomic_write import atomic_path
 from .colorspace import WORKING_SPACE, convert
 
 #: Camera name -> index into :func:`usd_shexp.qa.camera_directions`.
@@ -164,9 +165,9 @@ def render_probe(
     terms = None
     if env is not None:
         content = capture_cache.content_hash(env) if cache is not None else None
-        terms = _reference_terms(env, views, view, alphas, cache, content)
+        terms = preview_captures.reference_terms(env, views, view, alphas, cache, content)
         if splitsum is True:
-            splitsum = _splitsum(env, splitsum_face, splitsum_samples, alphas, cache, content)
+            splitsum = preview_captures.splitsum(env, splitsum_face, splitsum_samples, alphas, cache, content)
         if splitsum is not False and splitsum is not None:
             methods["splitsum"] = splitsum
     images = {}
@@ -188,35 +189,6 @@ def render_probe(
         "alpha_range": list(probe.alpha_range),
     }
     return ProbeRender(name, alphas, materials, views, view, images, errors, info)
-
-
-def _reference_terms(env, views, view, alphas, cache, content):
-    """:func:`usd_shexp.qa.reference_terms` over ``views``, through ``cache`` when given."""
-    if cache is None:
-        return qa.reference_terms(env, views, alphas)
-    key = cache.key("reference", content, resolution=views.resolution, view=view, alphas=list(alphas))
-    hit = cache.load(key)
-    if hit is None:
-        terms = qa.reference_terms(env, views, alphas)
-        cache.store(key, {"e0": np.stack([t[0] for t in terms]), "e1": np.stack([t[1] for t in terms])})
-        return terms
-    return list(zip(hit["e0"], hit["e1"]))
-
-
-def _splitsum(env, face, samples, alphas, cache, content):
-    """The split-sum baseline of ``env`` with the levels ``alphas`` read, through ``cache`` when given."""
-    from .splitsum import SplitSum, capture_face
-
-    face = int(face or capture_face(env))
-    if cache is None:
-        return SplitSum.from_environment(env, face_size=face, samples=samples, alphas=alphas)
-    key = cache.key("splitsum", content, face=face, samples=int(samples))
-    cached = {int(k[len("level"):]): v for k, v in (cache.load(key) or {}).items()}
-    chain = SplitSum.from_environment(env, face_size=face, samples=samples, alphas=alphas, levels=cached)
-    built = chain.built_levels()
-    if set(built) != set(cached):
-        cache.store(key, {f"level{k}": v for k, v in built.items()})
-    return chain
 
 
 def error_rows(render: ProbeRender) -> list[dict]:
@@ -390,14 +362,8 @@ def legend_path(png_path: str | os.PathLike) -> Path:
 def _atomic_write(path: Path, writer) -> None:
     """Write through ``writer(tmp)`` to a temporary file beside ``path``, then rename."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = str(path.parent / f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
-    try:
+    with atomic_path(path) as tmp:
         writer(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def write_png(preview: Preview, path: str | os.PathLike, legend: bool = True) -> Path:

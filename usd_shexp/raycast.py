@@ -75,7 +75,7 @@ from functools import lru_cache
 import numpy as np
 
 from . import cubemap
-from .hit_shading import hit_st, shade_rays
+from .hit_shading import WRAP_CODES, hit_st, shade_rays, texture_bilinear
 from .irradiance import LightingSolve
 from .placement import Placement
 from .scene import Scene
@@ -139,10 +139,11 @@ class CaptureRenderer(LightingSolve):
             sel = np.nonzero(mat == mi)[0]
             if len(sel) == 0:
                 continue
-            uv = np.empty((len(sel), 2), np.float32)
-            hit_st(prim[sel], np.ascontiguousarray(u[sel], np.float32), np.ascontiguousarray(v[sel], np.float32),
-                   self.face_st, uv)
-            out[sel] = sample_texture(m.texture, uv, m.wrap) * m.texture_scale + m.texture_bias
+            uv = np.empty((len(sel), 2), np.result_type(u, np.float32))
+            hit_st(prim[sel], u[sel].astype(uv.dtype), v[sel].astype(uv.dtype), self.face_st, uv)
+            texel = np.empty((len(sel), m.texture.shape[2]))  # tracer.sample_texture, compiled
+            texture_bilinear(m.texture, uv, WRAP_CODES.get(m.wrap[0], 0), WRAP_CODES.get(m.wrap[1], 0), texel)
+            out[sel] = texel * m.texture_scale + m.texture_bias
         return out
 
     def _side(self, prim: np.ndarray, dirs: np.ndarray) -> np.ndarray:

@@ -27,6 +27,7 @@ import numpy as np
 from .brdf import ggx_sample_half_vectors, schlick_weight, smith_v
 from .environment import CUBE, Environment
 from .probe import broadcast_inputs
+from .sampling import tangent_frames
 
 #: A lobe counts as resolved when ``alpha >= RESOLVE_FACTOR * texel angle``.
 RESOLVE_FACTOR = 8.0
@@ -76,10 +77,7 @@ def _sampled_terms(env: Environment, n, v, alpha, nodes: int = SHARP_NODES):
     e1 = np.zeros_like(e0)
     for i in range(n.shape[0]):
         ni, vi, a = n[i], v[i], float(alpha[i])
-        helper = np.array([1.0, 0.0, 0.0]) if abs(ni[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        t1 = np.cross(ni, helper)
-        t1 /= np.linalg.norm(t1)
-        t2 = np.cross(ni, t1)
+        (t1,), (t2,) = tangent_frames(ni[None])
         hl = ggx_sample_half_vectors(u1.ravel(), u2.ravel(), max(a, 1e-6))
         h = hl[:, :1] * t1 + hl[:, 1:2] * t2 + hl[:, 2:] * ni
         vh = h @ vi

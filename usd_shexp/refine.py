@@ -24,11 +24,14 @@ per-sample arrays before the iterations, ``c11 = sum_m W k1^2``,
     cost  = sum_s h_xx - 2 (d1 u + d2 w) + c0
 
 The outer products ``a a^T``, ``a b^T``, ``b b^T`` depend only on the sample
-set: for a large batch :class:`Refiner` tabulates them once (float32,
-packed), and one matrix product per block gives ``J^T J`` for every problem
-at once (memory-bound: the table is ``M (K+Kt)(K+Kt+1)/2`` floats).  For a
-few problems (fewer than :data:`TABLE_MIN_PROBLEMS`) it is cheaper to form
-``A^T diag(h) A`` directly from the float32 design, which stays in cache.
+set: for a large batch (at least :data:`TABLE_MIN_PROBLEMS` problems)
+:class:`Refiner` tabulates them once (float32, packed), and one matrix
+product per block gives ``J^T J`` for every problem at once.  For a few
+problems it factors the per-sample 2 x 2 weights instead and forms each
+``J^T J`` with one float32 symmetric rank-k product (BLAS syrk) from the
+float32 design, which stays in cache (see :meth:`Refiner._normal_matrix`).
+So a problem's result depends on which of the two paths its batch takes
+(as it did before), never on the BLAS thread count.
 """
 
 from __future__ import annotations
@@ -39,6 +42,8 @@ import numpy as np
 EXP_CAP = 80.0
 #: Batches with at least this many problems (probe-channel pairs) use the outer-product table.
 TABLE_MIN_PROBLEMS = 48
+#: Samples per block of the cost and gradient evaluation (a fixed size: results never depend on the batch).
+EVAL_ROWS = 1024
 
 
 class Refiner:
@@ -57,6 +62,7 @@ class Refiner:
         self._iut = np.triu_indices(kt)
         self._a32 = self.a.astype(np.float32)
         self._b32 = self.b.astype(np.float32)
+        self._ab32t = np.ascontiguousarray(np.concatenate([self._a32, self._b32], axis=1).T)  # (K + Kt, M)
         self._tables = None
 
     def _outer_tables(self):
@@ -70,115 +76,149 @@ class Refiner:
             )
         return self._tables
 
-    def predict(self, x: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(u, w) = (PQ, PQ T)`` at the samples, ``(M, P)`` each."""
-        u = np.exp(np.minimum(self.a @ x, EXP_CAP))
-        if self.kt == 0:
-            return u, u
-        return u, u * np.exp(np.minimum(self.b @ t, EXP_CAP))
-
     def predict32(self, x: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`predict` in float32 (the exponents are summed in float64)."""
-        u = np.exp(np.minimum(self.a @ x, EXP_CAP).astype(np.float32))
+        """``(u, w) = (PQ, PQ T)`` at the samples, ``(M, P)`` float32 each.
+
+        Exponents from float32 products of the float32-rounded coefficients
+        (the precision a probe stores), capped at :data:`EXP_CAP`."""
+        u = self._a32 @ x.astype(np.float32)
+        np.exp(np.minimum(u, EXP_CAP, out=u), out=u)
         if self.kt == 0:
             return u, u
-        return u, u * np.exp(np.minimum(self.b @ t, EXP_CAP).astype(np.float32))
+        w = self._b32 @ t.astype(np.float32)
+        np.exp(np.minimum(w, EXP_CAP, out=w), out=w)
+        w *= u
+        return u, w
 
-    def _normal_matrix(self, h_xx, h_xt, h_tt) -> np.ndarray:
-        """``J^T J`` per problem, ``(P, K + Kt, K + Kt)``, from the weights ``h`` ``(M, P)``."""
+    def _normal_matrix(self, u, w, c11, c12, c22, sqrt_det) -> np.ndarray:
+        """``J^T J`` per problem, ``(P, K + Kt, K + Kt)`` float64, at the point ``(u, w)`` ``(M, P)``.
+
+        The weights are ``h_xx = c11 u^2 + 2 c12 u w + c22 w^2``, ``h_xt =
+        c12 u w + c22 w^2``, ``h_tt = c22 w^2`` (module docstring).  For a
+        large batch (at least :data:`TABLE_MIN_PROBLEMS` problems) one matrix
+        product per block with the outer-product tables gives every problem
+        at once.  For a few problems the per-sample 2 x 2 weight matrix is
+        factored, ``[[h_xx, h_xt], [h_xt, h_tt]] = L L^T`` with ``L = [[l11,
+        0], [l21, l22]]``, ``l11 = sqrt(h_xx)``, ``l21 = h_xt / l11``, ``l22 =
+        sqrt(c11 c22 - c12^2) u w / l11``, so that ``J^T J = J1^T J1 + [[0,
+        0], [0, J2^T J2]]`` with ``J1 = [l11 a, l21 b]`` and ``J2 = l22 b``:
+        one float32 symmetric rank-k product (BLAS syrk) per problem.
+        """
         k, kt = self.k, self.kt
-        count = h_xx.shape[1]
+        count = u.shape[1]
+        uw = u * w
+        h_tt = c22 * w * w
+        h_xt = c12 * uw + h_tt
+        h_xx = c11 * u * u + c12 * uw + h_xt
         jtj = np.empty((count, k + kt, k + kt))
-        if count < TABLE_MIN_PROBLEMS:
-            a, b = self._a32, self._b32
-            for p in range(count):
-                ha = a * h_xx[:, p : p + 1]
-                jtj[p, :k, :k] = ha.T @ a
-                if kt:
-                    cross = (a * h_xt[:, p : p + 1]).T @ b
-                    jtj[p, :k, k:] = cross
-                    jtj[p, k:, :k] = cross.T
-                    jtj[p, k:, k:] = (b * h_tt[:, p : p + 1]).T @ b
+        if count >= TABLE_MIN_PROBLEMS:
+            outer_aa, outer_ab, outer_bb = self._outer_tables()
+            packed = (h_xx.T @ outer_aa).astype(np.float64)
+            jtj[:, self._iu[0], self._iu[1]] = packed
+            jtj[:, self._iu[1], self._iu[0]] = packed
+            if kt:
+                cross = (h_xt.T @ outer_ab).astype(np.float64).reshape(count, k, kt)
+                jtj[:, :k, k:] = cross
+                jtj[:, k:, :k] = cross.transpose(0, 2, 1)
+                packed = (h_tt.T @ outer_bb).astype(np.float64)
+                jtj[:, k + self._iut[0], k + self._iut[1]] = packed
+                jtj[:, k + self._iut[1], k + self._iut[0]] = packed
             return jtj
-        outer_aa, outer_ab, outer_bb = self._outer_tables()
-        packed = (h_xx.T @ outer_aa).astype(np.float64)
-        jtj[:, self._iu[0], self._iu[1]] = packed
-        jtj[:, self._iu[1], self._iu[0]] = packed
-        if kt:
-            cross = (h_xt.T @ outer_ab).astype(np.float64).reshape(count, k, kt)
-            jtj[:, :k, k:] = cross
-            jtj[:, k:, :k] = cross.transpose(0, 2, 1)
-            packed = (h_tt.T @ outer_bb).astype(np.float64)
-            jtj[:, k + self._iut[0], k + self._iut[1]] = packed
-            jtj[:, k + self._iut[1], k + self._iut[0]] = packed
+        l11 = np.sqrt(h_xx)
+        inv = np.divide(1.0, l11, out=np.zeros_like(l11), where=l11 > 0.0)
+        factors = [np.ascontiguousarray(v.T) for v in (l11, h_xt * inv, sqrt_det * uw * inv)]  # (P, M) each
+        ab = self._ab32t
+        j1 = np.empty_like(ab)  # (K + Kt, M): samples contiguous
+        j2 = j1[k:]
+        for p in range(count):
+            np.multiply(ab[:k], factors[0][p], out=j1[:k])
+            if kt:
+                np.multiply(ab[k:], factors[1][p], out=j1[k:])
+            jtj[p] = j1 @ j1.T  # syrk
+            if kt:
+                np.multiply(ab[k:], factors[2][p], out=j2)
+                jtj[p, k:, k:] += j2 @ j2.T
         return jtj
 
-    def run(self, x, t, k1, k2, target, weight, steps: int):
+    def run(self, x, t, terms, steps: int):
         """``steps`` damped Gauss-Newton steps per problem, each with its own damping.
 
-        ``x (K, P)``, ``t (Kt, P)``: start; ``k1, k2, target, weight``:
-        ``(m, M, P)`` (see the module docstring).  Returns the refined
+        ``x (K, P)``, ``t (Kt, P)``: start; ``terms``: the float32 ``(M, P)``
+        arrays ``c11, c12, c22, d1, d2`` of the module docstring and
+        ``sqrt(c11 c22 - c12^2)``.  Returns the refined
         ``(x, t)``; a step is kept only where it lowers the cost.  The
-        per-sample terms of an accepted trial are carried into the next step.
+        gradient of an accepted trial is carried into the next step.
         ``J^T J`` is formed once, at the start point, and reused by all the
         steps (the gradient is exact at every step): the normal matrix is the
         costly part, it changes little over a few steps, and the damping and
         the acceptance test keep every step a descent.  Measured on the QA
         protocol: 4 such steps per round match 5 with a fresh matrix each.
         """
-        wk1, wk2 = weight * k1, weight * k2
-        # float32 per-sample terms (the cost sums accumulate in float64): half the memory traffic.
-        c11 = np.einsum("msp,msp->sp", wk1, k1).astype(np.float32)
-        c12 = np.einsum("msp,msp->sp", wk1, k2).astype(np.float32)
-        c22 = np.einsum("msp,msp->sp", wk2, k2).astype(np.float32)
-        d1 = np.einsum("msp,msp->sp", wk1, target).astype(np.float32)
-        d2 = np.einsum("msp,msp->sp", wk2, target).astype(np.float32)
-        del wk1, wk2
+        if steps <= 0:
+            return x, t
+        c11, c12, c22, d1, d2, sqrt_det = terms
         k, kt = self.k, self.kt
         mu = np.full(x.shape[1], 1e-3)
-        eye = np.eye(k + kt)
 
         def evaluate(x, t):
-            """Per-sample terms at ``(x, t)`` and the cost per problem (less the constant sum W E^2)."""
-            u, w = self.predict32(x, t)
-            ww = w * w
-            h_xt = c12 * u
-            h_xt *= w
-            h_tt = c22 * ww
-            h_xt += h_tt
-            h_xx = c11 * u
-            h_xx *= u
-            h_xx += h_xt
-            h_xx += c12 * u * w
-            e2 = d2 * w
-            e = d1 * u
-            e += e2
-            cost = np.sum(h_xx, axis=0, dtype=np.float64) - 2.0 * np.sum(e, axis=0, dtype=np.float64)
-            e -= h_xx  # minus the gradient weights: g = J^T r = sum_s (h - e) [a, b]
-            e2 -= h_xt
-            return cost, (h_xx, h_xt, h_tt, e, e2)
+            """Cost per problem (less the constant sum W E^2) and the gradient ``g`` ``(P, K + Kt)``.
 
-        current, terms = evaluate(x, t)
-        jtj = None
+            With ``r1 = c11 u + c12 w - d1`` and ``r2 = c12 u + c22 w - d2``:
+            ``g = sum_s [u r1 + w r2, w r2] [a, b]`` and
+            ``cost = sum_s u (r1 - d1) + w (r2 - d2)``; summed over blocks of
+            :data:`EVAL_ROWS` samples so the per-sample terms stay in cache.
+            """
+            x32, t32 = x.astype(np.float32), t.astype(np.float32)
+            cost = np.zeros(x.shape[1])
+            grad = np.zeros((x.shape[1], k + kt))
+            for rows in blocks:
+                a, b = self._a32[rows], self._b32[rows]
+                u = a @ x32
+                np.exp(np.minimum(u, EXP_CAP, out=u), out=u)
+                if kt:
+                    w = b @ t32
+                    np.exp(np.minimum(w, EXP_CAP, out=w), out=w)
+                    w *= u
+                else:
+                    w = u
+                tmp = c22[rows] * w
+                r2 = c12[rows] * u
+                r2 += tmp
+                r2 -= d2[rows]
+                np.multiply(c12[rows], w, out=tmp)
+                r1 = c11[rows] * u
+                r1 += tmp
+                r1 -= d1[rows]
+                gt = r2 * w
+                gx = r1 * u
+                gx += gt
+                grad[:, :k] += gx.T @ a
+                if kt:
+                    grad[:, k:] += gt.T @ b
+                np.multiply(d1[rows], u, out=r1)
+                np.multiply(d2[rows], w, out=r2)
+                r1 += r2
+                np.subtract(gx, r1, out=r1)
+                cost += np.sum(r1, axis=0, dtype=np.float64)
+            return cost, grad
+
+        blocks = [slice(i, i + EVAL_ROWS) for i in range(0, c11.shape[0], EVAL_ROWS)]
+        current, grad = evaluate(x, t)
+        u, w = self.predict32(x, t)
+        jtj = self._normal_matrix(u, w, c11, c12, c22, sqrt_det)  # at the start point, reused by every step
+        del u, w
+        diag = np.diagonal(jtj, axis1=1, axis2=2)[:, :, None] * np.eye(k + kt) + 1e-12 * np.eye(k + kt)
         for _ in range(steps):
-            h_xx, h_xt, h_tt, neg_gx, neg_gt = terms
-            neg_g = (neg_gx.T @ self._a32).astype(np.float64)  # (P, K)
-            if kt:
-                neg_g = np.concatenate([neg_g, (neg_gt.T @ self._b32).astype(np.float64)], axis=1)
-            if jtj is None:  # formed once at the start point, reused by every step of this run
-                jtj = self._normal_matrix(h_xx, h_xt, h_tt)
-            diag = np.diagonal(jtj, axis1=1, axis2=2)
-            damped = jtj + (mu[:, None] * (diag + 1e-12))[:, :, None] * eye
-            step = np.linalg.solve(damped, neg_g[:, :, None])[:, :, 0].T  # (K + Kt, P)
+            damped = jtj + mu[:, None, None] * diag
+            step = np.linalg.solve(damped, -grad[:, :, None])[:, :, 0].T  # (K + Kt, P)
             tx, tt = x + step[:k], t + step[k:]
-            trial, trial_terms = evaluate(tx, tt)
+            trial, trial_grad = evaluate(tx, tt)
             better = trial < current
             rejected = np.flatnonzero(~better)
             if rejected.size:  # keep the current point for these problems
                 tx[:, rejected], tt[:, rejected] = x[:, rejected], t[:, rejected]
-                for new, old in zip(trial_terms, terms):
-                    new[:, rejected] = old[:, rejected]
-            x, t, terms = tx, tt, trial_terms
+                trial_grad[rejected] = grad[rejected]
+            x, t, grad = tx, tt, trial_grad
             current = np.where(better, trial, current)
             mu = np.clip(np.where(better, mu * 0.3, mu * 10.0), 1e-7, 1e8)
         return x, t

@@ -30,18 +30,13 @@ from pathlib import Path
 import numpy as np
 
 from . import preview
+from .atomic_write import write_text
 
 #: Heat-map ramp: (position, display RGB) control points.
 RAMP = ((0.0, (0.0, 0.0, 0.0)), (0.35, (0.6, 0.0, 0.05)), (0.7, (1.0, 0.55, 0.0)), (1.0, (1.0, 1.0, 0.85)))
 HEAT_PERCENTILE = 99.0
 METHOD_COLORS = {"she": "#1f77b4", "splitsum": "#d62728"}
 MATERIAL_DASH = {"dielectric": "", "gold": "5,3"}
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    tmp = path.parent / f".{path.name}.{os.getpid()}.tmp"
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
 
 
 def _slug(path: str) -> str:
@@ -266,9 +261,9 @@ def write_report(report: dict, renders: list, folder: str | os.PathLike) -> Path
         for item in report["qa"]:
             parts.append(_probe_section(item, by_name.get(item["path"]), images, "images"))
     parts.append("</body></html>")
-    _atomic_text(folder / "report.json", json.dumps(report, indent=1))
+    write_text(folder / "report.json", json.dumps(report, indent=1))
     index = folder / "index.html"
-    _atomic_text(index, "\n".join(parts))
+    write_text(index, "\n".join(parts))
     return index
 
 

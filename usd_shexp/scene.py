@@ -31,6 +31,10 @@ class SceneInputError(ValueError):
     """Bad scene input (missing file, unsupported format, broken geometry); the message names the prim/file."""
 
 
+class SceneWarning(UserWarning):
+    """A problem in the stage that the scene reader worked around (the message says how)."""
+
+
 #: Diffuse albedo of prims with no bound (or an unsupported) material: 18 % grey.
 DEFAULT_ALBEDO = (0.18, 0.18, 0.18)
 

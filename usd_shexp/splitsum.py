@@ -32,26 +32,16 @@ from functools import lru_cache
 import numpy as np
 
 from . import cubemap
+from .atomic_write import atomic_path
 from .brdf import dfg_table, ggx_d, ggx_sample_half_vectors
 from .environment import CUBE, Environment
 from .probe import broadcast_inputs, reflect_frame
+from .sampling import hammersley, tangent_frames  # noqa: F401  (hammersley: part of this module's interface)
 
 #: Bytes per texel of the supported encodings.
 BYTES_PER_TEXEL = {"rgba16f": 8, "rgb16f": 6, "bc6h": 1}
 #: Texels per prefiltering batch (bounds the working set).
 BATCH_SAMPLES = 1 << 21
-
-
-def hammersley(count: int) -> np.ndarray:
-    """Hammersley points ``(count, 2)``: ``(i / count, radical_inverse_2(i))``."""
-    i = np.arange(count, dtype=np.uint64)
-    bits = i.copy()
-    bits = ((bits << np.uint64(16)) | (bits >> np.uint64(16))) & np.uint64(0xFFFFFFFF)
-    bits = ((bits & np.uint64(0x55555555)) << np.uint64(1)) | ((bits & np.uint64(0xAAAAAAAA)) >> np.uint64(1))
-    bits = ((bits & np.uint64(0x33333333)) << np.uint64(2)) | ((bits & np.uint64(0xCCCCCCCC)) >> np.uint64(2))
-    bits = ((bits & np.uint64(0x0F0F0F0F)) << np.uint64(4)) | ((bits & np.uint64(0xF0F0F0F0)) >> np.uint64(4))
-    bits = ((bits & np.uint64(0x00FF00FF)) << np.uint64(8)) | ((bits & np.uint64(0xFF00FF00)) >> np.uint64(8))
-    return np.stack([i / count, bits.astype(np.float64) / 2.0**32], axis=-1)
 
 
 @lru_cache(maxsize=64)
@@ -89,18 +79,11 @@ def chain_levels(face_size: int) -> int:
     return int(np.log2(face_size)) + 1
 
 
-def _frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    helper = np.where(np.abs(normals[:, 2:3]) < 0.999, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
-    t = np.cross(helper, normals)
-    t /= np.linalg.norm(t, axis=-1, keepdims=True)
-    return t, np.cross(normals, t)
-
-
 def prefilter_level(source: Environment, face: int, alpha: float, samples: int) -> np.ndarray:
     """One prefiltered level ``(6, face, face, 3)`` float32 from a cube ``source``."""
     local, weight, lod = level_samples(float(alpha), samples, source.shape[1])
     normals = cubemap.texel_directions(face).reshape(-1, 3)
-    t, b = _frames(normals)
+    t, b = tangent_frames(normals)
     lod = np.minimum(lod, source.max_lod)
     base = np.minimum(np.floor(lod).astype(np.int64), max(source.max_lod - 1, 0))
     frac = np.clip(lod - base, 0.0, 1.0)
@@ -283,7 +266,11 @@ class SplitSum:
             img = images[-1]
             h = max(1, img.shape[0] // 2)
             images.append(img[: 2 * h].reshape(h, 2, img.shape[1], 3).mean(axis=1).astype(np.float32))
-        tmp = f"{path}.tmp{os.getpid()}.exr"
+        with atomic_path(path) as tmp:
+            self._write_levels(oiio, path, tmp, images)
+
+    def _write_levels(self, oiio, path: str, tmp: str, images: list) -> None:
+        """The MIP chain ``images`` as one tiled half-float EXR at ``tmp`` (errors name ``path``)."""
         out = oiio.ImageOutput.create(tmp)
         if out is None:
             raise OSError(f"{path}: cannot create an OpenEXR writer: {oiio.geterror()}")
@@ -299,13 +286,8 @@ class SplitSum:
                 if not out.open(tmp, spec, "Create" if k == 0 else "AppendMIPLevel") or not out.write_image(img):
                     raise OSError(f"{path}: failed writing MIP level {k}: {out.geterror()}")
             out.close()
-        except BaseException:
-            del out
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        del out  # the EXR is finalised when the writer is destroyed
-        os.replace(tmp, path)
+        finally:
+            del out  # the EXR is finalised when the writer is destroyed
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "SplitSum":

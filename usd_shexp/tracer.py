@@ -1,9 +1,10 @@
 """Ray casting with Embree and the small sampling helpers the renderer and placement share.
 
 :class:`Tracer` is one Embree scene over world triangles (float32 rays,
-first-hit and occlusion queries).  The helpers are pure numpy: Hammersley and
-spherical-Fibonacci point sets, orthonormal frames, and the bilinear texture
-lookup of UsdUVTexture.
+first-hit and occlusion queries).  The helpers are pure numpy: the
+spherical-Fibonacci point set and the bilinear texture lookup of
+UsdUVTexture (Hammersley points and tangent frames are in
+:mod:`usd_shexp.sampling`).
 """
 
 from __future__ import annotations
@@ -12,17 +13,6 @@ import numpy as np
 
 #: primitive id of a ray that escapes
 ESCAPE = -1
-
-
-def hammersley(n: int) -> np.ndarray:
-    """``(n, 2)`` Hammersley points in [0, 1)^2 (radical inverse base 2)."""
-    i = np.arange(n, dtype=np.uint64)
-    bits = i.copy()
-    rev = np.zeros(n, dtype=np.uint64)
-    for _ in range(32):
-        rev = (rev << np.uint64(1)) | (bits & np.uint64(1))
-        bits >>= np.uint64(1)
-    return np.stack([(np.arange(n) + 0.5) / n, rev.astype(np.float64) / 2.0**32], axis=-1)
 
 
 def fibonacci_sphere(n: int) -> np.ndarray:
@@ -36,16 +26,6 @@ def fibonacci_sphere(n: int) -> np.ndarray:
     phi = 2.0 * np.pi * i / ((1.0 + 5.0**0.5) / 2.0)
     r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
     return np.stack([r * np.cos(phi), r * np.sin(phi), z], -1)
-
-
-def onb(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Tangent frames ``(t, b)`` for unit normals ``(N, 3)`` (Duff et al. 2017)."""
-    sign = np.where(n[:, 2] >= 0, 1.0, -1.0)
-    a = -1.0 / (sign + n[:, 2])
-    b = n[:, 0] * n[:, 1] * a
-    t = np.stack([1.0 + sign * n[:, 0] ** 2 * a, sign * b, -sign * n[:, 0]], -1)
-    bb = np.stack([b, sign + n[:, 1] ** 2 * a, -n[:, 1]], -1)
-    return t, bb
 
 
 def normalize(v: np.ndarray) -> np.ndarray:
@@ -120,4 +100,4 @@ class Tracer:
         return occ < 0
 
 
-__all__ = ["Tracer", "ESCAPE", "hammersley", "fibonacci_sphere", "onb", "normalize", "sample_texture"]
+__all__ = ["Tracer", "ESCAPE", "fibonacci_sphere", "normalize", "sample_texture"]

@@ -1,11 +1,27 @@
 """The ``usd-shexp`` sub-commands, one module each (``register(subparsers)``).
 
 Shared by every command: :class:`UsageError` (bad input a user can fix,
-reported on stderr with exit code 2).  It lives here, not in
+reported on stderr with exit code 2; it lives here, not in
 :mod:`usd_shexp.cli`, so that the commands never import the dispatcher that
-imports them.
+imports them) and :func:`add_settings` (options built from a settings
+class, :mod:`usd_shexp.settings`).
 """
+
+from __future__ import annotations
+
+from ..settings import cli_settings
 
 
 class UsageError(Exception):
     """Bad input a user can fix: reported on stderr, exit code 2."""
+
+
+def add_settings(parser, cls) -> None:
+    """Add one option per CLI field of the settings class ``cls`` (its default, help and flags) to ``parser``."""
+    defaults = cls()
+    for name, kind, flags, meta in cli_settings(cls):
+        cli = {k: v for k, v in meta["cli"].items() if k != "flags"}
+        if kind is bool:
+            parser.add_argument(*flags, action="store_true", help=meta["help"], **cli)
+        else:
+            parser.add_argument(*flags, type=kind, default=getattr(defaults, name), help=meta["help"], **cli)

@@ -8,8 +8,9 @@ import json
 import sys
 
 from ..fit import PRESETS, FitSettings
+from ..usd.bake_report import BakeOptions
 from ..usd.diagnostics import classify
-from . import UsageError
+from . import UsageError, add_settings
 
 _D = FitSettings()  # the default preset, for --help
 
@@ -37,11 +38,7 @@ def register(subparsers) -> None:
     )
     p.add_argument("stage", help="input stage (never modified)")
     p.add_argument("-o", "--output", required=True, help="output layer (.usda/.usdc); captures go to <stem>_captures/")
-    p.add_argument("--capture", choices=("auto", "file", "dome", "raycast"), default="auto",
-                   help="environment source: the authored shexp:capture, the DomeLight, or a ray-cast render")
-    p.add_argument("--capture-size", type=int, default=64, help="cube-map face size of written captures")
-    p.add_argument("--bounces", type=int, default=1, help="diffuse bounces of ray-cast captures")
-    p.add_argument("--supersample", type=int, default=2, help="rays per texel edge of ray-cast captures")
+    add_settings(p, BakeOptions)  # stated once, in BakeOptions' fields
     fit = p.add_argument_group(
         "fit", "the fit's settings (usd_shexp.fit.FitSettings): a preset, and overrides of its fields")
     fit.add_argument("--fit-preset", choices=sorted(PRESETS), default="default",
@@ -60,30 +57,15 @@ def register(subparsers) -> None:
     fit.add_argument("--target-face", type=int, default=argparse.SUPPRESS,
                      help="cube face the capture is resampled to (area-averaged) before the fit's target "
                           f"integrals (default: the preset's: {_D.target_face})")
-    p.add_argument("--seed", type=int, default=0, help="base seed (per-probe seeds derive from it and the prim path)")
-    p.add_argument("--time", type=float, default=None, help="bake time code (default: the default time)")
-    p.add_argument("-j", "--jobs", type=int, default=1, help="worker processes (0: run in this process)")
-    p.add_argument("--chunk-size", type=int, default=64,
-                   help="probes captured and fitted together (fixes the result; independent of --jobs)")
-    p.add_argument("--incremental", action="store_true",
-                   help="re-use every probe of an earlier (or interrupted) bake of OUT whose inputs are unchanged")
-    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
-                   help="run the chunks on a Dask distributed cluster (e.g. tcp://host:8786) instead of --jobs")
-    p.add_argument("--strict", action="store_true", help="stop at the first failed probe and write nothing")
     p.add_argument("--json", action="store_true", help="print a machine-readable summary on stdout")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from ..usd.bake import BakeInputError, BakeOptions, bake_stage
+    from ..usd.bake import BakeInputError, bake_stage  # pxr: not for --help
 
     for name in ("p_degree", "q_degree", "t_degree", "alpha_range", "fit_samples", "target_face"):
         setattr(args, name, getattr(args, name, None))  # None: the preset's value
-    if (args.capture_size < 1 or args.bounces < 0 or args.supersample < 1 or args.jobs < 0 or args.chunk_size < 1
-            or (args.fit_samples is not None and args.fit_samples < 1)
-            or (args.target_face is not None and args.target_face < 1)):
-        raise UsageError("--capture-size, --supersample, --fit-samples, --target-face and --chunk-size must be >= 1; "
-                         "--bounces, --jobs >= 0")
     options = BakeOptions(
         capture=args.capture,
         capture_size=args.capture_size,
@@ -104,6 +86,13 @@ def run(args) -> int:
         incremental=args.incremental,
         scheduler=args.scheduler,
     )
+    problems = options.problems() + [
+        f"--{name.replace('_', '-')} must be >= 1, got {value}"
+        for name, value in (("fit_samples", args.fit_samples), ("target_face", args.target_face))
+        if value is not None and value < 1
+    ]
+    if problems:
+        raise UsageError("; ".join(problems))
     bar = None
 
     def progress(result, done, total):

@@ -5,8 +5,14 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 
+from ..capture_cache import ArrayCache, default_dir
+from ..preview import VIEWS, compose, format_error_table, legend_path, view_samples, write_png
+from ..preview_captures import precompute
+from ..task_pool import default_jobs
+from ..qa import MATERIALS, QA_ALPHAS
 from . import UsageError
 
 EPILOG = """Writes the PNG and, beside it, a JSON legend (<stem>.json: tile positions,
@@ -17,8 +23,6 @@ probes, output not writable)."""
 
 
 def register(subparsers) -> None:
-    from ..preview import VIEWS
-
     p = subparsers.add_parser(
         "preview",
         help="render sphere strips of probes across roughness into a PNG",
@@ -48,14 +52,14 @@ def register(subparsers) -> None:
                    help="do not read or write the on-disk cache of per-capture work (reference terms, split-sum "
                    "levels; keyed by the capture's pixels, in $USD_SHEXP_CACHE_DIR, else $XDG_CACHE_HOME/usd-shexp, "
                    "else ~/.cache/usd-shexp)")
+    p.add_argument("-j", "--jobs", type=int, default=None,
+                   help="processes for the per-capture work (default: one per CPU; few captures run in this process)")
     p.add_argument("--time", type=float, default=None, help="time code (default: the default time)")
     p.add_argument("--json", action="store_true", help="print the legend (layout, exposures, errors) on stdout")
     p.set_defaults(func=run)
 
 
 def _open_stage(path: str):
-    import os
-
     from pxr import Tf, Usd
 
     if not os.path.isfile(path):
@@ -69,9 +73,7 @@ def _open_stage(path: str):
     return stage
 
 
-def _probe_prims(stage, args) -> list:
-    from ..usd import inspect
-
+def _probe_prims(stage, args, inspect) -> list:
     if not args.prim:
         probes = inspect.find_probe_prims(stage)
         if not probes:
@@ -91,10 +93,7 @@ def _probe_prims(stage, args) -> list:
 def run(args) -> int:
     from pxr import Usd
 
-    from ..capture_cache import ArrayCache, default_dir
-    from ..preview import compose, legend_path, write_png
-    from ..qa import MATERIALS, QA_ALPHAS
-    from ..usd.inspect import render_prims
+    from ..usd import inspect  # pxr: not for --help
 
     alphas = tuple(args.alpha) if args.alpha else QA_ALPHAS
     if any(not 0.0 < a <= 1.0 for a in alphas):
@@ -107,12 +106,25 @@ def run(args) -> int:
         raise UsageError(f"-o {args.output}: the preview is a PNG; name a .png file")
     materials = {m: MATERIALS[m] for m in dict.fromkeys(args.material or MATERIALS)}
     stage = _open_stage(args.stage)
-    prims = _probe_prims(stage, args)
+    prims = _probe_prims(stage, args, inspect)
     time = Usd.TimeCode.Default() if args.time is None else Usd.TimeCode(args.time)
-    renders, bad = render_prims(
+    cache = ArrayCache(None if args.no_cache else default_dir())
+    if not args.no_reference:  # the captures' work first, spread over processes; rendering finds it cached
+        envs = []
+        for prim in prims:
+            try:
+                env = inspect.load_capture(prim, time)
+            except ValueError:
+                env = None  # render_prims reports it
+            if env is not None:
+                envs.append(env)
+        precompute(envs, cache, view_samples(args.resolution, args.view), args.view, alphas,
+                   face=args.splitsum_face, samples=args.splitsum_samples,
+                   jobs=default_jobs() if args.jobs is None else max(1, args.jobs), progress=True)
+    renders, bad = inspect.render_prims(
         prims, reference=not args.no_reference, progress=True, time=time, alphas=alphas, materials=materials,
         resolution=args.resolution, view=args.view, splitsum_face=args.splitsum_face,
-        splitsum_samples=args.splitsum_samples, cache=ArrayCache(None if args.no_cache else default_dir()),
+        splitsum_samples=args.splitsum_samples, cache=cache,
     )
     for b in bad:
         print(f"usd-shexp preview: failed: {b}", file=sys.stderr)
@@ -128,8 +140,6 @@ def run(args) -> int:
         json.dump({**preview.legend(), "failed": [b.__dict__ for b in bad]}, sys.stdout, indent=2)
         print()
     else:
-        from ..preview import format_error_table
-
         print(format_error_table(renders))
         print(f"previewed {len(renders)} probe{'s' if len(renders) != 1 else ''} -> {args.output} "
               f"(legend {legend_path(args.output)})")

@@ -75,7 +75,7 @@ from .bake_journal import Baked, Journal, chunk_fingerprint, file_digest, finger
 from .bake_layer import read_baked, write_layer
 from .bake_plan import capture_file, probe_seed  # noqa: F401  (public here since the first release)
 from .bake_plan import fingerprint_base, make_chunks, plan, remote_chunk, reuse, task_fingerprint
-from .bake_report import RUN_OPTIONS, BakeOptions, BakeReport, ProbeResult, layer_record  # noqa: F401
+from .bake_report import CAPTURE_MODES, RUN_OPTIONS, BakeOptions, BakeReport, ProbeResult, layer_record  # noqa: F401
 from .bake_worker import write_capture
 from .diagnostics import trap_usd
 from .dome import dome_environment
@@ -84,7 +84,6 @@ from .scene_reader import read_scene
 from .stage_io import open_stage
 from .sublayer import relative
 
-CAPTURE_MODES = ("auto", "file", "dome", "raycast")
 LAYER_EXTENSIONS = (".usda", ".usdc", ".usd")
 #: Name of the shared dome capture in the captures folder ('-' never occurs in a prim name).
 DOME_CAPTURE = "dome-environment.exr"

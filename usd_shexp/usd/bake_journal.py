@@ -26,6 +26,7 @@ import os
 import shutil
 from dataclasses import dataclass
 
+from ..atomic_write import write_text
 from ..probe import ShExpProbe
 
 
@@ -77,14 +78,11 @@ class Journal:
         """Record one finished chunk atomically (``chunk-<index>-<fp>.json``)."""
         os.makedirs(self.folder, exist_ok=True)
         name = f"chunk-{index:06d}-{chunk_fp[:16]}.json"
-        tmp = os.path.join(self.folder, f".{name}.{os.getpid()}.tmp")
         records = [
             {"path": b.path, "fingerprint": b.fingerprint, "chunk": b.chunk, "capture": b.capture, "probe": b.probe.to_dict()}
             for b in baked
         ]
-        with open(tmp, "w") as fh:
-            json.dump({"chunk": chunk_fp, "probes": records}, fh)
-        os.replace(tmp, os.path.join(self.folder, name))
+        write_text(os.path.join(self.folder, name), json.dumps({"chunk": chunk_fp, "probes": records}))
 
     def chunk_count(self) -> int:
         """How many finished chunks the journal holds (0 when there is none)."""

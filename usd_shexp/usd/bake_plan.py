@@ -25,7 +25,10 @@ from dataclasses import asdict
 
 import numpy as np
 
+from .. import __version__
 from ..placement import TOO_CLOSE
+from .bake_journal import chunk_fingerprint, file_digest, fingerprint
+from .bake_report import ProbeResult
 
 #: an authored probe may be moved this fraction of the scene's size (bounding-box diagonal) off geometry
 AUTHORED_MAX_SHIFT = 0.02
@@ -55,8 +58,6 @@ def capture_file(captures_dir: str, path: str) -> str:
 
 def plan(sites, mode, scene, dome_env, renderer, captures_dir, seed):
     """Capture mode and placement per site -> ``(tasks, dome_sites, failures)`` (module doc)."""
-    from .bake import ProbeResult
-
     has_geometry = scene is not None and scene.triangle_count > 0
     tasks, dome_sites, failed = [], [], []
     placed = {}
@@ -111,8 +112,6 @@ def plan(sites, mode, scene, dome_env, renderer, captures_dir, seed):
 
 # -- fingerprints and chunks -----------------------------------------------------------
 def fingerprint_base(options) -> dict:
-    from .. import __version__
-
     capture = {"size": options.capture_size, "bounces": options.bounces, "supersample": options.supersample,
                "seed": options.seed}
     return {"version": __version__, "capture": capture, "fit": asdict(options.fit_settings())}
@@ -120,8 +119,6 @@ def fingerprint_base(options) -> dict:
 
 def task_fingerprint(task: dict, base: dict, scene_hash: str | None) -> str:
     """The probe's input fingerprint (see :mod:`usd_shexp.usd.bake_journal`)."""
-    from .bake_journal import file_digest, fingerprint
-
     record = {**base, "path": task["path"], "mode": task["mode"], "position": list(task["position"])}
     if task["mode"] == "raycast":
         record["scene"] = scene_hash
@@ -136,8 +133,6 @@ def task_fingerprint(task: dict, base: dict, scene_hash: str | None) -> str:
 
 def make_chunks(tasks: list[dict], size: int) -> list[dict]:
     """Tasks sorted by prim path, cut into consecutive chunks of ``size`` (the last may be shorter)."""
-    from .bake_journal import chunk_fingerprint
-
     ordered = sorted(tasks, key=lambda t: t["path"])
     chunks = []
     for index, start in enumerate(range(0, len(ordered), size)):

@@ -13,15 +13,20 @@ from dataclasses import asdict, dataclass, field, replace
 from .. import __version__
 from ..fit import FitSettings
 from ..probe import ShExpProbe
+from ..settings import problems, setting
 from .diagnostics import summarise
 
 #: Options that change where or how a bake runs, never its result (left out of the layer's record).
 RUN_OPTIONS = ("jobs", "strict", "incremental", "scheduler")
 
 
+#: Environment sources of a bake (``--capture``).
+CAPTURE_MODES = ("auto", "file", "dome", "raycast")
+
+
 @dataclass(frozen=True)
 class BakeOptions:
-    """Settings of one bake (the CLI flags of ``usd-shexp bake``).
+    """Settings of one bake (the CLI flags of ``usd-shexp bake``, built from these fields' metadata).
 
     ``time``: bake time code (None: the default time); ``capture_size``: face
     of ray-cast and resampled captures.  The fit's settings are stated once,
@@ -33,27 +38,36 @@ class BakeOptions:
     ``chunk_size``: probes per chunk (captured and fitted together);
     ``incremental``: re-use unchanged probes of an earlier bake of this
     output; ``scheduler``: a Dask scheduler address (``tcp://host:8786``) to
-    run the chunks on instead of ``jobs`` local processes.
+    run the chunks on instead of ``jobs`` local processes.  Each field with
+    a ``help`` in its metadata is a CLI option, with
+    its ``minimum`` checked by :meth:`problems` (:mod:`usd_shexp.settings`).
     """
 
-    capture: str = "auto"
-    capture_size: int = 64
-    bounces: int = 1
-    supersample: int = 2
+    capture: str = setting("auto", "environment source: the authored capture file, the DomeLight, or a ray-cast "
+                            "render", choices=CAPTURE_MODES)
+    capture_size: int = setting(64, "cube-map face size of written captures", 1)
+    bounces: int = setting(1, "diffuse bounces of ray-cast captures", 0)
+    supersample: int = setting(2, "rays per texel edge of ray-cast captures", 1)
     p_degree: int | None = None
     q_degree: int | None = None
     alpha_range: tuple[float, float] | None = None
-    seed: int = 0
+    seed: int = setting(0, "base seed (per-probe seeds derive from it and the prim path)")
     fit_samples: int | None = None
     target_face: int | None = None
-    chunk_size: int = 64
-    jobs: int = 1
-    strict: bool = False
-    time: float | None = None
-    incremental: bool = False
-    scheduler: str | None = None
+    chunk_size: int = setting(64, "probes captured and fitted together (fixes the result; independent of --jobs)", 1)
+    jobs: int = setting(1, "worker processes (0: run in this process)", 0, flags=("-j", "--jobs"))
+    strict: bool = setting(False, "stop at the first failed probe and write nothing")
+    time: float | None = setting(None, "bake time code (default: the default time)")
+    incremental: bool = setting(False, "re-use every probe of an earlier (or interrupted) bake of OUT whose inputs "
+                                 "are unchanged")
+    scheduler: str | None = setting(None, "run the chunks on a Dask distributed cluster (e.g. tcp://host:8786) "
+                                     "instead of --jobs", metavar="ADDRESS")
     t_degree: int | None = None
     fit_preset: str = "default"
+
+    def problems(self) -> list[str]:
+        """One message per setting below its ``minimum`` (:func:`usd_shexp.settings.problems`)."""
+        return problems(self)
 
     def fit_settings(self) -> FitSettings:
         """The preset with this bake's overrides (``ValueError`` for an unknown preset)."""
@@ -196,4 +210,4 @@ def layer_record(report: BakeReport) -> dict:
     return record
 
 
-__all__ = ["BakeOptions", "ProbeResult", "BakeReport", "layer_record"]
+__all__ = ["BakeOptions", "ProbeResult", "BakeReport", "layer_record", "CAPTURE_MODES", "RUN_OPTIONS"]

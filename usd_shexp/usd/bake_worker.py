@@ -49,6 +49,7 @@ import numpy as np
 
 from ..environment import Environment
 from ..fit import get_fitter
+from ..raycast import CaptureRenderer
 
 #: Per-process state: the bake key, renderer, fitter, capture arguments, set-up error.
 _WORKER: dict = {}
@@ -103,8 +104,6 @@ def setup(shared: dict, renderer=None, ignore_sigint: bool = False) -> None:
     try:
         _WORKER["fitter"] = shared.get("fitter") or get_fitter(shared["fit_settings"])
         if renderer is None and shared["scene"] is not None:
-            from ..raycast import CaptureRenderer
-
             renderer = CaptureRenderer(shared["scene"], seed=shared["render_seed"])
             for bounces, irradiance in shared["irradiance"].items():
                 renderer.set_irradiance(bounces, irradiance)

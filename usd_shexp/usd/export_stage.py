@@ -40,16 +40,15 @@ from ..export.dfg_files import write_dfg
 from ..export.influence import AUTHORED, default_radii
 from ..export.probe_buffer import HEADER_BYTES, SCALAR_TYPES, VERSION, layout_of, pack_records, probe_coefficients
 from ..export.staged_folder import staged_folder
-from . import probes as _probes
-from .probe_io import INFLUENCE_RADIUS, VOLUME_API, VOLUME_SPACING, ProbeDataError, read_probe
-from .probes import _world_bounds, grid_counts, grid_points
-from .validators import applied, probe_prims
+from .probe_io import INFLUENCE_RADIUS, VOLUME_SPACING, ProbeDataError, read_probe
+from .probes import VOLUME_MAX_SHIFT, grid_counts, grid_points, probe_prims, volume_prims, world_bounds
+from .stage_io import open_stage
 
 BINARY_NAME, MANIFEST_NAME, SHADER_NAME = "probes.shexp", "probes.json", "shexp.glsl"
 #: the bake's name of a volume's grid probe, ``probe_<i>_<j>_<k>`` (zero-padded indices)
 _GRID_NAME = re.compile(r"probe_(\d+)_(\d+)_(\d+)")
 #: how far (a fraction of the smallest spacing) the bake's placement may move a grid probe
-_MAX_SHIFT = getattr(_probes, "VOLUME_MAX_SHIFT", 0.25)
+_MAX_SHIFT = VOLUME_MAX_SHIFT
 
 
 class ExportError(ValueError):
@@ -146,7 +145,7 @@ def _check_consistent(where: str, probes: list[tuple[Usd.Prim, object]]) -> None
 
 def _volume_grid(prim, where: str, time) -> Volume:
     spacing = np.array(prim.GetAttribute(VOLUME_SPACING).Get(time) or (1, 1, 1), dtype=np.float64)
-    bounds = _world_bounds(prim, time)
+    bounds = world_bounds(prim, time)
     if bounds is None or spacing.shape != (3,) or np.any(~(spacing > 0)):
         raise ExportError(f"{where}: probe volume <{prim.GetPath()}> has invalid bounds or {VOLUME_SPACING}")
     counts = grid_counts(bounds[0], bounds[1], spacing)
@@ -189,9 +188,7 @@ def collect_probes(stage: Usd.Stage, where: str = "", time=Usd.TimeCode.Default(
     probes = _read_all(stage, where, time)
     _check_consistent(where, probes)
     xcache = UsdGeom.XformCache(time)
-    predicate = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
-    volume_prims = [p for p in Usd.PrimRange.Stage(stage, predicate) if applied(p, VOLUME_API)]
-    volumes = {str(p.GetPath()): _volume_grid(p, where, time) for p in volume_prims}
+    volumes = {str(p.GetPath()): _volume_grid(p, where, time) for p in volume_prims(stage)}
     authored, by_volume = [], {path: [] for path in volumes}
     for prim, probe in probes:
         position = np.array(xcache.GetLocalToWorldTransform(prim).ExtractTranslation(), dtype=np.float64)
@@ -279,8 +276,6 @@ def export_stage(stage_path: str, output: str, dtype: str = "float16", time=Usd.
     :class:`ExportError` for bad input (nothing is written then) and for an
     output folder that cannot be written.
     """
-    from .stage_io import open_stage
-
     if dtype not in SCALAR_TYPES:
         raise ExportError(f"--dtype must be one of {sorted(SCALAR_TYPES)}, got {dtype!r}")
     stage = open_stage(stage_path, ExportError)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+from .probes import applied  # noqa: F401  (the finder's test, re-exported for the checks)
+
 SEVERITIES = ("error", "warning", "info")
 
 
@@ -31,23 +33,9 @@ class Finding:
         return asdict(self)
 
 
-def _finding(name, severity, prim, attribute, message, fixable=False) -> Finding:
-    return Finding(name, severity, str(prim.GetPath()), attribute, message, fixable)
-
-
-def applied(prim: Usd.Prim, schema: str) -> bool:
-    """True when ``schema`` is in the prim's applied API schemas (registered or not)."""
-    return schema in prim.GetPrimTypeInfo().GetAppliedAPISchemas()
-
-
 def finding(name, severity, prim, attribute, message, fixable=False) -> Finding:
     """A :class:`Finding` on ``prim`` (a ``Usd.Prim``)."""
     return Finding(name, severity, str(prim.GetPath()), attribute, message, fixable)
-
-
-def applied(prim, schema: str) -> bool:
-    """True when ``schema`` is in the prim's applied API schemas (registered or not)."""
-    return schema in prim.GetPrimTypeInfo().GetAppliedAPISchemas()
 
 
 __all__ = ["Finding", "SEVERITIES", "finding", "applied"]

@@ -18,13 +18,17 @@ Qt windows around what these functions return).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from pxr import Usd
+from tqdm import tqdm
 
-from .probe_io import LIGHT_PROBE_API, VOLUME_API, ProbeDataError, read_probe
-from .probes import _authored_capture
-from .validators import CHECKS, applied, probe_prims
+from ..environment import Environment
+from ..preview import compose, format_error_table, render_probe  # noqa: F401  (the first two: for usdview)
+from .probe_io import CAPTURE, LIGHT_PROBE_API, VOLUME_API, ProbeDataError, read_probe
+from .probes import applied, authored_capture, is_probe  # noqa: F401  (is_probe: part of this interface)
+from .probes import probe_prims as find_probe_prims  # the one probe finder, under the name the previews know
+from .validators import CHECKS
 
 
 @dataclass(frozen=True)
@@ -37,16 +41,6 @@ class Unreadable:
     def __str__(self) -> str:
         where = f"<{self.path}>"
         return self.reason if self.reason.startswith(where) else f"{where}: {self.reason}"
-
-
-def is_probe(prim) -> bool:
-    """True when ``prim`` has ``ShExpLightProbeAPI`` applied."""
-    return bool(prim) and applied(prim, LIGHT_PROBE_API)
-
-
-def find_probe_prims(stage: Usd.Stage) -> list[Usd.Prim]:
-    """Every probe prim of ``stage``, in traversal order (instance proxies included)."""
-    return probe_prims(stage)
 
 
 def _in_selection(prims, wanted) -> list[Usd.Prim]:
@@ -77,8 +71,6 @@ def validate_prims(prims) -> list:
     Runs on the probes and probe volumes the selection ``prims`` stands for
     (as :func:`probes_in_selection`); the opt-in ray-cast check is not run.
     """
-    from dataclasses import replace
-
     targets = _in_selection(prims, lambda p: applied(p, LIGHT_PROBE_API) or applied(p, VOLUME_API))
     found = []
     for prim in targets:
@@ -105,17 +97,15 @@ def load_capture(prim, time=Usd.TimeCode.Default()):
     None when no ``shexp:capture`` is authored.  Raises ``ValueError`` naming
     the prim when it is authored but does not resolve or cannot be read.
     """
-    from ..environment import Environment
-
-    resolved, asset, space = _authored_capture(prim, time)
+    resolved, asset, space = authored_capture(prim, time)
     if asset is None:
         return None
     if resolved is None:
-        raise ValueError(f"<{prim.GetPath()}>.shexp:capture: {asset!r} does not resolve to a file")
+        raise ValueError(f"<{prim.GetPath()}>.{CAPTURE}: {asset!r} does not resolve to a file")
     try:
         return Environment.load(resolved, color_space=space)
     except ValueError as exc:
-        raise ValueError(f"<{prim.GetPath()}>.shexp:capture: {exc}") from None
+        raise ValueError(f"<{prim.GetPath()}>.{CAPTURE}: {exc}") from None
 
 
 def render_prims(prims, *, reference: bool = True, progress: bool = False, time=Usd.TimeCode.Default(), **options):
@@ -130,10 +120,6 @@ def render_prims(prims, *, reference: bool = True, progress: bool = False, time=
     is reported as an :class:`Unreadable` too, as is a probe whose render
     fails (the others are still rendered).
     """
-    from ..preview import render_probe
-
-    from tqdm import tqdm
-
     good, bad = read_probes(prims, time)
     renders = []
     for prim, probe in tqdm(good, desc="preview", unit="probe", disable=not progress or None, leave=False):

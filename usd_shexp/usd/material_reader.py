@@ -18,15 +18,13 @@ import numpy as np
 from pxr import UsdShade
 
 from .. import colorspace
-from ..scene import Material
+from ..scene import Material, SceneWarning
 from .dome import auto_color_space
 
 _WRAPS = {"repeat", "clamp", "mirror", "black"}
 
 
 def _warn(msg: str) -> None:
-    from .scene_reader import SceneWarning
-
     warnings.warn(msg, SceneWarning, stacklevel=3)
 
 

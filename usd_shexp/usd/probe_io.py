@@ -37,8 +37,9 @@ import math
 from types import SimpleNamespace
 
 import numpy as np
-from pxr import Sdf, Usd, Vt
+from pxr import Gf, Sdf, Usd, Vt
 
+from ..plugins import register_plugins
 from ..probe import WORKING_SPACE, ShExpProbe
 from ..sh import num_coefficients
 
@@ -89,15 +90,14 @@ class ProbeDataError(ValueError):
 
 
 def _where(prim, name: str) -> str:
-    return f"<{prim.GetPath()}>.{name}"
+    """``<path>.name`` of a ``Usd.Prim`` or an ``Sdf.PrimSpec``."""
+    return f"<{prim.GetPath() if hasattr(prim, 'GetPath') else prim.path}>.{name}"
 
 
 # -- writing -------------------------------------------------------------------
 def _require_schema() -> None:
     """The schema must be registered to apply it; if it is not, say how to fix it."""
     if Usd.SchemaRegistry().FindAppliedAPIPrimDefinition(LIGHT_PROBE_API) is None:
-        from ..plugins import register_plugins
-
         register_plugins()  # succeeds, or raises PluginRegistrationError with the fix
 
 
@@ -106,6 +106,51 @@ def _checked_int(prim, name: str, value: int, bounds: tuple[int, int]) -> int:
     if not bounds[0] <= value <= bounds[1]:
         raise ProbeDataError(f"{_where(prim, name)}: {value} is outside [{bounds[0]}, {bounds[1]}]")
     return value
+
+
+def probe_values(probe: ShExpProbe, prim, time=Usd.TimeCode.Default(), extra: dict | None = None) -> list[tuple]:
+    """What :func:`write_probe` authors: ``[(name, type, value, variability, time)]``, checked.
+
+    ``prim`` (a ``Usd.Prim`` or ``Sdf.PrimSpec``) only names the place in
+    errors; ``extra`` replaces ``probe.extra`` for the optional attributes.
+    Raises :class:`ProbeDataError` for a value USD cannot hold.
+    """
+    extra = probe.extra if extra is None else extra
+    fit_error = float(probe.fit_error)
+    if math.isnan(fit_error):
+        fit_error = _UNKNOWN_FIT_ERROR
+    elif not (math.isfinite(fit_error) and fit_error >= 0.0):
+        raise ProbeDataError(f"{_where(prim, FIT_ERROR)}: fit error must be finite and >= 0 (or NaN), got {fit_error}")
+    vt, uniform, varying = Sdf.ValueTypeNames, Sdf.VariabilityUniform, Sdf.VariabilityVarying
+    default = Usd.TimeCode.Default()
+    values = [  # (name, type, value, variability, time)
+        (P_DEGREE, vt.Int, _checked_int(prim, P_DEGREE, probe.p_degree, _INT32), uniform, default),
+        (Q_DEGREE, vt.Int, _checked_int(prim, Q_DEGREE, probe.q_degree, _INT32), uniform, default),
+        (P, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(probe.p), varying, time),
+        (Q, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(probe.q), varying, time),
+        (T_DEGREE, vt.Int, _checked_int(prim, T_DEGREE, probe.t_degree, (-1, 32)), uniform, default),
+        (T, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(probe.t), varying, time),
+        (P_ATTENUATION, vt.Float, float(probe.attenuation[0]), uniform, default),
+        (Q_ATTENUATION, vt.Float, float(probe.attenuation[1]), uniform, default),
+        (T_ATTENUATION, vt.Float, float(probe.attenuation[2]), uniform, default),
+        (ALPHA_RANGE, vt.Float2, probe.alpha_range, uniform, default),
+        (FIT_SAMPLES, vt.Int, _checked_int(prim, FIT_SAMPLES, probe.samples, (0, _INT32[1])), uniform, default),
+        (FIT_SEED, vt.Int64, _checked_int(prim, FIT_SEED, probe.seed, _INT64), uniform, default),
+        (FIT_ERROR, vt.Double, fit_error, uniform, default),
+    ]
+    for key, (name, type_name, variability) in EXTRA_ATTRIBUTES.items():
+        if key not in extra:
+            continue
+        value = extra[key]
+        if type_name == vt.Asset:
+            value = Sdf.AssetPath(str(value))
+        else:
+            value = float(value)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ProbeDataError(f"{_where(prim, name)}: must be finite and >= 0, got {value!r}")
+        values.append((name, type_name, value, variability, default))
+
+    return values
 
 
 def write_probe(probe: ShExpProbe, prim, time=Usd.TimeCode.Default()) -> None:
@@ -127,39 +172,7 @@ def write_probe(probe: ShExpProbe, prim, time=Usd.TimeCode.Default()) -> None:
             f"{_where(prim, P)}: unknown colour space {probe.color_space!r} "
             "(use an OpenUSD colour space name such as lin_rec709_scene, or define it with ColorSpaceDefinitionAPI)"
         )
-    fit_error = float(probe.fit_error)
-    if math.isnan(fit_error):
-        fit_error = _UNKNOWN_FIT_ERROR
-    elif not (math.isfinite(fit_error) and fit_error >= 0.0):
-        raise ProbeDataError(f"{_where(prim, FIT_ERROR)}: fit error must be finite and >= 0 (or NaN), got {fit_error}")
-    vt, uniform, varying = Sdf.ValueTypeNames, Sdf.VariabilityUniform, Sdf.VariabilityVarying
-    default = Usd.TimeCode.Default()
-    values = [  # (name, type, value, variability, time)
-        (P_DEGREE, vt.Int, _checked_int(prim, P_DEGREE, probe.p_degree, _INT32), uniform, default),
-        (Q_DEGREE, vt.Int, _checked_int(prim, Q_DEGREE, probe.q_degree, _INT32), uniform, default),
-        (P, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(probe.p), varying, time),
-        (Q, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(probe.q), varying, time),
-        (T_DEGREE, vt.Int, _checked_int(prim, T_DEGREE, probe.t_degree, (-1, 32)), uniform, default),
-        (T, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(probe.t), varying, time),
-        (P_ATTENUATION, vt.Float, probe.attenuation[0], uniform, default),
-        (Q_ATTENUATION, vt.Float, probe.attenuation[1], uniform, default),
-        (T_ATTENUATION, vt.Float, probe.attenuation[2], uniform, default),
-        (ALPHA_RANGE, vt.Float2, probe.alpha_range, uniform, default),
-        (FIT_SAMPLES, vt.Int, _checked_int(prim, FIT_SAMPLES, probe.samples, (0, _INT32[1])), uniform, default),
-        (FIT_SEED, vt.Int64, _checked_int(prim, FIT_SEED, probe.seed, _INT64), uniform, default),
-        (FIT_ERROR, vt.Double, fit_error, uniform, default),
-    ]
-    for key, (name, type_name, variability) in EXTRA_ATTRIBUTES.items():
-        if key not in probe.extra:
-            continue
-        value = probe.extra[key]
-        if type_name == vt.Asset:
-            value = Sdf.AssetPath(str(value))
-        else:
-            value = float(value)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ProbeDataError(f"{_where(prim, name)}: must be finite and >= 0, got {value!r}")
-        values.append((name, type_name, value, variability, default))
+    values = probe_values(probe, prim, time)
 
     if not prim.ApplyAPI(LIGHT_PROBE_API):
         raise ProbeDataError(f"<{prim.GetPath()}>: could not apply {LIGHT_PROBE_API} (is the edit target writable?)")
@@ -303,3 +316,54 @@ def read_probe(prim, time=Usd.TimeCode.Default()) -> ShExpProbe:
         t=t,
         t_degree=t_degree,
     )
+
+
+# -- the same probe as Sdf specs (the bake's layer writer: thousands of probes in one change block) --
+def author_spec(spec, probe: ShExpProbe, capture: str | None = None) -> None:
+    """Author on ``spec`` (an ``Sdf.PrimSpec``) the attributes :func:`write_probe` authors.
+
+    Same names, types, variability and ``colorSpace`` metadata as
+    :func:`write_probe`, from the same :func:`probe_values`; ``capture``
+    (an asset path as it should be authored) replaces ``probe.extra``.  The
+    caller adds ``ShExpLightProbeAPI`` to the spec's ``apiSchemas``.
+    """
+    extra = {} if capture is None else {"capture": capture}
+    for name, type_name, value, variability, _ in probe_values(probe, spec, extra=extra):
+        attr = Sdf.AttributeSpec(spec, name, type_name, variability, False)
+        attr.default = Gf.Vec2f(*value) if type_name == Sdf.ValueTypeNames.Float2 else value
+        if name in (P, Q, T):
+            attr.SetInfo("colorSpace", probe.color_space)
+
+
+def _spec_value(spec, name: str):
+    attr = spec.attributes.get(name) if spec else None
+    return None if attr is None else attr.default
+
+
+def read_spec(spec) -> tuple[ShExpProbe, str | None]:
+    """``(probe, capture asset path or None)`` from an ``Sdf.PrimSpec`` :func:`author_spec` wrote.
+
+    Reads the spec's own opinions only (no composition, no schema
+    fallbacks but those of the model attributes added after the first
+    release).  Raises ``ValueError``/``TypeError``/``KeyError`` when a value is
+    missing or malformed.
+    """
+    value = lambda name: _spec_value(spec, name)  # noqa: E731
+    model = lambda name: MODEL_FALLBACKS[name] if value(name) is None else value(name)  # noqa: E731
+    fit_error = float(value(FIT_ERROR))
+    capture = value(CAPTURE)
+    probe = ShExpProbe(
+        p=np.asarray(value(P), dtype=np.float32).reshape(-1, 3),
+        q=np.asarray(value(Q), dtype=np.float32).reshape(-1, 3),
+        p_degree=int(value(P_DEGREE)),
+        q_degree=int(value(Q_DEGREE)),
+        t=np.asarray(value(T) or [], dtype=np.float32).reshape(-1, 3),
+        t_degree=int(model(T_DEGREE)),
+        attenuation=tuple(float(model(n)) for n in (P_ATTENUATION, Q_ATTENUATION, T_ATTENUATION)),
+        alpha_range=tuple(float(x) for x in value(ALPHA_RANGE)),
+        color_space=str(spec.attributes[P].GetInfo("colorSpace")),
+        samples=int(value(FIT_SAMPLES)),
+        seed=int(value(FIT_SEED)),
+        fit_error=float("nan") if fit_error < 0 else fit_error,
+    )
+    return probe, (capture.path if capture else None)

@@ -124,7 +124,40 @@ def _name(index: np.ndarray, counts: np.ndarray) -> str:
     return "probe_" + "_".join(str(int(i)).zfill(width) for i in index)
 
 
-def _authored_capture(prim: Usd.Prim, time) -> tuple[str | None, str | None, str | None]:
+def _traverse(stage: Usd.Stage):
+    """The stage's prims as a user sees them: active, loaded, instance proxies included."""
+    return Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate))
+
+
+def applied(prim: Usd.Prim, schema: str) -> bool:
+    """True when ``schema`` is in the prim's applied API schemas (registered with Plug or not)."""
+    return schema in prim.GetPrimTypeInfo().GetAppliedAPISchemas()
+
+
+def is_probe(prim: Usd.Prim) -> bool:
+    """True when ``prim`` is a valid prim with ``ShExpLightProbeAPI`` applied."""
+    return bool(prim) and applied(prim, LIGHT_PROBE_API)
+
+
+def probe_prims(stage: Usd.Stage) -> list[Usd.Prim]:
+    """Every prim with ``ShExpLightProbeAPI`` applied, in traversal order (instance proxies included).
+
+    The one probe finder: the bake (:func:`find_probes`), validation,
+    inspection, export, preview and the usdview plugin all list probes with it.
+    """
+    return [p for p in _traverse(stage) if applied(p, LIGHT_PROBE_API)]
+
+
+def volume_prims(stage: Usd.Stage) -> list[Usd.Prim]:
+    """Every prim with ``ShExpProbeVolumeAPI`` applied, in traversal order (instance proxies included)."""
+    return [p for p in _traverse(stage) if applied(p, VOLUME_API)]
+
+
+def authored_capture(prim: Usd.Prim, time=Usd.TimeCode.Default()) -> tuple[str | None, str | None, str | None]:
+    """``(resolved file or None, asset path as authored, colour space or None)`` of the probe's capture.
+
+    ``(None, None, None)`` when no capture is authored.
+    """
     attr = prim.GetAttribute(CAPTURE)
     if not attr or not attr.HasAuthoredValue():
         return None, None, None
@@ -135,7 +168,7 @@ def _authored_capture(prim: Usd.Prim, time) -> tuple[str | None, str | None, str
     return (value.resolvedPath or None), value.path, (str(space) if space else None)
 
 
-def _world_bounds(prim: Usd.Prim, time) -> tuple[np.ndarray, np.ndarray] | None:
+def world_bounds(prim: Usd.Prim, time) -> tuple[np.ndarray, np.ndarray] | None:
     """World-space AABB of a volume prim, whatever its purpose or visibility."""
     xf = UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(time)
     boundable = UsdGeom.Boundable(prim)
@@ -163,7 +196,7 @@ def _volume_sites(prim, time, xcache, geometry, taken, stats) -> tuple[list[Prob
         return [], [Failure(path, f"{VOLUME_SPACING} must be three positive numbers, got {tuple(spacing)}")]
     if not np.isfinite(clearance) or clearance < 0:
         return [], [Failure(path, f"{VOLUME_CLEARANCE} must be >= 0, got {clearance}")]
-    bounds = _world_bounds(prim, time)
+    bounds = world_bounds(prim, time)
     if bounds is None:
         return [], [Failure(path, "probe volume has empty or invalid world-space bounds")]
     lo, hi = bounds
@@ -234,11 +267,10 @@ def find_probes(
     sites: list[ProbeSite] = []
     failures: list[Failure] = []
     volumes = []
-    for prim in Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
-        applied = prim.GetAppliedSchemas()
-        if VOLUME_API in applied:
+    for prim in _traverse(stage):
+        if applied(prim, VOLUME_API):
             volumes.append(prim)
-        if LIGHT_PROBE_API not in applied:
+        if not applied(prim, LIGHT_PROBE_API):
             continue
         path = str(prim.GetPath())
         if prim.IsInstanceProxy():
@@ -252,7 +284,7 @@ def find_probes(
             failures.append(Failure(path, f"probe position {tuple(origin)} is not finite (NaN or inf in its "
                                           "transform); fix its xformOps"))
             continue
-        capture, asset, space = _authored_capture(prim, time)
+        capture, asset, space = authored_capture(prim, time)
         sites.append(ProbeSite(path, tuple(map(float, origin)), capture, asset, space))
     taken = {s.path for s in sites}
     for prim in volumes:
@@ -267,9 +299,9 @@ def find_probes(
 
 def has_volumes(stage: Usd.Stage) -> bool:
     """True when any prim (instance proxies included) has ``ShExpProbeVolumeAPI``."""
-    predicate = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
-    return any(VOLUME_API in p.GetAppliedSchemas() for p in Usd.PrimRange.Stage(stage, predicate))
+    return any(applied(p, VOLUME_API) for p in _traverse(stage))
 
 
 __all__ = ["ProbeSite", "Failure", "Geometry", "grid_counts", "grid_total", "grid_points", "grid_failure",
-           "find_probes", "has_volumes", "GRID_LIMIT"]
+           "find_probes", "has_volumes", "probe_prims", "volume_prims", "is_probe", "applied", "authored_capture",
+           "world_bounds", "GRID_LIMIT"]

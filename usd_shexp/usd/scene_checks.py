@@ -27,8 +27,11 @@ import math
 import numpy as np
 from pxr import Usd, UsdGeom
 
+from ..placement import RAYS, THRESHOLD, Placement
 from .findings import Finding, finding
 from .probe_io import CAPTURE, LEGACY_SPLIT_SUM, LIGHT_PROBE_API, VOLUME_API, VOLUME_MAX_PROBES, VOLUME_SPACING
+from .probes import grid_failure, probe_prims, world_bounds
+from .scene_reader import read_scene
 
 _finding = finding
 
@@ -134,8 +137,6 @@ def check_volume_grid(prim: Usd.Prim) -> list[Finding]:
 
     Counts the grid exactly as the bake does (:func:`usd_shexp.usd.probes.grid_failure`).
     """
-    from .probes import _world_bounds, grid_failure
-
     attr = prim.GetAttribute(VOLUME_SPACING)
     value = attr.Get() if attr else None
     spacing = np.array((1.0, 1.0, 1.0) if value is None else value, dtype=np.float64).ravel()
@@ -148,7 +149,7 @@ def check_volume_grid(prim: Usd.Prim) -> list[Finding]:
         ]
     if not prim.IsA(UsdGeom.Boundable):
         return []  # reported by check_volume_target
-    bounds = _world_bounds(prim, Usd.TimeCode.Default())
+    bounds = world_bounds(prim, Usd.TimeCode.Default())
     if bounds is None:
         return [
             _finding(
@@ -206,10 +207,6 @@ def check_inside_geometry(stage: Usd.Stage, prims: list[Usd.Prim] | None = None)
     Costs one scene read and 96 ray casts per probe; opt-in
     (``usd-shexp validate --geometry``, keyword ``ShExpGeometry``).
     """
-    from ..placement import RAYS, THRESHOLD, Placement
-    from .scene_reader import read_scene
-    from .validators import probe_prims
-
     probes = [p for p in (prims if prims is not None else probe_prims(stage)) if p.IsA(UsdGeom.Xformable)]
     if not probes:
         return []

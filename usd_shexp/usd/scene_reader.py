@@ -43,6 +43,7 @@ from ..scene import (
     RectLight,
     Scene,
     SceneInputError,
+    SceneWarning,
     SphereLight,
     area_light_radiance,
     distant_light_illuminance,
@@ -51,10 +52,6 @@ from .dome import dome_lights, prim_emission
 from .material_reader import MaterialTable
 
 _RENDERABLE_PURPOSES = (UsdGeom.Tokens.default_, UsdGeom.Tokens.render)
-
-
-class SceneWarning(UserWarning):
-    """A problem in the stage that the reader worked around (the message says how)."""
 
 
 def _warn(msg: str) -> None:

@@ -49,11 +49,16 @@ _open_windows: list = []  # keeps non-modal windows alive until closed
 
 
 # -- reports (no Qt) -------------------------------------------------------------
-def preview_report(prims, time=None):
-    """``(Preview or None, text)`` for the probes the selection ``prims`` stands for."""
-    from ..preview import compose, format_error_table
+def _library():
+    """:mod:`usd_shexp.usd.inspect`, imported on first use (numpy maths, OpenImageIO, the validators)."""
     from . import inspect
 
+    return inspect
+
+
+def preview_report(prims, time=None):
+    """``(Preview or None, text)`` for the probes the selection ``prims`` stands for."""
+    inspect = _library()
     probes = inspect.probes_in_selection(prims)
     if not probes:
         return None, "No probes in the selection: select prims with ShExpLightProbeAPI, or prims above them."
@@ -64,14 +69,12 @@ def preview_report(prims, time=None):
     lines = [str(b) for b in bad]
     if not renders:
         return None, "\n".join(["No selected probe could be read."] + lines)
-    return compose(renders), "\n".join([format_error_table(renders)] + lines)
+    return inspect.compose(renders), "\n".join([inspect.format_error_table(renders)] + lines)
 
 
 def validation_report(prims) -> str:
     """The findings of the ShExp validators on the selection, one per line."""
-    from . import inspect
-
-    findings = inspect.validate_prims(prims)
+    findings = _library().validate_prims(prims)
     if not findings:
         return "No findings: the selected probes and probe volumes pass every ShExp check."
     counts = {}
@@ -83,17 +86,14 @@ def validation_report(prims) -> str:
 
 def statistics_report(stage) -> str:
     """:func:`usd_shexp.usd.inspect.probe_statistics` of every probe on ``stage``, as text."""
-    from . import inspect
-
+    inspect = _library()
     return inspect.format_statistics(inspect.probe_statistics(inspect.find_probe_prims(stage)))
 
 
 # -- command callbacks (each takes usdview's UsdviewApi) -----------------------------
 def select_all(usdviewApi) -> int:
     """Replace the selection with every probe of the stage; returns how many."""
-    from . import inspect
-
-    probes = inspect.find_probe_prims(usdviewApi.stage)
+    probes = _library().find_probe_prims(usdviewApi.stage)
     selection = getattr(usdviewApi.dataModel, "selection", None)
     with getattr(selection, "batchPrimChanges", None) or nullcontext():
         usdviewApi.ClearPrimSelection()

@@ -39,19 +39,21 @@ CLI's exit 2.
 from __future__ import annotations
 
 import hashlib
-import os
-import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import qa
+from .. import preview, qa, task_pool
+from ..capture_cache import content_hash
+from ..environment import Environment, EnvironmentInputError
 from ..plugins import register_plugins
+from ..splitsum import SplitSum
+from ..splitsum import capture_face as _capture_face
 
 register_plugins()  # before pxr: the schemas and validators must be known when OpenUSD starts
 
-from pxr import Sdf, Usd  # noqa: E402
+from pxr import Usd  # noqa: E402
 
 from ..colorspace import WORKING_SPACE, convert  # noqa: E402
 from ..thresholds import Thresholds, threshold_failures  # noqa: E402
@@ -64,142 +66,26 @@ from .check_runner import (  # noqa: E402,F401  (part of this module's interface
     validator_family,
 )
 from .probe_io import CAPTURE, LEGACY_SPLIT_SUM, ProbeDataError, read_probe  # noqa: E402
+from .probes import probe_prims, volume_prims  # noqa: E402
+from .validate_fix import apply_fixes, discard, fix_layer, save_fixed  # noqa: E402
+from .validate_settings import DEFAULT_QA_SAMPLE, DEFAULT_RESOLUTION  # noqa: E402
+from .validate_report import (  # noqa: E402,F401  (part of this module's interface)
+    NOT_BAKED,
+    ProbeQA,
+    ValidateInputError,
+    ValidationReport,
+    bytes_summary,
+    format_summary,
+)
 
 #: Split-sum encodings whose bytes per probe the report lists.
 SPLITSUM_ENCODINGS = ("bc6h", "rgba16f")
 #: The prefiltered chain engines ship: a built baseline's bytes are reported for this face.
 ENGINE_FACE = 128
-#: Sphere-render pixels per side by default (method.md's protocol and the benchmarks: 32).
-DEFAULT_RESOLUTION = 16
-#: The per-capture work goes to a process pool only above this many distinct captures per job.
-POOL_MIN_CAPTURES_PER_JOB = 2
-#: Probes QA'd by default (``--qa-sample``); None or 0: all.
-DEFAULT_QA_SAMPLE = 4
-NOT_BAKED = "not baked (shexp:p and shexp:q are empty)"
-class ValidateInputError(Exception):
-    """The stage (or an output path) cannot be used at all: the CLI's exit code 2."""
-
-
-@dataclass
-class ProbeQA:
-    """QA of one probe: the :class:`usd_shexp.qa.QAResult`, its summary, bytes; or why it was skipped."""
-
-    path: str
-    capture: str | None = None
-    splitsum: str | None = None  # "authored: <file>" or "built from the capture"
-    splitsum_face: int | None = None  # face of the chain QA compared with
-    capture_key: str | None = None  # sha256 prefix of the capture's pixels (identical captures share it)
-    result: qa.QAResult | None = None
-    summary: dict | None = None
-    bytes: dict = field(default_factory=dict)
-    skipped: str | None = None
-    seconds: float = 0.0
-    render: object = field(default=None, repr=False)  # preview.ProbeRender for the HTML report
-
-    def to_dict(self) -> dict:
-        out = {k: v for k, v in asdict(self).items() if k not in ("result", "render")}
-        out["mse"] = self.result.to_dict() if self.result else None
-        return out
-
-
-@dataclass
-class ValidationReport:
-    """Everything :func:`validate_stage` found; :meth:`to_dict` is the ``--json`` output."""
-
-    stage: str
-    findings: list = field(default_factory=list)  # validators.Finding
-    route: str = ""  # "UsdValidation registry" or "direct (…)"
-    core_validators: list = field(default_factory=list)
-    probes: int = 0
-    baked: int = 0
-    volumes: int = 0
-    qa: list = field(default_factory=list)  # ProbeQA
-    qa_settings: dict = field(default_factory=dict)
-    aggregate: dict | None = None
-    bytes: dict = field(default_factory=dict)
-    thresholds: Thresholds = field(default_factory=Thresholds)
-    threshold_failures: list = field(default_factory=list)
-    fixed: list = field(default_factory=list)
-    fix_output: str | None = None
-    timings: dict = field(default_factory=dict)
-
-    def count(self, severity: str) -> int:
-        return sum(1 for f in self.findings if f.severity == severity)
-
-    def families(self) -> dict:
-        """Finding counts by validator family and severity: ``{family: {"error": n, ...}}``, sorted."""
-        out: dict = {}
-        for f in self.findings:
-            family = validator_family(f.validator)
-            out.setdefault(family, {s: 0 for s in shexp.SEVERITIES})[f.severity] += 1
-        return dict(sorted(out.items()))
-
-    @property
-    def exit_code(self) -> int:
-        """0 all good; 1 an error finding (or a warning with ``strict``) or a failed threshold."""
-        bad = self.count("error") + (self.count("warning") if self.thresholds.strict else 0)
-        return 1 if bad or self.threshold_failures else 0
-
-    def to_dict(self) -> dict:
-        from .. import __version__
-
-        return {
-            "stage": self.stage,
-            "version": __version__,
-            "exit_code": self.exit_code,
-            "route": self.route,
-            "counts": {s: self.count(s) for s in shexp.SEVERITIES},
-            "families": self.families(),
-            "findings": [f.to_dict() for f in self.findings],
-            "core_validators": list(self.core_validators),
-            "probes": self.probes,
-            "baked": self.baked,
-            "volumes": self.volumes,
-            "qa_settings": dict(self.qa_settings),
-            "qa": [p.to_dict() for p in self.qa],
-            "aggregate": self.aggregate,
-            "bytes": self.bytes,
-            "thresholds": asdict(self.thresholds),
-            "threshold_failures": list(self.threshold_failures),
-            "fixed": [f.to_dict() for f in self.fixed],
-            "fix_output": self.fix_output,
-            "timings": dict(self.timings),
-        }
-
-
 # -- opening -----------------------------------------------------------------------
 def open_stage(path: str) -> Usd.Stage:
     """Open ``path`` with every payload loaded; :class:`ValidateInputError` if it cannot be."""
     return stage_io.open_stage(path, ValidateInputError)
-
-
-# -- fixes -------------------------------------------------------------------------------
-def _relative(path: str, start: str) -> str:
-    rel = os.path.relpath(path, start).replace(os.sep, "/")
-    return rel if rel.startswith("../") else f"./{rel}"
-
-
-def _fix_stage(stage, stage_path: str, output: str) -> tuple[Usd.Stage, str]:
-    """A new layer at a temporary path beside ``output`` that sublayers the stage; its stage."""
-    output = os.path.abspath(output)
-    sources = {os.path.abspath(layer.realPath) for layer in stage.GetUsedLayers() if layer.realPath}
-    if output in sources:
-        raise ValidateInputError(f"{output}: --fix never writes over a layer of the stage; choose another output")
-    folder = os.path.dirname(output)
-    if not os.path.isdir(folder):
-        raise ValidateInputError(f"{output}: the output folder does not exist")
-    ext = os.path.splitext(output)[1] or ".usda"
-    tmp = os.path.join(folder, f".{os.path.basename(output)}.{os.getpid()}.tmp{ext}")
-    layer = Sdf.Layer.CreateNew(tmp)
-    if layer is None:
-        raise ValidateInputError(f"{output}: cannot create the fix layer")
-    source = stage.GetRootLayer()
-    layer.subLayerPaths.append(_relative(os.path.abspath(stage_path), folder))
-    for key in ("defaultPrim", "upAxis", "metersPerUnit", "startTimeCode", "endTimeCode", "timeCodesPerSecond"):
-        if source.pseudoRoot.HasInfo(key):
-            layer.pseudoRoot.SetInfo(key, source.pseudoRoot.GetInfo(key))
-    layer.customLayerData = {"usdShExp": {"fixes": "usd-shexp validate --fix"}}
-    return Usd.Stage.Open(layer, Usd.Stage.LoadAll), tmp
 
 
 # -- QA ------------------------------------------------------------------------------------
@@ -237,15 +123,11 @@ def _asset(prim, name: str):
 
 def capture_face(env) -> int:
     """The split-sum face a capture supports (:func:`usd_shexp.splitsum.capture_face`, at most :data:`ENGINE_FACE`)."""
-    from ..splitsum import capture_face as face
-
-    return face(env, ENGINE_FACE)
+    return _capture_face(env, ENGINE_FACE)
 
 
 def _content_key(env) -> str:
     """Identical captures (dome-only probes, say) share one key (:func:`usd_shexp.capture_cache.content_hash`)."""
-    from ..capture_cache import content_hash
-
     return content_hash(env)
 
 
@@ -262,62 +144,23 @@ class _Capture:
     error: str | None = None
 
 
-def _one_thread() -> None:
-    """Pool initializer: one thread per worker for the compiled quadrature (the workers share the CPUs)."""
-    import numba
-
-    numba.set_num_threads(1)
-
-
 def _compute(tasks: list, jobs: int, progress: bool) -> list:
-    """Run ``(function, args)`` tasks, in this process (``jobs <= 1``) or a ``spawn`` pool.
+    """Run ``(function, args)`` tasks here or in a pool (:func:`usd_shexp.task_pool.run_tasks`).
 
     The functions are the maths core's own (:func:`usd_shexp.qa.reference_terms`,
     :meth:`usd_shexp.splitsum.SplitSum.from_environment`): workers import no pxr.
     Each result is the value or the exception it raised.
     """
-    from tqdm import tqdm
-
-    bar = tqdm(total=len(tasks), desc="QA", unit="task", file=sys.stderr, disable=not (progress and tasks))
-
-    def call(fn, args):
-        try:
-            return fn(*args)
-        except (ValueError, MemoryError, OSError) as exc:
-            return exc
-
-    results = [None] * len(tasks)
-    with bar:
-        if jobs <= 1 or len(tasks) <= 1:
-            for i, (fn, args) in enumerate(tasks):
-                results[i] = call(fn, args)
-                bar.update()
-            return results
-        import multiprocessing
-
-        with multiprocessing.get_context("spawn").Pool(min(jobs, len(tasks)), _one_thread) as pool:
-            pending = [pool.apply_async(fn, args) for fn, args in tasks]
-            for i, item in enumerate(pending):
-                try:
-                    results[i] = item.get()
-                except (ValueError, MemoryError, OSError) as exc:
-                    results[i] = exc
-                bar.update()
-    return results
+    return task_pool.run_tasks(tasks, jobs, progress, desc="QA")
 
 
 def default_jobs() -> int:
-    """The CPUs this process may use."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not Linux
-        return max(1, os.cpu_count() or 1)
+    """The CPUs this process may use (:func:`usd_shexp.task_pool.default_jobs`)."""
+    return task_pool.default_jobs()
 
 
 def _render(name, probe_model, splitsum, views, terms, result, probe):
     """A :class:`usd_shexp.preview.ProbeRender` of the ``+z`` view from the QA's own samples."""
-    from .. import preview
-
     sel = views.view == preview.VIEWS["+z"]
     sub = qa.SphereViews(views.n[sel], views.v[sel], views.view[sel], views.pixel[sel], views.cameras, views.resolution)
     view = preview.VIEWS["+z"]
@@ -344,15 +187,12 @@ def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, spl
     authored split-sum, one built chain of face ``splitsum_face`` (None: the
     capture's own, :func:`capture_face`; only the levels the QA alphas
     read are prefiltered); these run in ``jobs`` processes when there are
-    more than :data:`POOL_MIN_CAPTURES_PER_JOB` distinct captures per job,
+    more than :data:`usd_shexp.task_pool.MIN_ITEMS_PER_JOB` distinct captures per job,
     else in this process.  ``stats`` (a dict) receives the counts of
     captures, tasks and ``workers`` (processes used) and the
     wall time of that shared work (``shared_s``); a probe's ``seconds`` is
     its own comparison only.
     """
-    from ..environment import Environment, EnvironmentInputError
-    from ..splitsum import SplitSum
-
     views = qa.sphere_views(resolution)
     out, loaded, captures, authored_chains = {}, {}, {}, {}
     todo = []  # (item, probe, capture key, authored split-sum or None)
@@ -400,7 +240,7 @@ def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, spl
             owners.append((key, "built"))
     t0 = time.perf_counter()
     # A spawn worker costs seconds of imports; few captures run here (the quadrature is multi-threaded).
-    workers = jobs if len(captures) > POOL_MIN_CAPTURES_PER_JOB * jobs else 1
+    workers = task_pool.pool_size(len(captures), jobs)
     computed = _compute(tasks, workers, progress)
     shared_s = time.perf_counter() - t0
     for (key, what), value in zip(owners, computed):
@@ -435,15 +275,6 @@ def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, spl
             item.render = _render(item.path, model, splitsum, views, cap.terms, item.result, probe)
         item.seconds = time.perf_counter() - start
     return [out[p] for p in paths]
-
-
-def _bytes_summary(items: list[ProbeQA]) -> dict:
-    done = [p for p in items if p.bytes]
-    if not done:
-        return {}
-    keys = done[0].bytes.keys()
-    return {k: {"per_probe_mean": float(np.mean([p.bytes[k] for p in done])), "total": int(sum(p.bytes[k] for p in done))}
-            for k in keys}
 
 
 # -- the entry point ------------------------------------------------------------------------
@@ -482,17 +313,15 @@ def validate_stage(
     fix_tmp = None
     try:
         if fix_output:
-            fixable = [f for f in findings if f.fixable]
-            stage, fix_tmp = _fix_stage(stage, stage_path, fix_output)
-            with Usd.EditContext(stage, stage.GetRootLayer()):
-                report.fixed = shexp.apply_fixes(stage, fixable)
+            stage, fix_tmp = fix_layer(stage, stage_path, fix_output)
+            report.fixed = apply_fixes(stage, findings)
             findings, report.route, report.core_validators = run_checks(stage, stage_path, geometry, core, every)
         report.findings = findings
         t1 = time.perf_counter()
-        prims = shexp.probe_prims(stage)
+        prims = probe_prims(stage)
         baked = {str(p.GetPath()) for p in prims if shexp.is_baked(p)}
         report.probes, report.baked = len(prims), len(baked)
-        report.volumes = sum(1 for p in stage.Traverse() if shexp.applied(p, shexp.VOLUME_API))
+        report.volumes = len(volume_prims(stage))
         if qa_enabled:
             jobs = default_jobs() if jobs is None else jobs
             broken = {f.prim for f in findings if f.severity == "error" and f.validator.startswith(shexp.PLUGIN_NAME)}
@@ -519,16 +348,14 @@ def validate_stage(
             report.timings["qa_shared_s"] = stats.get("shared_s", 0.0)
             results = [p.result for p in report.qa if p.result is not None]
             report.aggregate = qa.aggregate(results) if results else None
-            report.bytes = _bytes_summary(report.qa)
+            report.bytes = bytes_summary(report.qa)
             report.threshold_failures = threshold_failures(report.aggregate, thresholds)
         if fix_tmp:
-            stage.GetRootLayer().Save()
-            os.replace(fix_tmp, os.path.abspath(fix_output))
+            save_fixed(stage, fix_tmp, fix_output)
             fix_tmp = None
             report.fix_output = fix_output
     finally:
-        if fix_tmp and os.path.exists(fix_tmp):
-            os.unlink(fix_tmp)
+        discard(fix_tmp)
     report.timings.update(checks_s=t1 - t0, qa_s=time.perf_counter() - t1, total_s=time.perf_counter() - t0)
     return report
 

@@ -1,23 +1,20 @@
 """Registering usd-shexp's checks with OpenUSD's ``UsdValidation`` (task functions and fixers).
 
-:func:`register_with_usd` is called when Plug imports
-:mod:`usd_shexp.usd.validators` (the plugin's module); it registers a task
+:func:`register_checks` is called (through ``validators.register_with_usd``)
+when Plug imports :mod:`usd_shexp.usd.validators` (the plugin's module) with
+that module's catalogue of checks; it registers a task
 function for every check plugInfo.json declares, wrapping the plain check
 functions so that their findings become ``UsdValidation.ValidationError`` objects.
 """
 
 from __future__ import annotations
 
-from pxr import Sdf, Usd
-
-from .probe_io import P, Q
+from pxr import Sdf, Usd, UsdValidation
 
 _SEVERITY_TO_USD = {"error": "Error", "warning": "Warn", "info": "Info"}
 
 
 def _to_usd_errors(findings: list, stage):
-    from pxr import UsdValidation
-
     errors = []
     for f in findings:
         path = Sdf.Path(f.prim)
@@ -43,8 +40,6 @@ def _stage_task(check):
 
 
 def _usd_fixer(check):
-    from pxr import UsdValidation
-
     def prim_of(error, edit_target):
         for site in error.GetSites():
             prim = site.GetProperty().GetPrim() if site.IsProperty() else site.GetPrim()
@@ -56,10 +51,7 @@ def _usd_fixer(check):
         prim = prim_of(error, edit_target)
         if prim is None:
             return False
-        from . import validators as v
-
-        arrays = v._coefficient_arrays(prim)
-        return v.degrees_from_lengths(*(0 if arrays[k] is None else len(arrays[k]) for k in (P, Q))) is not None
+        return check.can_fix is None or bool(check.can_fix(prim))
 
     def apply(error, edit_target, time_code):
         prim = prim_of(error, edit_target)
@@ -70,7 +62,7 @@ def _usd_fixer(check):
 
     return UsdValidation.ValidationFixer(
         name=f"{check.name}Fix",
-        description="Re-author shexp:pDegree and shexp:qDegree from the coefficient array lengths.",
+        description=check.fix_doc,
         fixerImplFn=apply,
         canApplyFn=can_apply,
         keywords=[check.keyword],
@@ -78,20 +70,16 @@ def _usd_fixer(check):
     )
 
 
-def register_with_usd() -> list[str]:
-    """Register the task functions of the validators plugInfo.json declares (idempotent).
+def register_checks(checks) -> list[str]:
+    """Register the task functions of the ``checks`` (``validators.Check``) plugInfo.json declares (idempotent).
 
     A no-op (returning []) when the plugin is not registered with Plug: the
     registry only accepts validators whose metadata it has.  Returns the
     validator names registered by this call.
     """
-    from pxr import UsdValidation
-
-    from .validators import CHECKS
-
     registry = UsdValidation.ValidationRegistry()
     done = []
-    for check in CHECKS:
+    for check in checks:
         name = check.validator_name
         if registry.HasValidator(name) or not registry.GetValidatorMetadata(name):
             continue
@@ -104,4 +92,4 @@ def register_with_usd() -> list[str]:
     return done
 
 
-__all__ = ["register_with_usd"]
+__all__ = ["register_checks"]

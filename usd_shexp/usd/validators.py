@@ -20,7 +20,7 @@ and, where one is at fault, the attribute.
 error name                              severity  fires when
 ======================================  ========  =================================================
 ``ShExpApiNotXformable``                error     ``ShExpLightProbeAPI`` on a prim that is not Xformable
-``ShExpNotBaked``                       warning   ``shexp:p`` and ``shexp:q`` are both empty
+``ShExpNotBaked``                       warning   both coefficient arrays (P and Q) are empty
 ``ShExpCoefficientCount``               error     an array length does not match its degree [fix]
 ``ShExpNonFiniteCoefficient``           error     a coefficient is NaN or infinite
 ``ShExpInvalidAlphaRange``              error     not ``0 < lo < hi <= 1``
@@ -58,8 +58,11 @@ from typing import Callable
 import numpy as np
 from pxr import Sdf, Usd, Vt
 
+from ..colorspace import is_known
 from ..probe import WORKING_SPACE, ShExpProbe, design_matrix, reflect_frame
+from ..qa import sphere_views
 from .findings import SEVERITIES, Finding, applied, finding  # noqa: F401  (part of this module's interface)
+from .probes import _traverse, probe_prims  # noqa: F401  (probe_prims: part of this module's interface)
 from .scene_checks import (  # noqa: F401
     _int_value,
     check_api_target,
@@ -70,8 +73,7 @@ from .scene_checks import (  # noqa: F401
     check_volume_grid,
     check_volume_target,
 )
-from .validator_registration import register_with_usd
-from .probe_io import read_attenuation
+from .validator_registration import register_checks
 from .probe_io import (
     ALPHA_RANGE,
     CAPTURE,
@@ -83,6 +85,8 @@ from .probe_io import (
     VOLUME_API,
     VOLUME_MAX_PROBES,  # noqa: F401  (re-exported)
     VOLUME_SPACING,  # noqa: F401
+    ProbeDataError,
+    read_probe,
 )
 
 #: Plug's name for this plugin: the module Plug imports to load it.
@@ -123,7 +127,7 @@ def _wrong_types(prim) -> dict[str, str]:
 
 
 def _coefficient_arrays(prim) -> dict[str, np.ndarray | None]:
-    """``shexp:p``/``shexp:q`` as ``(N, 3)`` float64; None where missing or of another type."""
+    """The P and Q coefficient arrays as ``(N, 3)`` float64; None where missing or of another type."""
     wrong = _wrong_types(prim)
     out = {}
     for name in (P, Q):
@@ -134,7 +138,7 @@ def _coefficient_arrays(prim) -> dict[str, np.ndarray | None]:
 
 
 def is_baked(prim: Usd.Prim) -> bool:
-    """False when ``shexp:p`` and ``shexp:q`` are both empty or missing (authored but not baked yet)."""
+    """False when the P and Q coefficient arrays are both empty or missing (authored but not baked yet)."""
     arrays = _coefficient_arrays(prim)
     return any(v is not None and len(v) for v in arrays.values()) or bool(_wrong_types(prim))
 
@@ -201,13 +205,18 @@ def check_coefficients(prim: Usd.Prim) -> list[Finding]:
     return found
 
 
+def _implied_degrees(prim) -> tuple[int, int] | None:
+    """The degrees the prim's array lengths imply (:func:`degrees_from_lengths`), or None."""
+    arrays = _coefficient_arrays(prim)
+    return degrees_from_lengths(*(0 if arrays[k] is None else len(arrays[k]) for k in (P, Q)))
+
+
 def fix_degrees(prim: Usd.Prim) -> bool:
-    """Re-author ``shexp:pDegree``/``shexp:qDegree`` from the array lengths (current edit target).
+    """Re-author the P and Q SH degrees from the array lengths (current edit target).
 
     Returns False (authoring nothing) when the lengths imply no degrees.
     """
-    arrays = _coefficient_arrays(prim)
-    degrees = degrees_from_lengths(*(0 if arrays[k] is None else len(arrays[k]) for k in (P, Q)))
+    degrees = _implied_degrees(prim)
     if degrees is None:
         return False
     for name, degree in zip((P_DEGREE, Q_DEGREE), degrees):
@@ -237,18 +246,14 @@ def check_alpha_range(prim: Usd.Prim) -> list[Finding]:
 
 
 def _probe_if_sound(prim) -> ShExpProbe | None:
-    """The prim's probe when its arrays, degrees and range are sound, else None."""
+    """The prim's probe (:func:`usd_shexp.usd.probe_io.read_probe`) when its arrays, degrees and range are sound,
+    else None."""
     if check_coefficients(prim) or check_alpha_range(prim):
         return None
-    arrays = _coefficient_arrays(prim)
     try:
-        attenuation = read_attenuation(prim)
-    except ValueError:
+        return read_probe(prim)
+    except ProbeDataError:
         return None
-    return ShExpProbe(
-        arrays[P], arrays[Q], _int_value(prim, P_DEGREE), _int_value(prim, Q_DEGREE), _alpha_range(prim),
-        attenuation=attenuation,
-    )
 
 
 @lru_cache(maxsize=16)
@@ -260,8 +265,6 @@ def _range_design(
     Probe-independent (degrees and range only), so built once for every
     probe that shares them.
     """
-    from ..qa import sphere_views
-
     views = sphere_views(RANGE_RESOLUTION)
     r, h, _ = reflect_frame(views.n, views.v)
     return np.concatenate(
@@ -303,8 +306,6 @@ def check_color_space(prim: Usd.Prim) -> list[Finding]:
     """The coefficients' colour space must be one OpenUSD knows (as :func:`write_probe` requires),
     and the capture's ``colorSpace`` one OpenColorIO can convert from.
     """
-    from ..colorspace import is_known
-
     found = []
     for name in (P, Q):
         attr = prim.GetAttribute(name)
@@ -343,6 +344,8 @@ class Check:
     run: Callable
     fix: Callable[[Usd.Prim], bool] | None = None
     keyword: str = KEYWORD
+    can_fix: Callable[[Usd.Prim], bool] | None = None  # whether ``fix`` would succeed on the prim
+    fix_doc: str = ""  # what ``fix`` does (the UsdValidation fixer's description)
 
     @property
     def validator_name(self) -> str:
@@ -353,7 +356,9 @@ CHECKS: tuple[Check, ...] = (
     Check("ProbeApiTarget", "ShExpLightProbeAPI must be applied to an Xformable prim.", LIGHT_PROBE_API,
           ("ShExpApiNotXformable",), check_api_target),
     Check("ProbeCoefficients", "SHE coefficient arrays must match their SH degrees and be finite.", LIGHT_PROBE_API,
-          ("ShExpNotBaked", "ShExpCoefficientCount", "ShExpNonFiniteCoefficient"), check_coefficients, fix_degrees),
+          ("ShExpNotBaked", "ShExpCoefficientCount", "ShExpNonFiniteCoefficient"), check_coefficients, fix_degrees,
+          can_fix=lambda prim: _implied_degrees(prim) is not None,
+          fix_doc=f"Re-author {P_DEGREE} and {Q_DEGREE} from the coefficient array lengths."),
     Check("ProbeAlphaRange", "shexp:alphaRange must satisfy 0 < lo < hi <= 1.", LIGHT_PROBE_API,
           ("ShExpInvalidAlphaRange",), check_alpha_range),
     Check("ProbeShaderRange", "The SHE reconstruction must not over- or underflow float32/float16 shaders.",
@@ -383,15 +388,6 @@ def _stamped(check: Check, findings: list[Finding]) -> list[Finding]:
     return [Finding(**{**f.to_dict(), "validator": check.validator_name}) for f in findings]
 
 
-def _traverse(stage):
-    return Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate))
-
-
-def probe_prims(stage: Usd.Stage) -> list[Usd.Prim]:
-    """Every prim with ``ShExpLightProbeAPI`` applied, in traversal order (instance proxies included)."""
-    return [p for p in _traverse(stage) if applied(p, LIGHT_PROBE_API)]
-
-
 def check_stage(stage: Usd.Stage, geometry: bool = False) -> list[Finding]:
     """Run every check directly (no UsdValidation registry); ``geometry`` adds the ray-cast check."""
     found = []
@@ -417,6 +413,11 @@ def apply_fixes(stage: Usd.Stage, findings: list[Finding]) -> list[Finding]:
         if check.fix(stage.GetPrimAtPath(f.prim)):
             fixed.append(f)
     return fixed
+
+
+def register_with_usd() -> list[str]:
+    """Register :data:`CHECKS` with ``UsdValidation`` (:func:`usd_shexp.usd.validator_registration.register_checks`)."""
+    return register_checks(CHECKS)
 
 
 register_with_usd()
