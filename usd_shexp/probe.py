@@ -292,17 +292,3 @@ class ShExpProbe:
             and self.q.tobytes() == other.q.tobytes()
             and self.t.tobytes() == other.t.tobytes()
         )
-
-    # -- USD (imports pxr lazily; the core stays pxr-free) ------------------
-    def write(self, prim) -> None:
-        """Apply ``ShExpLightProbeAPI`` to ``prim`` and author this probe's data."""
-        from .usd.probe_io import write_probe
-
-        write_probe(self, prim)
-
-    @classmethod
-    def read(cls, prim) -> "ShExpProbe":
-        """Read a probe back from a prim (checks lengths, finiteness, range)."""
-        from .usd.probe_io import read_probe
-
-        return read_probe(prim)
