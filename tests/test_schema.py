@@ -23,7 +23,7 @@ from pxr import Plug, Sdf, Usd, UsdGeom, Vt  # conftest.py registered the plugin
 
 from usd_shexp import ShExpProbe
 from usd_shexp.plugins import PluginRegistrationError, plugin_paths, register_plugins
-from usd_shexp.usd.probe_io import ProbeDataError, names, read_probe, write_probe
+from usd_shexp.usd.probe_io import MODEL_FALLBACKS, ProbeDataError, names, read_probe, write_probe
 
 REPO = Path(__file__).resolve().parent.parent
 RESOURCES = REPO / "plugins" / "usdShExp" / "resources"
@@ -538,3 +538,15 @@ def test_missing_plugins_are_reported(monkeypatch, tmp_path):
     monkeypatch.setattr(plugins, "_PACKAGE_DIR", tmp_path / "usd_shexp")
     with pytest.raises(PluginRegistrationError, match="reinstall"):
         plugins.plugin_root()
+
+
+def test_the_codecs_attribute_names_and_model_fallbacks_are_the_schemas():
+    """probe_io is the one module naming the attributes: every name is the schema's, every fallback its fallback."""
+    light = Usd.SchemaRegistry().FindAppliedAPIPrimDefinition(names.LIGHT_PROBE_API)
+    volume = Usd.SchemaRegistry().FindAppliedAPIPrimDefinition(names.VOLUME_API)
+    declared = {value for key, value in vars(names).items() if key.isupper() and isinstance(value, str)
+                and value.startswith("shexp:")}
+    schema = set(light.GetPropertyNames()) | set(volume.GetPropertyNames())
+    assert declared == schema, f"codec only: {sorted(declared - schema)}; schema only: {sorted(schema - declared)}"
+    for name, fallback in MODEL_FALLBACKS.items():
+        assert light.GetAttributeDefinition(name).GetFallbackValue() == pytest.approx(fallback), name
