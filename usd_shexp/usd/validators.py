@@ -59,7 +59,7 @@ import numpy as np
 from pxr import Sdf, Usd, Vt
 
 from ..colorspace import is_known
-from ..probe import WORKING_SPACE, ShExpProbe, design_matrix, reflect_frame
+from ..probe import WORKING_SPACE, ShExpProbe, design_matrix, reflect_frame, tail_matrix
 from ..qa import sphere_views
 from .findings import SEVERITIES, Finding, applied, finding  # noqa: F401  (part of this module's interface)
 from .probes import _traverse, probe_prims  # noqa: F401  (probe_prims: part of this module's interface)
@@ -272,11 +272,24 @@ def _range_design(
     )
 
 
+@lru_cache(maxsize=16)
+def _range_tail_design(t_degree: int, alpha_range: tuple[float, float], alpha_count: int, c_t: float) -> np.ndarray:
+    """Tail-factor design ``(alpha_count * N, (Lt+1)^2)`` at the samples of :func:`_range_design`."""
+    views = sphere_views(RANGE_RESOLUTION)
+    r, _, _ = reflect_frame(views.n, views.v)
+    return np.concatenate([tail_matrix(r, np.full(len(r), a), t_degree, c_t) for a in np.linspace(*alpha_range, alpha_count)])
+
+
 def log_radiance_extent(probe: ShExpProbe, alpha_count: int = 4) -> tuple[float, float]:
-    """(min, max) of ``log PQ`` (what :meth:`ShExpProbe.log_radiance` computes) over the QA sphere
-    samples and ``alpha_count`` alphas across the fitted range."""
+    """(min, max) of the exponents a shader takes ``exp()`` of, over the QA sphere samples and
+    ``alpha_count`` alphas across the fitted range: ``log PQ`` (what
+    :meth:`ShExpProbe.log_radiance` computes) and, with a tail block, ``log T`` and ``log PQ T``."""
     design = _range_design(probe.p_degree, probe.q_degree, tuple(probe.alpha_range), alpha_count, probe.attenuation[:2])
     log = design @ np.concatenate([probe.p, probe.q]).astype(np.float64)
+    if probe.t_degree >= 0:
+        tail = _range_tail_design(probe.t_degree, tuple(probe.alpha_range), alpha_count, probe.attenuation[2])
+        log_t = tail @ probe.t.astype(np.float64)
+        log = np.concatenate([log, log_t, log + log_t])
     return float(log.min()), float(log.max())
 
 
