@@ -24,7 +24,7 @@ error name                              severity  fires when
 ``ShExpCoefficientCount``               error     an array length does not match its degree [fix]
 ``ShExpNonFiniteCoefficient``           error     a coefficient is NaN or infinite
 ``ShExpInvalidAlphaRange``              error     not ``0 < lo < hi <= 1``
-``ShExpFloat32Range``                   error     exp(log PQ) over/underflows float32 somewhere
+``ShExpFloat32Range``                   error     exp(log PQ), exp(log T) or PQ T over/underflows float32
 ``ShExpFloat16Range``                   warning   ... over/underflows float16 (a half-float shader)
 ``ShExpNonFinitePosition``              error     the probe's world-space position is NaN or infinite
 ``ShExpUnresolvableCapture``            error     ``shexp:capture`` is authored but does not resolve
@@ -304,12 +304,12 @@ def check_shader_range(prim: Usd.Prim) -> list[Finding]:
         tiny, huge = LOG_RANGE[dtype]
         problems = []
         if hi > huge:
-            problems.append(f"overflows (log PQ reaches {hi:.4g} > {huge:.4g})")
+            problems.append(f"overflows (its exponent reaches {hi:.4g} > {huge:.4g})")
         if lo < tiny:
-            problems.append(f"underflows to zero (log PQ reaches {lo:.4g} < {tiny:.4g})")
+            problems.append(f"underflows to zero (its exponent reaches {lo:.4g} < {tiny:.4g})")
         if problems:
             found.append(
-                _finding(name, severity, prim, P, f"the reconstruction exp(log PQ) {' and '.join(problems)} in a {dtype} shader")
+                _finding(name, severity, prim, P, f"the reconstruction exp(log PQ) (or its tail factor T) {' and '.join(problems)} in a {dtype} shader")
             )
             break  # float32 out of range implies float16 out of range: report the worse once
     return found
