@@ -184,6 +184,7 @@ def render_probe(
             images[("reference", mat)] = np.stack([_scatter(views, t) for t in truths])
     info = {
         "p_degree": probe.p_degree,
+        "t_degree": probe.t_degree,
         "q_degree": probe.q_degree,
         "bytes": probe.nbytes(),
         "alpha_range": list(probe.alpha_range),
@@ -319,7 +320,8 @@ def compose(renders: list[ProbeRender], exposure: float | None = None) -> Previe
     for index, r in enumerate(renders):
         evs = {m: auto_exposure(r, m) if exposure is None else float(exposure) for m in r.materials}
         info = r.info
-        title = f"{r.name}   P{info['p_degree']}/Q{info['q_degree']}, {info['bytes']} B"
+        tail = f"/T{info['t_degree']}" if info.get("t_degree", -1) >= 0 else ""
+        title = f"{r.name}   P{info['p_degree']}/Q{info['q_degree']}{tail}, {info['bytes']} B"
         canvas.text(MARGIN, y + TITLE_H - 7, title, TITLE_FONT_SIZE)
         y += TITLE_H
         canvas.text(MARGIN, y + HEADER_H - 4, "alpha", FONT_SIZE, DIM_TEXT)

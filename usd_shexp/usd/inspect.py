@@ -157,7 +157,7 @@ def probe_statistics(prims, time=Usd.TimeCode.Default()) -> dict:
     degrees: dict[str, int] = {}
     errors, unknown, captures = [], 0, 0
     for _, probe in good:
-        key = f"P{probe.p_degree}/Q{probe.q_degree}"
+        key = f"P{probe.p_degree}/Q{probe.q_degree}" + (f"/T{probe.t_degree}" if probe.t_degree >= 0 else "")
         degrees[key] = degrees.get(key, 0) + 1
         if math.isnan(probe.fit_error):
             unknown += 1
