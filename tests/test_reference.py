@@ -87,3 +87,13 @@ def test_vectorised_alpha_and_multi_alpha_agree():
     multi = reflectance_terms_multi(env, n[:1], v[:1], alphas)
     for i in range(3):
         np.testing.assert_allclose(per_sample[i], multi[i][0][0], rtol=1e-5)
+
+
+def test_the_shipped_dfg_table_is_the_computed_one_bit_for_bit():
+    """usd_shexp/dfg_table.npz saves every process seconds; it must equal a fresh computation exactly
+    (regenerate with usd_shexp.brdf.write_shipped_table() after changing the quadrature)."""
+    from usd_shexp import brdf
+
+    assert brdf.SHIPPED_TABLE.is_file(), f"{brdf.SHIPPED_TABLE} is missing from the package"
+    shipped, fresh = brdf.dfg_table(), brdf.DFGTable()
+    assert shipped.s.tobytes() == fresh.s.tobytes() and shipped.b.tobytes() == fresh.b.tobytes()

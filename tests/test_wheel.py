@@ -70,8 +70,8 @@ def test_wheel_carries_the_plugins(wheel):
 
 def test_wheel_carries_the_reference_shader(wheel):
     """``usd-shexp export`` copies usd_shexp/shaders/shexp.glsl from the installed package."""
-    rel = "usd_shexp/shaders/shexp.glsl"
-    assert zipfile.ZipFile(wheel).read(rel) == (REPO / rel).read_bytes()
+    for rel in ("usd_shexp/shaders/shexp.glsl", "usd_shexp/dfg_table.npz"):  # the shader; the shipped DFG table
+        assert zipfile.ZipFile(wheel).read(rel) == (REPO / rel).read_bytes(), rel
 
 
 def test_installed_wheel_reads_a_probe_back(wheel, tmp_path):
