@@ -397,7 +397,8 @@ def test_a_fresh_process_loads_the_plugin_lazily_as_usdchecker_would(tmp_path):
 
 
 def test_log_radiance_extent_covers_the_tail_factor_and_its_product():
-    """With a tail block the shader also takes exp(log T) and computes PQ T: closed form for constant terms."""
+    """With a tail block the shader also takes exp(log T) and computes PQ T: they count for overflow
+    (closed form for constant terms); their underflow only drops the tail term, so the min is log PQ's."""
     y00 = 1.0 / (2.0 * math.sqrt(math.pi))
     p = np.zeros((25, 3))
     p[0] = 150.0  # log PQ = 42.3: inside float32 alone
@@ -405,5 +406,5 @@ def test_log_radiance_extent_covers_the_tail_factor_and_its_product():
     t[0] = [200.0, -10.0, 0.0]  # log T = 56.4 (g_0 = 1): inside float32 alone, PQ T is not
     probe = ShExpProbe(p=p, q=np.zeros((8, 3)), t=t, t_degree=2, attenuation=(0.25, 0.1, 0.0))
     lo, hi = v.log_radiance_extent(probe)
-    assert hi == pytest.approx(350.0 * y00, rel=1e-6) and lo == pytest.approx(-10.0 * y00, rel=1e-6)
+    assert hi == pytest.approx(350.0 * y00, rel=1e-6) and lo == pytest.approx(150.0 * y00, rel=1e-6)
     assert hi > v.LOG_RANGE["float32"][1] > 150.0 * y00

@@ -24,7 +24,7 @@ error name                              severity  fires when
 ``ShExpCoefficientCount``               error     an array length does not match its degree [fix]
 ``ShExpNonFiniteCoefficient``           error     a coefficient is NaN or infinite
 ``ShExpInvalidAlphaRange``              error     not ``0 < lo < hi <= 1``
-``ShExpFloat32Range``                   error     exp(log PQ), exp(log T) or PQ T over/underflows float32
+``ShExpFloat32Range``                   error     exp(log PQ) over/underflows float32 (T, PQ T: overflow)
 ``ShExpFloat16Range``                   warning   ... over/underflows float16 (a half-float shader)
 ``ShExpNonFinitePosition``              error     the probe's world-space position is NaN or infinite
 ``ShExpUnresolvableCapture``            error     ``shexp:capture`` is authored but does not resolve
@@ -282,15 +282,20 @@ def _range_tail_design(t_degree: int, alpha_range: tuple[float, float], alpha_co
 
 def log_radiance_extent(probe: ShExpProbe, alpha_count: int = 4) -> tuple[float, float]:
     """(min, max) of the exponents a shader takes ``exp()`` of, over the QA sphere samples and
-    ``alpha_count`` alphas across the fitted range: ``log PQ`` (what
-    :meth:`ShExpProbe.log_radiance` computes) and, with a tail block, ``log T`` and ``log PQ T``."""
+    ``alpha_count`` alphas across the fitted range.
+
+    The min is that of ``log PQ`` (what :meth:`ShExpProbe.log_radiance` computes); the max also
+    covers, with a tail block, ``log T`` and ``log PQ T``.  A tail factor that underflows only
+    removes the (then negligible) tail term ``B PQ T``, but one that overflows breaks the shader.
+    """
     design = _range_design(probe.p_degree, probe.q_degree, tuple(probe.alpha_range), alpha_count, probe.attenuation[:2])
     log = design @ np.concatenate([probe.p, probe.q]).astype(np.float64)
+    hi = log.max()
     if probe.t_degree >= 0:
         tail = _range_tail_design(probe.t_degree, tuple(probe.alpha_range), alpha_count, probe.attenuation[2])
         log_t = tail @ probe.t.astype(np.float64)
-        log = np.concatenate([log, log_t, log + log_t])
-    return float(log.min()), float(log.max())
+        hi = max(hi, log_t.max(), (log + log_t).max())
+    return float(log.min()), float(hi)
 
 
 def check_shader_range(prim: Usd.Prim) -> list[Finding]:
