@@ -238,7 +238,7 @@ def test_a_square_latlong_is_mapped_by_uv_with_one_warning(tmp_path):
     bilinear resampling onto the 32 x 16 grid is exact there: a texel at
     (u, v) of the result holds what the source holds at (u, v).
     """
-    from usd_shexp.environment import stretch_latlong
+    from usd_shexp.latlong import stretch_latlong
 
     h = w = 16
     u = (np.arange(w) + 0.5) / w

@@ -20,6 +20,7 @@ from functools import cached_property, lru_cache
 import numpy as np
 
 from . import colorspace, cubemap, latlong
+from .latlong import stretch_latlong
 from .atomic_write import atomic_path
 
 LATLONG, CUBE = "latlong", "cube"
@@ -59,38 +60,23 @@ def _cube_border_index(size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return face, row, col
 
 
+@lru_cache(maxsize=32)
+def _texel_grid(what: str, layout: str, shape: tuple[int, ...]) -> np.ndarray:
+    """``texel_directions`` or ``texel_solid_angles`` of a layout and shape, computed once (read-only)."""
+    module = latlong if layout == LATLONG else cubemap
+    array = getattr(module, f"texel_{what}")(*((shape[0], shape[1]) if layout == LATLONG else (shape[1],)))
+    array.flags.writeable = False
+    return array
+
+
 def _solid_angles(layout: str, shape: tuple[int, ...]) -> np.ndarray:
-    if layout == LATLONG:
-        return latlong.texel_solid_angles(shape[0], shape[1])
-    return cubemap.texel_solid_angles(shape[1])
+    grid = _texel_grid if np.prod(shape) <= 1 << 18 else _texel_grid.__wrapped__  # kept: grids up to 256k texels
+    return grid("solid_angles", layout, tuple(shape))
 
 
 def _directions(layout: str, shape: tuple[int, ...]) -> np.ndarray:
-    if layout == LATLONG:
-        return latlong.texel_directions(shape[0], shape[1])
-    return cubemap.texel_directions(shape[1])
-
-
-def stretch_latlong(img: np.ndarray) -> np.ndarray:
-    """An ``(H, W, C)`` image of any aspect as an ``(H', 2H', C)`` lat-long, mapped by ``(u, v)``.
-
-    A renderer reads a lat-long texture at ``u = longitude / 2 pi``, ``v =
-    latitude / pi`` whatever its size, so a texel ``(x, y)`` covers the same
-    ``(u, v)`` cell after the resampling.  ``H' = max(H, ceil(W / 2))`` (no
-    axis loses resolution); bilinear in ``(u, v)`` at texel centres,
-    wrapping in ``u`` and clamped in ``v``.
-    """
-    h, w = img.shape[:2]
-    h2 = max(h, (w + 1) // 2)
-    x = (np.arange(2 * h2) + 0.5) / (2 * h2) * w - 0.5
-    y = np.clip((np.arange(h2) + 0.5) / h2 * h - 0.5, 0.0, h - 1.0)
-    x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
-    fx, fy = (x - x0)[None, :, None], (y - y0)[:, None, None]
-    xa, xb = np.mod(x0, w), np.mod(x0 + 1, w)
-    ya, yb = y0, np.minimum(y0 + 1, h - 1)
-    top = img[ya][:, xa] * (1 - fx) + img[ya][:, xb] * fx
-    bottom = img[yb][:, xa] * (1 - fx) + img[yb][:, xb] * fx
-    return (top * (1 - fy) + bottom * fy).astype(np.float32)
+    grid = _texel_grid if np.prod(shape) <= 1 << 18 else _texel_grid.__wrapped__
+    return grid("directions", layout, tuple(shape))
 
 
 class Environment:
@@ -176,7 +162,7 @@ class Environment:
         radiance is clamped to 0 with a warning that counts the pixels.
         ``stretch``: a lat-long that is not twice as wide as tall is mapped by
         its texture coordinates, as renderers map a DomeLight's texture
-        (:func:`stretch_latlong`), with a warning; otherwise it is an error.
+        (:func:`usd_shexp.latlong.stretch_latlong`), with a warning; otherwise it is an error.
         """
         import OpenImageIO as oiio
 

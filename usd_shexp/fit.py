@@ -57,7 +57,8 @@ from . import cubemap
 from .brdf import dfg_table, ggx_d, schlick_weight, smith_v
 from .environment import CUBE, Environment
 from .probe import ShExpProbe, design_matrix, reflect_frame, tail_matrix
-from .refine import EXP_CAP, Refiner
+from .refine import Refiner
+from .refine_kernels import error_products, weight_terms
 from .target_tables import TargetTables
 from .sampling import tangent_frames
 from .sh import TALK_ATTENUATION, num_coefficients
@@ -325,10 +326,10 @@ class Fitter:
         with one_blas_thread():
             x = self._r_inv_qt @ np.log(t0 / self.albedo[:, None])  # log fit, (K, P)
             tt = np.zeros((self.tail.shape[1], x.shape[1]))  # T = 1: the talk's tail to start from
-            x, tt = self._refine(x, tt, t0, t1, count)
+            x, tt, u = self._refine(x, tt, t0, t1, count)
             coeffs = x.reshape(x.shape[0], count, 3).transpose(1, 0, 2)  # (B, K, 3)
             tails = tt.reshape(tt.shape[0], count, 3).transpose(1, 0, 2)  # (B, Kt, 3)
-            pred = (np.exp(np.minimum(self.design @ x, EXP_CAP)) * self.albedo[:, None]).reshape(-1, count, 3).transpose(1, 0, 2)
+            pred = (u * self.albedo[:, None]).reshape(-1, count, 3).transpose(1, 0, 2)  # E0_hat = S PQ
         errs = np.sqrt(np.mean((pred - e0) ** 2, axis=(1, 2)) / np.maximum(np.mean(e0 * e0, axis=(1, 2)), 1e-30))
         dark_coeffs = np.zeros(coeffs.shape[1:])
         dark_coeffs[0] = np.log(DARK_E0) * np.sqrt(4.0 * np.pi)  # exp(p_0 Y_0) = DARK_E0
@@ -358,6 +359,8 @@ class Fitter:
         the weight factor into per-sample and per-(material, bin, problem)
         parts, the sums over materials the refiner needs are formed from
         ``(bins, P)`` mixes of the weights, never as ``(m, M, P)`` arrays.
+        Returns the refined ``x (K, P)``, ``tt (Kt, P)`` and ``PQ`` there
+        (``(M, P)`` float32, as the refinement evaluated it).
         """
         s = self.settings
         f0 = np.tile(self.f0, (1, count))[:, None, :]  # (m, 1, P): channel c of every probe
@@ -365,36 +368,32 @@ class Fitter:
         # emphasis(s) w[m, bin(s), p]; so the sums over materials of the module docstring of
         # :mod:`usd_shexp.refine` are S^2, S B, B^2 (times emphasis) times these per-bin mixes.
         mix11, mix12, mix22 = f0 * f0, f0 * (1.0 - f0), (1.0 - f0) ** 2  # (m, 1, P)
-        emphasis = ((self.alpha / s.alpha_range[0]) ** -s.alpha_emphasis).astype(np.float32)[:, None]  # (M, 1)
+        emphasis = ((self.alpha / s.alpha_range[0]) ** -s.alpha_emphasis).astype(np.float32)  # (M,)
         # E_m^2 = mix11 E0^2 + 2 mix12 E0 E1 + mix22 E1^2
         scale2 = np.maximum(mix11 * np.mean(t0 * t0, axis=0) + 2.0 * mix12 * np.mean(t0 * t1, axis=0)
                             + mix22 * np.mean(t1 * t1, axis=0), 1e-30)  # (m, 1, P): mean E_m^2
         # float32 per-sample terms (the LM cost sums accumulate in float64): half the memory traffic
-        sa, sb = self.albedo.astype(np.float32)[:, None], self.bias.astype(np.float32)[:, None]
+        sa, sb = self.albedo.astype(np.float32), self.bias.astype(np.float32)  # (M,)
         t0, t1 = t0.astype(np.float32), t1.astype(np.float32)
         onehot = self._bin_onehot.T.astype(np.float32)  # (bins, M)
         w = np.broadcast_to(1.0 / scale2, (scale2.shape[0], s.alpha_bins, scale2.shape[2]))  # (m, bins, P)
-        for _ in range(s.reweight + 1):
-            mixed = [np.sum(w * mix, axis=0) for mix in (mix11, mix12, mix22)]  # (bins, P)
+        terms = np.empty((6,) + t0.shape, dtype=np.float32)  # c11, c12, c22, d1, d2, sqrt(det): refine's terms
+        products = np.empty((3,) + t0.shape, dtype=np.float32)  # ea ea, ea eb, eb eb
+        prediction = None  # (PQ, PQ T) at the current coefficients, carried from round to round
+        for round_ in range(s.reweight + 1):
+            mixed = np.stack([np.sum(w * mix, axis=0) for mix in (mix11, mix12, mix22)])  # (3, bins, P)
             root_det = np.sqrt(np.maximum(mixed[0] * mixed[2] - mixed[1] ** 2, 0.0))
-            o11, o12, o22, od = (v.astype(np.float32)[self.alpha_bin] * emphasis for v in (*mixed, root_det))
-            d1 = o11 * t0
-            d1 += o12 * t1
-            d1 *= sa
-            d2 = o12 * t0
-            d2 += o22 * t1
-            d2 *= sb
-            terms = (o11 * (sa * sa), o12 * (sa * sb), o22 * (sb * sb), d1, d2, od * (sa * sb))
-            del o11, o12, o22, od, d1, d2
-            x, tt = self.refiner.run(x, tt, terms, s.refine_steps)
-            del terms
-            u, uw = self.refiner.predict32(x, tt)
-            ea = sa * u - t0  # E0 error and E1 error: the error of material m is F0 ea + (1 - F0) eb
-            eb = sb * uw - t1
-            means = [(onehot @ v).astype(np.float64) / self._bin_counts[:, None] for v in (ea * ea, ea * eb, eb * eb)]
+            weight_terms(mixed.astype(np.float32), root_det.astype(np.float32), self.alpha_bin, emphasis, sa, sb, t0, t1, terms)
+            x, tt, u, uw = self.refiner.run(x, tt, terms, s.refine_steps, prediction)
+            prediction = (u, uw)
+            if round_ == s.reweight:
+                break  # the weights of a round after the last are not needed (u: PQ, returned)
+            # E0 error ea = S u - E0, E1 error eb = B uw - E1: material m's error is F0 ea + (1 - F0) eb
+            error_products(u, uw, sa, sb, t0, t1, products)
+            means = [(onehot @ v).astype(np.float64) / self._bin_counts[:, None] for v in products]
             cell = mix11 * means[0] + 2.0 * mix12 * means[1] + mix22 * means[2]  # (m, bins, P)
             w = np.maximum(cell, 1e-6 * scale2) ** -s.reweight_power
-        return x, tt
+        return x, tt, u
 
     def _probe(self, coeffs: np.ndarray, tail: np.ndarray, err: float) -> ShExpProbe:
         s = self.settings

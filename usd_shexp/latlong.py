@@ -47,3 +47,25 @@ def direction_to_pixel(d: np.ndarray, height: int, width: int) -> tuple[np.ndarr
     x = (np.pi - lon) / (2 * np.pi) * width
     y = (np.pi / 2 - lat) / np.pi * height
     return np.mod(x, width), y
+
+
+def stretch_latlong(img: np.ndarray) -> np.ndarray:
+    """An ``(H, W, C)`` image of any aspect as an ``(H', 2H', C)`` lat-long, mapped by ``(u, v)``.
+
+    A renderer reads a lat-long texture at ``u = longitude / 2 pi``, ``v =
+    latitude / pi`` whatever its size, so a texel ``(x, y)`` covers the same
+    ``(u, v)`` cell after the resampling.  ``H' = max(H, ceil(W / 2))`` (no
+    axis loses resolution); bilinear in ``(u, v)`` at texel centres,
+    wrapping in ``u`` and clamped in ``v``.
+    """
+    h, w = img.shape[:2]
+    h2 = max(h, (w + 1) // 2)
+    x = (np.arange(2 * h2) + 0.5) / (2 * h2) * w - 0.5
+    y = np.clip((np.arange(h2) + 0.5) / h2 * h - 0.5, 0.0, h - 1.0)
+    x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
+    fx, fy = (x - x0)[None, :, None], (y - y0)[:, None, None]
+    xa, xb = np.mod(x0, w), np.mod(x0 + 1, w)
+    ya, yb = y0, np.minimum(y0 + 1, h - 1)
+    top = img[ya][:, xa] * (1 - fx) + img[ya][:, xb] * fx
+    bottom = img[yb][:, xa] * (1 - fx) + img[yb][:, xb] * fx
+    return (top * (1 - fy) + bottom * fy).astype(np.float32)

@@ -38,6 +38,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .refine_kernels import KEPT, NO_TAIL, TAIL, damped_solve, normal_weights, residual_pass
+
 #: Exponents are capped here before exp() (exp(80) ~ 5.5e34, still float32-finite).
 EXP_CAP = 80.0
 #: Batches with at least this many problems (probe-channel pairs) use the outer-product table.
@@ -106,10 +108,8 @@ class Refiner:
         """
         k, kt = self.k, self.kt
         count = u.shape[1]
-        uw = u * w
-        h_tt = c22 * w * w
-        h_xt = c12 * uw + h_tt
-        h_xx = c11 * u * u + c12 * uw + h_xt
+        h_xx, h_xt, h_tt = h = np.empty((3,) + u.shape, dtype=np.float32)
+        normal_weights(u, w, c11, c12, c22, h)
         jtj = np.empty((count, k + kt, k + kt))
         if count >= TABLE_MIN_PROBLEMS:
             outer_aa, outer_ab, outer_bb = self._outer_tables()
@@ -126,7 +126,7 @@ class Refiner:
             return jtj
         l11 = np.sqrt(h_xx)
         inv = np.divide(1.0, l11, out=np.zeros_like(l11), where=l11 > 0.0)
-        factors = [np.ascontiguousarray(v.T) for v in (l11, h_xt * inv, sqrt_det * uw * inv)]  # (P, M) each
+        factors = [np.ascontiguousarray(v.T) for v in (l11, h_xt * inv, sqrt_det * (u * w) * inv)]  # (P, M) each
         ab = self._ab32t
         j1 = np.empty_like(ab)  # (K + Kt, M): samples contiguous
         j2 = j1[k:]
@@ -140,85 +140,87 @@ class Refiner:
                 jtj[p, k:, k:] += j2 @ j2.T
         return jtj
 
-    def run(self, x, t, terms, steps: int):
+    def run(self, x, t, terms, steps: int, start: tuple | None = None):
         """``steps`` damped Gauss-Newton steps per problem, each with its own damping.
 
         ``x (K, P)``, ``t (Kt, P)``: start; ``terms``: the float32 ``(M, P)``
         arrays ``c11, c12, c22, d1, d2`` of the module docstring and
-        ``sqrt(c11 c22 - c12^2)``.  Returns the refined
-        ``(x, t)``; a step is kept only where it lowers the cost.  The
-        gradient of an accepted trial is carried into the next step.
-        ``J^T J`` is formed once, at the start point, and reused by all the
-        steps (the gradient is exact at every step): the normal matrix is the
-        costly part, it changes little over a few steps, and the damping and
-        the acceptance test keep every step a descent.  Measured on the QA
-        protocol: 4 such steps per round match 5 with a fresh matrix each.
+        ``sqrt(c11 c22 - c12^2)``; ``start``: the prediction ``(u, w)`` at
+        ``(x, t)`` if the caller has it (:meth:`predict32`, or the last
+        return of this method), else it is computed.  Returns the refined
+        ``(x, t)`` and the prediction ``(u, w)`` there (``(M, P)`` float32;
+        ``w is u`` without a tail block); a step is kept only where it
+        lowers the cost.  The gradient of an accepted trial is carried into
+        the next step.  ``J^T J`` is formed once, at the start point, and
+        reused by all the steps (the gradient is exact at every step): the
+        normal matrix is the costly part, it changes little over a few
+        steps, and the damping and the acceptance test keep every step a
+        descent.  Measured on the QA protocol: 4 such steps per round match
+        5 with a fresh matrix each.
         """
+        u, w = start if start is not None else self.predict32(x, t)
         if steps <= 0:
-            return x, t
+            return x, t, u, w
         c11, c12, c22, d1, d2, sqrt_det = terms
         k, kt = self.k, self.kt
-        mu = np.full(x.shape[1], 1e-3)
+        count = x.shape[1]
+        mu = np.full(count, 1e-3)
+        blocks = [slice(i, i + EVAL_ROWS) for i in range(0, c11.shape[0], EVAL_ROWS)]
+        scratch = np.empty((2, min(EVAL_ROWS, c11.shape[0]), count), dtype=np.float32)
 
-        def evaluate(x, t):
+        def evaluate(x, t, u, w, predicted: bool):
             """Cost per problem (less the constant sum W E^2) and the gradient ``g`` ``(P, K + Kt)``.
 
             With ``r1 = c11 u + c12 w - d1`` and ``r2 = c12 u + c22 w - d2``:
             ``g = sum_s [u r1 + w r2, w r2] [a, b]`` and
             ``cost = sum_s u (r1 - d1) + w (r2 - d2)``; summed over blocks of
             :data:`EVAL_ROWS` samples so the per-sample terms stay in cache.
+            ``u, w`` ``(M, P)``: the prediction at ``(x, t)`` if
+            ``predicted``, else written here (:func:`residual_pass`).
             """
             x32, t32 = x.astype(np.float32), t.astype(np.float32)
-            cost = np.zeros(x.shape[1])
-            grad = np.zeros((x.shape[1], k + kt))
+            cost = np.zeros(count)
+            grad = np.zeros((count, k + kt))
             for rows in blocks:
                 a, b = self._a32[rows], self._b32[rows]
-                u = a @ x32
-                np.exp(np.minimum(u, EXP_CAP, out=u), out=u)
-                if kt:
-                    w = b @ t32
-                    np.exp(np.minimum(w, EXP_CAP, out=w), out=w)
-                    w *= u
-                else:
-                    w = u
-                tmp = c22[rows] * w
-                r2 = c12[rows] * u
-                r2 += tmp
-                r2 -= d2[rows]
-                np.multiply(c12[rows], w, out=tmp)
-                r1 = c11[rows] * u
-                r1 += tmp
-                r1 -= d1[rows]
-                gt = r2 * w
-                gx = r1 * u
-                gx += gt
+                ub, wb = u[rows], w[rows]
+                mode = KEPT
+                if not predicted:
+                    np.matmul(a, x32, out=ub)
+                    np.exp(np.minimum(ub, EXP_CAP, out=ub), out=ub)
+                    mode = NO_TAIL
+                    if kt:
+                        np.matmul(b, t32, out=wb)
+                        np.exp(np.minimum(wb, EXP_CAP, out=wb), out=wb)
+                        mode = TAIL
+                gx, gt = scratch[0][: ub.shape[0]], scratch[1][: ub.shape[0]]
+                residual_pass(ub, wb, mode, c11[rows], c12[rows], c22[rows], d1[rows], d2[rows], gx, gt, cost)
                 grad[:, :k] += gx.T @ a
                 if kt:
                     grad[:, k:] += gt.T @ b
-                np.multiply(d1[rows], u, out=r1)
-                np.multiply(d2[rows], w, out=r2)
-                r1 += r2
-                np.subtract(gx, r1, out=r1)
-                cost += np.sum(r1, axis=0, dtype=np.float64)
             return cost, grad
 
-        blocks = [slice(i, i + EVAL_ROWS) for i in range(0, c11.shape[0], EVAL_ROWS)]
-        current, grad = evaluate(x, t)
-        u, w = self.predict32(x, t)
+        current, grad = evaluate(x, t, u, w, True)
         jtj = self._normal_matrix(u, w, c11, c12, c22, sqrt_det)  # at the start point, reused by every step
-        del u, w
-        diag = np.diagonal(jtj, axis1=1, axis2=2)[:, :, None] * np.eye(k + kt) + 1e-12 * np.eye(k + kt)
+        step = np.empty((count, k + kt))
+        tu = np.empty_like(u)
+        tw = np.empty_like(w) if kt else tu
         for _ in range(steps):
-            damped = jtj + mu[:, None, None] * diag
-            step = np.linalg.solve(damped, -grad[:, :, None])[:, :, 0].T  # (K + Kt, P)
-            tx, tt = x + step[:k], t + step[k:]
-            trial, trial_grad = evaluate(tx, tt)
+            damped_solve(jtj, mu, -grad, step)  # (J^T J + mu (diag + 1e-12)) step = -g, per problem
+            tx, tt = x + step.T[:k], t + step.T[k:]
+            trial, trial_grad = evaluate(tx, tt, tu, tw, False)
             better = trial < current
-            rejected = np.flatnonzero(~better)
-            if rejected.size:  # keep the current point for these problems
-                tx[:, rejected], tt[:, rejected] = x[:, rejected], t[:, rejected]
-                trial_grad[rejected] = grad[rejected]
+            if not better.all():  # keep the current point (and its prediction) for the others
+                keep = ~better
+                for new, old in ((tx, x), (tt, t), (tu, u)) + (((tw, w),) if kt else ()):
+                    np.copyto(new, old, where=keep[None, :])
+                np.copyto(trial_grad, grad, where=keep[:, None])
             x, t, grad = tx, tt, trial_grad
+            u, tu = tu, u
+            if kt:
+                w, tw = tw, w
+            else:
+                w, tw = u, tu
             current = np.where(better, trial, current)
             mu = np.clip(np.where(better, mu * 0.3, mu * 10.0), 1e-7, 1e8)
-        return x, t
+        return x, t, u, w

@@ -23,7 +23,7 @@ metadata of ``inputs:texture:file`` if authored, else an authored
 float data (EXR, HDR) is linear, 8/16-bit integer data is sRGB.  A lat-long
 texture that is not twice as wide as tall (McUsd's 128 x 128 PNG) is mapped
 by its ``(u, v)`` as renderers do, with one warning
-(:func:`usd_shexp.environment.stretch_latlong`).
+(:func:`usd_shexp.latlong.stretch_latlong`).
 """
 
 from __future__ import annotations
