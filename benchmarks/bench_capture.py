@@ -3,12 +3,16 @@
 A pxr-free scene of a few thousand triangles (a ground plane, spheres and
 boxes; one textured), lit by a dome, a distant light and a sphere light.
 Prints the one-off renderer build (BVH + irradiance cache), the median
-``CaptureRenderer.capture`` time per probe, and, on the same scene and the
-same primary rays in the same run, the raw first-hit throughput of Embree:
-embreex's ``run`` on the renderer's own BVH (``output=1``: primID, t, u, v,
-what the capture reads) and trimesh's ``RayMeshIntersector.intersects_first``
-on the same triangles.  ``capture_vs_raw`` = capture rays/s / raw rays/s
-(shading, lights and the cube average included); medians over the probes.
+``CaptureRenderer.capture`` time per probe (each probe with its own seed,
+as a bake gives it), and, on the same scene and the same primary rays in
+the same run, the raw first-hit throughput of Embree: embreex's ``run`` on
+the renderer's own BVH (``output=1``: primID, t, u, v, what the capture
+reads) and trimesh's ``RayMeshIntersector.intersects_first`` on the same
+triangles.  ``capture_vs_raw`` = capture rays/s / raw rays/s (shading,
+lights and the cube average included); medians over the probes.  Also the
+bake worker's cost per probe after the capture: writing the half-float
+EXR (``write_ms``) and the fit's view of it without reading it back
+(``stored_ms``, :func:`usd_shexp.usd.bake_worker.stored`).
 
     python benchmarks/bench_capture.py [--probes 32] [--face-size 64] [--supersample 2] [--bounces 1] [--json]
 """
@@ -17,6 +21,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import tempfile
 import time
 
 import numpy as np
@@ -25,6 +31,7 @@ import trimesh
 from usd_shexp.environment import Environment
 from usd_shexp.raycast import CaptureRenderer
 from usd_shexp.scene import DistantLight, DomeLight, Material, Mesh, Scene, SphereLight
+from usd_shexp.usd.bake_worker import stored, write_capture
 
 
 def bench_scene(seed: int = 0) -> Scene:
@@ -77,12 +84,22 @@ def main(argv=None) -> int:
     rays = len(dirs)
     mesh = trimesh.Trimesh(renderer.vertices, renderer.faces, process=False)
     intersector = trimesh.ray.ray_pyembree.RayMeshIntersector(mesh)
-    times, cpu, raw, tm = [], [], [], []
-    for p in probes:  # interleaved, so that a busy machine slows all three alike
+    seeds = rng.integers(0, 2**62, args.probes)  # a bake seeds every probe's capture differently
+    times, cpu, raw, tm, write, keep = [], [], [], [], [], []
+    scratch = tempfile.mkdtemp(prefix="bench_capture_")
+    for i, p in enumerate(probes):  # interleaved, so that a busy machine slows all three alike
         t, c = time.perf_counter(), time.process_time()
-        renderer.capture(p, args.face_size, args.bounces, args.supersample)
+        cube = renderer.capture(p, args.face_size, args.bounces, args.supersample, int(seeds[i]))
         times.append(time.perf_counter() - t)
         cpu.append(time.process_time() - c)
+        env, path = Environment.from_cube(cube), os.path.join(scratch, f"{i}.exr")
+        t = time.perf_counter()
+        write_capture(env, path)
+        write.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        stored(env, path)
+        keep.append(time.perf_counter() - t)
+        os.unlink(path)
         o = np.ascontiguousarray(np.broadcast_to(p.astype(np.float32), dirs.shape))
         t = time.perf_counter()
         renderer.tracer.scene.run(o, dirs, output=1)
@@ -107,7 +124,10 @@ def main(argv=None) -> int:
         "trimesh_first_hit_rays_per_s": round(rays / float(np.median(tm))),
         "capture_vs_raw": round(capture_rps / raw_rps, 3),
         "median_cpu_ms_per_probe": round(1000 * float(np.median(cpu)), 2),
+        "write_ms": round(1000 * float(np.median(write)), 2),
+        "stored_ms": round(1000 * float(np.median(keep)), 2),
     }
+    os.rmdir(scratch)
     if args.json:
         print(json.dumps(result))
     else:

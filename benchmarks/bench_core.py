@@ -1,6 +1,6 @@
 """SHE vs split-sum on real HDRIs: the QA protocol of method.md, fit vs prefilter time, memory.
 
-Usage:  python benchmarks/bench_core.py [--hdri DIR] [--presets default,talk] [--quick]
+Usage:  python benchmarks/bench_core.py [--hdri DIR] [--presets default,talk] [--quick] [--separate]
                                         [--cache DIR] [--resolution 32] [--repeats 5] [--json OUT]
 
 For every HDRI in DIR (default ../shared/hdri) the face-64 cube capture a bake
@@ -18,7 +18,23 @@ and gold, exact quadrature at 256 x 128) with three split-sum chains, side by si
 Prints per-alpha geometric-mean MSE ratios SHE / split-sum next to the talk's,
 the share of cases SHE wins, the per-environment breakdown, bytes per probe,
 the MSE cost of storing the coefficients as float16, and the median fit and
-prefilter times.  ``--quick`` caches the reference terms and split-sum errors
+prefilter times.
+
+A preset with probe lights (``FitSettings.lights``: SHE keeps the
+capture's brightest peaks as point lights and fits the rest) also gets the
+fair table: split-sum prefiltered from the same residual plus the same point
+lights, against the reference of the full capture.
+
+``--separate`` adds the bake's light separation (``bake --separate-lights
+dome-peak``: :mod:`usd_shexp.light_separation`, threshold 20 x mean
+luminance, radius 12 degrees, drawn as a uniform disc,
+:mod:`usd_shexp.disc_light`) of each capture's strongest peak, judged
+against the reference of the FULL capture, side by side with the plain
+table: (a) SHE(residual) + disc vs split-sum + disc, split-sum getting every
+light SHE has (the fair comparison); (b) end to end, SHE(residual) + disc vs
+the plain split-sum chain of the full capture; per HDRI what was separated
+(direction, angle, share of the capture's luminance power); and the light
+models' own error (``floor``: the exact residual plus the lights).  ``--quick`` caches the reference terms and split-sum errors
 (keyed by the capture's content) and times one fit: for iterating on the fit.
 """
 
@@ -41,6 +57,8 @@ sys.path.insert(0, str(ROOT))
 
 from usd_shexp import Environment, SplitSum, qa  # noqa: E402
 from usd_shexp.fit import FitSettings, get_fitter  # noqa: E402
+from usd_shexp.disc_light import light_terms  # noqa: E402
+from usd_shexp.light_separation import extract_lights, separate_peak  # noqa: E402
 
 TALK = (0.469, 0.295, 0.257, 0.249, 0.26, 0.293)
 CAPTURE_FACE = 64
@@ -70,16 +88,94 @@ def rounded_chain(chain: SplitSum, dtype) -> SplitSum:
     return SplitSum([level.astype(dtype).astype(np.float32) for level in chain.levels])
 
 
-def case_mse(model, views, terms) -> dict[str, np.ndarray]:
-    """MSE per material and alpha of ``model`` against the reference ``terms``."""
+def case_mse(model, views, terms, lighting=None) -> dict[str, np.ndarray]:
+    """MSE per material and alpha of ``model`` against the reference ``terms``.
+
+    ``lighting``: a separated light's :func:`usd_shexp.disc_light.light_terms` on ``views``, added to the estimate.
+    """
     out = {}
     for mat, f0 in qa.MATERIALS.items():
         f0 = np.asarray(f0, dtype=np.float64)
-        out[mat] = np.array([
-            np.mean((model.evaluate(views.n, views.v, a, f0=f0) - (f0 * e0 + (1.0 - f0) * e1)) ** 2)
-            for a, (e0, e1) in zip(qa.QA_ALPHAS, terms)
-        ])
+        errs = []
+        for k, (a, (e0, e1)) in enumerate(zip(qa.QA_ALPHAS, terms)):
+            est = model.evaluate(views.n, views.v, a, f0=f0)
+            if lighting is not None:
+                est = est + f0 * lighting[k][0] + (1.0 - f0) * lighting[k][1]
+            errs.append(np.mean((est - (f0 * e0 + (1.0 - f0) * e1)) ** 2))
+        out[mat] = np.array(errs)
     return out
+
+
+def chain_mse(source: Environment, views, terms, lighting=None) -> tuple[dict, float]:
+    """MSE of every split-sum baseline prefiltered from ``source`` (plus ``lighting``), and the face-128 time."""
+    mse, chains, pre_s = {}, {}, 0.0
+    for name, (face, dtype, _) in BASELINES.items():
+        if face not in chains:
+            t = time.perf_counter()
+            chains[face] = SplitSum.from_environment(source, face, PREFILTER_SAMPLES)
+            chains[face].levels  # the full chain (a chain may prefilter its levels on demand)
+            if face == 128:
+                pre_s = time.perf_counter() - t
+        mse[name] = case_mse(rounded_chain(chains[face], dtype), views, terms, lighting)
+    return mse, pre_s
+
+
+def _cached(path: Path | None, compute) -> dict:
+    """``{name: {material: (A,) MSE}}`` from the npz at ``path``, else ``compute()`` (saved there when a path)."""
+    if path and path.exists():
+        data = np.load(path)
+        names = sorted({k.rsplit("_", 1)[0] for k in data.files})
+        return {b: {m: data[f"{b}_{m}"] for m in qa.MATERIALS} for b in names}
+    mse = compute()
+    if path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
+        np.savez(tmp, **{f"{b}_{m}": v for b, d in mse.items() for m, v in d.items()})
+        os.replace(tmp, path)
+    return mse
+
+
+class TermsModel:
+    """Exact reflectance from precomputed per-alpha ``(E0, E1)`` on the sphere samples (a perfect probe)."""
+
+    def __init__(self, terms):
+        self.terms = dict(zip(qa.QA_ALPHAS, terms))
+
+    def evaluate(self, n, v, alpha, f0):
+        e0, e1 = self.terms[alpha]
+        return f0 * e0 + (1.0 - f0) * e1
+
+
+def lit_baseline(residual: Environment, tag: str, lighting, terms, views, cache: Path | None, resolution: int):
+    """Split-sum MSEs of ``residual`` plus ``lighting`` (the separated lights) against the full capture's
+    ``terms``, cached by content (``tag`` names the lights).
+
+    Also ``floor``: the MSE of the exact residual plus the same lights, i.e. the error of drawing the
+    excess as those lights (a disc, point lights), which both methods carry.
+    """
+    tag = repr((resolution, PREFILTER_SAMPLES, sorted(BASELINES), "separated", tag))
+    key = hashlib.sha256(residual.data.tobytes() + tag.encode() + np.asarray(terms[0][0]).tobytes()).hexdigest()[:24]
+    mse = _cached(cache / f"sep-{key}.npz" if cache else None, lambda: chain_mse(residual, views, terms, lighting)[0])
+    floor = _cached(cache / f"floor-{key}.npz" if cache else None, lambda: {"floor": case_mse(
+        TermsModel(qa.reference_terms(residual, views)), views, terms, lighting)})
+    return mse | floor
+
+
+def probe_split(env: Environment, settings: FitSettings):
+    """The split a fit with ``settings`` makes of ``env`` (``FitSettings.lights``): ``(residual, lights (k, 6))``."""
+    if not settings.lights:
+        return env, np.zeros((0, 6), np.float32)
+    return extract_lights(env, settings.lights, settings.light_threshold, settings.light_radius)
+
+
+def same_lights(env: Environment, settings: FitSettings, extra, tag: str, base, terms, views, cache, resolution):
+    """Split-sum given every light SHE has: prefiltered from the residual the fit sees, plus the probe's
+    point lights and ``extra`` (the bake's separated disc, or None); ``base`` when there are none."""
+    residual, lights = probe_split(env, settings)
+    lighting = qa.add_terms(extra, qa.point_light_terms(lights, views))
+    if lighting is None:
+        return base
+    return lit_baseline(residual, tag + json.dumps(lights.tolist()), lighting, terms, views, cache, resolution)
 
 
 def baseline_cache(capture: Environment, views, cache: Path | None, resolution: int):
@@ -94,15 +190,7 @@ def baseline_cache(capture: Environment, views, cache: Path | None, resolution: 
     t = time.perf_counter()
     terms = qa.reference_terms(capture, views)
     ref_s = time.perf_counter() - t
-    mse, chains, pre_s = {}, {}, 0.0
-    for name, (face, dtype, _) in BASELINES.items():
-        if face not in chains:
-            t = time.perf_counter()
-            chains[face] = SplitSum.from_environment(capture, face, PREFILTER_SAMPLES)
-            chains[face].levels  # the full chain (a chain may prefilter its levels on demand)
-            if face == 128:
-                pre_s = time.perf_counter() - t
-        mse[name] = case_mse(rounded_chain(chains[face], dtype), views, terms)
+    mse, pre_s = chain_mse(capture, views, terms)
     if path:
         path.parent.mkdir(parents=True, exist_ok=True)
         arrays = {f"e0_{i}": e0 for i, (e0, _) in enumerate(terms)} | {f"e1_{i}": e1 for i, (_, e1) in enumerate(terms)}
@@ -113,12 +201,17 @@ def baseline_cache(capture: Environment, views, cache: Path | None, resolution: 
     return terms, mse, pre_s, ref_s
 
 
-def aggregate(rows: list[dict], preset: str, baseline: str, key: str = "she") -> dict:
-    """Per-alpha geometric-mean ratio and win share over all rows (environments)."""
+def aggregate(rows: list[dict], preset: str, baseline: str, key: str = "she", base_key: str = "baseline") -> dict:
+    """Per-alpha geometric-mean ratio and win share over all rows (environments).
+
+    ``key`` / ``base_key``: the rows' SHE and split-sum MSEs (``she``/``baseline``: plain; ``same``:
+    split-sum with the probe's lights, per preset; ``she_sep``/``same_sep``: with the bake's separation too).
+    """
     logs, wins, total = [[] for _ in qa.QA_ALPHAS], 0, 0
     for row in rows:
+        base = row[base_key].get(preset, row[base_key])
         for mat in qa.MATERIALS:
-            ratio = row[key][preset][mat] / np.maximum(row["baseline"][baseline][mat], 1e-300)
+            ratio = row[key][preset][mat] / np.maximum(base[baseline][mat], 1e-300)
             for i, r in enumerate(ratio):
                 logs[i].append(np.log(max(r, 1e-300)))
             wins += int(np.sum(ratio < 1.0))
@@ -130,6 +223,77 @@ def fmt(values) -> str:
     return " ".join(f"{v:6.3f}" for v in values)
 
 
+def print_table(rows, presets, key="she", base_key="baseline", summary=None, tag="") -> None:
+    """Per-alpha ratio and win share for every preset and baseline (``summary`` collects them by name)."""
+    print(f"{'':38s}alpha " + fmt(qa.QA_ALPHAS) + "   won")
+    for b in BASELINES:
+        for p in presets:
+            agg = aggregate(rows, p, b, key, base_key)
+            if summary is not None:
+                summary[f"{p}/{b}{tag}"] = agg
+            print(f"  SHE {p:8s} / split-sum {LABELS[b]:22s} " + fmt(agg["ratio"]) + f"  {agg['win_share'] * 100:4.0f} %")
+    print(f"  talk (its own HDRIs)                         " + fmt(TALK) + "    95 %")
+
+
+def print_per_env(rows, presets, key="she", base_key="baseline") -> None:
+    for row in rows:
+        for p in presets:
+            base = row[base_key].get(p, row[base_key])
+            r = {m: row[key][p][m] / base["ss128"][m] for m in qa.MATERIALS}
+            print(f"  {row['env']:10s} {p:8s} " + fmt(r["dielectric"]) + "  | " + fmt(r["gold"]))
+
+
+def print_floor(rows, presets, base_key) -> None:
+    """The light model's own error over split-sum's: MSE(exact residual + lights) / MSE(split-sum + lights)."""
+    for row in rows:
+        for p in presets:
+            base = row[base_key].get(p, row[base_key])
+            if "floor" in base:
+                r = {m: base["floor"][m] / base["ss128"][m] for m in qa.MATERIALS}
+                print(f"  {row['env']:10s} {p:8s} " + fmt(r["dielectric"]) + "  | " + fmt(r["gold"]))
+
+
+def separate(row: dict, capture: Environment, name: str, fitters: dict, views, terms, cache, resolution) -> None:
+    """Fill ``row`` with the separated comparison: ``light``, ``she_sep`` and ``same_sep`` (per preset)."""
+    residual, light = separate_peak(capture, source=name)
+    row["light"] = light.to_record() if light is not None else None
+    if light is None:  # nothing to separate: the same numbers as without
+        row["she_sep"], row["same_sep"] = row["she"], row["same"]
+        return
+    disc = light_terms(light, views.n, views.v, qa.QA_ALPHAS)
+    row["she_sep"] = {p: case_mse(f.fit(residual), views, terms, disc) for p, f in fitters.items()}
+    row["same_sep"] = {p: same_lights(residual, f.settings, disc, json.dumps(light.to_record()), None, terms, views,
+                                      cache, resolution) for p, f in fitters.items()}
+
+
+def print_separated(rows, presets, summary) -> None:
+    print("\nlight separation (--separate): the capture's strongest peak (> 20 x mean luminance, within 12 deg)")
+    for row in rows:
+        lt = row["light"]
+        if lt is None:
+            print(f"  {row['env']:10s} nothing separated (no texel above the threshold)")
+            continue
+        d = lt["direction"]
+        print(f"  {row['env']:10s} direction ({d[0]:+.3f}, {d[1]:+.3f}, {d[2]:+.3f})  angle {lt['angle']:5.2f} deg"
+              f"  share {lt['powerShare'] * 100:5.1f} % of the capture's power")
+    print_section(rows, presets, "she_sep", "same_sep", summary, "/separated",
+                  "(a) same separation: SHE(residual) + disc / split-sum(residual) + disc, vs the full capture; "
+                  "split-sum also gets the probe's own point lights and is prefiltered from what the fit saw")
+    print_section(rows, presets, "she_sep", "baseline", summary, "/end-to-end",
+                  "(b) end to end: SHE(residual) + disc (and its own point lights) / plain split-sum of the full capture")
+
+
+def print_section(rows, presets, key, base_key, summary, tag, title) -> None:
+    """A titled table, its per-environment breakdown and (for lit baselines) the light models' floor."""
+    print("\n" + title)
+    print_table(rows, presets, key, base_key, summary, tag)
+    print("  per environment, face 128 float (dielectric | gold):")
+    print_per_env(rows, presets, key, base_key)
+    if base_key != "baseline":
+        print("  light model floor: MSE(exact residual + lights) / MSE(split-sum + lights), face 128 float")
+        print_floor(rows, presets, base_key)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hdri", default=str(ROOT.parent / "shared" / "hdri"))
@@ -138,6 +302,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=5, help="fit timing repeats (median)")
     ap.add_argument("--quick", action="store_true", help="cache the baselines (see --cache), time one fit, no batch")
     ap.add_argument("--cache", help="baseline cache folder (default with --quick: ~/.cache/usd-shexp/bench_core)")
+    ap.add_argument("--separate", action="store_true",
+                    help="also compare with the capture's strongest peak separated as a light (module doc)")
     ap.add_argument("--json", help="write the numbers here")
     args = ap.parse_args(argv)
     files = sorted(Path(args.hdri).glob("*.exr"))
@@ -157,7 +323,7 @@ def main(argv=None) -> int:
         capture = env.to_cube(CAPTURE_FACE)  # what a bake writes: a face-64 cube capture
         terms, base, pre_s, ref_s = baseline_cache(capture, views, cache, args.resolution)
         row = {"env": path.stem, "prefilter_s": pre_s, "reference_s": ref_s, "baseline": base,
-               "she": {}, "she16": {}, "fit_s": {}, "fit_batched_s": {}, "bytes": {}}
+               "she": {}, "she16": {}, "same": {}, "fit_s": {}, "fit_batched_s": {}, "bytes": {}}
         for name, fitter in fitters.items():
             fit_s, probe = median_time(lambda: fitter.fit(capture), repeats)
             row["fit_s"][name] = fit_s
@@ -168,24 +334,25 @@ def main(argv=None) -> int:
             row["she"][name] = case_mse(probe, views, terms)
             row["she16"][name] = case_mse(probe.astype(np.float16), views, terms)
             row["bytes"][name] = {"float32": probe.nbytes("float32"), "float16": probe.nbytes("float16")}
+            row["same"][name] = same_lights(capture, fitter.settings, None, "", base, terms, views, cache,
+                                            args.resolution)
+        if args.separate:
+            separate(row, capture, path.name, fitters, views, terms, cache, args.resolution)
         rows.append(row)
         times = "  ".join(f"{n} fit {row['fit_s'][n] * 1e3:6.1f} ms" for n in presets)
         print(f"{path.stem:10s} {times}  prefilter {pre_s:6.2f} s  (reference {ref_s:.1f} s)", flush=True)
 
     print("\nQA protocol (method.md): geometric-mean MSE ratio SHE / split-sum per alpha")
-    print(f"{'':38s}alpha " + fmt(qa.QA_ALPHAS) + "   won")
     summary = {}
-    for b in BASELINES:
-        for p in presets:
-            agg = aggregate(rows, p, b)
-            summary[f"{p}/{b}"] = agg
-            print(f"  SHE {p:8s} / split-sum {LABELS[b]:22s} " + fmt(agg["ratio"]) + f"  {agg['win_share'] * 100:4.0f} %")
-    print(f"  talk (its own HDRIs)                         " + fmt(TALK) + "    95 %")
+    print_table(rows, presets, summary=summary)
     print("\nper environment, SHE / split-sum face 128 float (dielectric | gold):")
-    for row in rows:
-        for p in presets:
-            r = {m: row["she"][p][m] / row["baseline"]["ss128"][m] for m in qa.MATERIALS}
-            print(f"  {row['env']:10s} {p:8s} " + fmt(r["dielectric"]) + "  | " + fmt(r["gold"]))
+    print_per_env(rows, presets)
+    if any(FitSettings.preset(p).lights for p in presets):
+        print_section(rows, presets, "she", "same", summary, "/same-lights",
+                      "the same lights: SHE (with its point lights, FitSettings.lights) / split-sum prefiltered from "
+                      "the residual the fit saw, plus the same point lights (the plain table above gives split-sum none)")
+    if args.separate:
+        print_separated(rows, presets, summary)
     print("\nfloat16 coefficients: MSE(float16) / MSE(float32) - 1 over all cases")
     f16 = {}
     for p in presets:

@@ -1,6 +1,6 @@
 """Scale benchmark: an 8,192-probe city block baked, refitted, and rebaked incrementally.
 
-    python benchmarks/bench_scale.py [--probes 8192] [--jobs 2] [--workdir DIR] [--skip-light] [--json]
+    python benchmarks/bench_scale.py [--probes 8192] [--jobs 2] [--workdir DIR] [--skip-light] [--skip-fit-alone] [--json]
 
 Generates a stage (``--workdir``, a temporary folder by default): a ground
 plane and a block of buildings (``UsdGeom.Cube`` prims, four
@@ -12,8 +12,9 @@ capture and fit settings, into a ``.usdc`` layer:
 
 1. a full bake with ``--jobs``: wall time per stage (set-up, capture + fit
    in the worker chunks, layer write), probes per second, peak memory;
-2. fitting alone: every written capture re-loaded and fitted with
-   ``Fitter.fit_many`` in 64-probe chunks in this one process (one core);
+2. fitting alone (unless ``--skip-fit-alone``): every written capture
+   re-loaded and fitted with ``Fitter.fit_many`` in 64-probe chunks on
+   ``--jobs`` processes;
 3. the layer: file size and the coefficient floats authored per probe;
 4. ``--incremental`` rebakes: unchanged, after moving ten probes, and (unless
    ``--skip-light``) after moving the street lamp (a scene change: every
@@ -21,7 +22,9 @@ capture and fit settings, into a ``.usdc`` layer:
 
 Peak memory: the largest simultaneous resident set of this process and its
 workers (sampled from /proc every 0.1 s), and ``ru_maxrss`` of this process
-and of its largest worker.
+and of its largest worker.  CPU: the bake's processor seconds, this process
+and its (finished) workers together (``getrusage``), which a machine shared
+with other work inflates much less than the wall time.
 """
 
 from __future__ import annotations
@@ -178,11 +181,18 @@ class PeakRSS:
         self._thread.join()
 
 
+def cpu_seconds() -> float:
+    """User + system seconds of this process and of its children that have finished."""
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def timed_bake(stage: str, out: str, jobs: int, incremental: bool) -> tuple[dict, float, int]:
     with PeakRSS() as rss:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), cpu_seconds()
         report = bake_stage(stage, out, BakeOptions(jobs=jobs, incremental=incremental))
         wall = time.perf_counter() - t0
+    report.timings["bench_cpu_s"] = cpu_seconds() - c0
     if report.exit_code != 0:
         raise SystemExit(f"bench_scale: bake failed: {[(p.path, p.reason) for p in report.failed][:5]}")
     return report, wall, rss.peak
@@ -271,6 +281,7 @@ def bake_row(name: str, report, wall: float, peak: int) -> dict:
         "probes": n,
         "rebaked": n - reused,
         "wall_s": wall,
+        "cpu_s": t.get("bench_cpu_s", 0),
         "setup_s": t.get("scene_s", 0) + t.get("discover_s", 0) + t.get("plan_s", 0) + t.get("shared_s", 0),
         "chunks_s": t.get("bake_s", 0),
         "capture_cpu_s": t.get("capture_cpu_s", 0),
@@ -287,6 +298,7 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--workdir", default=None)
     ap.add_argument("--skip-light", action="store_true", help="skip the rebake after moving the lamp")
+    ap.add_argument("--skip-fit-alone", action="store_true", help="skip refitting every capture on its own")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     work = args.workdir or tempfile.mkdtemp(prefix="bench_scale_")
@@ -300,7 +312,10 @@ def main(argv=None) -> int:
     result["bakes"].append(bake_row("full", report, wall, peak))
     n = len(report.probes)
     result["capture_probes_per_s"] = n / (report.timings["capture_cpu_s"] / args.jobs)
-    result["fit_alone"] = fit_alone(report, args.jobs)
+    errors = np.array([p.fit_error for p in report.baked])
+    result["fit_error"] = {q: float(np.quantile(errors, v)) for q, v in (("median", 0.5), ("p90", 0.9), ("p99", 0.99))}
+    result["fit_error"]["max"] = float(errors.max())
+    result["fit_alone"] = None if args.skip_fit_alone else fit_alone(report, args.jobs)
     result["layer"] = layer_stats(out)
     report2, wall, peak = timed_bake(stage, out, args.jobs, True)
     result["bakes"].append(bake_row("incremental, unchanged", report2, wall, peak))
@@ -322,17 +337,19 @@ def main(argv=None) -> int:
         print(json.dumps(result, indent=2))
         return 0
     print(f"{n} probes, --jobs {args.jobs}, {os.cpu_count()} CPUs, stage generated in {result['generate_s']:.1f} s ({work})")
-    print(f"{'run':30s} {'rebaked':>7} {'wall s':>8} {'set-up s':>8} {'chunks s':>8} {'capture cpu s':>13} "
+    print(f"{'run':30s} {'rebaked':>7} {'wall s':>8} {'cpu s':>7} {'set-up s':>8} {'chunks s':>8} {'capture cpu s':>13} "
           f"{'fit cpu s':>9} {'write s':>7} {'probes/s':>8} {'peak GB':>7}")
     for r in result["bakes"]:
-        print(f"{r['run']:30s} {r['rebaked']:>7} {r['wall_s']:>8.1f} {r['setup_s']:>8.1f} {r['chunks_s']:>8.1f} "
+        print(f"{r['run']:30s} {r['rebaked']:>7} {r['wall_s']:>8.1f} {r['cpu_s']:>7.1f} {r['setup_s']:>8.1f} {r['chunks_s']:>8.1f} "
               f"{r['capture_cpu_s']:>13.1f} {r['fit_cpu_s']:>9.1f} {r['write_s']:>7.2f} {r['probes_per_s']:>8.1f} "
               f"{r['peak_rss_gb']:>7.2f}")
     f = result["fit_alone"]
     print(f"capture: {result['capture_probes_per_s']:.1f} probes/s over {args.jobs} workers")
-    print(f"fit alone ({f['jobs']} processes, 64-probe chunks, captures re-loaded): {f['wall_s']:.1f} s wall "
-          f"({f['probes_per_s']:.0f} probes/s; {f['fit_cpu_s']:.1f} s fit + {f['load_cpu_s']:.1f} s EXR loading CPU), "
-          f"{f['bit_identical_to_bake']}/{f['probes']} bit-identical to the bake")
+    print("fit error (full bake): " + ", ".join(f"{k} {v:.5g}" for k, v in result["fit_error"].items()))
+    if f is not None:
+        print(f"fit alone ({f['jobs']} processes, 64-probe chunks, captures re-loaded): {f['wall_s']:.1f} s wall "
+              f"({f['probes_per_s']:.0f} probes/s; {f['fit_cpu_s']:.1f} s fit + {f['load_cpu_s']:.1f} s EXR loading "
+              f"CPU), {f['bit_identical_to_bake']}/{f['probes']} bit-identical to the bake")
     lay = result["layer"]
     print(f"layer: {lay['bytes'] / 2**20:.1f} MiB .usdc, {lay['bytes_per_probe']:.0f} bytes/probe, "
           f"{lay['max_coefficient_floats_per_probe']} float32 coefficients per probe")

@@ -23,8 +23,18 @@ EMPTY_CELL = (1, 0, 1)
 AUTHORED = {"/World/ProbeA": ((0.0, 3.0, 0.5), 2.5), "/World/ProbeB": ((3.5, 0.5, -1.0), None)}
 
 
-def random_probe(rng, p_degree=4, q_degree=2, t_degree=-1, attenuation=None, scale=0.3) -> ShExpProbe:
-    """A probe with random coefficients: p_0 about 1.5 (log radiance), the rest N(0, scale)."""
+def random_lights(rng, count: int, power=(5.0, 60.0)) -> np.ndarray:
+    """``(count, 6)`` probe lights: uniform unit directions, RGB power log-uniform in ``power``."""
+    d = rng.standard_normal((count, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return np.c_[d, np.exp(rng.uniform(*np.log(power), (count, 3)))]
+
+
+def random_probe(rng, p_degree=4, q_degree=2, t_degree=-1, attenuation=None, scale=0.3, lights=0) -> ShExpProbe:
+    """A probe with random coefficients: p_0 about 1.5 (log radiance), the rest N(0, scale).
+
+    ``lights``: that many random probe lights (:func:`random_lights`).
+    """
     p = rng.normal(0.0, scale, ((p_degree + 1) ** 2, 3))
     p[0] += 1.5 + rng.uniform(-0.5, 0.5, 3)
     q = rng.normal(0.0, scale, ((q_degree + 1) ** 2 - 1, 3))
@@ -32,6 +42,8 @@ def random_probe(rng, p_degree=4, q_degree=2, t_degree=-1, attenuation=None, sca
     if t_degree >= 0 or attenuation is not None:
         kwargs = dict(attenuation=attenuation or (0.5, 0.5, 0.5), t_degree=t_degree,
                       t=rng.normal(0.0, scale, ((t_degree + 1) ** 2, 3)) if t_degree >= 0 else None)
+    if lights:
+        kwargs["lights"] = random_lights(rng, lights)
     return ShExpProbe(p=p, q=q, p_degree=p_degree, q_degree=q_degree, **kwargs)
 
 
@@ -84,7 +96,8 @@ def probe_stage(path: str, seed: int = 0, **probe_kwargs) -> dict[str, ShExpProb
 
 # -- an independent reader of probes.shexp, written from the layout table of docs/engine.md --
 def read_buffer(data: bytes) -> dict:
-    """Header fields and per-record ``position (K, 3)``, ``radius (K,)``, ``coefficients (K, T, 3)``."""
+    """Header fields and per-record ``position (K, 3)``, ``radius (K,)``, ``coefficients (K, T, 3)``,
+    ``lights (K, L, 6)`` (L = 0 without the lights flag)."""
     import struct
 
     assert data[0:8] == b"SHEXPRB\x00", data[0:8]
@@ -93,10 +106,11 @@ def read_buffer(data: bytes) -> dict:
     (flags,) = struct.unpack_from("<I", data, 44)
     attenuation = struct.unpack_from("<3f", data, 48) if flags & 1 else (0.5, 0.5, 0.5)
     t_degree = struct.unpack_from("<I", data, 60)[0] if flags & 2 else -1
+    lights, light_offset = struct.unpack_from("<2I", data, 64) if flags & 4 else (0, 0)
     triplets = (p_degree + 1) ** 2 + (q_degree + 1) ** 2 - 1 + ((t_degree + 1) ** 2 if t_degree >= 0 else 0)
     size = {1: 4, 2: 2}[scalar]
     fmt = {1: "<f", 2: "<e"}[scalar]
-    positions, radii, coefficients, padding = [], [], [], []
+    positions, radii, coefficients, padding, light_rows = [], [], [], [], []
     for k in range(count):
         base = offset + k * stride
         x, y, z, r = struct.unpack_from("<4f", data, base)
@@ -104,10 +118,19 @@ def read_buffer(data: bytes) -> dict:
         radii.append(r)
         values = [struct.unpack_from(fmt, data, base + 16 + size * s)[0] for s in range(3 * triplets)]
         coefficients.append(np.array(values, dtype=np.float64).reshape(triplets, 3))
-        padding.append(data[base + 16 + size * 3 * triplets: base + stride])
+        end = base + 16 + size * 3 * triplets
+        if lights:
+            assert light_offset == -(-(16 + size * 3 * triplets) // 4) * 4, light_offset
+            rows = struct.unpack_from(f"<{6 * lights}f", data, base + light_offset)
+            light_rows.append(np.array(rows, dtype=np.float32).reshape(lights, 6))
+            padding.append(data[end:base + light_offset] + data[base + light_offset + 24 * lights:base + stride])
+        else:
+            light_rows.append(np.zeros((0, 6), dtype=np.float32))
+            padding.append(data[end:base + stride])
     return dict(
         version=version, count=count, p_degree=p_degree, q_degree=q_degree, scalar=scalar, stride=stride,
         offset=offset, alpha_range=(alpha_lo, alpha_hi), flags=flags, attenuation=attenuation, t_degree=t_degree,
-        reserved=data[48:64] if not flags else b"", position=np.array(positions), radius=np.array(radii),
+        reserved=data[48:64] if not flags else b"", lights_per_record=lights, light_offset=light_offset,
+        header_pad=data[72:80] if flags & 4 else b"", lights=np.stack(light_rows), position=np.array(positions), radius=np.array(radii),
         coefficients=np.stack(coefficients), padding=padding, size=len(data),
     )

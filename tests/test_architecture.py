@@ -10,7 +10,9 @@ import ast
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "usd_shexp"
-#: function-local imports of the package's own modules allowed in the whole package
+#: function-local imports of the package's own modules allowed in the whole package, besides those
+#: of the compiled kernels (modules named ``*_kernel`` / ``*_kernels``: numba and the scipy it loads
+#: cost about a second at import, so they load on first use; usdview and plain commands never pay it)
 MAX_LOCAL_IMPORTS = 8
 MAX_LINES = 450
 #: the module that names the probe attributes on a prim (the codec's token table)
@@ -154,6 +156,8 @@ def test_maths_core_imports_no_usd_module():
 
 def test_few_function_local_imports_of_project_modules():
     local = [(MODULES[m].relative_to(PACKAGE.parent), line, t) for m in MODULES for line, t in _imports(m)[1]]
+    kernel_lines = {(p, line) for p, line, t in local if t.rsplit(".", 1)[-1].endswith(("_kernel", "_kernels"))}
+    local = [(p, line, t) for p, line, t in local if (p, line) not in kernel_lines]
     listing = "\n".join(f"  {path}:{line} imports {t}" for path, line, t in local)
     assert len({(p, line) for p, line, _ in local}) <= MAX_LOCAL_IMPORTS, (
         f"{len(local)} function-local imports of project modules (at most {MAX_LOCAL_IMPORTS}):\n{listing}"

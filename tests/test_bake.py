@@ -191,6 +191,34 @@ def test_dome_only_stage_reproduces_the_dome(tmp_path):
     assert report.probes[0].probe.bit_equal(report.probes[1].probe)
 
 
+def test_probe_lights_are_baked_recorded_and_can_be_turned_off(tmp_path, capsys):
+    """A dome with a sun: the default keeps it on the probes as a light; --probe-lights 0 does not."""
+    height = 64
+    dirs = latlong.texel_directions(height, 2 * height)
+    sun = np.array([0.3, 0.8, 0.52]) / np.linalg.norm([0.3, 0.8, 0.52])
+    data = sky_function(dirs) + np.where((dirs @ sun > np.cos(np.radians(4.0)))[..., None], 500.0, 0.0)
+    Environment.from_latlong(data.astype(np.float32)).save(str(tmp_path / "sun.exr"), dtype="float")
+    stage = new_stage(str(tmp_path / "sun.usda"))
+    add_dome(stage, "./sun.exr")
+    add_probe(stage, "/World/P0", (0, 1, 0))
+    stage.GetRootLayer().Save()
+    outs = {}
+    for name, extra in (("lights", []), ("none", ["--probe-lights", 0])):
+        out = tmp_path / name / "p.usda"
+        code, _, _ = run_cli(capsys, tmp_path / "sun.usda", "-o", out, "--capture-size", 16, "--fit-samples", 512,
+                             "--target-face", 8, "--jobs", 0, *extra)
+        assert code == 0
+        layer = Usd.Stage.Open(str(out))
+        outs[name] = (read_probe(layer.GetPrimAtPath("/World/P0")), layer.GetRootLayer().customLayerData)
+    probe, data = outs["lights"]
+    assert probe.lights.shape == (1, 6) and data["usdShExp"]["fit"]["lights"] == FitSettings().lights
+    assert np.degrees(np.arccos(probe.lights[0, :3] @ sun)) < 1.5  # the sun's direction, in the stage frame
+    probe, data = outs["none"]
+    assert probe.lights.shape == (0, 6) and data["usdShExp"]["fit"]["lights"] == 0
+    code, _, err = run_cli(capsys, tmp_path / "sun.usda", "-o", tmp_path / "bad.usda", "--probe-lights", -1)
+    assert code == 2 and "--probe-lights must be >= 0" in err
+
+
 @pytest.mark.slow
 def test_probe_layer_structure_and_reproducible_captures(tmp_path):
     src = box_scene(tmp_path, up="Z")

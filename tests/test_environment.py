@@ -272,3 +272,13 @@ def test_mcusd_dome_texture_is_stretched_not_refused():
         (dome,) = dome_lights(Usd.Stage.Open(str(path)))
     assert len([w for w in caught if "twice as wide" in str(w.message)]) == 1
     assert dome.environment.data.shape == (128, 256, 3)
+
+
+def test_a_cube_mip_taken_as_a_cube_keeps_its_box_chain():
+    rng = np.random.default_rng(9)
+    env = Environment.from_cube(rng.random((6, 16, 16, 3)))
+    half = env.to_cube(8)
+    fresh = Environment(half.data, "cube")  # its own box chain, computed from the level
+    assert len(half.mips) == len(fresh.mips) == 4
+    for a, b in zip(half.mips, fresh.mips):
+        assert np.array_equal(a, b)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 
 import numpy as np
 import pytest
@@ -24,6 +25,7 @@ from engine_fixtures import AUTHORED, EMPTY_CELL, probe_stage, random_probe, rea
 from usd_shexp.brdf import dfg_table  # noqa: E402
 from usd_shexp.cli import main  # noqa: E402
 from usd_shexp.export import SHADER_PATH  # noqa: E402
+from usd_shexp.export.probe_buffer import layout_of, light_rows, pack_records, probe_coefficients, unpack_records  # noqa: E402
 from usd_shexp.usd.export_stage import ExportError, export_stage  # noqa: E402
 from usd_shexp.usd.probe_io import read_probe, write_probe  # noqa: E402
 
@@ -58,7 +60,8 @@ def test_buffer_reads_back_with_an_independent_reader(scene, tmp_path, dtype):
     assert buf["stride"] % 16 == 0 and buf["stride"] == {"float32": 416, "float16": 224}[dtype]
     assert buf["size"] == 64 + count * buf["stride"] == summary.binary_bytes
     assert buf["alpha_range"] == (0.25, 1.0) and buf["attenuation"] == (0.5, 0.5, 0.5) and buf["t_degree"] == -1
-    assert buf["flags"] == 1  # attenuation in the header, no tail
+    assert buf["flags"] == 1  # attenuation in the header, no tail, no lights
+    assert manifest["headerBytes"] == 64 and manifest["lightsPerRecord"] == 0 and buf["lights"].shape == (count, 0, 6)
     assert all(pad == bytes(len(pad)) for pad in buf["padding"])
     for k, record in enumerate(manifest["records"]):
         want = stage_coefficients(probes[record["prim"]])
@@ -251,3 +254,86 @@ def test_grid_probes_moved_by_the_bake_keep_their_cell(scene, tmp_path, capsys):
         else:
             assert code == 2 and "\n" not in err and f"<{moved}>" in err and "(0, 1, 0)" in err
             assert not (tmp_path / f"out{shift}").exists()
+
+
+# -- probe lights: flag bit 2, an 80-byte header, float32 light rows after the coefficients --------
+def lit_probes(rng, t_degree: int) -> list:
+    """Four probes with 0, 1, 3 and 2 lights: a sun beyond float16's range, a power float16 would flush."""
+    probes = [random_probe(rng, t_degree=t_degree, attenuation=(0.25, 0.1, 0.0), lights=k) for k in (0, 1, 3, 2)]
+    probes[2].lights[0, 3:] = (9e4, 1.5e5, 7e4)
+    probes[3].lights[1, 3:] = (1e-30, 0.0, 3e-8)
+    return probes
+
+
+@pytest.mark.parametrize("dtype, t_degree, light_offset, stride", [
+    ("float32", 2, 16 + 4 * 3 * 42, 592),   # 42 triplets: lights at 520, 520 + 3 * 24 = 592
+    ("float16", 2, 16 + 2 * 3 * 42, 352),   # 268 + 72 = 340 -> 352
+    ("float16", -1, 216, 288),              # 33 triplets: 16 + 198 = 214, aligned up to 216; 288
+])
+def test_probe_lights_round_trip(dtype, t_degree, light_offset, stride):
+    rng = np.random.default_rng(8)
+    probes = lit_probes(rng, t_degree)
+    positions, radii = rng.normal(size=(4, 3)), rng.uniform(1.0, 3.0, 4)
+    lights = light_rows(probes)
+    assert lights.shape == (4, 3, 6) and lights.dtype == np.float32
+    layout = layout_of(probes[0], dtype, lights.shape[1])
+    data = pack_records(layout, positions, radii, np.stack([probe_coefficients(p) for p in probes]), lights)
+    buf = read_buffer(data)  # the independent reader
+    assert (buf["version"], buf["offset"], buf["stride"], buf["size"]) == (1, 80, stride, 80 + 4 * stride)
+    assert buf["flags"] == (7 if t_degree >= 0 else 5) and buf["lights_per_record"] == 3
+    assert buf["light_offset"] == light_offset and buf["header_pad"] == bytes(8)
+    assert all(pad == bytes(len(pad)) for pad in buf["padding"])
+    for k, probe in enumerate(probes):
+        count = len(probe.lights)
+        assert buf["lights"][k, :count].tobytes() == probe.lights.tobytes()  # float32, bit-exact
+        assert not buf["lights"][k, count:].any()  # padding rows: zero power (and zero direction)
+        want = stage_coefficients(probe)
+        rounded = want if dtype == "float32" else want.astype(np.float16).astype(np.float64)
+        assert np.array_equal(buf["coefficients"][k], rounded)
+        assert np.array_equal(buf["position"][k], positions[k].astype(np.float32))
+    assert buf["lights"][2, 0, 4] == 1.5e5 and buf["lights"][3, 1, 3] == np.float32(1e-30)
+    back = unpack_records(data)  # the module's reader
+    assert back.layout == layout and back.lights.tobytes() == lights.tobytes()
+    assert np.array_equal(back.coefficients, buf["coefficients"]) and np.array_equal(back.radii, buf["radius"])
+
+
+def test_without_lights_the_layout_is_the_old_one_byte_for_byte():
+    rng = np.random.default_rng(9)
+    probes = [random_probe(rng) for _ in range(2)]
+    lights = light_rows(probes)
+    layout = layout_of(probes[0], "float16", lights.shape[1])
+    positions, radii = np.array([[1.0, 2.0, 3.0], [-4.0, 0.5, 0.25]]), np.array([2.5, 7.0])
+    data = pack_records(layout, positions, radii, np.stack([probe_coefficients(p) for p in probes]), lights)
+    # the version-1 layout from docs/engine.md's table, with struct alone
+    want = struct.pack("<8s7I2fI3fI", b"SHEXPRB\0", 1, 2, 4, 2, 2, 224, 64, 0.25, 1.0, 1, 0.5, 0.5, 0.5, 0)
+    for k, probe in enumerate(probes):
+        record = struct.pack("<4f", *positions[k], radii[k]) + struct.pack("<99e", *stage_coefficients(probe).ravel())
+        want += record + bytes(224 - len(record))
+    assert data == want
+    back = unpack_records(data)
+    assert back.layout.lights == 0 and back.lights.shape == (2, 0, 6)
+
+
+def test_export_carries_probe_lights(tmp_path):
+    stage = Usd.Stage.CreateNew(str(tmp_path / "lit.usda"))
+    rng = np.random.default_rng(10)
+    probes = {}
+    for name, count, x in (("A", 2, 0.0), ("B", 0, 4.0), ("C", 1, 8.0)):
+        xf = UsdGeom.Xform.Define(stage, f"/{name}")
+        xf.AddTranslateOp().Set(Gf.Vec3d(x, 0.0, 0.0))
+        probes[f"/{name}"] = random_probe(rng, t_degree=2, attenuation=(0.25, 0.1, 0.0), lights=count)
+        write_probe(probes[f"/{name}"], xf.GetPrim())
+    probes["/A"].lights[0, 3:] = (2e5, 1e5, 5e4)  # a sun beyond float16: a float16 export still carries it
+    write_probe(probes["/A"], stage.GetPrimAtPath("/A"))
+    stage.GetRootLayer().Save()
+    assert all(read_probe(stage.GetPrimAtPath(p)).bit_equal(probe) for p, probe in probes.items())  # lights read back
+    export_stage(str(tmp_path / "lit.usda"), str(tmp_path / "out"), dtype="float16")
+    manifest = json.loads((tmp_path / "out" / "probes.json").read_text())
+    buf = read_buffer((tmp_path / "out" / "probes.shexp").read_bytes())
+    assert manifest["headerBytes"] == buf["offset"] == 80 and manifest["lightsPerRecord"] == buf["lights_per_record"] == 2
+    assert manifest["lightOffset"] == buf["light_offset"] and manifest["recordStride"] == buf["stride"]
+    assert [r["lights"] for r in manifest["records"]] == [2, 0, 1]
+    for k, record in enumerate(manifest["records"]):
+        probe = probes[record["prim"]]
+        assert buf["lights"][k, :len(probe.lights)].tobytes() == probe.lights.tobytes()
+        assert not buf["lights"][k, len(probe.lights):].any()

@@ -62,9 +62,10 @@ def test_black_environment_fits_the_documented_dark_probe(fitter):
 
 def test_linear_refinement_beats_the_plain_log_fit():
     # The log fit leaves T = 1 (the talk's tail) and the Jensen bias; the refinement fits both away.
+    # (Without probe lights, so that SHE has the sun to fit.)
     env = sun_and_sky(32)
-    log_only = Fitter(FitSettings(samples=2048, refine_steps=0, reweight=0)).fit(env)
-    refined = Fitter(FitSettings(samples=2048)).fit(env)
+    log_only = Fitter(FitSettings(samples=2048, refine_steps=0, reweight=0, lights=0)).fit(env)
+    refined = Fitter(FitSettings(samples=2048, lights=0)).fit(env)
     views = qa.sphere_views(8)
     result = qa.compare(env, {"log": log_only, "refined": refined}, views=views)
     assert np.mean(np.log(result.ratio("dielectric", "refined", "log"))) < np.log(0.6)
@@ -73,7 +74,7 @@ def test_linear_refinement_beats_the_plain_log_fit():
 
 def test_fitted_tail_factor_beats_the_talks_tail():
     env = sun_and_sky(32)
-    base = FitSettings(samples=1024)
+    base = FitSettings(samples=1024, lights=0)
     no_tail = Fitter(replace(base, t_degree=-1)).fit(env)
     tail = Fitter(base).fit(env)
     assert no_tail.t.shape == (0, 3) and tail.t.shape == ((base.t_degree + 1) ** 2, 3)
@@ -124,19 +125,20 @@ def test_fit_function_shares_tables_between_calls():
 HDRI = Path(__file__).resolve().parents[2] / "shared" / "hdri"
 
 
-def test_she_beats_split_sum_at_mid_and_high_roughness_on_a_real_hdri(fitter):
+def test_she_beats_split_sum_at_every_roughness_on_a_real_hdri(fitter):
     path = HDRI / "night.exr"
     assert path.is_file(), f"{path} is missing: the QA HDRIs live in ../shared/hdri beside the checkout"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # negative texels clamped
         env = Environment.load(path)
     views = qa.sphere_views(8)
-    alphas = (0.49, 0.64, 0.81, 1.0)
+    alphas = qa.QA_ALPHAS
     probe = fitter.fit(env)
+    assert len(probe.lights) == fitter.settings.lights  # the night's lamps and moon become probe lights
     ss = SplitSum.from_environment(env, face_size=64, samples=512)
     result = qa.compare(env, {"she": probe, "splitsum": ss}, alphas=alphas, views=views)
-    assert np.all(result.ratio("gold") < 0.8)
-    assert np.mean(np.log(result.ratio("dielectric"))) < 0.0
+    # measured (8 px views, face-64 split-sum): gold 0.02-0.11, dielectric 0.03-0.12 of split-sum's MSE
+    assert np.all(result.ratio("gold") < 0.3) and np.all(result.ratio("dielectric") < 0.3)
 
 
 def test_a_record_from_before_the_tail_and_attenuation_reads_as_the_model_it_was():
@@ -149,7 +151,11 @@ def test_a_record_from_before_the_tail_and_attenuation_reads_as_the_model_it_was
     assert settings.t_degree == -1 and settings.attenuation == (0.5, 0.5, 0.5) and settings.alpha_emphasis == 0.0
     assert settings.seed == 3 and settings.alpha_range == (0.25, 1.0)
     assert settings == FitSettings(**{**old, "alpha_range": (0.25, 1.0)}, t_degree=TALK.t_degree,
-                                   p_attenuation=0.5, q_attenuation=0.5, t_attenuation=0.5, alpha_emphasis=0.0)
+                                   p_attenuation=0.5, q_attenuation=0.5, t_attenuation=0.5, alpha_emphasis=0.0,
+                                   lights=0)
+    # a layer from before the probe lights (tail and attenuation recorded) was fitted without lights
+    tail_era = {**old, "t_degree": 2, "p_attenuation": 0.25, "q_attenuation": 0.1, "t_attenuation": 0.0}
+    assert FitSettings.from_record(tail_era).lights == 0
     with pytest.raises(ValueError, match="unknown fit settings"):
         FitSettings.from_record({**old, "lobes": 2})
 

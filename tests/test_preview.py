@@ -177,6 +177,14 @@ def test_splitsum_rows_and_ratio():
     assert row["ratio"] == pytest.approx(row["mse_she"] / row["mse_splitsum"])
     pv = preview.compose([render])
     assert len(pv.tiles) == 3 * len(MATERIALS)
+    # The rows evaluate every alpha in one call: the pixels are those of one call per alpha, bit for bit.
+    inside = front_view(RES)[0]
+    two = preview.render_probe(make_probe(5), "/p", env, alphas=(0.5, 0.8), resolution=RES, splitsum=baseline)
+    for i, a in enumerate((0.5, 0.8)):
+        for mat, f0 in MATERIALS.items():
+            want = baseline.evaluate(n, v, a, f0=np.array(f0))
+            assert np.array_equal(two.images[("splitsum", mat)][i][inside], want)
+            assert np.array_equal(two.images[("she", mat)][i][inside], make_probe(5).evaluate(n, v, a, f0=np.array(f0)))
 
 
 def test_bad_arguments_are_clear():
@@ -472,5 +480,28 @@ def test_precompute_fills_the_cache_once_per_distinct_capture():
 
 
 @pytest.mark.slow
-def test_precompute_in_a_process_pool_gives_the_same_pixels():
-    assert _precompute_then_render(_spots(5), jobs=2) == 5  # 5 distinct captures > 2 per job: spawn pool
+def test_precompute_of_many_captures_in_one_batch_gives_the_same_pixels():
+    assert _precompute_then_render(_spots(5), jobs=2) == 5  # 5 distinct captures' reference terms in one batch
+
+
+def test_probe_lights_in_statistics_legend_and_plugin_report(tmp_path):
+    """A probe's lights: counted by the statistics (and usdview's report), listed exactly in the preview legend."""
+    from usd_shexp.usd.usdview_plugin import statistics_report
+
+    stage = Usd.Stage.CreateNew(str(tmp_path / "lit.usda"))
+    lights = np.array([[0, 1, 0, 3e4, 2.5e4, 2e4], [0.6, 0, 0.8, 1.5, 1.25, 1], [0, 0, -1, 0.1, 0.2, 0.3]], np.float32)
+    lit = make_probe(4)
+    lit.lights = lights
+    write_probe(lit, UsdGeom.Xform.Define(stage, "/World/Lit").GetPrim())
+    write_probe(make_probe(5), UsdGeom.Xform.Define(stage, "/World/Plain").GetPrim())
+    stage.GetRootLayer().Save()
+    prims = inspect.find_probe_prims(stage)
+    stats = inspect.probe_statistics(prims)
+    assert stats["lights"] == {"total": 3, "probes": 1, "max": 3}
+    assert "probe lights: 3 on 1 probes (at most 3 on one)" in inspect.format_statistics(stats)
+    assert "probe lights: 3 on 1 probes" in statistics_report(stage)
+    renders, bad = inspect.render_prims(prims, reference=False, resolution=RES, alphas=ALPHAS)
+    legend = preview.compose(renders).legend()
+    assert bad == [] and [p["name"] for p in legend["probes"]] == ["/World/Lit", "/World/Plain"]
+    assert np.asarray(legend["probes"][0]["lights"], np.float32).tobytes() == lights.tobytes()
+    assert legend["probes"][1]["lights"] == []

@@ -97,3 +97,33 @@ def test_the_shipped_dfg_table_is_the_computed_one_bit_for_bit():
     assert brdf.SHIPPED_TABLE.is_file(), f"{brdf.SHIPPED_TABLE} is missing from the package"
     shipped, fresh = brdf.dfg_table(), brdf.DFGTable()
     assert shipped.s.tobytes() == fresh.s.tobytes() and shipped.b.tobytes() == fresh.b.tobytes()
+
+
+def test_a_batch_gives_each_environment_its_own_values_bit_for_bit():
+    # The shared-weight quadrature of many environments (the preview's captures) against one at a time,
+    # and against the one-environment kernel summing every texel in its natural order.
+    from usd_shexp import reference
+    from usd_shexp.quadrature_kernel import texel_terms
+    from usd_shexp.reference import reflectance_terms_batch
+
+    rng = np.random.default_rng(7)
+    envs = [Environment.from_latlong(rng.gamma(0.5, 2.0, (32, 64, 3))) for _ in range(3)]
+    n = rng.normal(size=(40, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    v = n + 0.8 * rng.normal(size=(40, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    v = np.where(np.sum(n * v, axis=1, keepdims=True) < 0.05, n, v)  # viewers above the surface
+    alphas = (0.3, 0.7)
+    batch = reflectance_terms_batch(envs, n, v, alphas)
+    for env, terms in zip(envs, batch):
+        alone = reflectance_terms_multi(env, n, v, alphas)
+        for (b0, b1), (a0, a1) in zip(terms, alone):
+            assert np.array_equal(b0, a0) and np.array_equal(b1, a1)
+        e0, e1 = np.empty((2, 40, 3)), np.empty((2, 40, 3))
+        a2 = np.repeat(np.square(alphas)[:, None], 40, axis=1)
+        quad = reference._quadrature_env(env, min(alphas))  # the texels split to resolve alpha 0.3
+        lw = quad.radiance().astype(np.float64) * quad.solid_angles()[:, None]
+        texel_terms(n, v, a2, quad.texel_directions(), lw, e0, e1)  # float64, all texels, in order
+        for k, (b0, b1) in enumerate(terms):
+            np.testing.assert_allclose(b0, e0[k], rtol=2e-5)  # float32 terms (alpha >= 0.2), blocked sums
+            np.testing.assert_allclose(b1, e1[k], rtol=2e-5, atol=2e-5 * np.abs(e1[k]).max())

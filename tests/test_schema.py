@@ -23,7 +23,9 @@ from pxr import Plug, Sdf, Usd, UsdGeom, Vt  # conftest.py registered the plugin
 
 from usd_shexp import ShExpProbe
 from usd_shexp.plugins import PluginRegistrationError, plugin_paths, register_plugins
-from usd_shexp.usd.probe_io import MODEL_FALLBACKS, ProbeDataError, names, read_probe, write_probe
+from usd_shexp.usd.probe_io import (
+    MODEL_FALLBACKS, ProbeDataError, author_spec, names, read_probe, read_spec, write_probe,
+)
 
 REPO = Path(__file__).resolve().parent.parent
 RESOURCES = REPO / "plugins" / "usdShExp" / "resources"
@@ -39,7 +41,14 @@ def run_python(code: str, env_extra: dict | None = None, cwd=None) -> subprocess
     )
 
 
-def random_probe(p_degree=4, q_degree=2, seed=0, t_degree=1) -> ShExpProbe:
+def random_lights(rng, count: int) -> np.ndarray:
+    """``(count, 6)`` float32 lights: unit directions (normalised in float64), powers spanning decades."""
+    d = rng.standard_normal((count, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return np.concatenate([d, 10.0 ** rng.uniform(-2, 5, (count, 3))], axis=1).astype(np.float32)
+
+
+def random_probe(p_degree=4, q_degree=2, seed=0, t_degree=1, lights=2) -> ShExpProbe:
     rng = np.random.default_rng(seed)
     n_t = (t_degree + 1) ** 2 if t_degree >= 0 else 0
     lo = np.float32(rng.uniform(0.05, 0.5))
@@ -57,6 +66,7 @@ def random_probe(p_degree=4, q_degree=2, seed=0, t_degree=1) -> ShExpProbe:
         attenuation=tuple(float(np.float32(c)) for c in rng.uniform(0.0, 0.6, 3)),
         t=rng.standard_normal((n_t, 3)).astype(np.float32) * 0.5,
         t_degree=t_degree,
+        lights=random_lights(rng, lights),
     )
 
 
@@ -106,6 +116,8 @@ LIGHT_PROBE_PROPERTIES = {
     names.Q: ("color3f[]", False, []),
     names.T_DEGREE: ("int", True, -1),
     names.T: ("color3f[]", False, []),
+    names.LIGHT_DIRECTIONS: ("vector3f[]", False, []),
+    names.LIGHT_POWERS: ("color3f[]", False, []),
     names.P_ATTENUATION: ("float", True, 0.5),
     names.Q_ATTENUATION: ("float", True, 0.5),
     names.T_ATTENUATION: ("float", True, 0.5),
@@ -166,17 +178,35 @@ def test_docs_say_what_the_coefficients_encode():
     assert "T = 1" in " ".join(definition.GetPropertyDocumentation(names.T_DEGREE).split())
 
 
+def test_docs_say_what_the_light_numbers_mean():
+    definition = Usd.SchemaRegistry().FindAppliedAPIPrimDefinition(names.LIGHT_PROBE_API)
+    doc = lambda name: " ".join(definition.GetPropertyDocumentation(name).split())  # noqa: E731
+    directions, powers = doc(names.LIGHT_DIRECTIONS), doc(names.LIGHT_POWERS)
+    for phrase in ("Unit directions", "toward the", "frame of the stage", names.LIGHT_POWERS, "same length",
+                   "Empty (the fallback) means no lights"):
+        assert phrase in directions, phrase
+    for phrase in ("integral of the light's radiance over its solid angle", "radiance x sr, >= 0",
+                   "illuminance at normal incidence of the equivalent directional light", "colour space of shexp:p",
+                   "GGX directional light", "docs/method.md", "E0 += P_k D(n.h_k) V(n.v, n.d_k) max(n.d_k, 0)",
+                   "(1 - v.h_k)^5", "h_k = normalize(v + d_k)", "Empty (the fallback) means no lights"):
+        assert phrase in powers, phrase
+    assert "point lights" in " ".join(definition.GetDocumentation().split())
+
+
 def test_a_probe_without_the_new_attributes_reads_as_the_talks_model(tmp_path):
     """A layer written before the tail and attenuation attributes existed (plain attributes only)."""
     stage, prim = new_xform(tmp_path)
-    probe = random_probe(t_degree=-1)
+    probe = random_probe(t_degree=-1, lights=0)
     probe.attenuation = (0.5, 0.5, 0.5)
     write_probe(probe, prim)
-    for name in (names.T_DEGREE, names.T, names.P_ATTENUATION, names.Q_ATTENUATION, names.T_ATTENUATION):
+    for name in (names.T_DEGREE, names.T, names.P_ATTENUATION, names.Q_ATTENUATION, names.T_ATTENUATION,
+                 names.LIGHT_DIRECTIONS, names.LIGHT_POWERS):
         assert prim.RemoveProperty(name)
     stage, prim = reopen(stage)
+    assert not prim.GetAttribute(names.LIGHT_POWERS).HasAuthoredValue()
     back = read_probe(prim)
     assert back.t_degree == -1 and back.t.shape == (0, 3) and back.attenuation == (0.5, 0.5, 0.5)
+    assert back.lights.shape == (0, 6) and back.lights.dtype == np.float32
     assert back.bit_equal(probe)
 
 
@@ -199,9 +229,9 @@ def test_fallbacks_on_a_prim_and_where_the_apis_apply(tmp_path):
 
 # -- round trip -------------------------------------------------------------------
 @pytest.mark.parametrize("fmt", ["usda", "usdc"])
-@pytest.mark.parametrize("degrees", [(4, 2, -1), (2, 1, 0), (6, 3, 2)])
+@pytest.mark.parametrize("degrees", [(4, 2, -1, 0), (2, 1, 0, 1), (6, 3, 2, 4)])
 def test_round_trip_is_bit_identical(tmp_path, fmt, degrees):
-    probe = random_probe(degrees[0], degrees[1], seed=sum(degrees), t_degree=degrees[2])
+    probe = random_probe(*degrees[:2], seed=sum(degrees), t_degree=degrees[2], lights=degrees[3])
     stage, prim = new_xform(tmp_path, f"probes.{fmt}")
     write_probe(probe, prim)
     stage, prim = reopen(stage)
@@ -213,6 +243,31 @@ def test_round_trip_is_bit_identical(tmp_path, fmt, degrees):
     assert back.color_space == "lin_rec709_scene"
     assert back.extra == probe.extra
     assert back.t_degree == probe.t_degree and back.attenuation == probe.attenuation
+    assert back.lights.dtype == np.float32 and back.lights.shape == (degrees[3], 6)
+    assert back.lights.tobytes() == probe.lights.tobytes()
+
+
+def test_lights_are_two_attributes_on_disk_and_in_the_bake_layer(tmp_path):
+    """Directions as vector3f[], powers as color3f[] in the coefficients' colour space; the Sdf writer agrees."""
+    probe = random_probe(seed=9, lights=3)
+    probe.color_space = "lin_ap1_scene"
+    stage, prim = new_xform(tmp_path)
+    write_probe(probe, prim)
+    stage, prim = reopen(stage)
+    layer = Sdf.Layer.FindOrOpen(str(tmp_path / "probes.usda"))
+    directions = layer.GetAttributeAtPath(f"/World/Probe.{names.LIGHT_DIRECTIONS}")
+    powers = layer.GetAttributeAtPath(f"/World/Probe.{names.LIGHT_POWERS}")
+    assert (str(directions.typeName), str(powers.typeName)) == ("vector3f[]", "color3f[]")
+    assert np.asarray(directions.default, np.float32).tobytes() == probe.lights[:, :3].tobytes()
+    assert np.asarray(powers.default, np.float32).tobytes() == probe.lights[:, 3:].tobytes()
+    assert powers.GetInfo("colorSpace") == "lin_ap1_scene"
+    back = read_probe(prim)
+    assert back.bit_equal(probe) and back.color_space == "lin_ap1_scene"
+    spec_layer = Sdf.Layer.CreateNew(str(tmp_path / "baked.usda"))
+    author_spec(Sdf.CreatePrimInLayer(spec_layer, "/World/Probe"), probe)
+    assert spec_layer.Save()
+    from_spec, _ = read_spec(Sdf.Layer.FindOrOpen(str(tmp_path / "baked.usda")).GetPrimAtPath("/World/Probe"))
+    assert from_spec.bit_equal(probe)
 
 
 def test_unknown_fit_error_and_optional_attributes(tmp_path):
@@ -251,7 +306,7 @@ def test_colour_space_is_usd_metadata(tmp_path):
 def test_colour_space_from_colorspaceapi_and_default(tmp_path):
     stage, prim = new_xform(tmp_path)
     write_probe(random_probe(), prim)
-    for name in (names.P, names.Q):
+    for name in (names.P, names.Q, names.T, names.LIGHT_POWERS):
         prim.GetAttribute(name).ClearMetadata("colorSpace")
     assert read_probe(prim).color_space == "lin_rec709_scene"  # nothing authored anywhere
     world = stage.GetPrimAtPath("/World")
@@ -277,6 +332,9 @@ def test_unknown_colour_space_is_refused(tmp_path):
         ("fit_error", -0.5, names.FIT_ERROR, "finite and >= 0"),
         ("fit_error", float("inf"), names.FIT_ERROR, "finite and >= 0"),
         ("extra", {"influence_radius": float("nan")}, names.INFLUENCE_RADIUS, "finite and >= 0"),
+        ("lights", [[0, 0, 1, 1, -1e-3, 1]], names.LIGHT_POWERS, r"light 0 has a negative power"),
+        ("lights", [[0, 0, 1.01, 1, 1, 1]], names.LIGHT_DIRECTIONS, r"light 0 has length 1.01, expected a unit"),
+        ("lights", [[0, 0, 1, 1, 1, 1], [0, np.nan, 1, 1, 1, 1]], names.LIGHT_DIRECTIONS, "non-finite.*light 1"),
     ],
 )
 def test_write_refuses_bad_values_and_leaves_the_prim_untouched(tmp_path, field, value, attribute, message):
@@ -353,6 +411,23 @@ def _negative_radius(prim):
     prim.GetAttribute(names.INFLUENCE_RADIUS).Set(-2.0)
 
 
+def _set_light(name, index, value):
+    def corrupt(prim):
+        values = np.array(prim.GetAttribute(name).Get())
+        values[index] = value
+        prim.GetAttribute(name).Set(Vt.Vec3fArray.FromNumpy(values.astype(np.float32)))
+
+    return corrupt
+
+
+def _light_count(prim):
+    prim.GetAttribute(names.LIGHT_POWERS).Set(prim.GetAttribute(names.LIGHT_POWERS).Get()[:1])
+
+
+def _light_colour_space(prim):
+    prim.GetAttribute(names.LIGHT_POWERS).SetColorSpace("lin_ap1_scene")
+
+
 @pytest.mark.parametrize(
     "corrupt, attribute, message",
     [
@@ -371,6 +446,12 @@ def _negative_radius(prim):
         (_corrupt_t_length, names.T, "has 3 entries, expected 4 for shexp:tDegree = 1"),
         (_bad_t_degree, names.T_DEGREE, "must be -1 .no tail. or an SH degree"),
         (_negative_attenuation, names.Q_ATTENUATION, "finite and >= 0, got -0.25"),
+        (_light_count, names.LIGHT_POWERS, "has 1 entries, shexp:lightDirections has 2"),
+        (_set_light(names.LIGHT_DIRECTIONS, 1, (0.0, 0.0, 0.998)), names.LIGHT_DIRECTIONS, "light 1 has length 0.998"),
+        (_set_light(names.LIGHT_DIRECTIONS, 0, (np.inf, 0.0, 0.0)), names.LIGHT_DIRECTIONS, "non-finite.*light 0"),
+        (_set_light(names.LIGHT_POWERS, 1, (1.0, np.nan, 1.0)), names.LIGHT_POWERS, "non-finite.*light 1"),
+        (_set_light(names.LIGHT_POWERS, 0, (1.0, 2.0, -0.5)), names.LIGHT_POWERS, "light 0 has a negative power"),
+        (_light_colour_space, names.LIGHT_POWERS, "colour space 'lin_ap1_scene' differs from shexp:p's"),
     ],
 )
 def test_read_errors_name_the_prim_and_attribute(tmp_path, corrupt, attribute, message):
@@ -512,6 +593,7 @@ def test_stage_without_the_plugin_opens_and_reads_as_plain_attributes(tmp_path):
         }}
         from usd_shexp.usd.probe_io import read_probe  # the reader needs no plugin either
         out["read_p"] = read_probe(prim).p.tobytes().hex()
+        out["read_lights"] = read_probe(prim).lights.tobytes().hex()
         print(json.dumps(out))
         """
     )
@@ -520,6 +602,7 @@ def test_stage_without_the_plugin_opens_and_reads_as_plain_attributes(tmp_path):
     assert out["registered"] is False
     assert out["listed"] == ["ShExpLightProbeAPI"]
     assert out["p"] == probe.p.tobytes().hex() == out["read_p"]
+    assert out["read_lights"] == probe.lights.tobytes().hex() and len(probe.lights) == 2
     assert out["q"] == probe.q.tobytes().hex()
     assert out["pDegree"] == 4
     assert tuple(out["alphaRange"]) == probe.alpha_range

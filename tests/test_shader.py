@@ -4,8 +4,10 @@ Mesa's software rasteriser (llvmpipe) through moderngl, headless EGL, GL 4.3
 compute shaders.  The shader reads the exported files as an engine would
 (probes.shexp as an SSBO, dfg.f32 as an RG32F texture, the manifest's cells
 as an int SSBO) and is compared with ``ShExpProbe.evaluate``, the numpy
-reference, at 4,096 random (n, v, alpha, F0) per probe.  A missing GL
-context is a failure, never a skip.
+reference, at 4,096 random (n, v, alpha, F0) per probe, and for probes with
+probe lights at views built around each light (its mirror peak, grazing
+views, the light below the horizon and grazing it).  A missing GL context is
+a failure, never a skip.
 
 Budgets (docs/engine.md): float32 records match within 1e-3 relative; float16
 records match the float16-rounded probe within 1e-3 and the float32 probe
@@ -26,11 +28,14 @@ from usd_shexp.plugins import register_plugins
 
 register_plugins()
 
-from engine_fixtures import AUTHORED, probe_stage, random_probe, read_buffer  # noqa: E402
+from engine_fixtures import AUTHORED, probe_stage, random_lights, random_probe, read_buffer  # noqa: E402
 from usd_shexp.export import SHADER_PATH  # noqa: E402
 from usd_shexp.export.dfg_files import dfg_texels  # noqa: E402
-from usd_shexp.export.probe_buffer import layout_of, pack_records, probe_coefficients  # noqa: E402
+from usd_shexp.export.probe_buffer import layout_of, light_rows, pack_records, probe_coefficients  # noqa: E402
 from usd_shexp.probe import ShExpProbe  # noqa: E402
+from usd_shexp.probe_lights import light_terms  # noqa: E402
+from usd_shexp.qa import MATERIALS  # noqa: E402
+from usd_shexp.sampling import tangent_frames  # noqa: E402
 from usd_shexp.usd.export_stage import export_stage  # noqa: E402
 from usd_shexp.usd.probe_io import read_probe  # noqa: E402
 
@@ -145,9 +150,10 @@ def relative_error(got: np.ndarray, want: np.ndarray) -> np.ndarray:
 
 
 def probe_buffer(probes: list[ShExpProbe], dtype: str) -> bytes:
-    """The probes packed by the exporter's writer (positions and radii unused here)."""
-    return pack_records(layout_of(probes[0], dtype), np.zeros((len(probes), 3)), np.ones(len(probes)),
-                        np.stack([probe_coefficients(p) for p in probes]))
+    """The probes packed by the exporter's writer (positions and radii unused here), lights included."""
+    lights = light_rows(probes)
+    return pack_records(layout_of(probes[0], dtype, lights.shape[1]), np.zeros((len(probes), 3)), np.ones(len(probes)),
+                        np.stack([probe_coefficients(p) for p in probes]), lights)
 
 
 def sample_sets(probes: list[ShExpProbe], seed: int = 1, samples: int = SAMPLES) -> list[tuple[np.ndarray, ...]]:
@@ -223,8 +229,74 @@ def test_attenuation_tail_and_high_degrees_match_evaluate(gl):
         assert relative_error(numpy_evaluate(other, sets), want).max() > 100 * FLOAT32_BUDGET
 
 
-def reference_blend(x: np.ndarray, manifest: dict, coefficients: np.ndarray) -> np.ndarray:
-    """Blended coefficients ``(T, 3)`` at ``x`` by the rules of docs/engine.md ("Blending")."""
+#: view cases built around each probe light (:func:`light_views`)
+LIGHT_CASES = ("peak", "grazing peak", "grazing view", "below horizon", "grazing light", "random")
+LIGHT_ALPHAS = (0.25, 0.4, 0.7, 1.0)
+
+
+def hemisphere(rng, n: np.ndarray, mu: np.ndarray) -> np.ndarray:
+    """Unit directions at cosine ``mu`` to ``n`` ``(M, 3)``, uniform azimuth."""
+    t1, t2 = tangent_frames(n)
+    phi = rng.uniform(0, 2 * np.pi, len(n))[:, None]
+    return mu[:, None] * n + np.sqrt(1 - mu * mu)[:, None] * (np.cos(phi) * t1 + np.sin(phi) * t2)
+
+
+def light_views(rng, probe: ShExpProbe, per_case: int = 64):
+    """``((n, v, alpha, f0), case)``: for each light d, normals at chosen n.d and views per LIGHT_CASES.
+
+    peak: v the mirror of d (h = n); grazing peak: the same with n.d in [0.005, 0.1];
+    grazing view: n.v in [0.001, 0.05]; below horizon: n.d < 0; grazing light: n.d in
+    [0.001, 0.03]; random: n, v uniform.  Alphas cycle through LIGHT_ALPHAS, F0 through
+    the QA's dielectric and gold.  A probe without lights gets random views only.
+    """
+    ns, vs, cases = [], [], []
+    for d in probe.lights[:, :3].astype(np.float64) if len(probe.lights) else [None]:
+        for case, name in enumerate(LIGHT_CASES if d is not None else ("random",)):
+            m = per_case
+            lo, hi = {"peak": (0.2, 1.0), "grazing peak": (0.005, 0.1), "grazing light": (0.001, 0.03)}.get(name, (0.1, 1.0))
+            if d is None or name == "random":
+                n = rng.standard_normal((m, 3))
+                n /= np.linalg.norm(n, axis=1, keepdims=True)
+            else:
+                n = hemisphere(rng, np.tile(d, (m, 1)), rng.uniform(lo, hi, m)) * (-1 if name == "below horizon" else 1)
+            if name in ("peak", "grazing peak"):
+                v = 2 * np.sum(n * d, axis=1, keepdims=True) * n - d
+            else:
+                v = hemisphere(rng, n, rng.uniform(0.001, 0.05, m) if name == "grazing view" else np.sqrt(rng.random(m)))
+            ns.append(n), vs.append(v / np.linalg.norm(v, axis=1, keepdims=True)), cases.append(np.full(m, case))
+    n, v, case = np.concatenate(ns), np.concatenate(vs), np.concatenate(cases)
+    i = np.arange(len(n))
+    alpha = np.asarray(LIGHT_ALPHAS)[i % len(LIGHT_ALPHAS)]
+    f0 = np.asarray([MATERIALS["dielectric"], MATERIALS["gold"]])[(i // len(LIGHT_ALPHAS)) % 2]
+    return (n, v, alpha, f0), case
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float16"])
+def test_probe_lights_match_evaluate(gl, dtype):
+    rng = np.random.default_rng(13)
+    probes = [random_probe(rng, t_degree=2, attenuation=(0.25, 0.1, 0.0), lights=k) for k in (1, 4, 0, 2)]
+    probes[1].lights[0, 3:] = (9e4, 7e4, 5e4)  # a sun: beyond float16's range, the lights stay float32
+    views = [light_views(rng, p) for p in probes]
+    sets, case = [s for s, _ in views], np.concatenate([c for _, c in views])
+    got = gpu_evaluate(gl, probe_buffer(probes, dtype), sets)
+    want = numpy_evaluate(probes, sets)
+    err = relative_error(got, want)
+    for k, name in enumerate(LIGHT_CASES):
+        report(f"{dtype} records with lights, {name}", err[case == k])
+    assert np.all(np.isfinite(got)) and np.all(err <= budgets(probes, sets, dtype))
+    stored = relative_error(got, numpy_evaluate([rounded(p, dtype) for p in probes], sets))
+    report(f"{dtype} records with lights vs the probe rounded to {dtype}", stored)
+    assert stored.max() < FLOAT32_BUDGET
+    # the lights carry the peaks: without them the answer is far off there, and below the horizon they add nothing
+    unlit = numpy_evaluate([dataclasses.replace(p, lights=None) for p in probes], sets)
+    lit_off = relative_error(want, unlit)  # (lit - unlit) / unlit
+    assert np.median(lit_off[case == 0]) > 0.1 and lit_off[case == 0].max() > 1e3 * FLOAT32_BUDGET
+    alone = np.concatenate([np.full(len(s[2]), len(p.lights) == 1) for p, s in zip(probes, sets)])
+    assert np.array_equal(unlit[alone & (case == 3)], want[alone & (case == 3)])
+
+
+def reference_weights(x: np.ndarray, manifest: dict) -> dict[int, float]:
+    """Normalised blend weights ``{record: w}`` at ``x`` by the rules of docs/engine.md ("Blending")."""
     weights: dict[int, float] = {}
     records = manifest["records"]
     authored = range(manifest["authored"]["first"], manifest["authored"]["first"] + manifest["authored"]["count"])
@@ -252,15 +324,25 @@ def reference_blend(x: np.ndarray, manifest: dict, coefficients: np.ndarray) -> 
         for rec, w in corners:
             weights[rec] = weights.get(rec, 0.0) + w * (1.0 - local) / present
     total = sum(weights.values())
-    return sum(w / total * coefficients[k] for k, w in weights.items())
+    return {k: w / total for k, w in weights.items()}
 
 
-def test_blending_at_off_grid_points_matches_numpy(gl, tmp_path):
+@pytest.mark.parametrize("with_lights", [False, True])
+def test_blending_at_off_grid_points_matches_numpy(gl, tmp_path, with_lights):
+    """SHE blends in log space (blended coefficients); probe lights linearly, with the same weights."""
     probes = probe_stage(str(tmp_path / "scene.usda"), seed=3)
     export_stage(str(tmp_path / "scene.usda"), str(tmp_path / "out"), dtype="float32")
     manifest = json.loads((tmp_path / "out" / "probes.json").read_text())
     buffer = (tmp_path / "out" / "probes.shexp").read_bytes()
-    coefficients = read_buffer(buffer)["coefficients"]
+    read = read_buffer(buffer)
+    coefficients = read["coefficients"]
+    template = next(iter(probes.values()))
+    lights = np.zeros((len(coefficients), 3, 6), dtype=np.float32)  # record k: k % 4 lights, zero rows after
+    if with_lights:
+        light_rng = np.random.default_rng(17)
+        for k in range(len(lights)):
+            lights[k, :k % 4] = random_lights(light_rng, k % 4)
+        buffer = pack_records(layout_of(template, "float32", 3), read["position"], read["radius"], coefficients, lights)
     vol = manifest["volumes"][0]
     rng = np.random.default_rng(11)
     count = 256
@@ -275,14 +357,22 @@ def test_blending_at_off_grid_points_matches_numpy(gl, tmp_path):
     template = next(iter(probes.values()))
     want = np.empty((count, 3))
     blended_any_local = 0
+    unlit = np.empty((count, 3))
     for s in range(count):
-        c = reference_blend(x[s], manifest, coefficients)
+        weights = reference_weights(x[s], manifest)
+        c = sum(w * coefficients[k] for k, w in weights.items())
         blended = ShExpProbe(p=c[:25], q=c[25:], p_degree=template.p_degree, q_degree=template.q_degree)
-        want[s] = blended.evaluate(n[s:s + 1], v[s:s + 1], alpha[s], f0[s])[0]
+        e0, e1 = blended.terms(n[s:s + 1], v[s:s + 1], alpha[s])
+        unlit[s] = (f0[s] * e0 + (1 - f0[s]) * e1)[0]
+        for k, w in weights.items():  # the lights: a linear term, each probe's with its weight
+            l0, l1 = light_terms(lights[k], n[s:s + 1], v[s:s + 1], alpha[s:s + 1])
+            e0, e1 = e0 + w * l0, e1 + w * l1
+        want[s] = (f0[s] * e0 + (1 - f0[s]) * e1)[0]
         blended_any_local += np.sum((x[s] - AUTHORED["/World/ProbeA"][0]) ** 2) < 2.5 ** 2
     err = relative_error(got, want)
-    report("blend, off-grid points", err)
+    report(f"blend, off-grid points{', with lights' if with_lights else ''}", err)
     assert blended_any_local > 30 and err.max() < FLOAT32_BUDGET
+    assert (relative_error(want, unlit).max() > 100 * FLOAT32_BUDGET) == with_lights
 
 
 @pytest.mark.slow
@@ -305,6 +395,8 @@ def test_shipped_sample_exports_and_decodes(gl, tmp_path):
         manifest = json.loads((bundle / "probes.json").read_text())
         probes = [read_probe(stage.GetPrimAtPath(r["prim"])) for r in manifest["records"]]
         assert len(probes) == manifest["probeCount"] == len(baked.baked) > 3
+        # the default bake splits the dome's sun off as probe lights: they are decoded too
+        assert manifest["lightsPerRecord"] >= 1 and sum(len(p.lights) for p in probes) >= len(probes) // 2
         sets = sample_sets(probes, samples=512)
         err = relative_error(gpu_evaluate(gl, (bundle / "probes.shexp").read_bytes(), sets), numpy_evaluate(probes, sets))
         report(f"shipped sample, {dtype}", err)

@@ -19,19 +19,23 @@ from pxr import Gf, Plug, Sdf, Usd, UsdGeom, UsdValidation, Vt
 from usd_shexp.probe import ShExpProbe
 from usd_shexp.usd import validators as v
 from usd_shexp.usd.probe_io import (
-    ALPHA_RANGE, CAPTURE, LEGACY_SPLIT_SUM, P, P_DEGREE, Q, VOLUME_SPACING, write_probe,
+    ALPHA_RANGE, CAPTURE, LEGACY_SPLIT_SUM, LIGHT_DIRECTIONS, LIGHT_POWERS, P, P_DEGREE, Q, VOLUME_SPACING, write_probe,
 )
 
 REPO = Path(__file__).resolve().parent.parent
 PLUGIN_DIR = REPO / "plugins" / "shexpValidators"
 
 
+#: Two probe lights: a sun-like one (powers of HDRI suns reach 1e4-1e5) and a dim one; unit directions.
+GOOD_LIGHTS = np.array([[0.6, 0.8, 0.0, 2.0e4, 1.8e4, 1.5e4], [0.0, 0.0, -1.0, 0.5, 0.5, 0.25]], np.float32)
+
+
 def good_probe(seed: int = 0) -> ShExpProbe:
-    """Plausible coefficients: log PQ around log 0.5, small higher bands."""
+    """Plausible coefficients: log PQ around log 0.5, small higher bands; two lights."""
     rng = np.random.default_rng(seed)
     p = 0.05 * rng.standard_normal((25, 3))
     p[0] = math.log(0.5) * 2.0 * math.sqrt(math.pi)  # Y00 = 1 / (2 sqrt(pi))
-    return ShExpProbe(p=p, q=0.02 * rng.standard_normal((8, 3)), samples=512, seed=seed)
+    return ShExpProbe(p=p, q=0.02 * rng.standard_normal((8, 3)), samples=512, seed=seed, lights=GOOD_LIGHTS)
 
 
 def good_stage(folder: Path, capture: str | None = None) -> Usd.Stage:
@@ -175,6 +179,52 @@ def _break_float16(stage):
     return ("ShExpFloat16Range", "/World/Probe", P, "Warn"), set()
 
 
+def _set_light(stage, name, index, value):
+    attr = stage.GetPrimAtPath("/World/Probe").GetAttribute(name)
+    values = np.array(attr.Get(), np.float32)
+    values[index] = value
+    attr.Set(Vt.Vec3fArray.FromNumpy(values))
+
+
+def _break_light_count(stage):
+    attr = stage.GetPrimAtPath("/World/Probe").GetAttribute(LIGHT_POWERS)
+    attr.Set(attr.Get()[:1])  # two directions, one power
+    return ("ShExpLightCount", "/World/Probe", LIGHT_POWERS, "Error"), set()
+
+
+def _break_light_type(stage):
+    """float[] where vector3f[] belongs, in the layer (as a tool without the schema might author it)."""
+    spec = stage.GetRootLayer().GetPrimAtPath("/World/Probe")
+    spec.RemoveProperty(spec.properties[LIGHT_DIRECTIONS])
+    Sdf.AttributeSpec(spec, LIGHT_DIRECTIONS, Sdf.ValueTypeNames.FloatArray).default = Vt.FloatArray([0.0, 0.0, 1.0] * 2)
+    return ("ShExpLightCount", "/World/Probe", LIGHT_DIRECTIONS, "Error"), set()
+
+
+def _break_light_nan_direction(stage):
+    _set_light(stage, LIGHT_DIRECTIONS, 1, (0.0, np.nan, -1.0))
+    return ("ShExpNonFiniteLight", "/World/Probe", LIGHT_DIRECTIONS, "Error"), set()
+
+
+def _break_light_inf_power(stage):
+    _set_light(stage, LIGHT_POWERS, 0, (np.inf, 1.0, 1.0))
+    return ("ShExpNonFiniteLight", "/World/Probe", LIGHT_POWERS, "Error"), set()
+
+
+def _break_light_not_unit(stage):
+    _set_light(stage, LIGHT_DIRECTIONS, 0, (0.6, 0.8, 0.05))  # length 1.00125: just outside 1e-3
+    return ("ShExpLightNotUnit", "/World/Probe", LIGHT_DIRECTIONS, "Error"), set()
+
+
+def _break_light_negative_power(stage):
+    _set_light(stage, LIGHT_POWERS, 1, (0.5, -0.01, 0.25))
+    return ("ShExpNegativeLightPower", "/World/Probe", LIGHT_POWERS, "Error"), set()
+
+
+def _break_light_color_space(stage):
+    stage.GetPrimAtPath("/World/Probe").GetAttribute(LIGHT_POWERS).SetColorSpace("no_such_space")
+    return ("ShExpUnknownColorSpace", "/World/Probe", LIGHT_POWERS, "Error"), set()
+
+
 def _break_capture(stage):
     stage.GetPrimAtPath("/World/Probe").GetAttribute(CAPTURE).Set(Sdf.AssetPath("./missing_capture.exr"))
     return ("ShExpUnresolvableCapture", "/World/Probe", CAPTURE, "Error"), set()
@@ -273,7 +323,9 @@ BREAKERS = [
     _break_not_xformable, _break_not_baked, _break_count, _break_type, _break_nan, _break_alpha, _break_float32,
     _break_float16, _break_capture, _break_splitsum, _break_color_space, _break_volume_target,
     _break_volume_bounds, _break_volume_spacing, _break_volume_count, _break_volume_overflow, _break_position,
-    _break_damaged_capture, _break_dome_damaged, _break_dome_square,
+    _break_damaged_capture, _break_dome_damaged, _break_dome_square, _break_light_count, _break_light_type,
+    _break_light_nan_direction, _break_light_inf_power, _break_light_not_unit, _break_light_negative_power,
+    _break_light_color_space,
 ]
 
 
@@ -408,3 +460,27 @@ def test_log_radiance_extent_covers_the_tail_factor_and_its_product():
     lo, hi = v.log_radiance_extent(probe)
     assert hi == pytest.approx(350.0 * y00, rel=1e-6) and lo == pytest.approx(150.0 * y00, rel=1e-6)
     assert hi > v.LOG_RANGE["float32"][1] > 150.0 * y00
+
+
+def test_lights_within_tolerance_pass_and_do_not_enter_the_shader_range(tmp_path):
+    """A light's power is a plain factor, not an exponent: a sun of 1e30 (far past float16, near float32's
+    top) leaves log_radiance_extent and the range check alone; a direction 0.9995 long is within 1e-3."""
+    bright = good_probe()
+    bright.lights = np.array([[0.0, 0.9995, 0.0, 1e30, 1e30, 1e30]], np.float32)
+    assert v.log_radiance_extent(bright) == v.log_radiance_extent(ShExpProbe(p=bright.p, q=bright.q))
+    stage = good_stage(tmp_path)
+    write_probe(bright, stage.GetPrimAtPath("/World/Probe"))
+    stage.Save()
+    assert direct_findings(stage) == [] and registry_findings(stage) == []
+    _break_float16(stage)  # the range check still runs on a probe with lights
+    assert direct_findings(stage) == [("ShExpFloat16Range", "/World/Probe", P, "warning")]
+
+
+def test_a_probe_without_light_attributes_passes(tmp_path):
+    """Probes baked before lights existed: neither attribute authored (the schema's [] fallbacks)."""
+    stage = good_stage(tmp_path)
+    prim = stage.GetPrimAtPath("/World/Probe")
+    assert prim.RemoveProperty(LIGHT_DIRECTIONS) and prim.RemoveProperty(LIGHT_POWERS)
+    stage.Save()
+    assert len(prim.GetAttribute(LIGHT_POWERS).Get()) == 0
+    assert direct_findings(stage) == [] and registry_findings(stage) == []

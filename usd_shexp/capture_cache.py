@@ -46,6 +46,8 @@ CODE_MODULES = (
     "usd_shexp.latlong",
     "usd_shexp.brdf",
     "usd_shexp.splitsum",
+    "usd_shexp.prefilter_kernel",
+    "usd_shexp.cube_kernels",
     "usd_shexp.reference",
     "usd_shexp.quadrature_kernel",
     "usd_shexp.qa",

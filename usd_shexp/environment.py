@@ -416,6 +416,10 @@ class Environment:
             for m in self.mips:
                 if m.shape[0] == height:
                     return Environment(m, LATLONG, self.source)
+        else:  # a cube: the same resampling, compiled (usd_shexp.cube_kernels)
+            from .cube_kernels import cube_to_latlong
+
+            return Environment(cube_to_latlong(self, height, supersample), LATLONG, self.source)
         return Environment(self._resample(LATLONG, (height, 2 * height), supersample), LATLONG, self.source)
 
     def to_cube(self, face_size: int, supersample: int = 4) -> "Environment":
@@ -424,9 +428,11 @@ class Environment:
         A cube source whose face is ``face_size * 2^k`` uses its exact mip.
         """
         if self.layout == CUBE:
-            for m in self.mips:
+            for k, m in enumerate(self.mips):
                 if m.shape[1] == face_size:
-                    return Environment(m, CUBE, self.source)
+                    out = Environment(m, CUBE, self.source)
+                    out.__dict__["mips"] = self.mips[k:]  # the box chain of mip k is the rest of this one
+                    return out
         return Environment(self._resample(CUBE, (6, face_size, face_size), supersample), CUBE, self.source)
 
     def __repr__(self) -> str:

@@ -23,6 +23,9 @@ probe with the same settings):
 Per batch of probes (:meth:`Fitter.fit_many`; every probe-and-channel pair
 is an independent problem solved side by side):
 
+0. probe lights: up to ``lights`` peaks of each capture are split off as
+   point lights (:mod:`usd_shexp.probe_lights`); the steps below fit the
+   residual capture;
 1. log fit: ``c = argmin |A c - log(max(E0, floor) / S)|^2`` with ``S`` the
    directional albedo (the model is ``E0_hat = S PQ``, see
    :mod:`usd_shexp.probe`) and ``floor = FLOOR_FRACTION * mean radiance`` so
@@ -53,14 +56,13 @@ from functools import lru_cache
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from . import cubemap
-from .brdf import dfg_table, ggx_d, schlick_weight, smith_v
+from .brdf import dfg_table
+from .fit_samples import fit_samples, target_weights
 from .environment import CUBE, Environment
+from .light_separation import extract_lights
 from .probe import ShExpProbe, design_matrix, reflect_frame, tail_matrix
-from .refine import Refiner
-from .refine_kernels import error_products, weight_terms
+from .refine import Refiner, kernels
 from .target_tables import TargetTables
-from .sampling import tangent_frames
 from .sh import TALK_ATTENUATION, num_coefficients
 
 #: Target floor as a fraction of the capture's mean radiance (max over channels).
@@ -87,52 +89,6 @@ def one_blas_thread():
     return _blas_controller().limit(limits=1, user_api="blas")
 
 
-def fit_samples(count: int, alpha_range: tuple[float, float], seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Stratified fit samples ``n (M,3)``, ``v (M,3)``, ``alpha (M,)``."""
-    rng = np.random.default_rng(seed)
-    u = (np.arange(count)[:, None] + rng.random((count, 5))) / count
-    for j in range(5):  # independent stratified permutations per dimension
-        u[:, j] = u[rng.permutation(count), j]
-    z = 1.0 - 2.0 * u[:, 0]
-    phi = 2.0 * np.pi * u[:, 1]
-    s = np.sqrt(np.maximum(0.0, 1.0 - z * z))
-    n = np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=-1)
-    # Cosine-distributed v about n: n.v = sqrt(u), azimuth uniform.
-    mu = np.sqrt(u[:, 2])
-    psi = 2.0 * np.pi * u[:, 3]
-    t1, t2 = tangent_frames(n)
-    st = np.sqrt(np.maximum(0.0, 1.0 - mu * mu))
-    v = mu[:, None] * n + st[:, None] * (np.cos(psi)[:, None] * t1 + np.sin(psi)[:, None] * t2)
-    lo, hi = np.sqrt(alpha_range[0]), np.sqrt(alpha_range[1])
-    alpha = (lo + (hi - lo) * u[:, 4]) ** 2
-    return n, v, alpha
-
-
-def target_weights(n, v, alpha, face_size: int, chunk: int = 256) -> tuple[np.ndarray, np.ndarray]:
-    """Quadrature weights ``W0, W1`` (``M x 6F^2``, float32) on a cube grid.
-
-    ``W0[s, t] = w_t D V max(n.l, 0)`` and ``W1 = W0 (1 - v.h)^5`` at texel
-    centre ``l_t`` (the integrand of :mod:`usd_shexp.reference`).
-    """
-    dirs = cubemap.texel_directions(face_size).reshape(-1, 3)
-    omega = cubemap.texel_solid_angles(face_size).reshape(-1)
-    count = n.shape[0]
-    w0 = np.empty((count, dirs.shape[0]), dtype=np.float32)
-    w1 = np.empty_like(w0)
-    for start in range(0, count, chunk):
-        sl = slice(start, start + chunk)
-        nl = n[sl] @ dirs.T
-        vl = v[sl] @ dirs.T
-        nv = np.clip(np.sum(n[sl] * v[sl], axis=-1), 0.0, 1.0)[:, None]
-        a = alpha[sl, None]
-        inv_len = 1.0 / np.sqrt(np.maximum(2.0 + 2.0 * vl, 1e-12))
-        nlc = np.maximum(nl, 0.0)
-        w = ggx_d((nv + nl) * inv_len, a) * smith_v(nv, nlc, a) * nlc * omega
-        w0[sl] = w
-        w1[sl] = w * schlick_weight((1.0 + vl) * inv_len)
-    return w0, w1
-
-
 @dataclass(frozen=True)
 class FitSettings:
     """Every setting of the fit, stated once; the defaults are the measured ones.
@@ -149,17 +105,21 @@ class FitSettings:
     ``reweight + 1`` times with weights ``MSE^-reweight_power`` per
     (material, alpha bin), ``alpha_bins`` bins uniform in sqrt(alpha), times
     ``(alpha / alpha_lo)^-alpha_emphasis`` per sample (more weight on the
-    sharp lobes).
+    sharp lobes).  Probe lights (:mod:`usd_shexp.probe_lights`): up to
+    ``lights`` peaks (texels above ``light_threshold`` x the mean luminance
+    within ``light_radius`` degrees of the brightest) are split off the
+    capture as point lights before the fit, and SHE fits the rest.
 
     ``FitSettings()`` is the measured default (benchmarks/bench_core.py, issue
     10's log): Lp 5, Lq 3, Lt 2 (60 coefficients a channel, 720 bytes as
     float32), ``c = (0.25, 0.10, 0)``, 8,192 samples, face-16 targets,
     3 x 4 Levenberg-Marquardt steps, power 1 (the geometric mean of per-case
-    MSE the QA reports) and emphasis 1.
+    MSE the QA reports) and emphasis 1, and up to 4 probe lights (threshold
+    10, radius 12 degrees; 24 bytes each as float32).
     ``FitSettings.preset("talk")`` (:data:`TALK`) is the talk's model with
     the fit as it was before (the numbers of issue 10's first row): ``Lp = 4``,
     ``Lq = 2``, ``c = 1/2`` for all bands, no tail, 2,048 samples, face-32
-    targets, 3 x 5 steps, power 1/2, no emphasis.  (The steps reuse one
+    targets, 3 x 5 steps, power 1/2, no emphasis, no probe lights.  (The steps reuse one
     normal matrix per round, see :meth:`usd_shexp.refine.Refiner.run`.)
     The first six fields keep their positions (callers pass them positionally).
     """
@@ -179,6 +139,9 @@ class FitSettings:
     q_attenuation: float = 0.10
     t_attenuation: float = 0.0
     alpha_emphasis: float = 1.0
+    lights: int = 4
+    light_threshold: float = 10.0
+    light_radius: float = 12.0
 
     @property
     def attenuation(self) -> tuple[float, float, float]:
@@ -213,6 +176,7 @@ class FitSettings:
 TALK = FitSettings(
     p_degree=4, q_degree=2, samples=2048, target_face=32, refine_steps=5, reweight_power=0.5, t_degree=-1,
     p_attenuation=TALK_ATTENUATION, q_attenuation=TALK_ATTENUATION, t_attenuation=TALK_ATTENUATION, alpha_emphasis=0.0,
+    lights=0,
 )
 PRESETS = {"default": FitSettings(), "talk": TALK}
 
@@ -231,6 +195,9 @@ class Fitter:
             raise ValueError(f"attenuation constants must be finite and >= 0, got {settings.attenuation}")
         if settings.target_face < 1:
             raise ValueError(f"target_face must be >= 1, got {settings.target_face}")
+        if settings.lights < 0 or not (settings.light_threshold > 0 and 0 < settings.light_radius <= 180):
+            raise ValueError(f"lights must be >= 0, light_threshold > 0 and light_radius in (0, 180] degrees, got "
+                             f"{settings.lights}, {settings.light_threshold}, {settings.light_radius}")
         n_t = num_coefficients(settings.t_degree) if settings.t_degree >= 0 else 0
         n_coeffs = num_coefficients(settings.p_degree) + num_coefficients(settings.q_degree) + n_t
         if settings.samples < 4 * n_coeffs:
@@ -295,6 +262,11 @@ class Fitter:
         whose fit fails (non-finite coefficients) raises, or with
         ``return_exceptions`` comes back as the exception so the others are kept.
         """
+        s = self.settings
+        if s.lights:  # the brightest peaks become the probes' point lights; SHE fits the rest
+            with one_blas_thread():  # small products: a BLAS thread pool costs more than the work
+                split = [extract_lights(e, s.lights, s.light_threshold, s.light_radius) for e in envs]
+            envs, lights = [r for r, _ in split], [ls for _, ls in split]
         rad = np.stack([self.capture_radiance(e) for e in envs], axis=-1)  # (T, 3, B)
         t, c, b = rad.shape
         flat = rad.reshape(t, c * b)
@@ -303,7 +275,12 @@ class Fitter:
         e0 = e0.astype(np.float64).reshape(-1, c, b).transpose(2, 0, 1)  # (B, M, 3)
         e1 = e1.astype(np.float64).reshape(-1, c, b).transpose(2, 0, 1)
         levels = np.array([np.max(e.mean_radiance()) for e in envs])
-        return self.fit_targets(e0, e1, levels, [e.source for e in envs], return_exceptions)
+        probes = self.fit_targets(e0, e1, levels, [e.source for e in envs], return_exceptions)
+        if s.lights:
+            for probe, ls in zip(probes, lights):
+                if isinstance(probe, ShExpProbe):
+                    probe.lights = ls
+        return probes
 
     def fit_targets(self, e0, e1, levels, sources=None, return_exceptions: bool = False) -> list:
         """Fit from targets ``E0, E1`` ``(B, M, 3)`` and capture levels ``(B,)``.
@@ -383,13 +360,13 @@ class Fitter:
         for round_ in range(s.reweight + 1):
             mixed = np.stack([np.sum(w * mix, axis=0) for mix in (mix11, mix12, mix22)])  # (3, bins, P)
             root_det = np.sqrt(np.maximum(mixed[0] * mixed[2] - mixed[1] ** 2, 0.0))
-            weight_terms(mixed.astype(np.float32), root_det.astype(np.float32), self.alpha_bin, emphasis, sa, sb, t0, t1, terms)
+            kernels().weight_terms(mixed.astype(np.float32), root_det.astype(np.float32), self.alpha_bin, emphasis, sa, sb, t0, t1, terms)
             x, tt, u, uw = self.refiner.run(x, tt, terms, s.refine_steps, prediction)
             prediction = (u, uw)
             if round_ == s.reweight:
                 break  # the weights of a round after the last are not needed (u: PQ, returned)
             # E0 error ea = S u - E0, E1 error eb = B uw - E1: material m's error is F0 ea + (1 - F0) eb
-            error_products(u, uw, sa, sb, t0, t1, products)
+            kernels().error_products(u, uw, sa, sb, t0, t1, products)
             means = [(onehot @ v).astype(np.float64) / self._bin_counts[:, None] for v in products]
             cell = mix11 * means[0] + 2.0 * mix12 * means[1] + mix22 * means[2]  # (m, bins, P)
             w = np.maximum(cell, 1e-6 * scale2) ** -s.reweight_power

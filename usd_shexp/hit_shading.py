@@ -118,3 +118,20 @@ def texture_bilinear(tex, st, wrap_s, wrap_t, out):  # pragma: no cover - compil
                 weight = wx * wy * (mx * my)
                 for c in range(channels):
                     out[j, c] = out[j, c] + tex[yi, xi, c] * weight
+
+
+@numba.njit(nogil=True, cache=True)
+def texel_means(rad, kk, out):  # pragma: no cover - compiled
+    """``out[i] = float32(float64(sum_j rad[i kk + j]) / kk)``: each texel's mean of its ``kk`` sub-rays.
+
+    ``rad (T kk, 3)`` float32, ``out (T, 3)`` float32; the sum in float32
+    in the order ``j = 0 .. kk - 1``, as ``rad.reshape(T, kk, 3)`` summed by
+    strided adds and divided in float64 (:func:`usd_shexp.raycast._texel_means`), bit for bit.
+    """
+    for i in range(out.shape[0]):
+        base = i * kk
+        for c in range(3):
+            total = rad[base, c]
+            for j in range(1, kk):
+                total += rad[base + j, c]
+            out[i, c] = np.float32(np.float64(total) / kk)

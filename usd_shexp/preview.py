@@ -172,11 +172,19 @@ def render_probe(
             methods["splitsum"] = splitsum
     images = {}
     errors = None if terms is None else qa.QAResult(alphas, {name: {} for name in methods})
+    # SHE's (E0_hat, E1_hat) once per alpha for every material: its evaluate is F0 E0_hat + (1 - F0) E1_hat
+    she_terms = [probe.terms(views.n, views.v, a) for a in alphas] if hasattr(probe, "terms") else None
     for mat, f0 in materials.items():
         f0 = np.asarray(f0, dtype=np.float64)
         truths = None if terms is None else [f0 * e0 + (1.0 - f0) * e1 for e0, e1 in terms]
         for method, model in methods.items():
-            values = [model.evaluate(views.n, views.v, a, f0=f0) for a in alphas]
+            if method == "she" and she_terms is not None:
+                values = [f0 * e0 + (1.0 - f0) * e1 for e0, e1 in she_terms]
+            else:  # every alpha in one call (the per-sample alpha of evaluate); the values are per pixel
+                count = views.n.shape[0]
+                stacked = model.evaluate(np.tile(views.n, (len(alphas), 1)), np.tile(views.v, (len(alphas), 1)),
+                                         np.repeat(np.asarray(alphas), count), f0=f0)
+                values = list(stacked.reshape(len(alphas), count, 3))
             images[(method, mat)] = np.stack([_scatter(views, x) for x in values])
             if errors is not None:  # qa.compare's MSE, from the same values
                 errors.mse[method][mat] = np.array([np.mean((x - t) ** 2) for x, t in zip(values, truths)])
@@ -188,6 +196,7 @@ def render_probe(
         "q_degree": probe.q_degree,
         "bytes": probe.nbytes(),
         "alpha_range": list(probe.alpha_range),
+        "lights": probe.lights.astype(np.float64).tolist(),  # [[dx, dy, dz, Pr, Pg, Pb]] (probe_lights)
     }
     return ProbeRender(name, alphas, materials, views, view, images, errors, info)
 
@@ -321,7 +330,8 @@ def compose(renders: list[ProbeRender], exposure: float | None = None) -> Previe
         evs = {m: auto_exposure(r, m) if exposure is None else float(exposure) for m in r.materials}
         info = r.info
         tail = f"/T{info['t_degree']}" if info.get("t_degree", -1) >= 0 else ""
-        title = f"{r.name}   P{info['p_degree']}/Q{info['q_degree']}{tail}, {info['bytes']} B"
+        lights = f" + {len(info['lights'])} light{'s' if len(info['lights']) != 1 else ''}" if info.get("lights") else ""
+        title = f"{r.name}   P{info['p_degree']}/Q{info['q_degree']}{tail}{lights}, {info['bytes']} B"
         canvas.text(MARGIN, y + TITLE_H - 7, title, TITLE_FONT_SIZE)
         y += TITLE_H
         canvas.text(MARGIN, y + HEADER_H - 4, "alpha", FONT_SIZE, DIM_TEXT)
@@ -334,9 +344,9 @@ def compose(renders: list[ProbeRender], exposure: float | None = None) -> Previe
             for method in r.methods:
                 canvas.text(MARGIN, y + res // 2, f"{mat} {METHOD_LABELS[method]}")
                 canvas.text(MARGIN, y + res // 2 + 13, f"EV {evs[mat]:+.2f}", FONT_SIZE - 1, DIM_TEXT)
+                displays = np.where(mask[None, ..., None], tonemap(r.images[(method, mat)], evs[mat]), CANVAS)
                 for i, (x, a) in enumerate(zip(col_x, alphas)):
-                    display = np.where(mask[..., None], tonemap(r.images[(method, mat)][i], evs[mat]), CANVAS)
-                    canvas.paste(x, y, display)
+                    canvas.paste(x, y, displays[i])
                     tiles.append({"probe": index, "method": method, "material": mat, "alpha": a,
                                   "x": x, "y": y, "size": res})
                 y += res + GAP

@@ -12,10 +12,12 @@ capture content:
   (:meth:`usd_shexp.splitsum.SplitSum.built_levels`).
 
 :func:`precompute` fills a cache for many captures at once, distinct by
-content and skipping what is cached, in a ``spawn`` process pool when there
-are enough of them (:func:`usd_shexp.task_pool.pool_size`); rendering then
-finds every entry.  Cached and fresh values are bit-identical.  This module
-imports no ``pxr``.
+content and skipping what is cached: the reference terms of all of them in
+one batch (the quadrature weights depend on the sphere samples, the alphas
+and the 256 x 128 reference grid, not on the capture, so they are computed
+once), then the split-sum levels; rendering then finds every entry.  Cached
+and fresh values are bit-identical, and a capture's values do not depend on
+the other captures of the batch.  This module imports no ``pxr``.
 """
 
 from __future__ import annotations
@@ -23,7 +25,11 @@ from __future__ import annotations
 import numpy as np
 
 from . import capture_cache, qa, task_pool
+from .reference import reflectance_terms_batch
 from .splitsum import SplitSum, capture_face
+
+#: Captures per reference batch (bounds the memory: about 2 MB a capture at 256 x 128 and 64 px spheres).
+BATCH = 32
 
 
 def reference_key(cache, content: str, views, view: str, alphas) -> str:
@@ -62,45 +68,64 @@ def splitsum(env, face, samples, alphas, cache=None, content=None) -> SplitSum:
     return chain
 
 
-def _keys(cache, env, views, view, alphas, with_splitsum, face, samples) -> list[str]:
-    content = capture_cache.content_hash(env)
-    keys = [reference_key(cache, content, views, view, alphas)]
-    if with_splitsum:
-        keys.append(splitsum_key(cache, content, face or capture_face(env), samples))
-    return keys
+def _reference_batch(envs, views, alphas) -> list:
+    """:func:`usd_shexp.qa.reference_terms` of each capture of ``envs``, computed together
+    (:func:`usd_shexp.reference.reflectance_terms_batch`: the quadrature weights once for all
+    captures, each capture's values those of :func:`usd_shexp.qa.reference_terms`)."""
+    refs = [qa.reference_environment(env) for env in envs]
+    return reflectance_terms_batch(refs, views.n, views.v, alphas)
 
 
-def capture_arrays(env, views, view, alphas, with_splitsum, face, samples) -> dict:
-    """``{key: {name: array}}``: the entries a preview of ``env`` caches (what a pool worker returns)."""
-    cache = capture_cache.ArrayCache(None)
-    content = capture_cache.content_hash(env)
-    reference_terms(env, views, view, alphas, cache, content)
-    if with_splitsum:
-        splitsum(env, face, samples, alphas, cache, content)
-    return {k: cache.load(k) for k in _keys(cache, env, views, view, alphas, with_splitsum, face, samples)}
-
-
-def precompute(envs, cache, views, view, alphas, *, with_splitsum=True, face=None, samples=1024, jobs=1,
+def precompute(envs, cache, views, view, alphas, *, with_splitsum=True, face=None, samples=1024, jobs=None,
                progress=False) -> int:
     """Fill ``cache`` with the entries of the captures ``envs`` that it lacks; returns how many were computed.
 
-    Captures are distinct by content; the work runs in
-    :func:`usd_shexp.task_pool.pool_size` processes.  A capture whose work
-    fails is left out (rendering it reports the error).
+    Captures are distinct by content.  The reference terms of every capture
+    that lacks them are computed in one batch (:func:`_reference_batch`), the
+    split-sum levels capture by capture; all in this process, the compiled
+    kernels on numba's threads (at most ``jobs``, None: all).  A capture whose
+    work fails is left out (rendering it reports the error).
     """
-    todo = {}
+    import numba
+    from tqdm import tqdm
+
+    todo = {}  # content -> (env, needs reference, needs split-sum)
     for env in envs:
-        keys = _keys(cache, env, views, view, alphas, with_splitsum, face, samples)
-        if any(cache.load(k) is None for k in keys):
-            todo.setdefault(keys[0], env)
-    tasks = [(capture_arrays, (env, views, view, tuple(alphas), with_splitsum, face, samples)) for env in todo.values()]
-    done = 0
-    for result in task_pool.run_tasks(tasks, task_pool.pool_size(len(tasks), jobs), progress, desc="captures"):
-        if isinstance(result, dict):
-            for key, arrays in result.items():
-                cache.store(key, arrays)
-            done += 1
-    return done
+        content = capture_cache.content_hash(env)
+        if content in todo:
+            continue
+        need_ref = cache.load(reference_key(cache, content, views, view, alphas)) is None
+        need_ss = with_splitsum and cache.load(splitsum_key(cache, content, face or capture_face(env), samples)) is None
+        if need_ref or need_ss:
+            todo[content] = (env, need_ref, need_ss)
+    threads = numba.get_num_threads()
+    if jobs is not None:
+        numba.set_num_threads(max(1, min(int(jobs), numba.config.NUMBA_NUM_THREADS)))
+    failed = set()
+    bar = tqdm(total=len(todo), desc="captures", unit="capture", disable=not (progress and todo), leave=False)
+    try:
+        refs = [(content, env) for content, (env, need_ref, _) in todo.items() if need_ref]
+        for start in range(0, len(refs), BATCH):
+            part = refs[start : start + BATCH]
+            try:
+                batch = _reference_batch([env for _, env in part], views, alphas)
+            except task_pool.TASK_ERRORS:
+                failed.update(content for content, _ in part)
+                continue
+            for (content, _), terms in zip(part, batch):
+                cache.store(reference_key(cache, content, views, view, alphas),
+                            {"e0": np.stack([t[0] for t in terms]), "e1": np.stack([t[1] for t in terms])})
+        for content, (env, _, need_ss) in todo.items():
+            if need_ss and content not in failed:
+                try:
+                    splitsum(env, face, samples, alphas, cache, content)
+                except task_pool.TASK_ERRORS:
+                    failed.add(content)
+            bar.update()
+    finally:
+        bar.close()
+        numba.set_num_threads(threads)
+    return len(todo) - len(failed)
 
 
-__all__ = ["reference_terms", "splitsum", "capture_arrays", "precompute", "reference_key", "splitsum_key"]
+__all__ = ["reference_terms", "splitsum", "precompute", "reference_key", "splitsum_key"]

@@ -12,6 +12,10 @@ Model (method.md, "The SHE model"), per colour channel::
     E1_hat = B(n.v, alpha) PQ T
     E_hat  = F0 E0_hat + (1 - F0) E1_hat = F0 S PQ + (1 - F0) B PQ T
 
+plus, for a probe with ``lights`` (the brightest sources split off the
+capture before the fit, :mod:`usd_shexp.probe_lights`), their GGX terms
+added to E0_hat and E1_hat.
+
 with S, A = S - B, B the DFG integrals and ``(c_p, c_q, c_t)`` the probe's
 ``attenuation``.  The talk's model is ``c = 1/2`` for all (the von
 Mises-Fisher attenuation of concentration 1/alpha) and ``T = 1``, i.e.
@@ -41,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from .brdf import dfg_table
+from .probe_lights import LIGHT_FLOATS, light_terms
 from .sh import TALK_ATTENUATION, num_coefficients, real_sh, vmf_attenuation
 
 #: Working colour space of every coefficient unless a probe says otherwise.
@@ -123,6 +128,8 @@ class ShExpProbe:
     ``g_l(alpha; c) = exp(-l (l+1) c alpha)`` (talk: 1/2 each).
     ``t``: ``((t_degree+1)^2, 3)`` float32, the tail factor's coefficients;
     ``t_degree = -1`` means no tail term (``T = 1``, ``t`` of shape ``(0, 3)``).
+    ``lights``: ``(k, 6)`` float32 point lights ``[direction xyz, power rgb]``
+    (:mod:`usd_shexp.probe_lights`; ``k = 0``: none).
     ``color_space``: colour space of the reconstructed radiance.
     Provenance: ``samples`` (fit sample count), ``seed``, ``fit_error``
     (relative RMS error of E0 over the fit samples).
@@ -141,12 +148,15 @@ class ShExpProbe:
     attenuation: tuple[float, float, float] = (TALK_ATTENUATION,) * 3
     t: np.ndarray | None = None
     t_degree: int = -1
+    lights: np.ndarray | None = None
 
     def __post_init__(self):
         self.p = np.ascontiguousarray(self.p, dtype=np.float32)
         self.q = np.ascontiguousarray(self.q, dtype=np.float32)
         self.p_degree, self.q_degree, self.t_degree = int(self.p_degree), int(self.q_degree), int(self.t_degree)
         self.t = np.ascontiguousarray(np.zeros((0, 3)) if self.t is None else self.t, dtype=np.float32).reshape(-1, 3)
+        lights = np.zeros((0, LIGHT_FLOATS)) if self.lights is None else self.lights
+        self.lights = np.ascontiguousarray(lights, dtype=np.float32).reshape(-1, LIGHT_FLOATS)
         # float32, the precision of USD's float2 shexp:alphaRange and float shexp:*Attenuation, so they round-trip.
         self.alpha_range = tuple(float(np.float32(a)) for a in self.alpha_range)
         self.attenuation = tuple(float(np.float32(c)) for c in self.attenuation)
@@ -162,6 +172,9 @@ class ShExpProbe:
         lo, hi = self.alpha_range
         if not (0.0 < lo < hi <= 1.0):
             raise ValueError(f"ShExpProbe.alpha_range must satisfy 0 < lo < hi <= 1, got {self.alpha_range}")
+        norms = np.linalg.norm(self.lights[:, :3].astype(np.float64), axis=1)
+        if not (np.all(np.isfinite(self.lights)) and np.all(np.abs(norms - 1.0) < 1e-3) and np.all(self.lights[:, 3:] >= 0)):
+            raise ValueError(f"ShExpProbe.lights must be rows [unit direction, power >= 0], got {self.lights.tolist()}")
         if len(self.attenuation) != 3 or not all(np.isfinite(c) and c >= 0.0 for c in self.attenuation):
             raise ValueError(f"ShExpProbe.attenuation must be three finite constants >= 0, got {self.attenuation}")
 
@@ -202,7 +215,11 @@ class ShExpProbe:
         _, _, nv = reflect_frame(n, v)
         scale, bias = dfg_table().scale_bias(nv, alpha)
         tail = np.exp(np.minimum(self.log_tail(n, v, alpha), 80.0)) if self.t_degree >= 0 else 1.0
-        return pq * (scale + bias)[:, None], pq * tail * bias[:, None]
+        e0, e1 = pq * (scale + bias)[:, None], pq * tail * bias[:, None]
+        if len(self.lights):
+            l0, l1 = light_terms(self.lights, n, v, alpha)
+            e0, e1 = e0 + l0, e1 + l1
+        return e0, e1
 
     def evaluate(self, n, v, alpha, f0=None) -> np.ndarray:
         """Reconstructed reflectance ``(N, 3)``: E0_hat, or E_hat when ``f0`` is given.
@@ -225,14 +242,15 @@ class ShExpProbe:
         return self.p.shape[0] + self.q.shape[0] + self.t.shape[0]
 
     def nbytes(self, dtype="float32") -> int:
-        """Bytes of the coefficients stored as ``dtype`` (float32: 396 for the talk's model)."""
-        return self.coefficient_count * 3 * np.dtype(dtype).itemsize
+        """Bytes of the coefficients stored as ``dtype`` plus the lights (always float32), e.g. 396 for the talk's model."""
+        return self.coefficient_count * 3 * np.dtype(dtype).itemsize + self.lights.size * 4
 
     def astype(self, dtype) -> "ShExpProbe":
-        """This probe with its coefficients rounded through ``dtype`` (e.g. float16 storage)."""
+        """This probe with its coefficients rounded through ``dtype`` (e.g. float16 storage); lights stay float32."""
         def cast(a):
             return a.astype(dtype).astype(np.float32)
 
+        # lights stay float32: they are stored so everywhere (a sun's power can exceed float16's range)
         return replace(self, p=cast(self.p), q=cast(self.q), t=cast(self.t), extra=dict(self.extra))
 
     def to_dict(self) -> dict[str, Any]:
@@ -241,6 +259,7 @@ class ShExpProbe:
             "p": self.p.astype(np.float64).tolist(),
             "q": self.q.astype(np.float64).tolist(),
             "t": self.t.astype(np.float64).tolist(),
+            "lights": self.lights.astype(np.float64).tolist(),
             "p_degree": self.p_degree,
             "q_degree": self.q_degree,
             "t_degree": self.t_degree,
@@ -271,6 +290,7 @@ class ShExpProbe:
             attenuation=tuple(data.get("attenuation", (TALK_ATTENUATION,) * 3)),
             t=np.asarray(data.get("t", []), dtype=np.float32).reshape(-1, 3),
             t_degree=data.get("t_degree", -1),
+            lights=np.asarray(data.get("lights", []), dtype=np.float32).reshape(-1, LIGHT_FLOATS),
         )
 
     def to_json(self) -> str:
@@ -281,7 +301,7 @@ class ShExpProbe:
         return cls.from_dict(json.loads(text))
 
     def bit_equal(self, other: "ShExpProbe") -> bool:
-        """True when coefficients, degrees, attenuation and range are bit-identical."""
+        """True when coefficients, lights, degrees, attenuation and range are bit-identical."""
         return (
             self.p_degree == other.p_degree
             and self.q_degree == other.q_degree
@@ -291,4 +311,5 @@ class ShExpProbe:
             and self.p.tobytes() == other.p.tobytes()
             and self.q.tobytes() == other.q.tobytes()
             and self.t.tobytes() == other.t.tobytes()
+            and self.lights.tobytes() == other.lights.tobytes()
         )

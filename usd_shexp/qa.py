@@ -11,6 +11,17 @@ capture at no less than 256 x 128 lat-long texels, area-averaged.
 Aggregation per alpha: the geometric mean over that alpha's cases of the
 per-case ratio MSE_SHE / MSE_split-sum; and the share of all cases in which
 SHE has the lower MSE.
+
+With light separation (:mod:`usd_shexp.light_separation`) the methods are
+fitted or prefiltered on the capture's *residual* and the renderer draws the
+separated lights: :func:`compare` with ``lighting`` adds to each named
+method the light terms it gets (exact quadrature of a disc,
+:func:`usd_shexp.disc_light.light_terms`; a probe's own point lights,
+:func:`point_light_terms`), and the reference stays that of the FULL
+capture.  The fair comparison gives split-sum every light SHE has (the
+bake's separated light and the probe's point lights, the split-sum
+prefiltered from the same residual the fit saw); the end-to-end one compares
+with a plain split-sum chain of the full capture.
 """
 
 from __future__ import annotations
@@ -21,7 +32,10 @@ from functools import lru_cache
 import numpy as np
 
 from .environment import Environment
+from .light_separation import extract_lights
+from .probe_lights import light_terms as probe_light_terms
 from .reference import reflectance_terms_multi
+from .splitsum import SplitSum
 
 QA_ALPHAS = (0.25, 0.36, 0.49, 0.64, 0.81, 1.0)
 MATERIALS = {"dielectric": (0.04, 0.04, 0.04), "gold": (1.0, 0.766, 0.336)}
@@ -118,21 +132,65 @@ def reference_terms(env: Environment, views: SphereViews, alphas=QA_ALPHAS):
     return reflectance_terms_multi(ref, views.n, views.v, alphas)
 
 
-def compare(env: Environment, methods: dict, alphas=QA_ALPHAS, materials=MATERIALS, views=None, terms=None) -> QAResult:
+def point_light_terms(lights, views: SphereViews, alphas=QA_ALPHAS):
+    """``[(E0, E1), ...]`` per alpha on ``views``' samples of point lights ``(k, 6)`` (a probe's ``lights``,
+    :mod:`usd_shexp.probe_lights`); None when there are none."""
+    lights = np.asarray(lights, dtype=np.float64).reshape(-1, 6)
+    if not len(lights):
+        return None
+    count = views.n.shape[0]
+    return [probe_light_terms(lights, views.n, views.v, np.full(count, float(a))) for a in alphas]
+
+
+def add_terms(*lightings):
+    """The sum of per-alpha ``[(E0, E1), ...]`` light terms (None entries skipped; None if all are)."""
+    given = [l for l in lightings if l is not None]
+    if not given:
+        return None
+    return [(sum(t[k][0] for t in given), sum(t[k][1] for t in given)) for k in range(len(given[0]))]
+
+
+def residual_splitsum(env: Environment, count: int, threshold: float, radius: float, face: int, samples: int,
+                      alphas=QA_ALPHAS):
+    """The split-sum baseline of the fair comparison: ``(chain, lights (k, 6))``.
+
+    ``env``'s peaks split off as a fit with probe lights does
+    (:func:`usd_shexp.light_separation.extract_lights` with ``count``,
+    ``threshold``, ``radius``), the residual prefiltered into a chain of face
+    ``face`` with ``samples`` GGX samples per texel (only the levels
+    ``alphas`` read, :meth:`usd_shexp.splitsum.SplitSum.from_environment`);
+    the renderer draws the lights for it (:func:`point_light_terms`).
+    """
+    residual, lights = extract_lights(env, count, threshold, radius)
+    return SplitSum.from_environment(residual, face, samples, alphas), lights
+
+
+def compare(env: Environment, methods: dict, alphas=QA_ALPHAS, materials=MATERIALS, views=None, terms=None,
+            lighting: dict | None = None) -> QAResult:
     """Run the protocol for ``methods`` (name -> object with ``evaluate(n, v, alpha, f0)``).
 
-    ``terms``: precomputed :func:`reference_terms` to share between calls.
+    ``terms``: precomputed :func:`reference_terms` of ``env`` to share between
+    calls.  ``lighting``: ``{method name: [(E0, E1), ...]}``, per alpha on
+    ``views``' samples, the separated lights the renderer draws for that
+    method (:func:`usd_shexp.disc_light.light_terms`, :func:`point_light_terms`,
+    summed with :func:`add_terms`), added to its estimate; such methods were
+    fitted or prefiltered on the residual, while ``env`` (the reference) is
+    the FULL capture.
     """
     views = views or sphere_views()
     terms = terms or reference_terms(env, views, alphas)
+    lighting = lighting or {}
     result = QAResult(tuple(alphas), {name: {} for name in methods})
     for name, method in methods.items():
+        lit = lighting.get(name)
         for mat, f0 in materials.items():
             f0 = np.asarray(f0, dtype=np.float64)
             errs = []
-            for a, (e0, e1) in zip(alphas, terms):
+            for k, (a, (e0, e1)) in enumerate(zip(alphas, terms)):
                 truth = f0 * e0 + (1.0 - f0) * e1
                 est = method.evaluate(views.n, views.v, a, f0=f0)
+                if lit is not None:
+                    est = est + f0 * lit[k][0] + (1.0 - f0) * lit[k][1]
                 errs.append(np.mean((est - truth) ** 2))
             result.mse[name][mat] = np.array(errs)
     return result

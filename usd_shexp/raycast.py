@@ -62,7 +62,10 @@ angle from the probe is below 64 sub-sample solid angles, and every
 distant light whose disc is that small, is instead *splatted*: its power
 ``L Omega`` (``E_n`` for a distant light) is added to the texel containing its
 centre when a shadow ray from the probe reaches it, so small bright lights keep
-their energy in the capture instead of aliasing.
+their energy in the capture instead of aliasing.  Lights separated by ``bake
+--separate-lights`` (``DistantLight.in_captures`` False, a dome's separated
+peak: ``DomeLight.visible``) are left out of what the probe sees directly;
+they still light the surfaces.
 
 Probe placement (inside geometry, distance, relocation) is
 :mod:`usd_shexp.placement`, over the same BVH (:attr:`CaptureRenderer.placement`).
@@ -75,7 +78,7 @@ from functools import lru_cache
 import numpy as np
 
 from . import cubemap
-from .hit_shading import WRAP_CODES, hit_st, shade_rays, texture_bilinear
+from .hit_shading import WRAP_CODES, hit_st, shade_rays, texel_means, texture_bilinear
 from .irradiance import LightingSolve
 from .placement import Placement
 from .scene import Scene
@@ -151,10 +154,11 @@ class CaptureRenderer(LightingSolve):
         return (np.einsum("nc,nc->n", self.face_normals[prim], dirs) > 0).astype(np.int64)
 
     def _dome(self, dirs: np.ndarray) -> np.ndarray:
+        """Dome radiance seen directly along ``dirs`` (a separated peak left out: ``DomeLight.visible``)."""
         out = np.zeros((len(dirs), 3))
         for d in self.scene.domes:
             if len(dirs):
-                out += d.radiance(dirs)
+                out += d.visible_radiance(dirs)
         return out
 
     # -- probe-dependent -----------------------------------------------------
@@ -172,7 +176,7 @@ class CaptureRenderer(LightingSolve):
         radiance of escaping rays.  Analytic lights are added by :meth:`capture`.
         """
         e = self._irradiance_flat(bounces)
-        prim, t, u, v = self.tracer.intersect(np.asarray(origin, np.float64), dirs)
+        prim, t, u, v = self.tracer.first_hits(np.asarray(origin, np.float64), dirs)  # int32, float64, float32
         dirs32 = np.ascontiguousarray(dirs, np.float32)
         if sky is None:
             sky = np.zeros((len(dirs), 3), np.float32)
@@ -181,14 +185,14 @@ class CaptureRenderer(LightingSolve):
                 sky[miss] = self._dome(dirs[miss])
         out = np.empty((len(dirs), 3), np.float32)
         e_hit = np.empty((len(dirs), 3), np.float32)
-        shade_rays(prim, u.astype(np.float32), v.astype(np.float32), dirs32, np.ascontiguousarray(sky, np.float32),
+        shade_rays(prim, u, v, dirs32, np.ascontiguousarray(sky, np.float32),
                    self._normals32, self.corner_sample, len(self.sample_pos), e, self._face_emissive,
                    self._face_albedo, out, e_hit)
         if self._textured:  # textured faces: the albedo of their texture at the hit
             tex = np.nonzero(np.isin(self.face_material[np.maximum(prim, 0)], self._textured) & (prim >= 0))[0]
             if len(tex):
                 hp = prim[tex]
-                albedo = self._albedo(hp, u[tex].astype(np.float32), v[tex].astype(np.float32))
+                albedo = self._albedo(hp, u[tex], v[tex])
                 out[tex] = self._face_emissive[hp] + albedo * (e_hit[tex] * np.float32(1 / np.pi))
         return out, t
 
@@ -212,19 +216,19 @@ class CaptureRenderer(LightingSolve):
         self._add_visible_lights(p, flat, t, rad, f, k)
         cube = _texel_means(rad, f, k)
         self._splat_small_lights(p, cube, f, k)
-        return cube.astype(np.float32)
+        return cube
 
 
     def _sky(self, f: int, k: int, jitter: bool, seed: int) -> tuple[np.ndarray, np.ndarray]:
         """Primary ray directions ``(N, 3)`` float32 and the probe-independent radiance of
         those rays if they escape ``(N, 3)``: domes plus distant-light discs large enough to resolve."""
-        key = (f, k, jitter, seed)
+        key = (f, k, jitter, seed if jitter else 0)  # without jitter the seed changes nothing: one entry per face size
         if key not in self._sky_cache:
-            dirs = _ray_directions(f, k, jitter, seed).reshape(-1, 3)
+            dirs = _ray_directions(*key).reshape(-1, 3)
             sky = self._dome(dirs)
             thresh = _RESOLVE_SUBSAMPLES * self._sub_omega(f, k)
             for lt in self.scene.distant_lights:
-                if 2 * np.pi * (1 - np.cos(lt.half_angle)) >= thresh:
+                if lt.in_captures and 2 * np.pi * (1 - np.cos(lt.half_angle)) >= thresh:
                     sky[dirs @ lt.to_light >= np.cos(lt.half_angle)] += lt.disc_radiance
             if len(self._sky_cache) >= 4:
                 self._sky_cache.pop(next(iter(self._sky_cache)))
@@ -269,11 +273,11 @@ class CaptureRenderer(LightingSolve):
     def _splat_small_lights(self, p, cube, f, k):
         """Add the power of lights too small to resolve to the texel holding their centre (if visible)."""
         thresh = _RESOLVE_SUBSAMPLES * self._sub_omega(f, k)
-        omega_texel = cubemap.texel_solid_angles(f)[0]
+        omega_texel = _face_solid_angles(f)
         items = []  # (direction, power (3,), distance or None)
         for lt in self.scene.distant_lights:
             omega = 2 * np.pi * (1 - np.cos(lt.half_angle))
-            if omega < thresh:
+            if omega < thresh and lt.in_captures:  # a separated light is the renderer's to draw
                 items.append((lt.to_light, lt.illuminance, None))
         for lt in self.scene.sphere_lights:
             to_c = lt.center - p
@@ -321,11 +325,9 @@ def _texel_means(rad: np.ndarray, f: int, k: int) -> np.ndarray:
     ``rad.reshape(6, f, f, k * k, 3).mean(axis=3)`` bit for bit (the same
     sequential float32 sum, divided in float64), as k*k strided adds.
     """
-    r = rad.reshape(-1, k * k, 3)
-    total = r[:, 0].copy()
-    for j in range(1, k * k):
-        total += r[:, j]
-    return (total.astype(np.float64) / (k * k)).astype(np.float32).reshape(6, f, f, 3)
+    out = np.empty((6 * f * f, 3), np.float32)
+    texel_means(np.ascontiguousarray(rad, np.float32), k * k, out)  # compiled (usd_shexp.hit_shading)
+    return out.reshape(6, f, f, 3)
 
 
 def _planar_solid_angle(lt, p: np.ndarray) -> tuple[float, np.ndarray]:
@@ -334,6 +336,14 @@ def _planar_solid_angle(lt, p: np.ndarray) -> tuple[float, np.ndarray]:
     to_c = c - p
     d2 = max(float(to_c @ to_c), 1e-30)
     return lt.area * abs(float(to_c @ lt.emit_normal)) / d2**1.5, c
+
+
+@lru_cache(maxsize=8)
+def _face_solid_angles(face_size: int) -> np.ndarray:
+    """:func:`usd_shexp.cubemap.texel_solid_angles` of one face ``(F, F)``, read-only (the same for all six)."""
+    out = cubemap.texel_solid_angles(face_size)[0].copy()
+    out.setflags(write=False)
+    return out
 
 
 @lru_cache(maxsize=8)

@@ -10,7 +10,9 @@ angle w_t, centre direction l_t)::
 with ``h = (v + l) / |v + l|``.  Only the dot products ``n.l`` and ``v.l``
 are needed: ``|v + l|^2 = 2 + 2 v.l``, ``n.h = (n.v + n.l) / |v + l|`` and
 ``v.h = (1 + v.l) / |v + l|``; the loop over samples, texels and alphas is
-the compiled :func:`usd_shexp.quadrature_kernel.texel_terms`.
+the compiled :func:`usd_shexp.quadrature_kernel.texel_terms_multi`, which
+serves many environments on one texel grid at once
+(:func:`reflectance_terms_batch`: the weights are computed once for all).
 
 The midpoint rule is exact for the piecewise-constant integral once the GGX
 lobe spans several texels.  Sharper lobes (``alpha`` below
@@ -21,6 +23,8 @@ nearest-texel radiance (:func:`_sampled_terms`).
 """
 
 from __future__ import annotations
+
+from functools import lru_cache
 
 import numpy as np
 
@@ -37,6 +41,10 @@ MAX_SUBDIVISION = 4
 SHARP_NODES = 160
 #: Below this alpha the quadrature runs in float64.
 FLOAT32_ALPHA_MIN = 0.2
+#: Rows of a texel block (:func:`texel_order`).
+TILE = 8
+#: Environments per call of the compiled quadrature (bounds its memory).
+BATCH_ENVS = 32
 
 
 def _subdivided(env: Environment, k: int) -> Environment:
@@ -99,29 +107,78 @@ def reflectance_terms_multi(env: Environment, n, v, alphas) -> list[tuple[np.nda
     ``n, v``: ``(N, 3)``; each E is ``(N, 3)`` float64.  The samples are
     spread over numba's threads (:mod:`usd_shexp.quadrature_kernel`).
     """
+    (terms,) = reflectance_terms_batch([env], n, v, alphas)
+    return terms
+
+
+def reflectance_terms_batch(envs, n, v, alphas) -> list[list[tuple[np.ndarray, np.ndarray]]]:
+    """:func:`reflectance_terms_multi` of every environment of ``envs``: one list per environment.
+
+    Environments of one layout and shape (the reference lat-longs of many
+    captures) share the quadrature weights, which are computed once for all
+    of them (:func:`usd_shexp.quadrature_kernel.texel_terms_multi`); each
+    environment's values are bit-identical to those of a call with it alone.
+    """
     n, v, _, _ = broadcast_inputs(n, v, 1.0, None)
     alphas = [float(a) for a in alphas]
-    e0, e1 = _terms(env, n, v, alphas, min(alphas) if alphas else 1.0)
-    return [(e0[i], e1[i]) for i in range(len(alphas))]
+    envs = list(envs)
+    out = [None] * len(envs)
+    groups: dict = {}
+    for i, env in enumerate(envs):
+        groups.setdefault((env.layout, env.shape), []).append(i)
+    for members in groups.values():
+        for start in range(0, len(members), BATCH_ENVS):
+            part = members[start : start + BATCH_ENVS]
+            e0, e1 = _batch_terms([envs[i] for i in part], n, v, alphas, min(alphas) if alphas else 1.0)
+            for j, i in enumerate(part):
+                out[i] = [(e0[j, k], e1[j, k]) for k in range(len(alphas))]
+    return out
+
+
+@lru_cache(maxsize=16)
+def texel_order(layout: str, shape: tuple[int, ...]) -> np.ndarray:
+    """A permutation of the flattened texels ``(T,)`` that makes every
+    :data:`usd_shexp.quadrature_kernel.BLOCK` consecutive texels a compact patch
+    (``TILE`` rows x ``BLOCK / TILE`` columns of a lat-long or of one cube face), so
+    that a block below a sample's horizon can be skipped whole."""
+    from .quadrature_kernel import BLOCK
+
+    grid = (1,) + tuple(shape) if layout != CUBE else tuple(shape)
+    face, row, col = np.meshgrid(*(np.arange(s) for s in grid), indexing="ij")
+    rows, cols = min(TILE, grid[1]), max(1, BLOCK // min(TILE, grid[1]))
+    keys = (col % cols, row % rows, col // cols, row // rows, face)
+    return np.lexsort(tuple(k.ravel() for k in keys))
 
 
 def _terms(env, n, v, alphas, alpha_min):
-    from .quadrature_kernel import texel_terms  # numba (and the scipy it loads) only once needed
+    """E0, E1 ``(A, N, 3)`` of ``env`` at per-sample alphas ``alphas`` (``A`` scalars or ``(N,)`` arrays)."""
+    e0, e1 = _batch_terms([env], n, v, alphas, alpha_min)
+    return e0[0], e1[0]
 
-    quad = _quadrature_env(env, alpha_min)
+
+def _batch_terms(envs, n, v, alphas, alpha_min):
+    """E0, E1 ``(C, A, N, 3)`` of the environments ``envs`` (one layout and shape) at per-sample
+    alphas ``alphas`` (``A`` scalars or ``(N,)`` arrays)."""
+    from .quadrature_kernel import texel_terms_multi  # numba (and the scipy it loads) only once needed
+
+    quads = [_quadrature_env(env, alpha_min) for env in envs]
     # float32 unless a sharp lobe needs float64 against the cancellation in
     # 1 - (n.h)^2 (1 - alpha^2).
     dtype = np.float32 if alpha_min >= FLOAT32_ALPHA_MIN else np.float64
-    dirs = quad.texel_directions().astype(dtype)
-    lw = (quad.radiance().astype(np.float64) * quad.solid_angles()[:, None]).astype(dtype)
+    order = texel_order(quads[0].layout, quads[0].shape)
+    dirs = np.ascontiguousarray(quads[0].texel_directions()[order], dtype=dtype)
+    omega = quads[0].solid_angles()[order, None]
+    lw = np.empty((len(quads), 3, order.size), dtype=dtype)
+    for i, quad in enumerate(quads):
+        lw[i] = (quad.radiance()[order].astype(np.float64) * omega).T
     count = n.shape[0]
     n32, v32 = n.astype(dtype), v.astype(dtype)
     a2 = np.empty((len(alphas), count), dtype=dtype)
     for i, a in enumerate(alphas):
         a2[i] = np.asarray(a, dtype=np.float64) ** 2
-    e0 = np.empty((len(alphas), count, 3))
+    e0 = np.empty((len(quads), len(alphas), count, 3))
     e1 = np.empty_like(e0)
-    texel_terms(n32, v32, a2, dirs, lw, e0, e1)
+    texel_terms_multi(n32, v32, a2, dirs, lw, e0, e1)
     return e0, e1
 
 

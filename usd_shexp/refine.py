@@ -38,12 +38,21 @@ from __future__ import annotations
 
 import numpy as np
 
-from .refine_kernels import KEPT, NO_TAIL, TAIL, damped_solve, normal_weights, residual_pass
 
 #: Exponents are capped here before exp() (exp(80) ~ 5.5e34, still float32-finite).
 EXP_CAP = 80.0
 #: Batches with at least this many problems (probe-channel pairs) use the outer-product table.
 TABLE_MIN_PROBLEMS = 48
+
+
+def kernels():
+    """:mod:`usd_shexp.refine_kernels`, imported on first use (numba, and the scipy it loads, cost a
+    second at import: usdview and the commands that never fit do not pay it)."""
+    from . import refine_kernels
+
+    return refine_kernels
+
+
 #: Samples per block of the cost and gradient evaluation (a fixed size: results never depend on the batch).
 EVAL_ROWS = 1024
 
@@ -109,7 +118,7 @@ class Refiner:
         k, kt = self.k, self.kt
         count = u.shape[1]
         h_xx, h_xt, h_tt = h = np.empty((3,) + u.shape, dtype=np.float32)
-        normal_weights(u, w, c11, c12, c22, h)
+        kernels().normal_weights(u, w, c11, c12, c22, h)
         jtj = np.empty((count, k + kt, k + kt))
         if count >= TABLE_MIN_PROBLEMS:
             outer_aa, outer_ab, outer_bb = self._outer_tables()
@@ -164,6 +173,7 @@ class Refiner:
         c11, c12, c22, d1, d2, sqrt_det = terms
         k, kt = self.k, self.kt
         count = x.shape[1]
+        kern = kernels()
         mu = np.full(count, 1e-3)
         blocks = [slice(i, i + EVAL_ROWS) for i in range(0, c11.shape[0], EVAL_ROWS)]
         scratch = np.empty((2, min(EVAL_ROWS, c11.shape[0]), count), dtype=np.float32)
@@ -184,17 +194,17 @@ class Refiner:
             for rows in blocks:
                 a, b = self._a32[rows], self._b32[rows]
                 ub, wb = u[rows], w[rows]
-                mode = KEPT
+                mode = kern.KEPT
                 if not predicted:
                     np.matmul(a, x32, out=ub)
                     np.exp(np.minimum(ub, EXP_CAP, out=ub), out=ub)
-                    mode = NO_TAIL
+                    mode = kern.NO_TAIL
                     if kt:
                         np.matmul(b, t32, out=wb)
                         np.exp(np.minimum(wb, EXP_CAP, out=wb), out=wb)
-                        mode = TAIL
+                        mode = kern.TAIL
                 gx, gt = scratch[0][: ub.shape[0]], scratch[1][: ub.shape[0]]
-                residual_pass(ub, wb, mode, c11[rows], c12[rows], c22[rows], d1[rows], d2[rows], gx, gt, cost)
+                kern.residual_pass(ub, wb, mode, c11[rows], c12[rows], c22[rows], d1[rows], d2[rows], gx, gt, cost)
                 grad[:, :k] += gx.T @ a
                 if kt:
                     grad[:, k:] += gt.T @ b
@@ -206,7 +216,7 @@ class Refiner:
         tu = np.empty_like(u)
         tw = np.empty_like(w) if kt else tu
         for _ in range(steps):
-            damped_solve(jtj, mu, -grad, step)  # (J^T J + mu (diag + 1e-12)) step = -g, per problem
+            kern.damped_solve(jtj, mu, -grad, step)  # (J^T J + mu (diag + 1e-12)) step = -g, per problem
             tx, tt = x + step.T[:k], t + step.T[k:]
             trial, trial_grad = evaluate(tx, tt, tu, tw, False)
             better = trial < current

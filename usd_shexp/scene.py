@@ -134,12 +134,19 @@ class Mesh:
 @dataclass
 class DomeLight:
     """Distant environment: radiance along world direction ``w`` is
-    ``scale * environment.lookup(normalize(world_to_texture @ w))``."""
+    ``scale * environment.lookup(normalize(world_to_texture @ w))``.
+
+    ``visible``: what a probe sees of the dome directly when its peak was
+    separated as a light (``bake --separate-lights``; the residual of
+    :func:`usd_shexp.light_separation.separate_peak`, same frame); None: the
+    ``environment`` itself.  Surfaces are lit by the full ``environment`` either way.
+    """
 
     path: str
     environment: object  # usd_shexp.environment.Environment
     world_to_texture: np.ndarray = field(default_factory=lambda: np.eye(3))
     scale: np.ndarray = field(default_factory=lambda: np.ones(3))
+    visible: object | None = None
 
     def __post_init__(self):
         self.world_to_texture = np.asarray(self.world_to_texture, np.float64).reshape(3, 3)
@@ -151,6 +158,14 @@ class DomeLight:
         d /= np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-300)
         return self.environment.lookup(d, lod) * self.scale
 
+    def visible_radiance(self, dirs: np.ndarray) -> np.ndarray:
+        """Radiance ``(N, 3)`` a probe sees directly along world ``dirs`` (``visible``, else the environment)."""
+        if self.visible is None:
+            return self.radiance(dirs)
+        d = np.asarray(dirs, np.float64) @ self.world_to_texture.T
+        d /= np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-300)
+        return self.visible.lookup(d) * self.scale
+
 
 @dataclass
 class DistantLight:
@@ -158,12 +173,15 @@ class DistantLight:
 
     ``illuminance``: ``E_n`` at normal incidence ``(3,)``; ``angle``: angular
     diameter in degrees (see the module doc for the UsdLux semantics).
+    ``in_captures``: False when the light is separated (``bake
+    --separate-lights``): it still lights surfaces, but probes do not see its disc.
     """
 
     path: str
     to_light: np.ndarray
     illuminance: np.ndarray
     angle: float = 0.53
+    in_captures: bool = True
 
     def __post_init__(self):
         d = np.asarray(self.to_light, np.float64).reshape(3)
@@ -323,9 +341,13 @@ class Scene:
             env = d.environment
             for x in ("dome", d.path, env.layout, env.data, d.world_to_texture, d.scale):
                 put(x)
+            if d.visible is not None:  # separated peak (hashes of unseparated scenes unchanged)
+                put(d.visible.data)
         for d in self.distant_lights:
             for x in ("distant", d.path, d.to_light, d.illuminance, float(d.angle)):
                 put(x)
+            if not d.in_captures:
+                put("separated")
         for s in self.sphere_lights:
             for x in ("sphere", s.path, s.center, float(s.radius), s.radiance):
                 put(x)

@@ -79,14 +79,22 @@ def chain_levels(face_size: int) -> int:
     return int(np.log2(face_size)) + 1
 
 
-def prefilter_level(source: Environment, face: int, alpha: float, samples: int) -> np.ndarray:
-    """One prefiltered level ``(6, face, face, 3)`` float32 from a cube ``source``."""
+def level_setup(source: Environment, face: int, alpha: float, samples: int):
+    """What prefiltering one level reads besides the source's pixels: ``local, weight`` of
+    :func:`level_samples`, the level's texel ``normals (T, 3)`` and frames ``t, b``, and per
+    sample its source ``base`` level and ``frac`` toward the next (also :mod:`usd_shexp.prefilter_kernel`'s)."""
     local, weight, lod = level_samples(float(alpha), samples, source.shape[1])
     normals = cubemap.texel_directions(face).reshape(-1, 3)
     t, b = tangent_frames(normals)
     lod = np.minimum(lod, source.max_lod)
     base = np.minimum(np.floor(lod).astype(np.int64), max(source.max_lod - 1, 0))
     frac = np.clip(lod - base, 0.0, 1.0)
+    return local, weight, normals, t, b, base, frac
+
+
+def prefilter_level(source: Environment, face: int, alpha: float, samples: int) -> np.ndarray:
+    """One prefiltered level ``(6, face, face, 3)`` float32 from a cube ``source``."""
+    local, weight, normals, t, b, base, frac = level_setup(source, face, alpha, samples)
     groups = [(lv, np.flatnonzero(base == lv)) for lv in np.unique(base)]
     out = np.zeros((normals.shape[0], 3))
     batch = max(1, BATCH_SAMPLES // max(local.shape[0], 1))
@@ -183,7 +191,10 @@ class SplitSum:
                 self._levels[0] = self._cube_source().data
                 continue
             r = k / (count - 1)
-            self._levels[k] = prefilter_level(self._cube_source(), self.face_size >> k, r * r, self._samples)
+            # prefilter_level compiled (usd_shexp.prefilter_kernel; the same values to float64 rounding)
+            from .prefilter_kernel import prefilter_level as compiled_level
+
+            self._levels[k] = compiled_level(self._cube_source(), self.face_size >> k, r * r, self._samples)
         self._chain = None
 
     @property
@@ -219,7 +230,9 @@ class SplitSum:
         r, _, nv = reflect_frame(n, v)
         lod = np.sqrt(np.clip(alpha, 0.0, 1.0)) * (self.level_count - 1)
         self._build(self.levels_for(np.unique(alpha)))
-        pref = self._lookup_chain().lookup(r, lod)
+        from .cube_kernels import cube_lookup  # Environment.lookup compiled: the same values
+
+        pref = cube_lookup(self._lookup_chain(), r, lod)
         scale, bias = dfg_table().scale_bias(nv, alpha)
         if f0 is None:
             return pref * (scale + bias)[:, None]

@@ -1,7 +1,7 @@
 """Target quadrature tables without their zeros: the exact targets as a few dense products.
 
 The fit's targets are ``E0 = W0 L`` and ``E1 = W1 L`` (``M x T`` weights,
-:func:`usd_shexp.fit.target_weights`, times the capture's texel radiance
+:func:`usd_shexp.fit_samples.target_weights`, times the capture's texel radiance
 ``L``, ``T x C``).  A weight is exactly zero wherever the texel lies below the
 sample's surface (``n.l <= 0``), which is about half of every row.  The
 samples are grouped by the cube-face cell of their normal ``n`` (``cells x

@@ -74,16 +74,21 @@ class Tracer:
             self._mesh = TriangleMesh(self.scene, vertices.astype(np.float32), faces.astype(np.int32))
 
     def intersect(self, origins, dirs):
-        """``(prim (N,) int, t (N,), u (N,), v (N,))``; prim = -1 where the ray escapes."""
+        """``(prim (N,) int64, t (N,), u (N,), v (N,))`` float64; prim = -1 where the ray escapes."""
+        prim, t, u, v = self.first_hits(origins, dirs)
+        return prim.astype(np.int64), t, u.astype(np.float64), v.astype(np.float64)
+
+    def first_hits(self, origins, dirs):
+        """:meth:`intersect` as Embree returns it: ``prim (N,) int32``, ``t (N,) float64`` (inf: escaped), ``u, v`` float32."""
         n = len(dirs)
         if self.empty or n == 0:
-            z = np.zeros(n)
-            return np.full(n, ESCAPE, np.int64), np.full(n, np.inf), z, z
-        o = np.ascontiguousarray(np.broadcast_to(origins, dirs.shape), np.float32)
+            z = np.zeros(n, np.float32)
+            return np.full(n, ESCAPE, np.int32), np.full(n, np.inf), z, z
+        o = np.broadcast_to(np.asarray(origins, np.float32), dirs.shape)  # embreex reads strided arrays: no copy
         r = self.scene.run(o, np.ascontiguousarray(dirs, np.float32), output=1)
-        prim = r["primID"].astype(np.int64)
+        prim = r["primID"]
         t = np.where(prim >= 0, r["tfar"], np.inf).astype(np.float64)
-        return prim, t, r["u"].astype(np.float64), r["v"].astype(np.float64)
+        return prim, t, r["u"], r["v"]
 
     def visible(self, origins, dirs, tmax=None) -> np.ndarray:
         """True where nothing is hit within ``tmax`` (default: infinity)."""

@@ -52,6 +52,9 @@ def register(subparsers) -> None:
                      help=f"SH degree of the Fresnel-tail factor T, -1 for none (default: the preset's: {_D.t_degree})")
     fit.add_argument("--alpha-range", type=float, nargs=2, default=argparse.SUPPRESS, metavar=("LO", "HI"),
                      help=f"GGX alpha range the fit covers (default: the preset's: {_D.alpha_range})")
+    fit.add_argument("--probe-lights", type=int, default=argparse.SUPPRESS, metavar="N",
+                     help="brightest peaks of each capture kept on the probe as point lights, 0 for none "
+                          f"(default: the preset's: {_D.lights}; docs/method.md)")
     fit.add_argument("--fit-samples", type=int, default=argparse.SUPPRESS,
                      help=f"(n, v, alpha) samples of the fit (default: the preset's: {_D.samples})")
     fit.add_argument("--target-face", type=int, default=argparse.SUPPRESS,
@@ -64,7 +67,7 @@ def register(subparsers) -> None:
 def run(args) -> int:
     from ..usd.bake import BakeInputError, bake_stage  # pxr: not for --help
 
-    for name in ("p_degree", "q_degree", "t_degree", "alpha_range", "fit_samples", "target_face"):
+    for name in ("p_degree", "q_degree", "t_degree", "alpha_range", "fit_samples", "target_face", "probe_lights"):
         setattr(args, name, getattr(args, name, None))  # None: the preset's value
     options = BakeOptions(
         capture=args.capture,
@@ -79,18 +82,20 @@ def run(args) -> int:
         seed=args.seed,
         fit_samples=args.fit_samples,
         target_face=args.target_face,
+        probe_lights=args.probe_lights,
         chunk_size=args.chunk_size,
         jobs=args.jobs,
         strict=args.strict,
         time=args.time,
         incremental=args.incremental,
         scheduler=args.scheduler,
+        separate_lights=args.separate_lights,
     )
     problems = options.problems() + [
         f"--{name.replace('_', '-')} must be >= 1, got {value}"
         for name, value in (("fit_samples", args.fit_samples), ("target_face", args.target_face))
         if value is not None and value < 1
-    ]
+    ] + ([f"--probe-lights must be >= 0, got {args.probe_lights}"] if (args.probe_lights or 0) < 0 else [])
     if problems:
         raise UsageError("; ".join(problems))
     bar = None

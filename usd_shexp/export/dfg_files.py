@@ -66,7 +66,7 @@ def write_dfg(folder: str) -> dict:
         "row": "sqrt(alpha) = j / (size - 1)",
         "lookup": "bilinear between nodes at x = n.v (size-1), y = sqrt(alpha) (size-1); "
                   "hardware: texture(dfg, (vec2(x, y) + 0.5) / size)",
-        "reconstruction": "S = A + B; E = F0 S PQ + (1 - F0) B PQ T",
+        "reconstruction": "S = A + B; E = F0 (S PQ + L0) + (1 - F0) (B PQ T + L1), L0 and L1 the probe lights' GGX terms",
     }
 
 

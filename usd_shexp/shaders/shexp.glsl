@@ -18,7 +18,15 @@
 //   log PQ = sum_{i <  (Lp+1)^2} g_l(alpha; c_p) Y_i(r)   p_i
 //          + sum_{1 <= i < (Lq+1)^2} g_l(alpha; c_q) Y_i(h_r) q_i
 //   T      = exp(sum_{i < (Lt+1)^2} g_l(alpha; c_t) Y_i(r) t_i)   (1 without a tail)
-//   E      = F0 S PQ + (1 - F0) B PQ T,   S = A + B from the DFG table
+//   E0     = S PQ     + sum_j P_j x_j,              S = A + B from the DFG table
+//   E1     = B PQ T   + sum_j P_j x_j (1 - v.h_j)^5
+//   E      = F0 E0 + (1 - F0) E1
+//
+// with, for probe light j (flag bit 2: direction d_j toward the light,
+// power P_j), h_j = normalize(v + d_j) and the GGX BRDF of a directional
+// light: x_j = D(n.h_j) V(n.v, n.d_j) max(n.d_j, 0) (GGX D, height-correlated
+// Smith V, alpha the same clamped alpha).  Cost: L GGX evaluations per
+// blended probe per pixel.
 //
 // Y_i are the real spherical harmonics of usd-shexp (index i = l*l + l + m,
 // polar axis +Z, no Condon-Shortley phase), evaluated by the normalised
@@ -26,7 +34,9 @@
 //
 // Blending: coefficients live in log space, so a weighted sum of coefficient
 // vectors is a weighted *geometric* mean of the probes' radiance (PQ and T);
-// the DFG factor does not depend on the probe.
+// the DFG factor does not depend on the probe.  Probe lights are radiance
+// already (a linear term): each probe's light contribution is added with the
+// same normalised weight, a weighted *arithmetic* mean.
 
 #ifndef SHEXP_PROBE_BINDING
 #define SHEXP_PROBE_BINDING 0
@@ -49,10 +59,12 @@ const uint SHEXP_FLOAT32 = 1u;
 const uint SHEXP_FLOAT16 = 2u;
 const uint SHEXP_FLAG_ATTENUATION = 1u;  // header bytes 48-59: f32 c_p, c_q, c_t
 const uint SHEXP_FLAG_TAIL = 2u;         // header bytes 60-63: u32 tail degree; records carry t
+const uint SHEXP_FLAG_LIGHTS = 4u;       // header bytes 64-71: u32 lights per record, u32 their offset
+const float SHEXP_PI = 3.14159265358979;
 const float SHEXP_SQRT2 = 1.4142135623730951;
 const float SHEXP_Y00 = 0.28209479177387814;  // sqrt(1 / (4 pi))
 
-// -- header (64 bytes = words 0..15) -------------------------------------------
+// -- header (64 bytes = words 0..15; 80 bytes = words 0..19 with probe lights) ----
 uint shexp_probe_count() { return shexp_words[3]; }
 int shexp_p_degree() { return int(shexp_words[4]); }
 int shexp_q_degree() { return int(shexp_words[5]); }
@@ -71,6 +83,11 @@ vec3 shexp_attenuation() {
 // Tail degree Lt, or -1 when the records carry no tail block.
 int shexp_t_degree() {
     return (shexp_flags() & SHEXP_FLAG_TAIL) != 0u ? int(shexp_words[15]) : -1;
+}
+
+// Probe lights per record L (0 when the lights flag is clear).
+uint shexp_light_count() {
+    return (shexp_flags() & SHEXP_FLAG_LIGHTS) != 0u ? shexp_words[16] : 0u;
 }
 
 // -- records ---------------------------------------------------------------------
@@ -92,6 +109,14 @@ float shexp_scalar(uint record, uint s) {
 // its constant term, then the tail block.
 vec3 shexp_coefficient(uint record, uint j) {
     return vec3(shexp_scalar(record, 3u * j), shexp_scalar(record, 3u * j + 1u), shexp_scalar(record, 3u * j + 2u));
+}
+
+// Probe light j of a record: unit direction toward the light (xyz) and RGB
+// power, float32 at the header's light block offset.  A padding row is all zero.
+void shexp_light(uint record, uint j, out vec3 direction, out vec3 power) {
+    uint w = (shexp_first_record() + record * shexp_stride() + shexp_words[17]) / 4u + 6u * j;
+    direction = uintBitsToFloat(uvec3(shexp_words[w], shexp_words[w + 1u], shexp_words[w + 2u]));
+    power = uintBitsToFloat(uvec3(shexp_words[w + 3u], shexp_words[w + 4u], shexp_words[w + 5u]));
 }
 
 // -- blends: up to SHEXP_MAX_BLEND (record, weight) pairs ---------------------------
@@ -283,10 +308,38 @@ vec3 shexp_sh_sum(ShexpBlend b, uint block, int degree, int first_index, vec3 d,
     return acc;
 }
 
+// -- probe lights -----------------------------------------------------------------
+// Add weight * power * x to e0 and weight * power * x (1 - v.h)^5 to e1, with
+// x = D(n.h) V(n.v, n.l) max(n.l, 0) the GGX BRDF (times n.l) of a directional
+// light from unit direction l, h = normalize(v + l), nv = clamp(n.v, 0, 1):
+//   D = a2 / (pi t^2),  t = (n.h)^2 (a2 - 1) + 1,  a2 = alpha^2
+//   V = 0.5 / (n.l sqrt(nv^2 (1 - a2) + a2) + nv sqrt((n.l)^2 (1 - a2) + a2))
+// A light below the horizon (n.l <= 0) adds nothing (nor does a zero row).
+void shexp_light_add(vec3 l, vec3 power, float weight, vec3 n, vec3 v, float nv, float alpha,
+                     inout vec3 e0, inout vec3 e1) {
+    float nl = dot(n, l);
+    if (!(nl > 0.0)) return;
+    nl = min(nl, 1.0);
+    vec3 hv = v + l;
+    vec3 h = hv / max(length(hv), 1e-30);
+    float a2 = alpha * alpha;
+    float nh = dot(n, h);
+    float t = nh * nh * (a2 - 1.0) + 1.0;
+    float d = a2 / (SHEXP_PI * t * t);
+    float vis = 0.5 / (nl * sqrt(nv * nv * (1.0 - a2) + a2) + nv * sqrt(nl * nl * (1.0 - a2) + a2));
+    float s = 1.0 - clamp(dot(v, h), 0.0, 1.0);
+    float s2 = s * s;
+    vec3 x = (weight * d * vis * nl) * power;
+    e0 += x;
+    e1 += x * (s2 * s2 * s);
+}
+
 // E for a blend of probes (weights need not sum to 1: they are normalised here).
 // n, v: unit world-space normal and direction toward the viewer; alpha: GGX
 // alpha (perceptual roughness squared), clamped into the header's fitted
 // range; f0: Schlick reflectance at normal incidence.  Linear RGB radiance.
+// SHE blends in log space (the blended coefficients, evaluated once); the
+// probe lights blend linearly (each probe's lights with its weight).
 vec3 shexp_evaluate_blend(ShexpBlend b, vec3 n, vec3 v, float alpha, vec3 f0) {
     float total = shexp_blend_total(b);
     if (!(total > 0.0)) return vec3(0.0);
@@ -304,7 +357,16 @@ vec3 shexp_evaluate_blend(ShexpBlend b, vec3 n, vec3 v, float alpha, vec3 f0) {
     vec3 pq = exp(min(log_pq, vec3(80.0)));
     vec3 tail = lt >= 0 ? exp(min(shexp_sh_sum(b, np + nq, lt, 0, r, alpha, c.z), vec3(80.0))) : vec3(1.0);
     vec2 ab = shexp_dfg_lookup(nv, alpha);
-    return f0 * (ab.x + ab.y) * pq + (vec3(1.0) - f0) * ab.y * pq * tail;
+    vec3 e0 = (ab.x + ab.y) * pq, e1 = ab.y * pq * tail;
+    uint lights = shexp_light_count();
+    for (int i = 0; i < b.count; ++i) {
+        for (uint j = 0u; j < lights; ++j) {
+            vec3 l, power;
+            shexp_light(b.record[i], j, l, power);
+            shexp_light_add(l, power, b.weight[i], n, v, nv, alpha, e0, e1);
+        }
+    }
+    return f0 * e0 + (vec3(1.0) - f0) * e1;
 }
 
 // E for one probe record.

@@ -76,6 +76,7 @@ from .bake_layer import read_baked, write_layer
 from .bake_plan import capture_file, probe_seed  # noqa: F401  (public here since the first release)
 from .bake_plan import fingerprint_base, make_chunks, plan, remote_chunk, reuse, task_fingerprint
 from .bake_report import CAPTURE_MODES, RUN_OPTIONS, BakeOptions, BakeReport, ProbeResult, layer_record  # noqa: F401
+from .bake_separation import SEPARATE_MODES, records_of, separate_environment, separate_file_captures, separate_scene
 from .bake_worker import write_capture
 from .diagnostics import trap_usd
 from .dome import dome_environment
@@ -172,6 +173,9 @@ def bake_stage(
         raise BakeInputError(f"--alpha-range must satisfy 0 < lo < hi <= 1, got {lo} {hi}")
     if options.chunk_size < 1:
         raise BakeInputError(f"--chunk-size must be >= 1, got {options.chunk_size}")
+    if options.separate_lights not in SEPARATE_MODES:
+        raise BakeInputError(f"--separate-lights must be one of {', '.join(SEPARATE_MODES)}, "
+                             f"got {options.separate_lights!r}")
     t_start = _time.perf_counter()
     opening: list[str] = []
     stage = _open_stage(stage_path, opening)
@@ -212,6 +216,8 @@ def _bake(stage, stage_path, output, report, options, progress, t_start) -> Bake
         warnings.simplefilter("always")
         need_scene = options.capture in ("auto", "raycast") or has_volumes(stage)
         scene = read_scene(stage, when) if need_scene else None
+        if scene is not None:  # --separate-lights: what probes do not see directly (bake_separation)
+            report.separated.update(records_of(separate_scene(scene, options.separate_lights)))
         renderer = None
         if scene is not None and scene.triangle_count > 0:
             renderer = CaptureRenderer(scene, seed=options.seed)
@@ -245,6 +251,9 @@ def _bake(stage, stage_path, output, report, options, progress, t_start) -> Bake
     chunks = make_chunks(tasks, options.chunk_size)
     if dome_sites:  # one shared capture, fitted alone
         dome_out = os.path.join(captures_dir, DOME_CAPTURE)
+        dome_env, dome_light = separate_environment(dome_env, options.separate_lights, dome_env.source)
+        if dome_light is not None:
+            report.separated.update(records_of([dome_light]))
         write_capture(dome_env.to_cube(options.capture_size), dome_out)
         fp = fingerprint({**base, "mode": "dome", "dome": file_digest(dome_out)})
         chunks.append({"index": len(chunks), "fingerprint": chunk_fingerprint([fp]), "dome": True, "probes": [
@@ -279,6 +288,9 @@ def _bake(stage, stage_path, output, report, options, progress, t_start) -> Bake
                 f"{journal.folder}: {left} finished chunk(s) of an interrupted bake are journaled; this bake starts "
                 "over (rerun with --incremental to re-use them)")
         pending = chunks
+    convert = {t["path"] for c in pending for t in c["probes"]}
+    report.separated.update(separate_file_captures([t for c in chunks for t in c["probes"]], convert,
+                                                   options.separate_lights, options.capture_size, write_capture))
     report.timings["plan_s"] = _time.perf_counter() - t_plan
 
     t_bake = _time.perf_counter()

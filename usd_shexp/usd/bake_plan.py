@@ -114,7 +114,10 @@ def plan(sites, mode, scene, dome_env, renderer, captures_dir, seed):
 def fingerprint_base(options) -> dict:
     capture = {"size": options.capture_size, "bounces": options.bounces, "supersample": options.supersample,
                "seed": options.seed}
-    return {"version": __version__, "capture": capture, "fit": asdict(options.fit_settings())}
+    base = {"version": __version__, "capture": capture, "fit": asdict(options.fit_settings())}
+    if getattr(options, "separate_lights", "none") != "none":  # (fingerprints of unseparated bakes unchanged)
+        base["separate"] = options.separate_lights
+    return base
 
 
 def task_fingerprint(task: dict, base: dict, scene_hash: str | None) -> str:

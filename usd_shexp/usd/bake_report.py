@@ -2,7 +2,8 @@
 
 The report's :meth:`BakeReport.to_dict` is ``usd-shexp bake --json``: per
 probe outcome, per volume the grid points kept, moved and dropped by reason
-(``volumes``), the probes placement moved (``moved``), and every warning,
+(``volumes``), the probes placement moved (``moved``), the lights kept out
+of the probes (``separatedLights``), and every warning,
 also grouped by cause (``diagnostics``).
 """
 
@@ -14,6 +15,7 @@ from .. import __version__
 from ..fit import FitSettings
 from ..probe import ShExpProbe
 from ..settings import problems, setting
+from .bake_separation import SEPARATE_MODES, layer_value
 from .diagnostics import summarise
 
 #: Options that change where or how a bake runs, never its result (left out of the layer's record).
@@ -33,12 +35,14 @@ class BakeOptions:
     in :class:`FitSettings`: ``fit_preset`` names one of its presets
     (``"default"``, the measured one, or ``"talk"``), and ``p_degree``,
     ``q_degree``, ``t_degree``, ``alpha_range``, ``fit_samples`` (its
-    ``samples``) and ``target_face`` override the preset where they are not
-    None; ``seed`` is the bake's base seed, also the fit's;
+    ``samples``), ``target_face`` and ``probe_lights`` (its ``lights``)
+    override the preset where they are not None; ``seed`` is the bake's base seed, also the fit's;
     ``chunk_size``: probes per chunk (captured and fitted together);
     ``incremental``: re-use unchanged probes of an earlier bake of this
     output; ``scheduler``: a Dask scheduler address (``tcp://host:8786``) to
-    run the chunks on instead of ``jobs`` local processes.  Each field with
+    run the chunks on instead of ``jobs`` local processes;
+    ``separate_lights``: what is kept out of the probes as lights
+    (:mod:`usd_shexp.usd.bake_separation`).  Each field with
     a ``help`` in its metadata is a CLI option, with
     its ``minimum`` checked by :meth:`problems` (:mod:`usd_shexp.settings`).
     """
@@ -64,6 +68,11 @@ class BakeOptions:
                                      "instead of --jobs", metavar="ADDRESS")
     t_degree: int | None = None
     fit_preset: str = "default"
+    probe_lights: int | None = None
+    separate_lights: str = setting("none", "keep lights out of the probes for the renderer to draw as lights: the "
+                                   "stage's DistantLights, the strongest peak of the dome or image capture, or both "
+                                   "(recorded in the layer's customLayerData usdShExp:separatedLights)",
+                                   choices=SEPARATE_MODES)
 
     def problems(self) -> list[str]:
         """One message per setting below its ``minimum`` (:func:`usd_shexp.settings.problems`)."""
@@ -72,7 +81,7 @@ class BakeOptions:
     def fit_settings(self) -> FitSettings:
         """The preset with this bake's overrides (``ValueError`` for an unknown preset)."""
         overrides = {"p_degree": self.p_degree, "q_degree": self.q_degree, "t_degree": self.t_degree,
-                     "samples": self.fit_samples, "target_face": self.target_face}
+                     "samples": self.fit_samples, "target_face": self.target_face, "lights": self.probe_lights}
         overrides = {k: int(v) for k, v in overrides.items() if v is not None}
         if self.alpha_range is not None:
             overrides["alpha_range"] = (float(self.alpha_range[0]), float(self.alpha_range[1]))
@@ -123,6 +132,7 @@ class BakeReport:
     chunks_run: int = 0
     interrupted: str | None = None
     volumes: dict = field(default_factory=dict)
+    separated: dict = field(default_factory=dict)
 
     @property
     def diagnostics(self) -> list:
@@ -166,6 +176,7 @@ class BakeReport:
             "volumes": self.volumes,
             "moved": [{"path": p.path, "from": list(p.moved_from), "to": list(p.position)} for p in self.moved],
             "scene_hash": self.scene_hash,
+            "separatedLights": self.separated,
             "probes": [
                 {
                     "path": p.path,
@@ -188,7 +199,7 @@ class BakeReport:
 
 
 def layer_record(report: BakeReport) -> dict:
-    """``customLayerData["usdShExp"]``: bake settings, the full FitSettings, version, scene hash.
+    """``customLayerData["usdShExp"]``: bake settings, the full FitSettings, version, scene hash, separated lights.
 
     ``FitSettings.from_record(record["fit"])`` rebuilds the fit exactly (the validator's reproduction).
     """
@@ -204,6 +215,8 @@ def layer_record(report: BakeReport) -> dict:
         "version": __version__,
         "sceneHash": report.scene_hash or "",
     }
+    if report.separated:  # lights kept out of the probes (bake --separate-lights)
+        record["separatedLights"] = layer_value(report.separated)
     if report.moved:  # placement moved these probes off geometry: where they were authored, where they were baked
         record["moved"] = {p.path: {"authored": Gf.Vec3d(*p.moved_from), "baked": Gf.Vec3d(*p.position)}
                            for p in report.moved}

@@ -6,8 +6,11 @@ path order, ``chunk_size`` at most; see :mod:`usd_shexp.usd.bake`).  Its task:
 1. per probe, the capture: ``raycast`` (this worker's
    :class:`usd_shexp.raycast.CaptureRenderer`), ``file`` (the authored image
    resampled to a cube) or ``written`` (an existing capture re-used by an
-   incremental rebake); written as a half-float OpenEXR cube map and read
-   back, so the fit sees the capture exactly as it is stored;
+   incremental rebake); written as a half-float OpenEXR cube map, and the
+   fit sees the capture exactly as it is stored: the pixels rounded to half
+   floats as the file holds them (:func:`stored`, bit for bit what reading
+   the file back gives, without the read), or the file itself for a
+   re-used capture;
 2. one :meth:`usd_shexp.fit.Fitter.fit_many` over the chunk's captures.
 
 The fit's result depends on the batch it is fitted in (BLAS blocking), so a
@@ -96,6 +99,12 @@ def setup(shared: dict, renderer=None, ignore_sigint: bool = False) -> None:
         if not _WORKER.get("watched"):
             exit_with_parent()
             _WORKER["watched"] = True
+        import OpenImageIO as oiio
+
+        # one thread per worker, as for BLAS: the pool already fills the cores, and OpenEXR's
+        # compression threads cost a worker ~20 % more CPU per capture (same bytes either way)
+        oiio.attribute("threads", 1)
+        oiio.attribute("exr_threads", 1)
     if _WORKER.get("key") == shared["key"] and (renderer is None or _WORKER.get("renderer") is renderer):
         return
     watched = _WORKER.get("watched", False)
@@ -112,29 +121,49 @@ def setup(shared: dict, renderer=None, ignore_sigint: bool = False) -> None:
         _WORKER["error"] = f"worker set-up failed: {type(exc).__name__}: {exc}"
 
 
-def _capture(task: dict, target: str) -> None:
-    """Write ``task``'s capture to ``target`` (a half-float EXR cube map)."""
+def _capture(task: dict, target: str) -> Environment:
+    """Write ``task``'s capture to ``target`` (a half-float EXR cube map); the environment the fit sees."""
     args = _WORKER["capture_args"]
     mode = task["mode"]
     if mode == "raycast":
         faces = _WORKER["renderer"].capture(
             np.asarray(task["position"]), args["face_size"], args["bounces"], args["supersample"], task["seed"]
         )
-        write_capture(Environment.from_cube(faces), target)
+        env = Environment.from_cube(faces)
     elif mode == "file":
-        env = Environment.load(task["source"], color_space=task["color_space"])
-        write_capture(env.to_cube(args["face_size"]), target)
-    elif mode == "written" and task.get("capture_data") is not None:
-        with open(target, "wb") as fh:
-            fh.write(task["capture_data"])
-    elif mode != "written":
+        env = Environment.load(task["source"], color_space=task["color_space"]).to_cube(args["face_size"])
+    elif mode == "written":
+        if task.get("capture_data") is not None:
+            with open(target, "wb") as fh:
+                fh.write(task["capture_data"])
+        return Environment.load(target)
+    else:
         raise ValueError(f"unknown capture mode {mode!r}")
+    write_capture(env, target)
+    return stored(env, target)
 
 
 def write_capture(env: Environment, path: str) -> None:
     """Half-float OpenEXR cube map, atomically (Environment.save renames a temp file)."""
     os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
     env.save(path, dtype="half")
+
+
+def stored(env: Environment, path: str) -> Environment:
+    """``Environment.load(path)`` of the half-float cube :func:`write_capture` wrote from ``env``, without the read.
+
+    float32 -> float16 -> float32 in numpy rounds to nearest even, with
+    half's subnormals and overflow to infinity, as OpenEXR's (Imath) float
+    to half conversion does, so the pixels are bit for bit those of the
+    file.  A cube whose half values ``load`` would reject or change (an
+    overflow to infinity, a negative pixel) is read from the file, so the
+    error or warning is the file's.
+    """
+    with np.errstate(over="ignore"):
+        data = env.data.astype(np.float16).astype(np.float32)
+    if not np.isfinite(data).all() or (data < 0).any():
+        return Environment.load(path)
+    return Environment(data, env.layout, path)
 
 
 def run_chunk(chunk: dict) -> dict:
@@ -164,8 +193,7 @@ def run_chunk(chunk: dict) -> dict:
                 t0 = _time.perf_counter()
                 target = os.path.join(scratch, f"{i}.exr") if remote else task["capture_out"]
                 try:
-                    _capture(task, target)
-                    envs.append(Environment.load(target))
+                    envs.append(_capture(task, target))
                     fitted.append(i)
                     if remote and task["mode"] != "written":
                         with open(target, "rb") as fh:
@@ -204,4 +232,4 @@ def run_chunk_with(shared: dict, chunk: dict) -> dict:
     return run_chunk(chunk)
 
 
-__all__ = ["setup", "run_chunk", "run_chunk_with", "write_capture", "exit_with_parent"]
+__all__ = ["setup", "run_chunk", "run_chunk_with", "write_capture", "stored", "exit_with_parent"]

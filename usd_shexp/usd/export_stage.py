@@ -22,6 +22,10 @@
 ``dfg.exr`` and ``shexp.glsl`` into a folder at once
 (:func:`usd_shexp.export.staged_folder.staged_folder`).  Every input problem
 is an :class:`ExportError` with a one-line message naming the stage and prim.
+Each record carries its probe's lights as ``read_probe`` returns them
+(``ShExpProbe.lights``, float32); the buffer holds as many light rows per
+record as the probe with the most has (:func:`usd_shexp.export.probe_buffer.light_rows`),
+and none, in the old layout, when no probe has lights.
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ from pxr import Usd, UsdGeom
 from ..export import SHADER_PATH
 from ..export.dfg_files import write_dfg
 from ..export.influence import AUTHORED, default_radii
-from ..export.probe_buffer import HEADER_BYTES, SCALAR_TYPES, VERSION, layout_of, pack_records, probe_coefficients
+from ..export.probe_buffer import SCALAR_TYPES, VERSION, layout_of, light_rows, pack_records, probe_coefficients
 from ..export.staged_folder import staged_folder
 from .probe_io import INFLUENCE_RADIUS, VOLUME_SPACING, ProbeDataError, read_probe
 from .probes import VOLUME_MAX_SHIFT, grid_counts, grid_points, probe_prims, volume_prims, world_bounds
@@ -91,6 +95,7 @@ class ExportSummary:
     dtype: str
     record_stride: int
     binary_bytes: int
+    lights_per_record: int = 0
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -128,7 +133,10 @@ def _read_all(stage, where: str, time) -> list[tuple[Usd.Prim, object]]:
 
 
 def _check_consistent(where: str, probes: list[tuple[Usd.Prim, object]]) -> None:
-    """One buffer holds probes of one model: degrees, range, attenuation, colour space."""
+    """One buffer holds probes of one model: degrees, range, attenuation, colour space.
+
+    The number of probe lights may differ (the buffer pads to the most).
+    """
     first_prim, first = probes[0]
 
     def key(p):
@@ -246,8 +254,10 @@ def manifest(stage, stage_path: str, records: list[Record], volumes: list[Volume
         "stage": os.path.abspath(stage_path),
         "scalarType": layout.dtype,
         "scalarTypeCode": SCALAR_TYPES[layout.dtype],
-        "headerBytes": HEADER_BYTES,
+        "headerBytes": layout.header_bytes,
         "recordStride": layout.stride,
+        "lightsPerRecord": layout.lights,
+        "lightOffset": layout.light_offset if layout.lights else None,
         "probeCount": len(records),
         "pDegree": layout.p_degree,
         "qDegree": layout.q_degree,
@@ -261,7 +271,8 @@ def manifest(stage, stage_path: str, records: list[Record], volumes: list[Volume
         "authored": {"first": 0, "count": authored},
         "records": [
             {"prim": r.path, "position": list(r.position), "influenceRadius": r.radius,
-             "influenceSource": r.radius_source, "volume": r.volume, "cell": list(r.cell) if r.cell else None}
+             "influenceSource": r.radius_source, "volume": r.volume, "cell": list(r.cell) if r.cell else None,
+             "lights": len(r.probe.lights)}
             for r in records
         ],
         "volumes": vols,
@@ -280,14 +291,15 @@ def export_stage(stage_path: str, output: str, dtype: str = "float16", time=Usd.
         raise ExportError(f"--dtype must be one of {sorted(SCALAR_TYPES)}, got {dtype!r}")
     stage = open_stage(stage_path, ExportError)
     records, volumes = collect_probes(stage, stage_path, time)
-    layout = layout_of(records[0].probe, dtype)
+    lights = light_rows([r.probe for r in records])  # (K, L, 6) float32, L = the most any probe has
+    layout = layout_of(records[0].probe, dtype, lights=lights.shape[1])
     coefficients = np.stack([probe_coefficients(r.probe) for r in records])
     if dtype == "float16":
         over = np.flatnonzero(np.abs(coefficients).reshape(len(records), -1).max(axis=1) > np.finfo(np.float16).max)
         if over.size:
             raise ExportError(f"{stage_path}: <{records[int(over[0])].path}>: a coefficient exceeds float16's "
                               "range (65504); export with --dtype float32")
-    data = pack_records(layout, [r.position for r in records], [r.radius for r in records], coefficients)
+    data = pack_records(layout, [r.position for r in records], [r.radius for r in records], coefficients, lights)
     try:
         with staged_folder(output, order=(BINARY_NAME, MANIFEST_NAME)) as tmp:
             with open(os.path.join(tmp, BINARY_NAME), "wb") as fh:
@@ -309,6 +321,7 @@ def export_stage(stage_path: str, output: str, dtype: str = "float16", time=Usd.
         dtype=dtype,
         record_stride=layout.stride,
         binary_bytes=len(data),
+        lights_per_record=layout.lights,
     )
 
 

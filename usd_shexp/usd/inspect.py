@@ -150,7 +150,8 @@ def probe_statistics(prims, time=Usd.TimeCode.Default()) -> dict:
     Returns a JSON-safe dict: ``count``, ``readable``, ``unreadable``
     (``[{path, reason}]``), ``degrees`` (``"P4/Q2" -> count``), ``bytes``
     (``{float32, float16}``: coefficient storage of the readable probes),
-    ``with_capture``, and ``fit_error`` (``min, median, max`` of the relative
+    ``with_capture``, ``lights`` (``{total, probes, max}``: probe lights in
+    all, probes that carry any, most on one probe), and ``fit_error`` (``min, median, max`` of the relative
     RMS fit errors that are known, ``unknown``: how many are not).
     """
     good, bad = read_probes(prims, time)
@@ -171,6 +172,8 @@ def probe_statistics(prims, time=Usd.TimeCode.Default()) -> dict:
         "degrees": dict(sorted(degrees.items())),
         "bytes": {d: sum(p.nbytes(d) for _, p in good) for d in ("float32", "float16")},
         "with_capture": captures,
+        "lights": {"total": sum(len(p.lights) for _, p in good), "probes": sum(len(p.lights) > 0 for _, p in good),
+                   "max": max((len(p.lights) for _, p in good), default=0)},
         "fit_error": {
             "min": min(errors) if errors else None,
             "median": _median(errors) if errors else None,
@@ -188,6 +191,9 @@ def format_statistics(stats: dict) -> str:
     b = stats["bytes"]
     lines.append(f"coefficient storage: {b['float32']} bytes as float32, {b['float16']} as float16")
     lines.append(f"with a capture: {stats['with_capture']}")
+    lights = stats.get("lights", {})
+    if lights.get("total"):
+        lines.append(f"probe lights: {lights['total']} on {lights['probes']} probes (at most {lights['max']} on one)")
     fe = stats["fit_error"]
     if fe["min"] is not None:
         lines.append(f"fit error (relative RMS): min {fe['min']:.4g}, median {fe['median']:.4g}, max {fe['max']:.4g}")

@@ -5,8 +5,8 @@ fallbacks included, so a layer stays readable as plain attributes where the
 schema plugin is not loaded.  :func:`read_probe` reads it back bit-identically
 (coefficients are ``color3f[]``, i.e. float32 both in the probe and in USD) and
 checks what a renderer relies on: array lengths against the degrees, finite
-coefficients, ``0 < lo < hi <= 1``.  Any problem is a :class:`ProbeDataError`
-naming the prim and the attribute.
+coefficients, ``0 < lo < hi <= 1``, sound lights (:func:`light_problems`).
+Any problem is a :class:`ProbeDataError` naming the prim and the attribute.
 
 Where `ShExpProbe` fields go (attribute, type):
 
@@ -14,11 +14,14 @@ Where `ShExpProbe` fields go (attribute, type):
   ``shexp:tDegree`` (fallback -1: no tail), uniform int
 * ``p`` ``(P, 3)``, ``q`` ``(Q, 3)``, ``t`` ``(T, 3)``: ``shexp:p``, ``shexp:q``,
   ``shexp:t`` (fallback []), color3f[]
+* ``lights`` ``(k, 6)``: ``[:, :3]`` (unit directions toward the lights, stage frame)
+  ``shexp:lightDirections``, vector3f[], and ``[:, 3:]`` (RGB powers, radiance x sr)
+  ``shexp:lightPowers``, color3f[] (fallback [] each: no lights, k = 0)
 * ``attenuation`` ``(c_p, c_q, c_t)``: ``shexp:pAttenuation``, ``shexp:qAttenuation``,
   ``shexp:tAttenuation``, uniform float (fallback 0.5, the talk's model)
 * ``alpha_range``: ``shexp:alphaRange``, uniform float2
-* ``color_space``: ``colorSpace`` metadata of ``shexp:p`` and ``shexp:q``
-  (read back as USD resolves it: the metadata, else ColorSpaceAPI, else
+* ``color_space``: ``colorSpace`` metadata of ``shexp:p``, ``shexp:q``, ``shexp:t``
+  and ``shexp:lightPowers`` (read back as USD resolves it: the metadata, else ColorSpaceAPI, else
   lin_rec709_scene)
 * ``samples``, ``seed``: ``shexp:fit:samples``, ``shexp:fit:seed``, uniform int, int64
 * ``fit_error`` (NaN: unknown): ``shexp:fit:error`` (-1: unknown), uniform double
@@ -55,6 +58,8 @@ T = "shexp:t"
 P_ATTENUATION = "shexp:pAttenuation"
 Q_ATTENUATION = "shexp:qAttenuation"
 T_ATTENUATION = "shexp:tAttenuation"
+LIGHT_DIRECTIONS = "shexp:lightDirections"
+LIGHT_POWERS = "shexp:lightPowers"
 #: Fallbacks of the model attributes added after the first release (probes baked before read as the talk's model).
 MODEL_FALLBACKS = {T_DEGREE: -1, P_ATTENUATION: 0.5, Q_ATTENUATION: 0.5, T_ATTENUATION: 0.5}
 ALPHA_RANGE = "shexp:alphaRange"
@@ -83,6 +88,10 @@ EXTRA_ATTRIBUTES = {
 _INT32 = (-(2**31), 2**31 - 1)
 _INT64 = (-(2**63), 2**63 - 1)
 _UNKNOWN_FIT_ERROR = -1.0
+#: Largest ``| |d| - 1 |`` of a light direction (as `ShExpProbe` requires).
+UNIT_TOLERANCE = 1e-3
+#: Attributes that carry the coefficients' ``colorSpace`` metadata.
+COLOR_ATTRIBUTES = (P, Q, T, LIGHT_POWERS)
 
 
 class ProbeDataError(ValueError):
@@ -108,6 +117,51 @@ def _checked_int(prim, name: str, value: int, bounds: tuple[int, int]) -> int:
     return value
 
 
+def light_problems(directions: np.ndarray, powers: np.ndarray) -> list[tuple[str, str, str]]:
+    """What is wrong with a probe's lights: ``[(kind, attribute, message)]``, empty when nothing.
+
+    ``directions (k, 3)``, ``powers (k', 3)``.  Kinds: ``"count"`` (k != k'),
+    ``"finite"`` (NaN or inf), ``"unit"`` (``| |d| - 1 | > UNIT_TOLERANCE``),
+    ``"negative"`` (a power component < 0).  Shared by the reader, the writer
+    and the validators.
+    """
+    directions = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    powers = np.asarray(powers, dtype=np.float64).reshape(-1, 3)
+    if len(directions) != len(powers):
+        return [("count", LIGHT_POWERS, f"has {len(powers)} entries, {LIGHT_DIRECTIONS} has {len(directions)} "
+                 "(one power per light direction)")]
+    found = []
+    for name, arr in ((LIGHT_DIRECTIONS, directions), (LIGHT_POWERS, powers)):
+        bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
+        if bad.size:
+            found.append(("finite", name, f"non-finite value (NaN or inf) at light {int(bad[0])}"))
+    with np.errstate(invalid="ignore"):
+        norms = np.linalg.norm(directions, axis=1)
+        bad = np.flatnonzero(np.isfinite(norms) & ~(np.abs(norms - 1.0) <= UNIT_TOLERANCE))
+        if bad.size:
+            found.append(("unit", LIGHT_DIRECTIONS, f"light {int(bad[0])} has length {norms[bad[0]]:.6g}, "
+                          f"expected a unit vector (within {UNIT_TOLERANCE:g})"))
+        bad = np.flatnonzero((powers < 0.0).any(axis=1))
+        if bad.size:
+            found.append(("negative", LIGHT_POWERS, f"light {int(bad[0])} has a negative power "
+                          f"{powers[bad[0]].tolist()} (powers must be >= 0)"))
+    return found
+
+
+def _checked_lights(prim, lights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(directions, powers)`` of ``lights (k, 6)`` as contiguous float32; :class:`ProbeDataError` if unsound."""
+    lights = np.asarray(lights, dtype=np.float32).reshape(-1, 6)
+    directions, powers = np.ascontiguousarray(lights[:, :3]), np.ascontiguousarray(lights[:, 3:])
+    _refuse(prim, light_problems(directions, powers))
+    return directions, powers
+
+
+def _refuse(prim, problems: list[tuple[str, str, str]]) -> None:
+    """Raise :class:`ProbeDataError` for the first of :func:`light_problems`' ``problems``, if any."""
+    if problems:
+        raise ProbeDataError(f"{_where(prim, problems[0][1])}: {problems[0][2]}")
+
+
 def probe_values(probe: ShExpProbe, prim, time=Usd.TimeCode.Default(), extra: dict | None = None) -> list[tuple]:
     """What :func:`write_probe` authors: ``[(name, type, value, variability, time)]``, checked.
 
@@ -123,6 +177,7 @@ def probe_values(probe: ShExpProbe, prim, time=Usd.TimeCode.Default(), extra: di
         raise ProbeDataError(f"{_where(prim, FIT_ERROR)}: fit error must be finite and >= 0 (or NaN), got {fit_error}")
     vt, uniform, varying = Sdf.ValueTypeNames, Sdf.VariabilityUniform, Sdf.VariabilityVarying
     default = Usd.TimeCode.Default()
+    directions, powers = _checked_lights(prim, probe.lights)
     values = [  # (name, type, value, variability, time)
         (P_DEGREE, vt.Int, _checked_int(prim, P_DEGREE, probe.p_degree, _INT32), uniform, default),
         (Q_DEGREE, vt.Int, _checked_int(prim, Q_DEGREE, probe.q_degree, _INT32), uniform, default),
@@ -130,6 +185,8 @@ def probe_values(probe: ShExpProbe, prim, time=Usd.TimeCode.Default(), extra: di
         (Q, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(probe.q), varying, time),
         (T_DEGREE, vt.Int, _checked_int(prim, T_DEGREE, probe.t_degree, (-1, 32)), uniform, default),
         (T, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(probe.t), varying, time),
+        (LIGHT_DIRECTIONS, vt.Vector3fArray, Vt.Vec3fArray.FromNumpy(directions), varying, time),
+        (LIGHT_POWERS, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(powers), varying, time),
         (P_ATTENUATION, vt.Float, float(probe.attenuation[0]), uniform, default),
         (Q_ATTENUATION, vt.Float, float(probe.attenuation[1]), uniform, default),
         (T_ATTENUATION, vt.Float, float(probe.attenuation[2]), uniform, default),
@@ -180,7 +237,7 @@ def write_probe(probe: ShExpProbe, prim, time=Usd.TimeCode.Default()) -> None:
         attr = prim.CreateAttribute(name, type_name, False, variability)
         if not attr.Set(value, at):
             raise ProbeDataError(f"{_where(prim, name)}: USD refused the value {value!r}")
-        if name in (P, Q, T):
+        if name in COLOR_ATTRIBUTES:
             attr.SetColorSpace(probe.color_space)
 
 
@@ -255,10 +312,23 @@ def read_attenuation(prim) -> tuple[float, float, float]:
     return tuple(values)
 
 
-def _color_space(prim) -> str:
-    spaces = {name: Usd.ColorSpaceAPI.ComputeColorSpaceName(prim.GetAttribute(name), None) or WORKING_SPACE for name in (P, Q)}
-    if spaces[P] != spaces[Q]:
-        raise ProbeDataError(f"{_where(prim, Q)}: colour space {spaces[Q]!r} differs from {P}'s {spaces[P]!r}")
+def read_lights(prim, time=Usd.TimeCode.Default()) -> np.ndarray:
+    """The prim's lights ``(k, 6)`` float32 (``k = 0`` where none are authored); :class:`ProbeDataError` if unsound."""
+    arrays = []
+    for name, type_name in ((LIGHT_DIRECTIONS, Sdf.ValueTypeNames.Vector3fArray), (LIGHT_POWERS, Sdf.ValueTypeNames.Color3fArray)):
+        value = _value(prim, name, type_name, time, required=False)
+        arrays.append(np.asarray([] if value is None else value, dtype=np.float32).reshape(-1, 3))
+    _refuse(prim, light_problems(*arrays))
+    return np.concatenate(arrays, axis=1)
+
+
+def _color_space(prim, lights: bool = False) -> str:
+    """The colour space of ``shexp:p``; ``shexp:q`` (and ``shexp:lightPowers`` when ``lights``) must agree."""
+    spaces = {name: Usd.ColorSpaceAPI.ComputeColorSpaceName(prim.GetAttribute(name), None) or WORKING_SPACE
+              for name in (P, Q) + ((LIGHT_POWERS,) if lights else ())}
+    for name, space in spaces.items():
+        if space != spaces[P]:
+            raise ProbeDataError(f"{_where(prim, name)}: colour space {space!r} differs from {P}'s {spaces[P]!r}")
     return spaces[P]
 
 
@@ -267,8 +337,8 @@ def read_probe(prim, time=Usd.TimeCode.Default()) -> ShExpProbe:
 
     Raises :class:`ProbeDataError` when the API is not applied, a required
     value is missing or has the wrong type, an array's length does not match
-    its degree, a coefficient is not finite, or the alpha range is not
-    ``0 < lo < hi <= 1``.  Works without the schema plugin when the values
+    its degree, a coefficient is not finite, the alpha range is not
+    ``0 < lo < hi <= 1``, or the lights are unsound (:func:`light_problems`).  Works without the schema plugin when the values
     are authored (which :func:`write_probe` guarantees).
     """
     if not prim:
@@ -281,6 +351,7 @@ def read_probe(prim, time=Usd.TimeCode.Default()) -> ShExpProbe:
     p = _coefficients(prim, P, num_coefficients(p_degree), P_DEGREE, p_degree, time)
     q = _coefficients(prim, Q, num_coefficients(q_degree) - 1, Q_DEGREE, q_degree, time)
     t_degree, t = _tail(prim, time)
+    lights = read_lights(prim, time)
     lo, hi = (float(x) for x in _value(prim, ALPHA_RANGE, vt.Float2, default))
     if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi <= 1.0):
         raise ProbeDataError(f"{_where(prim, ALPHA_RANGE)}: must satisfy 0 < lo < hi <= 1, got ({lo}, {hi})")
@@ -307,7 +378,7 @@ def read_probe(prim, time=Usd.TimeCode.Default()) -> ShExpProbe:
         p_degree=p_degree,
         q_degree=q_degree,
         alpha_range=(lo, hi),
-        color_space=_color_space(prim),
+        color_space=_color_space(prim, lights=len(lights) > 0),
         samples=int(samples),
         seed=int(seed),
         fit_error=float(fit_error),
@@ -315,6 +386,7 @@ def read_probe(prim, time=Usd.TimeCode.Default()) -> ShExpProbe:
         attenuation=read_attenuation(prim),
         t=t,
         t_degree=t_degree,
+        lights=lights,
     )
 
 
@@ -331,7 +403,7 @@ def author_spec(spec, probe: ShExpProbe, capture: str | None = None) -> None:
     for name, type_name, value, variability, _ in probe_values(probe, spec, extra=extra):
         attr = Sdf.AttributeSpec(spec, name, type_name, variability, False)
         attr.default = Gf.Vec2f(*value) if type_name == Sdf.ValueTypeNames.Float2 else value
-        if name in (P, Q, T):
+        if name in COLOR_ATTRIBUTES:
             attr.SetInfo("colorSpace", probe.color_space)
 
 
@@ -344,8 +416,8 @@ def read_spec(spec) -> tuple[ShExpProbe, str | None]:
     """``(probe, capture asset path or None)`` from an ``Sdf.PrimSpec`` :func:`author_spec` wrote.
 
     Reads the spec's own opinions only (no composition, no schema
-    fallbacks but those of the model attributes added after the first
-    release).  Raises ``ValueError``/``TypeError``/``KeyError`` when a value is
+    fallbacks but those of the model attributes and lights added after the
+    first release).  Raises ``ValueError``/``TypeError``/``KeyError`` when a value is
     missing or malformed.
     """
     value = lambda name: _spec_value(spec, name)  # noqa: E731
@@ -359,6 +431,8 @@ def read_spec(spec) -> tuple[ShExpProbe, str | None]:
         q_degree=int(value(Q_DEGREE)),
         t=np.asarray(value(T) or [], dtype=np.float32).reshape(-1, 3),
         t_degree=int(model(T_DEGREE)),
+        lights=np.concatenate([np.asarray(value(n) or [], dtype=np.float32).reshape(-1, 3)
+                               for n in (LIGHT_DIRECTIONS, LIGHT_POWERS)], axis=1),
         attenuation=tuple(float(model(n)) for n in (P_ATTENUATION, Q_ATTENUATION, T_ATTENUATION)),
         alpha_range=tuple(float(x) for x in value(ALPHA_RANGE)),
         color_space=str(spec.attributes[P].GetInfo("colorSpace")),

@@ -17,8 +17,8 @@ Menu items (command names in parentheses):
 * Validate selected probes (``ShExpProbes.validate``): the ShExp validators'
   findings on the selection.
 * Select all probes (``ShExpProbes.selectAll``).
-* Probe statistics (``ShExpProbes.statistics``): count, degrees, bytes, fit
-  errors of the stage's probes.
+* Probe statistics (``ShExpProbes.statistics``): count, degrees, probe
+  lights, bytes, fit errors of the stage's probes.
 
 The callbacks compute text and images with the library (``*_report``
 functions, testable without usdview) and only show them with Qt.
@@ -40,7 +40,7 @@ COMMANDS = (
     None,
     ("ShExpProbes.selectAll", "Select all probes", "select_all", "Select every prim with ShExpLightProbeAPI"),
     ("ShExpProbes.statistics", "Probe statistics", "show_statistics",
-     "Probe count, SH degrees, coefficient bytes and fit errors of the stage"),
+     "Probe count, SH degrees, probe lights, coefficient bytes and fit errors of the stage"),
 )
 #: Preview settings in usdview: interactive, so smaller than the CLI's defaults.
 GUI_PREVIEW = {"resolution": 48, "splitsum_face": 64, "splitsum_samples": 256}

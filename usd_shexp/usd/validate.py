@@ -20,7 +20,16 @@
    one, else built from the capture with
    :meth:`usd_shexp.splitsum.SplitSum.from_environment` at the capture's own
    face size (at most :data:`ENGINE_FACE`; its bytes are reported for the
-   engine's 128 chain).
+   engine's 128 chain).  A bake with ``--separate-lights`` wrote residual
+   captures (the separated lights are the renderer's): SHE and the baseline
+   are then both of the residual, i.e. compared with the same separation (the
+   identical light term would cancel from both errors), and the report's
+   ``qa_settings["separated_lights"]`` says what was separated.  A probe
+   with point lights (``FitSettings.lights``) is compared twice
+   (:mod:`usd_shexp.usd.validate_lights`): with the same lights (split-sum
+   of the capture with the same peaks split off, plus the probe's lights;
+   ``summary_same_lights``, ``aggregate_same_lights``) and end to end (the
+   plain chain above; ``summary``, ``aggregate``, what the thresholds read).
 
 Cost (what makes it fit CI): the sphere samples are computed once; the
 reference and the built baseline once per distinct capture *content*
@@ -59,6 +68,7 @@ from ..colorspace import WORKING_SPACE, convert  # noqa: E402
 from ..thresholds import Thresholds, threshold_failures  # noqa: E402
 from . import validators as shexp  # noqa: E402
 from . import stage_io  # noqa: E402
+from .bake_separation import read_separated  # noqa: E402
 from .check_runner import (  # noqa: E402,F401  (part of this module's interface)
     PROBE_CORE_VALIDATORS,
     core_validator_names,
@@ -67,6 +77,7 @@ from .check_runner import (  # noqa: E402,F401  (part of this module's interface
 )
 from .probe_io import CAPTURE, LEGACY_SPLIT_SUM, ProbeDataError, read_probe  # noqa: E402
 from .probes import probe_prims, volume_prims  # noqa: E402
+from .validate_lights import SAME_LIGHTS, light_split, reproduced, same_lights_terms  # noqa: E402
 from .validate_fix import apply_fixes, discard, fix_layer, save_fixed  # noqa: E402
 from .validate_settings import DEFAULT_QA_SAMPLE, DEFAULT_RESOLUTION  # noqa: E402
 from .validate_report import (  # noqa: E402,F401  (part of this module's interface)
@@ -141,6 +152,7 @@ class _Capture:
     terms: list | None = None
     built: object = None
     needs_built: bool = False
+    splits: dict = field(default_factory=dict)  # LightSplit -> (residual chain, lights) for the same-lights baseline
     error: str | None = None
 
 
@@ -194,8 +206,8 @@ def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, spl
     its own comparison only.
     """
     views = qa.sphere_views(resolution)
-    out, loaded, captures, authored_chains = {}, {}, {}, {}
-    todo = []  # (item, probe, capture key, authored split-sum or None)
+    out, loaded, captures, authored_chains, records = {}, {}, {}, {}, {}
+    todo = []  # (item, probe, capture key, authored split-sum or None, LightSplit or None)
     for path in paths:
         prim = stage.GetPrimAtPath(path)
         item = out[path] = ProbeQA(path)
@@ -226,9 +238,12 @@ def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, spl
         except (EnvironmentInputError, OSError, ValueError) as exc:
             item.skipped = f"QA not possible: {exc}"
             continue
+        split = light_split(prim, probe, records)  # None: no probe lights, same lights = end to end
         captures[key].files.add(capture)
         captures[key].needs_built |= not authored
-        todo.append((item, probe, key, authored))
+        if split:
+            captures[key].splits[split] = None
+        todo.append((item, probe, key, authored, split))
 
     tasks, owners = [], []
     for key, cap in captures.items():
@@ -238,6 +253,10 @@ def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, spl
             # the levels the QA alphas read, built in the worker (the others are never looked up)
             tasks.append((SplitSum.from_environment, (cap.env, cap.face, splitsum_samples, qa.QA_ALPHAS)))
             owners.append((key, "built"))
+        for split in cap.splits:  # the same-lights baselines: the residual's chain (and the lights split off)
+            tasks.append((qa.residual_splitsum, (cap.env, split.count, split.threshold, split.radius, cap.face,
+                                                 splitsum_samples, qa.QA_ALPHAS)))
+            owners.append((key, split))
     t0 = time.perf_counter()
     # A spawn worker costs seconds of imports; few captures run here (the quadrature is multi-threaded).
     workers = task_pool.pool_size(len(captures), jobs)
@@ -245,14 +264,16 @@ def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, spl
     shared_s = time.perf_counter() - t0
     for (key, what), value in zip(owners, computed):
         if isinstance(value, Exception):
-            captures[key].error = f"{what} failed: {value}"
+            captures[key].error = f"{'same-lights split-sum' if what in captures[key].splits else what} failed: {value}"
+        elif what in captures[key].splits:
+            captures[key].splits[what] = value
         else:
             setattr(captures[key], what, value)
     if stats is not None:
         stats.update(captures=len(captures), capture_files=len(loaded), tasks=len(tasks), workers=workers,
                      shared_s=shared_s)
 
-    for item, probe, key, authored in todo:
+    for item, probe, key, authored, split in todo:
         start = time.perf_counter()
         cap = captures[key]
         if cap.error:
@@ -267,8 +288,18 @@ def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, spl
         item.splitsum_face = splitsum.face_size
         item.capture_key = key[:16]
         model = probe if probe.color_space == WORKING_SPACE else _InWorkingSpace(probe)
-        item.result = qa.compare(cap.env, {"she": model, "splitsum": splitsum}, views=views, terms=cap.terms)
+        methods, lighting = {"she": model, "splitsum": splitsum}, {}
+        if split:  # same lights: split-sum of the residual plus the probe's own lights, vs the full capture
+            methods[SAME_LIGHTS], extracted = cap.splits[split]
+            lighting[SAME_LIGHTS] = same_lights_terms(probe, views)
+            item.lights_reproduced = reproduced(extracted, probe)
+            item.same_lights = split.describe(len(probe.lights), item.lights_reproduced)
+        item.result = qa.compare(cap.env, methods, views=views, terms=cap.terms, lighting=lighting)
+        if not split:  # no probe lights: one comparison, reported under both names
+            item.result.mse[SAME_LIGHTS] = item.result.mse["splitsum"]
+        item.lights = len(probe.lights)
         item.summary = qa.aggregate([item.result])
+        item.summary_same_lights = qa.aggregate([item.result], baseline=SAME_LIGHTS)
         item.bytes = {"she_float32": probe.nbytes("float32"), "she_float16": probe.nbytes("float16")}
         item.bytes.update({f"splitsum_{enc}": int(SplitSum.nbytes_chain(engine_face, enc)) for enc in SPLITSUM_ENCODINGS})
         if renders > sum(1 for p in out.values() if p.render is not None):
@@ -343,11 +374,14 @@ def validate_stage(
                 "sample": qa_sample or None, "seed": seed, "sampled": len(chosen), "candidates": len(candidates),
                 "resolution": resolution, "splitsum_face": splitsum_face or "capture", "splitsum_samples": splitsum_samples,
                 "engine_face": ENGINE_FACE, "jobs": jobs,
+                # bake --separate-lights: the captures are residuals, both methods see the same separation
+                "separated_lights": read_separated(stage),
                 **{k: v for k, v in stats.items() if k != "shared_s"},
             }
             report.timings["qa_shared_s"] = stats.get("shared_s", 0.0)
             results = [p.result for p in report.qa if p.result is not None]
-            report.aggregate = qa.aggregate(results) if results else None
+            report.aggregate = qa.aggregate(results) if results else None  # end to end: the thresholds read it
+            report.aggregate_same_lights = qa.aggregate(results, baseline=SAME_LIGHTS) if results else None
             report.bytes = bytes_summary(report.qa)
             report.threshold_failures = threshold_failures(report.aggregate, thresholds)
         if fix_tmp:

@@ -148,6 +148,9 @@ def format_summary(report: ValidationReport) -> str:
             f"({settings.get('captures', 0)} distinct capture(s)), spheres {settings['resolution']} px, "
             f"built split-sum face {settings['splitsum_face']}, {settings['jobs']} job(s)"
         )
+        for src, lt in settings.get("separated_lights", {}).items():  # bake --separate-lights
+            lines.append(f"QA: with the same light separation for both methods: {lt.get('kind')} light of <{src}> "
+                         f"(angle {lt.get('angle', 0):.3g} deg) kept out of the captures")
     agg = report.aggregate
     if agg:
         ratios = "  ".join(f"{a:g}:{r:.3g}" for a, r in zip(agg["alphas"], agg["ratio"]))

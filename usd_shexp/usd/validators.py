@@ -26,6 +26,10 @@ error name                              severity  fires when
 ``ShExpInvalidAlphaRange``              error     not ``0 < lo < hi <= 1``
 ``ShExpFloat32Range``                   error     exp(log PQ) over/underflows float32 (T, PQ T: overflow)
 ``ShExpFloat16Range``                   warning   ... over/underflows float16 (a half-float shader)
+``ShExpLightCount``                     error     light directions and powers differ in length (or type)
+``ShExpNonFiniteLight``                 error     a light direction or power is NaN or infinite
+``ShExpLightNotUnit``                   error     a light direction is not unit (tolerance 1e-3)
+``ShExpNegativeLightPower``             error     a light power component is negative
 ``ShExpNonFinitePosition``              error     the probe's world-space position is NaN or infinite
 ``ShExpUnresolvableCapture``            error     ``shexp:capture`` is authored but does not resolve
 ``ShExpDamagedCapture``                 error     ``shexp:capture`` resolves but does not read as an image
@@ -40,27 +44,23 @@ error name                              severity  fires when
 ``ShExpProbeInsideGeometry``            error     (opt-in, ray casts) a probe sits inside geometry (back faces)
 ======================================  ========  =================================================
 
-Shader range: a shader evaluates ``exp(log PQ)`` (the normalised reflected
-radiance, :meth:`ShExpProbe.log_radiance`) before multiplying by the DFG
-terms, so it overflows when ``log PQ > log(max)`` and flushes to zero below
-``log(smallest normal)`` -- float32: (-87.34, 88.72), float16: (-9.70,
-11.09).  ``log PQ`` is evaluated at QA sphere samples (:func:`usd_shexp.qa.sphere_views` at
-``RANGE_RESOLUTION``) for four alphas across the fitted range.
+Shader range: ``exp(log PQ)`` (and the tail factor) must not over- or
+underflow a shader's floats, :mod:`usd_shexp.usd.shader_range` (the numbers;
+probe lights are not exponentiated and do not count).  The light checks are
+in :mod:`usd_shexp.usd.light_checks`.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
 from typing import Callable
 
 import numpy as np
 from pxr import Sdf, Usd, Vt
 
 from ..colorspace import is_known
-from ..probe import WORKING_SPACE, ShExpProbe, design_matrix, reflect_frame, tail_matrix
-from ..qa import sphere_views
+from ..probe import WORKING_SPACE, ShExpProbe
 from .findings import SEVERITIES, Finding, applied, finding  # noqa: F401  (part of this module's interface)
 from .probes import _traverse, probe_prims  # noqa: F401  (probe_prims: part of this module's interface)
 from .scene_checks import (  # noqa: F401
@@ -73,10 +73,13 @@ from .scene_checks import (  # noqa: F401
     check_volume_grid,
     check_volume_target,
 )
+from .light_checks import ERRORS as LIGHT_ERRORS, check_lights
+from .shader_range import LOG_RANGE, RANGE_RESOLUTION, log_radiance_extent  # noqa: F401  (RANGE_RESOLUTION: re-exported)
 from .validator_registration import register_checks
 from .probe_io import (
     ALPHA_RANGE,
     CAPTURE,
+    LIGHT_POWERS,
     LIGHT_PROBE_API,
     P,
     P_DEGREE,
@@ -97,13 +100,6 @@ KEYWORD = "ShExp"
 GEOMETRY_KEYWORD = "ShExpGeometry"
 #: TfType names of the schemas (what plugInfo's ``schemaTypes`` must name).
 SCHEMA_TYPES = {LIGHT_PROBE_API: "UsdShExpShExpLightProbeAPI", VOLUME_API: "UsdShExpShExpProbeVolumeAPI"}
-#: ``log`` of the largest finite value and of the smallest normal value.
-LOG_RANGE = {
-    dtype: (math.log(float(np.finfo(dtype).tiny)), math.log(float(np.finfo(dtype).max)))
-    for dtype in ("float16", "float32")
-}
-#: Sphere-render resolution of the shader-range check (14 views, ~730 samples per alpha).
-RANGE_RESOLUTION = 8
 
 
 _finding = finding
@@ -256,48 +252,6 @@ def _probe_if_sound(prim) -> ShExpProbe | None:
         return None
 
 
-@lru_cache(maxsize=16)
-def _range_design(
-    p_degree: int, q_degree: int, alpha_range: tuple[float, float], alpha_count: int, attenuation=(0.5, 0.5)
-) -> np.ndarray:
-    """Design matrix ``(alpha_count * N, K)`` of the QA sphere samples at alphas across the range.
-
-    Probe-independent (degrees and range only), so built once for every
-    probe that shares them.
-    """
-    views = sphere_views(RANGE_RESOLUTION)
-    r, h, _ = reflect_frame(views.n, views.v)
-    return np.concatenate(
-        [design_matrix(r, h, np.full(len(r), a), p_degree, q_degree, *attenuation) for a in np.linspace(*alpha_range, alpha_count)]
-    )
-
-
-@lru_cache(maxsize=16)
-def _range_tail_design(t_degree: int, alpha_range: tuple[float, float], alpha_count: int, c_t: float) -> np.ndarray:
-    """Tail-factor design ``(alpha_count * N, (Lt+1)^2)`` at the samples of :func:`_range_design`."""
-    views = sphere_views(RANGE_RESOLUTION)
-    r, _, _ = reflect_frame(views.n, views.v)
-    return np.concatenate([tail_matrix(r, np.full(len(r), a), t_degree, c_t) for a in np.linspace(*alpha_range, alpha_count)])
-
-
-def log_radiance_extent(probe: ShExpProbe, alpha_count: int = 4) -> tuple[float, float]:
-    """(min, max) of the exponents a shader takes ``exp()`` of, over the QA sphere samples and
-    ``alpha_count`` alphas across the fitted range.
-
-    The min is that of ``log PQ`` (what :meth:`ShExpProbe.log_radiance` computes); the max also
-    covers, with a tail block, ``log T`` and ``log PQ T``.  A tail factor that underflows only
-    removes the (then negligible) tail term ``B PQ T``, but one that overflows breaks the shader.
-    """
-    design = _range_design(probe.p_degree, probe.q_degree, tuple(probe.alpha_range), alpha_count, probe.attenuation[:2])
-    log = design @ np.concatenate([probe.p, probe.q]).astype(np.float64)
-    hi = log.max()
-    if probe.t_degree >= 0:
-        tail = _range_tail_design(probe.t_degree, tuple(probe.alpha_range), alpha_count, probe.attenuation[2])
-        log_t = tail @ probe.t.astype(np.float64)
-        hi = max(hi, log_t.max(), (log + log_t).max())
-    return float(log.min()), float(hi)
-
-
 def check_shader_range(prim: Usd.Prim) -> list[Finding]:
     """``exp(log PQ)`` must stay inside float32 (error) and float16 (warning) shaders' range."""
     probe = _probe_if_sound(prim)
@@ -325,7 +279,7 @@ def check_color_space(prim: Usd.Prim) -> list[Finding]:
     and the capture's ``colorSpace`` one OpenColorIO can convert from.
     """
     found = []
-    for name in (P, Q):
+    for name in (P, Q, LIGHT_POWERS):
         attr = prim.GetAttribute(name)
         if not attr:
             continue
@@ -381,6 +335,8 @@ CHECKS: tuple[Check, ...] = (
           ("ShExpInvalidAlphaRange",), check_alpha_range),
     Check("ProbeShaderRange", "The SHE reconstruction must not over- or underflow float32/float16 shaders.",
           LIGHT_PROBE_API, ("ShExpFloat32Range", "ShExpFloat16Range"), check_shader_range),
+    Check("ProbeLights", "Probe lights: as many powers as unit directions, finite, powers >= 0.", LIGHT_PROBE_API,
+          tuple(LIGHT_ERRORS.values()), check_lights),
     Check("ProbePosition", "A probe's world-space position must be finite.", LIGHT_PROBE_API,
           ("ShExpNonFinitePosition",), check_position),
     Check("ProbeAssets", "shexp:capture and shexp:legacySplitSum must resolve where authored; a capture must read.",

@@ -1,0 +1,90 @@
+"""Probe lights: the point-light terms, their extraction before the fit, and what they buy on the QA protocol."""
+
+import numpy as np
+import pytest
+
+from usd_shexp import Environment, qa
+from usd_shexp.fit import FitSettings, Fitter
+from usd_shexp.light_separation import extract_lights
+from usd_shexp.probe import ShExpProbe
+from usd_shexp.probe_lights import light_terms
+from usd_shexp.quadrature_kernel import texel_terms
+from usd_shexp.reference import reflectance_terms
+from usd_shexp.sampling import tangent_frames
+
+SUN = np.array([0.48, 0.6, 0.64]) / np.linalg.norm([0.48, 0.6, 0.64])
+
+
+def _views(count: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    n = rng.normal(size=(count, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    t1, t2 = tangent_frames(n)
+    mu = np.sqrt(rng.random(count))  # n.v down to grazing
+    phi = 2 * np.pi * rng.random(count)
+    s = np.sqrt(1 - mu * mu)
+    v = mu[:, None] * n + s[:, None] * (np.cos(phi)[:, None] * t1 + np.sin(phi)[:, None] * t2)
+    return n, v
+
+
+def _sun_sky(face: int = 32, sun_deg: float = 2.0, sun_radiance=(4000.0, 3000.0, 2000.0)) -> Environment:
+    """A dim sky (0.2 up, 0.05 down) with a small uniform sun disc around ``SUN``."""
+    env = Environment.constant((1.0, 1.0, 1.0), face_size=face)
+    dirs = env.texel_directions()
+    sky = np.where(dirs[:, 1:2] > 0, 0.2, 0.05) * np.array([0.6, 0.8, 1.0])
+    disc = dirs @ SUN >= np.cos(np.radians(sun_deg))
+    sky[disc] = sun_radiance
+    return Environment.from_cube(sky.reshape(6 * face, face, 3).astype(np.float32))
+
+
+def test_light_terms_are_the_reference_integrand_for_one_direction():
+    n, v = _views(400)
+    lights = np.array([[*SUN, 2.0, 1.0, 0.5], [0.0, -1.0, 0.0, 0.3, 0.3, 0.3]])
+    for alpha in (0.25, 0.6, 1.0):
+        e0, e1 = light_terms(lights, n, v, np.full(400, alpha))
+        k0, k1 = np.zeros((1, 400, 3)), np.zeros((1, 400, 3))
+        texel_terms(n, v, np.full((1, 400), alpha * alpha), lights[:, :3].copy(), lights[:, 3:].copy(), k0, k1)
+        np.testing.assert_allclose(e0, k0[0], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(e1, k1[0], rtol=1e-9, atol=1e-12)
+    below = (n @ SUN) < 0
+    assert np.all(light_terms(lights[:1], n[below], v[below], np.full(below.sum(), 0.5))[0] == 0.0)
+
+
+def test_extraction_finds_the_sun_and_leaves_an_overcast_sky_alone():
+    env = _sun_sky()
+    residual, lights = extract_lights(env, 4, threshold=20.0, radius=12.0)
+    assert lights.shape == (1, 6)  # one peak; the sky never reaches 20x the mean
+    assert np.degrees(np.arccos(np.clip(lights[0, :3] @ SUN, -1, 1))) < 0.5
+    w = env.solid_angles()
+    # power is conserved: what left the capture is in the light
+    np.testing.assert_allclose((env.radiance() - residual.radiance()).T.astype(np.float64) @ w, lights[0, 3:], rtol=1e-5)
+    overcast = Environment.constant((0.3, 0.3, 0.3), face_size=16)
+    same, none = extract_lights(overcast, 4, threshold=20.0, radius=12.0)
+    assert none.shape == (0, 6) and same is overcast
+
+
+def test_a_probe_with_lights_reproduces_a_sunny_sky_far_better_than_without():
+    env = _sun_sky()
+    n, v = _views(3000, seed=1)
+    settings = FitSettings(samples=2048, target_face=8)
+    with_lights = Fitter(settings).fit(env)
+    without = Fitter(FitSettings(samples=2048, target_face=8, lights=0)).fit(env)
+    assert with_lights.lights.shape == (1, 6) and without.lights.shape == (0, 6)
+    gold = np.asarray(qa.MATERIALS["gold"])
+    for alpha in (0.25, 0.49, 1.0):
+        e0, e1 = reflectance_terms(env, n, v, alpha)
+        truth = gold * e0 + (1 - gold) * e1
+        err = [np.mean((p.evaluate(n, v, alpha, f0=gold) - truth) ** 2) / np.mean(truth ** 2) for p in (with_lights, without)]
+        assert err[0] < 0.1 * err[1], (alpha, err)  # measured: 0.003-0.03 of the error without lights
+
+
+def test_lights_round_trip_and_bad_lights_are_refused():
+    probe = ShExpProbe(p=np.zeros((1, 3)), q=np.zeros((0, 3)), p_degree=0, q_degree=0,
+                       lights=[[*SUN, 1.5, 2.5, 3.5]])
+    back = ShExpProbe.from_json(probe.to_json())
+    assert back.bit_equal(probe) and back.lights.dtype == np.float32
+    assert probe.astype(np.float16).lights.tobytes() == probe.lights.tobytes()  # lights stay float32
+    assert probe.nbytes() == 3 * 4 + 6 * 4
+    for bad in ([[0.0, 0.0, 2.0, 1.0, 1.0, 1.0]], [[*SUN, -1.0, 0.0, 0.0]], [[*SUN, np.nan, 0.0, 0.0]]):
+        with pytest.raises(ValueError, match="lights"):
+            ShExpProbe(p=np.zeros((1, 3)), q=np.zeros((0, 3)), p_degree=0, q_degree=0, lights=bad)

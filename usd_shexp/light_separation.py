@@ -1,0 +1,271 @@
+"""Light separation: the strongest peak of a capture (a sun) handed to the renderer as an analytic light.
+
+A probe stores what it cannot draw sharply; a sun is better drawn by the
+renderer as a light (shadowed, exact for any roughness).  This module splits
+a capture into a *residual* environment, fitted or prefiltered as usual, and
+a :class:`SeparatedLight`, a uniform disc that the renderer draws through
+the same GGX BRDF (:mod:`usd_shexp.disc_light`).
+
+Peak finding (:func:`separate_peak`), on texel luminance
+``Y_t = 0.2126 R + 0.7152 G + 0.0722 B`` and solid angles ``w_t`` (exact, sum
+4 pi) of the capture's own layout (lat-long or cube):
+
+* ``Y_mean = sum_t Y_t w_t / 4 pi``; candidates: texels with
+  ``Y_t > T = threshold * Y_mean`` (default ``threshold`` 20).  None: no
+  light, the capture comes back unchanged (an overcast sky, a studio
+  without a clear peak).
+* The peak's centre: the candidate with the largest excess power
+  ``sum (Y_s - T) w_s`` over the candidates ``s`` within ``smooth`` degrees
+  of it (a smoothed brightest texel: one hot pixel does not outweigh a sun;
+  the :data:`MAX_CENTRES` brightest candidates are tried, the sum runs over
+  the :data:`MAX_SMOOTHED` of largest excess, which bounds the work for
+  large textures).
+* The light: every candidate within ``radius`` degrees (default 12) of the
+  centre is clamped to luminance ``T`` keeping its colour ratios,
+  ``L'_t = L_t T / Y_t``; the light is the excess ``X_t = L_t - L'_t``,
+  computed in float64 from the float32 texels, so ``L'_t + X_t == L_t``
+  exactly (in float64) and power is conserved.
+
+The disc (``SeparatedLight``) of that excess, with weights
+``u_t = Y(X_t) w_t``:
+
+* direction ``d = normalize(sum_t u_t l_t)`` (``l_t``: texel centre);
+* power ``P = sum_t X_t w_t`` (RGB, radiance x sr: the integral of L dw);
+* angular spread matched by the mean cosine to ``d``: a uniform disc of
+  half-angle ``theta`` has ``<cos> = (1 + cos theta) / 2``; the excess has
+  ``<cos> = sum_t u_t (d.l_t) (1 - w_t / 4 pi) / sum_t u_t`` (a texel taken
+  as a cap of its own solid angle, whose mean cosine about ``d`` is
+  ``(d.l_t) (1 - w_t / 4 pi)``), so ``cos theta = 2 <cos> - 1``;
+* solid angle ``Omega = 2 pi (1 - cos theta)``, radiance ``L = P / Omega``,
+  illuminance at normal incidence ``E_n = L pi sin^2 theta``.
+
+A stage ``DistantLight`` (:func:`from_distant_light`) is the same disc:
+``angle`` its diameter, ``L = E_n / sizeFactor`` (UsdLux, :mod:`usd_shexp.scene`);
+``angle = 0`` is a delta light (``Omega = 0``, ``P = E_n``).
+
+What a renderer draws for such a light is :mod:`usd_shexp.disc_light`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .environment import Environment
+
+#: Rec. 709 luminance weights.
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+#: Default peak threshold (x the capture's mean luminance) and radius (degrees).
+THRESHOLD, RADIUS = 20.0, 12.0
+#: Radius (degrees) of the excess-power smoothing that finds the peak's centre.
+SMOOTH = 3.0
+#: At most this many of the brightest candidates are tried as the centre, and the
+#: smoothing sums over at most this many candidates of the largest excess power.
+MAX_CENTRES, MAX_SMOOTHED = 2048, 65536
+
+
+@dataclass(eq=False)
+class SeparatedLight:
+    """A uniform disc of light at infinity (module doc).
+
+    ``direction``: ``(3,)`` unit, toward the light; ``power``: ``(3,)`` RGB,
+    ``integral L dw`` over the disc (radiance x sr; for a delta light the
+    illuminance ``E_n``); ``angle``: angular diameter in degrees (0: a delta
+    light); ``share``: the light's fraction of the capture's luminance power
+    (None when not separated from a capture); ``kind``: ``"dome-peak"`` or
+    ``"distant"``; ``source``: what it was separated from (prim path or file).
+    """
+
+    direction: np.ndarray
+    power: np.ndarray
+    angle: float
+    share: float | None = None
+    kind: str = "dome-peak"
+    source: str | None = None
+
+    def __post_init__(self):
+        d = np.asarray(self.direction, np.float64).reshape(3)
+        self.direction = d / np.linalg.norm(d)
+        self.power = np.asarray(self.power, np.float64).reshape(3)
+        self.angle = float(self.angle)
+
+    @property
+    def half_angle(self) -> float:
+        """``theta`` in radians, in [0, pi]."""
+        return float(np.clip(np.radians(self.angle) / 2.0, 0.0, np.pi))
+
+    @property
+    def solid_angle(self) -> float:
+        """``Omega = 2 pi (1 - cos theta)`` in sr (0 for a delta light)."""
+        return float(2.0 * np.pi * (1.0 - np.cos(self.half_angle)))
+
+    @property
+    def radiance(self) -> np.ndarray | None:
+        """Disc radiance ``P / Omega`` ``(3,)``; None for a delta light."""
+        omega = self.solid_angle
+        return self.power / omega if omega > 0 else None
+
+    @property
+    def illuminance(self) -> np.ndarray:
+        """``E_n = L pi sin^2 theta`` ``(3,)`` at normal incidence (``P`` for a delta light)."""
+        if self.solid_angle <= 0:
+            return self.power.copy()
+        return self.radiance * np.pi * np.sin(min(self.half_angle, np.pi / 2)) ** 2
+
+    def transformed(self, matrix) -> "SeparatedLight":
+        """The light with its direction mapped by ``matrix`` ``(3, 3)`` (column convention) and renormalised."""
+        d = np.asarray(matrix, np.float64).reshape(3, 3) @ self.direction
+        return SeparatedLight(d, self.power, self.angle, self.share, self.kind, self.source)
+
+    def scaled(self, rgb) -> "SeparatedLight":
+        """The light with its power multiplied by ``rgb`` (a dome's emission)."""
+        return SeparatedLight(self.direction, self.power * np.asarray(rgb, np.float64), self.angle, self.share,
+                              self.kind, self.source)
+
+    def to_record(self) -> dict:
+        """JSON/USD-dictionary-safe description: kind, source, direction, angle (deg), solidAngle (sr),
+        radiance (omitted for a delta light), power, illuminance, powerShare (when known)."""
+        rec = {"kind": self.kind, "source": self.source or "", "direction": self.direction.tolist(),
+               "angle": self.angle, "solidAngle": self.solid_angle, "power": self.power.tolist(),
+               "illuminance": self.illuminance.tolist()}
+        if self.radiance is not None:
+            rec["radiance"] = self.radiance.tolist()
+        if self.share is not None:
+            rec["powerShare"] = float(self.share)
+        return rec
+
+    @classmethod
+    def from_record(cls, rec: dict) -> "SeparatedLight":
+        """Inverse of :meth:`to_record`."""
+        share = rec.get("powerShare")
+        return cls(np.asarray(rec["direction"], np.float64), np.asarray(rec["power"], np.float64),
+                   float(rec["angle"]), None if share is None else float(share), str(rec.get("kind", "dome-peak")),
+                   rec.get("source") or None)
+
+
+def from_distant_light(light) -> SeparatedLight:
+    """A :class:`usd_shexp.scene.DistantLight` (``to_light``, ``illuminance`` E_n, ``angle``) as a disc.
+
+    ``P = disc_radiance * Omega`` (``disc_radiance = E_n / sizeFactor``), or
+    ``E_n`` for ``angle = 0``.
+    """
+    probe = SeparatedLight(light.to_light, np.zeros(3), light.angle, kind="distant", source=light.path)
+    omega = probe.solid_angle
+    power = light.disc_radiance * omega if omega > 0 else light.illuminance
+    return SeparatedLight(light.to_light, power, light.angle, kind="distant", source=light.path)
+
+
+def _luminance(rgb: np.ndarray) -> np.ndarray:
+    return np.asarray(rgb, np.float64) @ LUMINANCE
+
+
+def peak_excess(env: Environment, threshold: float = THRESHOLD, radius: float = RADIUS, smooth: float = SMOOTH):
+    """The peak's texels and excess (module doc): ``(index (K,), excess (K, 3) float64)`` or None.
+
+    ``index``: flat texel indices into ``env.radiance()``; ``excess``:
+    ``L_t - L'_t`` with ``L'_t`` the clamped float32 texel.
+    """
+    if threshold <= 0 or radius <= 0:
+        raise ValueError(f"threshold and radius must be positive, got {threshold}, {radius}")
+    rad = env.radiance()
+    omega = env.solid_angles()
+    lum = _luminance(rad)
+    mean = float(lum @ omega / omega.sum())
+    if mean <= 0:
+        return None
+    return _clamp_peak(rad, lum, omega, env.texel_directions(), threshold * mean, radius, smooth)
+
+
+def _clamp_peak(rad, lum, omega, dirs, level: float, radius: float, smooth: float):
+    """:func:`peak_excess` at an absolute luminance ``level`` on flat texel arrays ``(T, 3)``, ``(T,)``."""
+    cand = np.flatnonzero(lum > level * (1.0 + 1e-6))  # a texel clamped to the level (float32) is not a peak
+    if cand.size == 0:
+        return None
+    weight = (lum[cand] - level) * omega[cand]
+    centres = cand[np.argsort(-lum[cand], kind="stable")[:MAX_CENTRES]]
+    strong = np.argsort(-weight, kind="stable")[:MAX_SMOOTHED]  # the smoothing sums over these
+    cos_smooth = np.cos(np.radians(smooth))
+    smoothed = np.concatenate([
+        ((dirs[centres[i:i + 128]] @ dirs[cand[strong]].T) >= cos_smooth) @ weight[strong]
+        for i in range(0, centres.size, 128)
+    ])
+    centre = centres[int(np.argmax(smoothed))]
+    pick = cand[dirs[cand] @ dirs[centre] >= np.cos(np.radians(radius))]
+    original = rad[pick].astype(np.float64)
+    clamped = (original * (level / lum[pick])[:, None]).astype(np.float32)
+    return pick, original - clamped.astype(np.float64)
+
+
+def separate_peak(env: Environment, threshold: float = THRESHOLD, radius: float = RADIUS, smooth: float = SMOOTH,
+                  source: str | None = None) -> tuple[Environment, SeparatedLight | None]:
+    """Split ``env`` into ``(residual, light)`` (module doc); ``(env, None)`` when no texel exceeds the threshold.
+
+    The residual has ``env``'s layout and shape (float32); residual + excess
+    reproduces ``env`` exactly (:func:`peak_excess`).  ``source`` names the
+    capture in the light's record (default ``env.source``).
+    """
+    found = peak_excess(env, threshold, radius, smooth)
+    if found is None:
+        return env, None
+    pick, excess = found
+    data = env.radiance().copy()
+    data[pick] = (data[pick].astype(np.float64) - excess).astype(np.float32)
+    residual = Environment(data.reshape(env.data.shape), env.layout, env.source)
+    return residual, disc_of(env, pick, excess, source=source or env.source)
+
+
+def disc_of(env: Environment, pick: np.ndarray, excess: np.ndarray, source: str | None = None) -> SeparatedLight:
+    """The uniform disc with the excess's power, direction and spread (module doc)."""
+    omega = env.solid_angles()[pick]
+    dirs = env.texel_directions()[pick]
+    u = _luminance(excess) * omega
+    mean_dir = u @ dirs
+    d = mean_dir / np.linalg.norm(mean_dir)
+    mean_cos = float(u @ ((dirs @ d) * (1.0 - omega / (4.0 * np.pi))) / u.sum())
+    half = float(np.arccos(np.clip(2.0 * mean_cos - 1.0, -1.0, 1.0)))
+    power = excess.T @ omega
+    total = float(_luminance(env.radiance()) @ env.solid_angles())
+    return SeparatedLight(d, power, np.degrees(2.0 * half), float(_luminance(power) / total), "dome-peak", source)
+
+
+__all__ = ["SeparatedLight", "separate_peak", "peak_excess", "disc_of", "from_distant_light", "extract_lights",
+           "LUMINANCE", "THRESHOLD", "RADIUS"]
+
+
+def extract_lights(env: Environment, count: int, threshold: float, radius: float) -> tuple[Environment, np.ndarray]:
+    """Split up to ``count`` peaks off ``env``: ``(residual, lights (k, 6) float32)``, ``k <= count``.
+
+    Each row is a probe light, ``[direction xyz, power rgb]``
+    (:mod:`usd_shexp.probe_lights`): the direction and power of
+    :func:`disc_of`.  Peaks are taken one at a time from what is left, the
+    brightest first, all against one level: ``threshold`` x the mean
+    luminance of ``env`` itself (so a peak already clamped to the level is
+    never split again); the search stops when nothing exceeds it, so an
+    overcast sky keeps all its light in the residual (``k = 0``).  The
+    texel arrays are shared between the peaks (one luminance pass).
+    """
+    if threshold <= 0 or radius <= 0:
+        raise ValueError(f"threshold and radius must be positive, got {threshold}, {radius}")
+    omega, dirs = env.solid_angles(), env.texel_directions()
+    rad = env.radiance()
+    lum = _luminance(rad)
+    mean = float(lum @ omega / omega.sum())
+    lights = []
+    for _ in range(max(int(count), 0) if mean > 0 else 0):
+        found = _clamp_peak(rad, lum, omega, dirs, threshold * mean, radius, SMOOTH)
+        if found is None:
+            break
+        pick, excess = found
+        u = _luminance(excess) * omega[pick]
+        if not u.sum() > 0:
+            break
+        if not lights:
+            rad = rad.copy()
+        rad[pick] = (rad[pick].astype(np.float64) - excess).astype(np.float32)
+        lum[pick] = _luminance(rad[pick])
+        mean_dir = u @ dirs[pick]
+        lights.append(np.concatenate([mean_dir / np.linalg.norm(mean_dir), excess.T @ omega[pick]]))
+    if not lights:
+        return env, np.zeros((0, 6), np.float32)
+    return Environment(rad.reshape(env.data.shape), env.layout, env.source), np.asarray(lights, np.float32)

@@ -1,0 +1,70 @@
+"""The exponents a SHE shader takes ``exp()`` of, over the QA sphere samples (the shader-range check's numbers).
+
+A shader evaluates ``exp(log PQ)`` (the normalised reflected radiance,
+:meth:`usd_shexp.probe.ShExpProbe.log_radiance`) before multiplying by the
+DFG terms, so it overflows when ``log PQ > log(max)`` and flushes to zero
+below ``log(smallest normal)`` (:data:`LOG_RANGE`; float32: (-87.34, 88.72),
+float16: (-9.70, 11.09)).  Probe lights are not exponentiated (a light's
+power is a plain RGB factor), so they do not enter these numbers.  Used by
+:func:`usd_shexp.usd.validators.check_shader_range`; no ``pxr``.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+
+from ..probe import ShExpProbe, design_matrix, reflect_frame, tail_matrix
+from ..qa import sphere_views
+
+#: ``log`` of the largest finite value and of the smallest normal value.
+LOG_RANGE = {
+    dtype: (math.log(float(np.finfo(dtype).tiny)), math.log(float(np.finfo(dtype).max)))
+    for dtype in ("float16", "float32")
+}
+#: Sphere-render resolution of the shader-range check (14 views, ~730 samples per alpha).
+RANGE_RESOLUTION = 8
+
+
+@lru_cache(maxsize=16)
+def _range_design(
+    p_degree: int, q_degree: int, alpha_range: tuple[float, float], alpha_count: int, attenuation=(0.5, 0.5)
+) -> np.ndarray:
+    """Design matrix ``(alpha_count * N, K)`` of the QA sphere samples at alphas across the range.
+
+    Probe-independent (degrees and range only), so built once for every
+    probe that shares them.
+    """
+    views = sphere_views(RANGE_RESOLUTION)
+    r, h, _ = reflect_frame(views.n, views.v)
+    return np.concatenate(
+        [design_matrix(r, h, np.full(len(r), a), p_degree, q_degree, *attenuation) for a in np.linspace(*alpha_range, alpha_count)]
+    )
+
+
+@lru_cache(maxsize=16)
+def _range_tail_design(t_degree: int, alpha_range: tuple[float, float], alpha_count: int, c_t: float) -> np.ndarray:
+    """Tail-factor design ``(alpha_count * N, (Lt+1)^2)`` at the samples of :func:`_range_design`."""
+    views = sphere_views(RANGE_RESOLUTION)
+    r, _, _ = reflect_frame(views.n, views.v)
+    return np.concatenate([tail_matrix(r, np.full(len(r), a), t_degree, c_t) for a in np.linspace(*alpha_range, alpha_count)])
+
+
+def log_radiance_extent(probe: ShExpProbe, alpha_count: int = 4) -> tuple[float, float]:
+    """(min, max) of the exponents a shader takes ``exp()`` of, over the QA sphere samples and
+    ``alpha_count`` alphas across the fitted range.
+
+    The min is that of ``log PQ`` (what :meth:`ShExpProbe.log_radiance` computes); the max also
+    covers, with a tail block, ``log T`` and ``log PQ T``.  A tail factor that underflows only
+    removes the (then negligible) tail term ``B PQ T``, but one that overflows breaks the shader.
+    """
+    design = _range_design(probe.p_degree, probe.q_degree, tuple(probe.alpha_range), alpha_count, probe.attenuation[:2])
+    log = design @ np.concatenate([probe.p, probe.q]).astype(np.float64)
+    hi = log.max()
+    if probe.t_degree >= 0:
+        tail = _range_tail_design(probe.t_degree, tuple(probe.alpha_range), alpha_count, probe.attenuation[2])
+        log_t = tail @ probe.t.astype(np.float64)
+        hi = max(hi, log_t.max(), (log + log_t).max())
+    return float(log.min()), float(hi)
