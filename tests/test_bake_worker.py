@@ -77,11 +77,11 @@ def test_captures_share_one_sky_whatever_their_seed():
     scene = Scene(meshes=[Mesh("/Ground", ground, [[0, 2, 1], [0, 3, 2]], 1)],
                   materials=[Material("<default>"), Material("/Grey", diffuse=(0.5, 0.5, 0.5))],
                   domes=[DomeLight("/Dome", Environment.from_latlong(sky))])
-    renderer = CaptureRenderer(scene)
+    renderer = CaptureRenderer(scene, spacing=4.0, gather_samples=8)  # a cheap lighting solve: the sky is the point
     caps = [renderer.capture([0.3, 1.0, -0.2], 8, 1, 2, seed) for seed in (0, 11, 2**61)]
     assert len(renderer._sky_cache) == 1
     assert all(np.array_equal(c, caps[0]) for c in caps[1:])
-    fresh = CaptureRenderer(scene).capture([0.3, 1.0, -0.2], 8, 1, 2, 5)
+    fresh = CaptureRenderer(scene, spacing=4.0, gather_samples=8).capture([0.3, 1.0, -0.2], 8, 1, 2, 5)
     assert np.array_equal(fresh, caps[0])
     jittered = [renderer.capture([0.3, 1.0, -0.2], 8, 1, 2, seed, jitter=True) for seed in (1, 2)]
     assert not np.array_equal(jittered[0], jittered[1])  # with jitter the seed does matter

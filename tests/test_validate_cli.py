@@ -28,7 +28,7 @@ from usd_shexp.fit import fit
 from usd_shexp.probe import ShExpProbe
 from usd_shexp.splitsum import SplitSum
 from usd_shexp.usd.probe_io import CAPTURE, LEGACY_SPLIT_SUM, P, read_probe, write_probe
-from usd_shexp.usd.validate import DEFAULT_QA_SAMPLE, NOT_BAKED, capture_face, sample_probes, validate_stage
+from usd_shexp.usd.validate import DEFAULT_QA_SAMPLE, NO_LIGHTS, NOT_BAKED, capture_face, sample_probes, validate_stage
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -116,7 +116,10 @@ def test_good_stage_passes_and_reports_every_number(qa_run):
             "she_float32": 720, "she_float16": 360,  # the default fit: Lp 5, Lq 3, Lt 2 = 60 RGB coefficients
             "splitsum_bc6h": SplitSum.nbytes_chain(face, "bc6h"), "splitsum_rgba16f": SplitSum.nbytes_chain(face, "rgba16f"),
         }
-        assert set(item["mse"]["mse"]) == {"she", "splitsum"} and item["summary"]["cases"] == 12
+        assert set(item["mse"]["mse"]) == {"she", "splitsum", "splitsum_same_lights"} and item["summary"]["cases"] == 12
+        # these skies have no peak over 10 x their mean: no probe lights, and one comparison under both names
+        assert (item["lights"], item["same_lights"]) == (0, NO_LIGHTS) and item["summary_same_lights"] == item["summary"]
+        assert item["mse"]["mse"]["splitsum_same_lights"] == item["mse"]["mse"]["splitsum"]
     assert by_path["/World/Sky"]["capture_key"] == by_path["/World/SkyAuthored"]["capture_key"]  # one sky.exr
     settings = data["qa_settings"]
     assert (settings["captures"], settings["tasks"], settings["sampled"], settings["resolution"]) == (2, 4, 3, 8)
@@ -124,7 +127,7 @@ def test_good_stage_passes_and_reports_every_number(qa_run):
     assert set(data["timings"]) == {"checks_s", "qa_s", "qa_shared_s", "total_s"} and data["version"]
     assert 0 < data["timings"]["qa_shared_s"] < data["timings"]["qa_s"] < data["timings"]["total_s"]
     agg = data["aggregate"]
-    assert agg["cases"] == 3 * 6 * 2 and agg["alphas"] == list(qa.QA_ALPHAS)
+    assert agg["cases"] == 3 * 6 * 2 and agg["alphas"] == list(qa.QA_ALPHAS) and data["aggregate_same_lights"] == agg
     assert data["bytes"]["she_float32"]["total"] == 3 * 720
     assert "QA: all 3 of 3 baked probe(s) (2 distinct capture(s)), spheres 8 px" in err
     assert "bytes per probe: SHE 720 (float32) / 360 (float16)" in err

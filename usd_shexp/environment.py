@@ -277,11 +277,15 @@ class Environment:
     @cached_property
     def mips(self) -> list[np.ndarray]:
         """Solid-angle-weighted box mip chain, level 0 = ``data``."""
+        return self._box_chain()
+
+    def _box_chain(self, stop: int = 1) -> list[np.ndarray]:
+        """The mip chain down to a level of ``stop`` texels per edge (or the last even one)."""
         levels = [self.data]
         while True:
             cur = levels[-1]
             size = cur.shape[0] if self.layout == LATLONG else cur.shape[1]
-            if size < 2 or size % 2:
+            if size <= stop or size < 2 or size % 2:
                 break
             omega = _solid_angles(self.layout, cur.shape[:-1])[..., None]
             stacked = np.concatenate([cur * omega, omega], axis=-1)
@@ -428,10 +432,15 @@ class Environment:
         A cube source whose face is ``face_size * 2^k`` uses its exact mip.
         """
         if self.layout == CUBE:
-            for k, m in enumerate(self.mips):
+            chain = self.__dict__.get("mips")
+            if chain is None:  # the chain down to face_size only, kept for the next call
+                chain = self.__dict__.setdefault("_chains", {}).get(face_size)
+                chain = self.__dict__["_chains"][face_size] = chain or self._box_chain(stop=face_size)
+            for k, m in enumerate(chain):
                 if m.shape[1] == face_size:
                     out = Environment(m, CUBE, self.source)
-                    out.__dict__["mips"] = self.mips[k:]  # the box chain of mip k is the rest of this one
+                    if "mips" in self.__dict__:
+                        out.__dict__["mips"] = self.mips[k:]  # the box chain of mip k is the rest of this one
                     return out
         return Environment(self._resample(CUBE, (6, face_size, face_size), supersample), CUBE, self.source)
 

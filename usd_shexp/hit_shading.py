@@ -13,8 +13,9 @@ order of the numpy expressions this replaces (``einsum("nk,nkc->nc", bary,
 E[c])`` and ``L_e + rho * (E * float32(1 / pi))``), without fast-math, so the
 values are bit-identical to them.  ``rho[p]`` is the face's constant albedo;
 the caller redoes textured faces from ``E_i``.  One pass instead of numpy's
-gathers of ``(H, 3, 3)`` temporaries and masked copies.  Compiled by numba
-on first use and cached on disk (``cache=True``).
+gathers of ``(H, 3, 3)`` temporaries and masked copies.  :func:`texel_means`
+averages each cube texel's sub-rays the same way, in one pass.  Compiled by
+numba on first use and cached on disk (``cache=True``).
 """
 
 from __future__ import annotations
@@ -126,7 +127,7 @@ def texel_means(rad, kk, out):  # pragma: no cover - compiled
 
     ``rad (T kk, 3)`` float32, ``out (T, 3)`` float32; the sum in float32
     in the order ``j = 0 .. kk - 1``, as ``rad.reshape(T, kk, 3)`` summed by
-    strided adds and divided in float64 (:func:`usd_shexp.raycast._texel_means`), bit for bit.
+    strided adds and divided in float64 would give it, bit for bit (:func:`usd_shexp.raycast._texel_means`).
     """
     for i in range(out.shape[0]):
         base = i * kk

@@ -222,7 +222,7 @@ class CaptureRenderer(LightingSolve):
     def _sky(self, f: int, k: int, jitter: bool, seed: int) -> tuple[np.ndarray, np.ndarray]:
         """Primary ray directions ``(N, 3)`` float32 and the probe-independent radiance of
         those rays if they escape ``(N, 3)``: domes plus distant-light discs large enough to resolve."""
-        key = (f, k, jitter, seed if jitter else 0)  # without jitter the seed changes nothing: one entry per face size
+        key = (f, k, jitter, seed if jitter else 0)  # no jitter: the seed changes nothing, one entry serves every probe
         if key not in self._sky_cache:
             dirs = _ray_directions(*key).reshape(-1, 3)
             sky = self._dome(dirs)
@@ -322,8 +322,9 @@ class CaptureRenderer(LightingSolve):
 def _texel_means(rad: np.ndarray, f: int, k: int) -> np.ndarray:
     """Mean of each texel's ``k*k`` sub-rays: ``(6 F F k k, 3)`` -> ``(6, F, F, 3)`` float32.
 
-    ``rad.reshape(6, f, f, k * k, 3).mean(axis=3)`` bit for bit (the same
-    sequential float32 sum, divided in float64), as k*k strided adds.
+    The sequential float32 sum of each texel's sub-rays divided in float64,
+    in one compiled pass (:func:`usd_shexp.hit_shading.texel_means`), bit
+    for bit the k*k strided numpy adds it replaces.
     """
     out = np.empty((6 * f * f, 3), np.float32)
     texel_means(np.ascontiguousarray(rad, np.float32), k * k, out)  # compiled (usd_shexp.hit_shading)

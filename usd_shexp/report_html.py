@@ -5,6 +5,9 @@
 * the verdict, the findings table and the failed thresholds;
 * the aggregate QA numbers per alpha (MSE ratio SHE / split-sum, share of
   cases SHE wins) as a table and an inline SVG plot, and bytes per probe;
+  both comparisons where probes have point lights: "same lights" (split-sum
+  of the capture with the same peaks split off plus the same lights) and
+  "end to end" (split-sum of the full capture, what the thresholds read);
 * for each rendered probe (``validate --report-probes``): a sphere strip
   across alpha of SHE | reference | split-sum (``images/<probe>_strip.png``,
   drawn by :func:`usd_shexp.preview.compose`), error heat maps
@@ -35,7 +38,10 @@ from .atomic_write import write_text
 #: Heat-map ramp: (position, display RGB) control points.
 RAMP = ((0.0, (0.0, 0.0, 0.0)), (0.35, (0.6, 0.0, 0.05)), (0.7, (1.0, 0.55, 0.0)), (1.0, (1.0, 1.0, 0.85)))
 HEAT_PERCENTILE = 99.0
-METHOD_COLORS = {"she": "#1f77b4", "splitsum": "#d62728"}
+METHOD_COLORS = {"she": "#1f77b4", "splitsum": "#d62728", "splitsum_same_lights": "#2ca02c"}
+#: The same-lights baseline's name in a QA result (usd_shexp.usd.validate_lights.SAME_LIGHTS).
+SAME_LIGHTS = "splitsum_same_lights"
+LABELS = {"she": "SHE", "splitsum": "split-sum", SAME_LIGHTS: "split-sum + same lights"}
 MATERIAL_DASH = {"dielectric": "", "gold": "5,3"}
 
 
@@ -159,12 +165,11 @@ def svg_plot(series: list[dict], alphas, ylabel: str, log: bool = True, hline: f
     return "".join(out)
 
 
-def mse_series(mse: dict) -> list[dict]:
-    """Plot series ``method x material`` from a QAResult dict's ``mse``."""
-    labels = {"she": "SHE", "splitsum": "split-sum"}
-    return [{"label": f"{labels.get(m, m)} {mat}", "values": vals, "color": METHOD_COLORS.get(m, "#333"),
+def mse_series(mse: dict, skip=()) -> list[dict]:
+    """Plot series ``method x material`` from a QAResult dict's ``mse`` (but the methods in ``skip``)."""
+    return [{"label": f"{LABELS.get(m, m)} {mat}", "values": vals, "color": METHOD_COLORS.get(m, "#333"),
              "dash": MATERIAL_DASH.get(mat, "")}
-            for m, by_mat in mse.items() for mat, vals in by_mat.items()]
+            for m, by_mat in mse.items() if m not in skip for mat, vals in by_mat.items()]
 
 
 # -- the page ----------------------------------------------------------------------
@@ -207,10 +212,51 @@ def _probe_section(item: dict, render, images: Path, rel: str) -> str:
             f"material: SHE, split-sum; columns alpha; white = scale ({html.escape(scale_txt)})</figcaption></figure>"
             "</div>"
         )
-    parts.append(svg_plot(mse_series(mse["mse"]), mse["alphas"], "MSE (linear RGB)"))
-    rows = [[f"{a:g}", _fmt(r)] for a, r in zip(summary["alphas"], summary["ratio"])]
-    parts.append(_table(["alpha", "MSE ratio SHE / split-sum"], rows))
-    parts.append(f"<p>SHE wins {summary['win_share']:.0%} of this probe's {summary['cases']} cases.</p></div>")
+    lit = bool(item.get("lights")) and item.get("summary_same_lights")
+    parts.append(svg_plot(mse_series(mse["mse"], () if lit else (SAME_LIGHTS,)), mse["alphas"], "MSE (linear RGB)"))
+    if not lit:
+        rows = [[f"{a:g}", _fmt(r)] for a, r in zip(summary["alphas"], summary["ratio"])]
+        parts.append(_table(["alpha", "MSE ratio SHE / split-sum"], rows))
+        parts.append(f"<p>SHE wins {summary['win_share']:.0%} of this probe's {summary['cases']} cases "
+                     "(no probe lights: same lights = end to end).</p></div>")
+        return "".join(parts)
+    same = item["summary_same_lights"]
+    parts.append(f"<p>{item['lights']} point light(s); same lights: {html.escape(str(item.get('same_lights')))}.</p>")
+    rows = [[f"{a:g}", _fmt(r), _fmt(e)] for a, r, e in zip(summary["alphas"], same["ratio"], summary["ratio"])]
+    parts.append(_table(["alpha", "MSE ratio SHE / split-sum, same lights", "end to end"], rows))
+    parts.append(f"<p>SHE wins {same['win_share']:.0%} (same lights), {summary['win_share']:.0%} (end to end) of "
+                 f"this probe's {summary['cases']} cases.</p></div>")
+    return "".join(parts)
+
+
+def _aggregate_section(report: dict) -> str:
+    """The aggregate QA: both comparisons where a probe QA'd has point lights, else the one."""
+    agg, same, t = report["aggregate"], report.get("aggregate_same_lights"), report["thresholds"]
+    q = report.get("qa_settings") or {}
+    lit = sum(1 for p in report["qa"] if p.get("lights") and p.get("mse"))
+    parts = [f"<h2>Reflection QA</h2><p>{q.get('sampled')} of {q.get('candidates')} baked probe(s) "
+             f"({q.get('captures')} distinct capture(s)); spheres {q.get('resolution')} px; built split-sum "
+             f"face {html.escape(str(q.get('splitsum_face')))}, {q.get('splitsum_samples')} samples.</p>"]
+    if not (lit and same):
+        parts.append(f"<p>{agg['cases']} cases (probe x alpha x material); SHE wins {agg['win_share']:.1%} "
+                     f"(threshold {t['min_win_rate']:.0%}); no probe lights: same lights = end to end.</p>")
+        parts.append(svg_plot([{"label": "SHE / split-sum", "values": agg["ratio"], "color": "#1f77b4"}],
+                              agg["alphas"], "MSE ratio (geometric mean)", hline=1.0))
+        parts.append(_table(["alpha", "MSE ratio SHE / split-sum", "threshold"],
+                            [[f"{a:g}", _fmt(r), f"{t['max_mse_ratio']:g}"] for a, r in zip(agg["alphas"], agg["ratio"])]))
+        return "".join(parts)
+    parts.append(f"<p>{agg['cases']} cases (probe x alpha x material), {lit} probe(s) with point lights.  "
+                 "<b>Same lights</b>: SHE against split-sum prefiltered from the capture with the same peaks split "
+                 "off, plus the probe's own point lights (the fair comparison); <b>end to end</b>: against split-sum "
+                 "of the full capture (what the thresholds read).  SHE wins "
+                 f"{same['win_share']:.1%} (same lights), {agg['win_share']:.1%} (end to end; threshold "
+                 f"{t['min_win_rate']:.0%}).</p>")
+    parts.append(svg_plot([{"label": "same lights", "values": same["ratio"], "color": METHOD_COLORS[SAME_LIGHTS]},
+                           {"label": "end to end", "values": agg["ratio"], "color": METHOD_COLORS["splitsum"]}],
+                          agg["alphas"], "MSE ratio SHE / split-sum", hline=1.0))
+    rows = [[f"{a:g}", _fmt(r), _fmt(e), f"{t['max_mse_ratio']:g}"]
+            for a, r, e in zip(agg["alphas"], same["ratio"], agg["ratio"])]
+    parts.append(_table(["alpha", "MSE ratio, same lights", "MSE ratio, end to end", "threshold (end to end)"], rows))
     return "".join(parts)
 
 
@@ -240,19 +286,8 @@ def write_report(report: dict, renders: list, folder: str | os.PathLike) -> Path
     if report["threshold_failures"]:
         items = "".join(f"<li class='error'>{html.escape(m)}</li>" for m in report["threshold_failures"])
         parts.append(f"<h2>Failed QA thresholds</h2><ul>{items}</ul>")
-    agg = report.get("aggregate")
-    if agg:
-        t = report["thresholds"]
-        q = report.get("qa_settings") or {}
-        parts.append(f"<h2>Reflection QA</h2><p>{q.get('sampled')} of {q.get('candidates')} baked probe(s) "
-                     f"({q.get('captures')} distinct capture(s)); spheres {q.get('resolution')} px; built split-sum "
-                     f"face {html.escape(str(q.get('splitsum_face')))}, {q.get('splitsum_samples')} samples.</p>"
-                     f"<p>{agg['cases']} cases (probe x alpha x material); SHE wins "
-                     f"{agg['win_share']:.1%} (threshold {t['min_win_rate']:.0%}).</p>")
-        parts.append(svg_plot([{"label": "SHE / split-sum", "values": agg["ratio"], "color": "#1f77b4"}],
-                              agg["alphas"], "MSE ratio (geometric mean)", hline=1.0))
-        parts.append(_table(["alpha", "MSE ratio SHE / split-sum", "threshold"],
-                            [[f"{a:g}", _fmt(r), f"{t['max_mse_ratio']:g}"] for a, r in zip(agg["alphas"], agg["ratio"])]))
+    if report.get("aggregate"):
+        parts.append(_aggregate_section(report))
     if report.get("bytes"):
         rows = [[html.escape(k), f"{v['per_probe_mean']:.0f}", str(v["total"])] for k, v in report["bytes"].items()]
         parts.append("<h2>Bytes per probe</h2>" + _table(["encoding", "per probe", "total"], rows))

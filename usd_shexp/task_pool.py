@@ -1,7 +1,9 @@
 """Independent ``(function, args)`` tasks run in this process or in a ``spawn`` process pool.
 
-What ``validate``'s QA and ``preview`` use for their per-capture work (the
-reference quadrature, the split-sum prefilter): the functions are the maths
+What ``validate``'s QA uses for its per-capture work (the reference
+quadrature, the split-sum prefilter; ``preview`` batches its captures in
+one compiled call instead and uses only :data:`TASK_ERRORS` and
+:func:`default_jobs`): the functions are the maths
 core's, so workers import no ``pxr``.  A worker costs a few seconds of
 imports, so callers start a pool only when there is enough work
 (:func:`pool_size`); each worker runs the compiled quadrature on one thread

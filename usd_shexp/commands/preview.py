@@ -53,7 +53,8 @@ def register(subparsers) -> None:
                    "levels; keyed by the capture's pixels, in $USD_SHEXP_CACHE_DIR, else $XDG_CACHE_HOME/usd-shexp, "
                    "else ~/.cache/usd-shexp)")
     p.add_argument("-j", "--jobs", type=int, default=None,
-                   help="processes for the per-capture work (default: one per CPU; few captures run in this process)")
+                   help="threads for the per-capture work, the compiled reference quadrature and prefilter "
+                        "(default: one per CPU)")
     p.add_argument("--time", type=float, default=None, help="time code (default: the default time)")
     p.add_argument("--json", action="store_true", help="print the legend (layout, exposures, errors) on stdout")
     p.set_defaults(func=run)

@@ -81,6 +81,7 @@ from .validate_lights import SAME_LIGHTS, light_split, reproduced, same_lights_t
 from .validate_fix import apply_fixes, discard, fix_layer, save_fixed  # noqa: E402
 from .validate_settings import DEFAULT_QA_SAMPLE, DEFAULT_RESOLUTION  # noqa: E402
 from .validate_report import (  # noqa: E402,F401  (part of this module's interface)
+    NO_LIGHTS,
     NOT_BAKED,
     ProbeQA,
     ValidateInputError,
@@ -198,7 +199,9 @@ def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, spl
     (:func:`usd_shexp.qa.reference_terms`) and, when a probe of it has no
     authored split-sum, one built chain of face ``splitsum_face`` (None: the
     capture's own, :func:`capture_face`; only the levels the QA alphas
-    read are prefiltered); these run in ``jobs`` processes when there are
+    read are prefiltered) and, per split its probes' point lights need
+    (:func:`usd_shexp.usd.validate_lights.light_split`), one chain of the
+    residual (:func:`usd_shexp.qa.residual_splitsum`); these run in ``jobs`` processes when there are
     more than :data:`usd_shexp.task_pool.MIN_ITEMS_PER_JOB` distinct captures per job,
     else in this process.  ``stats`` (a dict) receives the counts of
     captures, tasks and ``workers`` (processes used) and the
@@ -297,6 +300,7 @@ def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, spl
         item.result = qa.compare(cap.env, methods, views=views, terms=cap.terms, lighting=lighting)
         if not split:  # no probe lights: one comparison, reported under both names
             item.result.mse[SAME_LIGHTS] = item.result.mse["splitsum"]
+            item.same_lights = NO_LIGHTS
         item.lights = len(probe.lights)
         item.summary = qa.aggregate([item.result])
         item.summary_same_lights = qa.aggregate([item.result], baseline=SAME_LIGHTS)

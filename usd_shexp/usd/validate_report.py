@@ -21,6 +21,8 @@ from .probe_io import P, Q
 
 #: Why a probe has no QA when neither coefficient array holds anything.
 NOT_BAKED = f"not baked ({P} and {Q} are empty)"
+#: ``ProbeQA.same_lights`` of a probe without point lights: its two comparisons are one.
+NO_LIGHTS = "no probe lights: the same as end to end"
 
 
 class ValidateInputError(Exception):
@@ -29,7 +31,15 @@ class ValidateInputError(Exception):
 
 @dataclass
 class ProbeQA:
-    """QA of one probe: the :class:`usd_shexp.qa.QAResult`, its summary, bytes; or why it was skipped."""
+    """QA of one probe: the :class:`usd_shexp.qa.QAResult`, its summaries, bytes; or why it was skipped.
+
+    ``summary``: SHE against the end-to-end baseline (``splitsum``, the chain of
+    the full capture); ``summary_same_lights``: against split-sum with the same
+    lights (:mod:`usd_shexp.usd.validate_lights`, ``splitsum_same_lights`` in
+    the result; the same numbers when ``lights`` is 0); ``same_lights`` says
+    how that baseline was made; ``lights_reproduced``: whether redoing the split
+    found the probe's lights (None without lights).
+    """
 
     path: str
     capture: str | None = None
@@ -37,7 +47,11 @@ class ProbeQA:
     splitsum_face: int | None = None  # face of the chain QA compared with
     capture_key: str | None = None  # sha256 prefix of the capture's pixels (identical captures share it)
     result: qa.QAResult | None = None
-    summary: dict | None = None
+    summary: dict | None = None  # end to end
+    summary_same_lights: dict | None = None
+    lights: int = 0  # the probe's point lights
+    same_lights: str | None = None
+    lights_reproduced: bool | None = None
     bytes: dict = field(default_factory=dict)
     skipped: str | None = None
     seconds: float = 0.0
@@ -62,7 +76,8 @@ class ValidationReport:
     volumes: int = 0
     qa: list = field(default_factory=list)  # ProbeQA
     qa_settings: dict = field(default_factory=dict)
-    aggregate: dict | None = None
+    aggregate: dict | None = None  # end to end (the thresholds read it)
+    aggregate_same_lights: dict | None = None
     bytes: dict = field(default_factory=dict)
     thresholds: Thresholds = field(default_factory=Thresholds)
     threshold_failures: list = field(default_factory=list)
@@ -103,6 +118,7 @@ class ValidationReport:
             "qa_settings": dict(self.qa_settings),
             "qa": [p.to_dict() for p in self.qa],
             "aggregate": self.aggregate,
+            "aggregate_same_lights": self.aggregate_same_lights,
             "bytes": self.bytes,
             "thresholds": asdict(self.thresholds),
             "threshold_failures": list(self.threshold_failures),
@@ -120,6 +136,36 @@ def bytes_summary(items: list[ProbeQA]) -> dict:
     keys = done[0].bytes.keys()
     return {k: {"per_probe_mean": float(np.mean([p.bytes[k] for p in done])), "total": int(sum(p.bytes[k] for p in done))}
             for k in keys}
+
+
+def _ratios(agg: dict) -> str:
+    return "  ".join(f"{a:g}:{r:.3g}" for a, r in zip(agg["alphas"], agg["ratio"]))
+
+
+def _comparison_lines(report: ValidationReport) -> list[str]:
+    """The QA numbers: with the same lights and end to end, or one line when no probe QA'd has lights."""
+    agg, same = report.aggregate, report.aggregate_same_lights
+    if not agg:
+        return []
+    done = [p for p in report.qa if p.result is not None]
+    lit = [p for p in done if p.lights]
+    if not lit or not same:
+        return [f"QA over {agg['cases']} cases: SHE / split-sum MSE ratio by alpha  {_ratios(agg)}  "
+                "(no probe lights: same lights = end to end)",
+                f"QA: SHE wins {agg['win_share']:.1%} of the cases"]
+    lines = [
+        f"QA over {agg['cases']} cases ({len(lit)} of {len(done)} probe(s) with point lights), SHE / split-sum "
+        "MSE ratio by alpha:",
+        f"  same lights (split-sum of the capture with the same peaks split off, plus the same point lights): "
+        f"{_ratios(same)}; SHE wins {same['win_share']:.1%}",
+        f"  end to end (split-sum of the full capture; the thresholds read this): {_ratios(agg)}; "
+        f"SHE wins {agg['win_share']:.1%}",
+    ]
+    off = [p.path for p in lit if p.lights_reproduced is False]
+    if off:
+        lines.append(f"QA: redoing the split does not give the point lights of {len(off)} probe(s) (first <{off[0]}>): "
+                     "their same-lights split-sum is not of the residual their fit saw")
+    return lines
 
 
 def format_summary(report: ValidationReport) -> str:
@@ -151,11 +197,7 @@ def format_summary(report: ValidationReport) -> str:
         for src, lt in settings.get("separated_lights", {}).items():  # bake --separate-lights
             lines.append(f"QA: with the same light separation for both methods: {lt.get('kind')} light of <{src}> "
                          f"(angle {lt.get('angle', 0):.3g} deg) kept out of the captures")
-    agg = report.aggregate
-    if agg:
-        ratios = "  ".join(f"{a:g}:{r:.3g}" for a, r in zip(agg["alphas"], agg["ratio"]))
-        lines.append(f"QA over {agg['cases']} cases: SHE / split-sum MSE ratio by alpha  {ratios}")
-        lines.append(f"QA: SHE wins {agg['win_share']:.1%} of the cases")
+    lines += _comparison_lines(report)
     if report.bytes:
         b = {k: v["per_probe_mean"] for k, v in report.bytes.items()}
         lines.append(

@@ -1,0 +1,163 @@
+"""``usd-shexp validate``'s two comparisons for probes with point lights: same lights and end to end.
+
+A real bake on disk (a dome whose texture is a smooth sky plus an 8-degree
+sun, face-32 OpenEXR captures): with probe lights (the default fit) the sun
+becomes the probe's point light; with ``probe_lights=0`` it stays in the
+coefficients.  The numbers quoted were measured at the small QA settings
+below (spheres 8 px, a face-16 split-sum of 64 samples).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pxr import Sdf, Usd, UsdGeom
+
+from test_bake import SMALL, add_dome, add_probe, new_stage
+from test_bake_separation import write_sunny_sky
+from test_validate_cli import add_probe as add_baked_probe
+from test_validate_cli import new_stage as api_stage
+from usd_shexp import qa
+from usd_shexp.cli import main
+from usd_shexp.environment import Environment
+from usd_shexp.light_separation import extract_lights
+from usd_shexp.splitsum import SplitSum
+from usd_shexp.usd.bake import BakeOptions, bake_stage
+from usd_shexp.usd.probe_io import read_probe
+from usd_shexp.usd.validate_report import NO_LIGHTS
+
+QA_ARGS = ["--qa-resolution", "8", "--splitsum-face", "16", "--splitsum-samples", "64", "--jobs", "0"]
+SAME = "splitsum_same_lights"
+
+
+def validate(*args) -> tuple[int, dict, str]:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(["validate", *map(str, args), *QA_ARGS, "--json"])
+    return code, json.loads(out.getvalue()), err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def baked(tmp_path_factory) -> dict[str, Path]:
+    """The sunny dome stage baked twice: ``lit`` (default fit, probe lights) and ``unlit`` (probe_lights=0)."""
+    root = tmp_path_factory.mktemp("validate_qa")
+    (root / "src").mkdir()
+    write_sunny_sky(str(root / "src" / "sky.exr"))
+    stage = new_stage(str(root / "src" / "dome.usda"))
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    add_dome(stage, "./sky.exr")
+    add_probe(stage, "/World/P0", (0, 1, 0))
+    stage.GetRootLayer().Save()
+    out = {}
+    for name, lights in (("lit", None), ("unlit", 0)):
+        out[name] = root / name / "p.usda"
+        report = bake_stage(str(root / "src" / "dome.usda"), str(out[name]),
+                            BakeOptions(**{**SMALL, "capture_size": 32}, probe_lights=lights))
+        assert report.exit_code == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def lit_run(baked, tmp_path_factory):
+    report = tmp_path_factory.mktemp("lit_report")
+    return (*validate(baked["lit"], "--report", report), report)
+
+
+def test_with_lights_both_comparisons_are_reported_and_same_lights_is_near_1(lit_run):
+    code, data, err, _ = lit_run
+    assert code == 0, err
+    (item,) = [p for p in data["qa"] if p["mse"]]
+    assert item["lights"] == 1 and item["lights_reproduced"] is True  # the sun, found again by the layer's settings
+    assert "threshold 10, radius 12 deg, the layer's fit settings" in item["same_lights"]
+    assert set(item["mse"]["mse"]) == {"she", "splitsum", SAME}
+    same, e2e = np.array(data["aggregate_same_lights"]["ratio"]), np.array(data["aggregate"]["ratio"])
+    assert data["aggregate"] == item["summary"] and data["aggregate_same_lights"] == item["summary_same_lights"]
+    # measured: same lights 1.27 .83 .52 .44 .49 .55; end to end .0053 .0024 .0014 .0013 .0016 .0018
+    assert 0.8 < same[0] < 2.0 and np.all((0.2 < same) & (same < 2.5)), same
+    assert np.all(e2e < 0.02) and np.all(same / e2e > 50), (same, e2e)
+    # the split-sum's error is the sun's: with the sun drawn as a light it drops by two orders (measured 186x)
+    mse = item["mse"]["mse"]
+    assert mse["splitsum"]["gold"][0] > 50 * mse[SAME]["gold"][0]
+    assert "same lights (split-sum of the capture with the same peaks split off" in err
+    assert "end to end (split-sum of the full capture; the thresholds read this)" in err
+
+
+def test_same_lights_numbers_are_the_protocols(baked, lit_run):
+    """By hand: the capture's peaks split off, a face-16 chain of the residual plus the probe's lights, against
+    the reference of the full capture -- the validator's numbers to rounding."""
+    _, data, _, _ = lit_run
+    (item,) = [p for p in data["qa"] if p["mse"]]
+    stage = Usd.Stage.Open(str(baked["lit"]))
+    probe = read_probe(stage.GetPrimAtPath(item["path"]))
+    env = Environment.load(item["capture"])
+    residual, lights = extract_lights(env, 4, 10.0, 12.0)
+    np.testing.assert_array_equal(lights, probe.lights)
+    views = qa.sphere_views(8)
+    want = qa.compare(env, {"same": SplitSum.from_environment(residual, face_size=16, samples=64),
+                            "plain": SplitSum.from_environment(env, face_size=16, samples=64)},
+                      views=views, lighting={"same": qa.point_light_terms(probe.lights, views)})
+    for mat in qa.MATERIALS:
+        np.testing.assert_allclose(item["mse"]["mse"][SAME][mat], want.mse["same"][mat], rtol=1e-10)
+        np.testing.assert_allclose(item["mse"]["mse"]["splitsum"][mat], want.mse["plain"][mat], rtol=1e-10)
+
+
+def test_thresholds_read_the_end_to_end_comparison(baked):
+    """--max-mse-ratio 1: the same-lights ratio at alpha 0.25 (1.27) is above it, the end-to-end one is not."""
+    code, data, err = validate(baked["lit"], "--max-mse-ratio", "1")
+    assert data["aggregate_same_lights"]["ratio"][0] > 1 > data["aggregate"]["ratio"][0]
+    assert (code, data["threshold_failures"]) == (0, []), err
+
+
+def test_without_lights_the_two_comparisons_are_one(baked):
+    code, data, err = validate(baked["unlit"], "--max-mse-ratio", "1e9")
+    assert code == 0, err
+    (item,) = [p for p in data["qa"] if p["mse"]]
+    assert (item["lights"], item["same_lights"], item["lights_reproduced"]) == (0, NO_LIGHTS, None)
+    assert item["mse"]["mse"][SAME] == item["mse"]["mse"]["splitsum"]
+    assert item["summary_same_lights"] == item["summary"] and data["aggregate_same_lights"] == data["aggregate"]
+    assert data["qa_settings"]["tasks"] == 2  # a reference and one chain: nothing computed twice
+    # the sun left in the coefficients: measured 4.4 at alpha 0.25 against the lit probe's 0.0053 end to end
+    assert 3.0 < data["aggregate"]["ratio"][0] < 6.0
+    assert "(no probe lights: same lights = end to end)" in err
+
+
+def test_html_report_shows_both_comparisons(lit_run):
+    _, data, _, report = lit_run
+    index = (report / "index.html").read_text()
+    assert "MSE ratio, same lights" in index and "MSE ratio, end to end" in index
+    assert "MSE ratio SHE / split-sum, same lights" in index  # the probe's own table
+    assert json.loads((report / "report.json").read_text()) == data
+
+
+def test_split_settings_come_from_the_layer(baked, lit_run, tmp_path):
+    """A layer whose fit record says threshold 1e6 does not reproduce the sun (and says so); a probe with no
+    record at all is split with the defaults, which are the bake's."""
+    layer = Sdf.Layer.FindOrOpen(str(baked["lit"]))
+    edited = baked["lit"].with_name("edited.usda")
+    layer.Export(str(edited))
+    copy = Sdf.Layer.FindOrOpen(str(edited))
+    custom = dict(copy.customLayerData)
+    custom["usdShExp"] = {**dict(custom["usdShExp"]), "fit": {**dict(custom["usdShExp"]["fit"]), "light_threshold": 1e6}}
+    copy.customLayerData = custom
+    copy.Save()
+    code, data, err = validate(edited)
+    (item,) = [p for p in data["qa"] if p["mse"]]
+    assert item["lights_reproduced"] is False and "threshold 1e+06" in item["same_lights"]
+    assert "redoing the split does not give the point lights of 1 probe(s)" in err
+
+    source = Usd.Stage.Open(str(baked["lit"]))
+    probe = read_probe(source.GetPrimAtPath(item["path"]))
+    stage = api_stage(tmp_path / "api.usda")
+    add_baked_probe(stage, "/World/P0", probe, item["capture"])
+    stage.Save()
+    code, data, err = validate(tmp_path / "api.usda")
+    (mine,) = [p for p in data["qa"] if p["mse"]]
+    assert code == 0, err
+    assert mine["lights_reproduced"] is True and "the default fit settings (no fit record)" in mine["same_lights"]
+    lit = next(p for p in lit_run[1]["qa"] if p["mse"])
+    np.testing.assert_allclose(mine["summary_same_lights"]["ratio"], lit["summary_same_lights"]["ratio"], rtol=1e-10)
