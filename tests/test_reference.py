@@ -89,6 +89,7 @@ def test_vectorised_alpha_and_multi_alpha_agree():
         np.testing.assert_allclose(per_sample[i], multi[i][0][0], rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_the_shipped_dfg_table_is_the_computed_one_bit_for_bit():
     """usd_shexp/dfg_table.npz saves every process seconds; it must equal a fresh computation exactly
     (regenerate with usd_shexp.brdf.write_shipped_table() after changing the quadrature)."""

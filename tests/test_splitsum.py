@@ -20,6 +20,7 @@ def test_hammersley_points():
     np.testing.assert_allclose(hammersley(4), [[0, 0], [0.25, 0.5], [0.5, 0.25], [0.75, 0.75]])
 
 
+@pytest.mark.slow
 def test_mip_aligned_mse_within_10_percent_of_exact_prefiltering(env_and_chain):
     env, chain = env_and_chain
     views = qa.sphere_views(8)
