@@ -449,12 +449,23 @@ FAST = dict(SMALL, bounces=0, chunk_size=2)
 
 
 def capture_pixels(folder) -> dict[str, str]:
-    """sha256 of every capture's pixels (EXR headers carry a DateTime, so files differ by it)."""
+    """sha256 of every capture's half pixels, read with ImageInput (no image cache shared across tests).
+
+    A file that cannot be read maps to a message with its size and OIIO's error, so a failure says what it saw.
+    """
     out = {}
     for root, _, files in os.walk(folder):
         for name in files:
             p = os.path.join(root, name)
-            out[os.path.relpath(p, folder)] = hashlib.sha256(oiio.ImageBuf(p).get_pixels(oiio.HALF).tobytes()).hexdigest()
+            inp = oiio.ImageInput.open(p)
+            pixels = inp.read_image(oiio.HALF) if inp is not None else None
+            if inp is not None:
+                inp.close()
+            key = os.path.relpath(p, folder)
+            if pixels is None:
+                out[key] = f"unreadable: {os.path.getsize(p)} bytes: {oiio.geterror()}"
+            else:
+                out[key] = hashlib.sha256(np.ascontiguousarray(pixels).tobytes()).hexdigest()
     return out
 
 
@@ -582,7 +593,7 @@ def test_dask_cluster_bake_is_identical_to_a_local_bake(tmp_path):
     src = box_scene(tmp_path)
     local = bake_stage(src, str(tmp_path / "local" / "p.usda"), BakeOptions(**{**FAST, "chunk_size": 3}))
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                  dashboard_address=None) as cluster:
+                                  dashboard_address=None, local_directory=str(tmp_path / "dask")) as cluster:
         farm = bake_stage(src, str(tmp_path / "farm" / "p.usda"),
                           BakeOptions(**{**FAST, "chunk_size": 3, "scheduler": cluster.scheduler_address}))
     assert farm.exit_code == 0 and local.exit_code == 0 and farm.chunks_run == 4

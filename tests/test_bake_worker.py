@@ -15,7 +15,7 @@ from usd_shexp.environment import Environment, EnvironmentInputError
 from usd_shexp.hit_shading import texel_means
 from usd_shexp.raycast import CaptureRenderer
 from usd_shexp.scene import DomeLight, Material, Mesh, Scene
-from usd_shexp.usd.bake_worker import stored, write_capture
+from usd_shexp.usd.bake_worker import read_capture_bytes, stored, write_capture
 
 
 def _cube_with_edge_values(face: int = 8) -> np.ndarray:
@@ -35,6 +35,21 @@ def test_stored_capture_is_the_written_file_bit_for_bit(tmp_path):
     assert mine.data.dtype == np.float32 and mine.layout == read.layout and mine.source == path
     assert np.array_equal(mine.data.view(np.uint32), read.data.view(np.uint32))
     assert not np.array_equal(mine.data, env.data)  # the rounding to half is really there
+
+
+def test_capture_bytes_a_farm_worker_sends_are_checked_whole(tmp_path):
+    path = str(tmp_path / "c.exr")
+    write_capture(Environment.from_cube(_cube_with_edge_values()), path)
+    data = read_capture_bytes(path)
+    with open(path, "rb") as fh:
+        assert data == fh.read() and len(data) > 100
+    open(path, "wb").close()  # an empty capture (what a failed write leaves) is refused, naming the file
+    with pytest.raises(OSError, match=r"c\.exr: the capture is not an OpenEXR file \(0 bytes"):
+        read_capture_bytes(path)
+    with open(path, "wb") as fh:
+        fh.write(b"P6\n8 8\n255\n" + bytes(192))
+    with pytest.raises(OSError, match="not an OpenEXR file"):
+        read_capture_bytes(path)
 
 
 def test_stored_capture_defers_to_the_file_where_loading_would_object(tmp_path):

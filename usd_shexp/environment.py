@@ -36,7 +36,7 @@ def _box_half(img: np.ndarray) -> np.ndarray:
 
     h, w, c = img.shape
     buf = oiio.ImageBuf(np.ascontiguousarray(img, dtype=np.float32))
-    out = oiio.ImageBufAlgo.resize(buf, filtername="box", roi=oiio.ROI(0, w // 2, 0, h // 2, 0, 1, 0, c))
+    out = oiio.ImageBufAlgo.resize(buf, filtername="box", roi=oiio.ROI(0, w // 2, 0, h // 2, 0, 1, 0, c), nthreads=1)
     return out.get_pixels(oiio.FLOAT).reshape(h // 2, w // 2, c)
 
 
@@ -243,7 +243,7 @@ class Environment:
             if out is None or not out.open(tmp, spec):
                 raise OSError(f"{path}: cannot write image: {oiio.geterror()}")
             ok = out.write_image(np.ascontiguousarray(img, dtype=np.float32))
-            out.close()
+            ok = out.close() and ok  # close writes what is buffered: its failure is a failed write too
             if not ok:
                 raise OSError(f"{path}: failed writing image: {oiio.geterror()}")
 

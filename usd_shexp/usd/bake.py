@@ -77,7 +77,7 @@ from .bake_plan import capture_file, probe_seed  # noqa: F401  (public here sinc
 from .bake_plan import fingerprint_base, make_chunks, plan, remote_chunk, reuse, task_fingerprint
 from .bake_report import CAPTURE_MODES, RUN_OPTIONS, BakeOptions, BakeReport, ProbeResult, layer_record  # noqa: F401
 from .bake_separation import SEPARATE_MODES, records_of, separate_environment, separate_file_captures, separate_scene
-from .bake_worker import write_capture
+from .bake_worker import check_capture_bytes, write_capture
 from .diagnostics import trap_usd
 from .dome import dome_environment
 from .probes import find_probes, has_volumes
@@ -370,7 +370,7 @@ def _run_chunks(pending, report, options, scene, renderer, dome_sites, journal, 
                 results = []
                 for task, r in zip(chunk["probes"], raw["probes"]):
                     if r["ok"] and r.get("capture_data") is not None:
-                        _write_bytes(task["capture_out"], r["capture_data"])
+                        _write_bytes(task["capture_out"], check_capture_bytes(r["capture_data"], task["capture_out"]))
                     results += _results(task, r, chunk, dome_sites)
                 if not chunk.get("dome"):
                     journal.write(chunk["index"], chunk["fingerprint"], [

@@ -149,6 +149,27 @@ def write_capture(env: Environment, path: str) -> None:
     env.save(path, dtype="half")
 
 
+#: The first four bytes of every OpenEXR file.
+EXR_MAGIC = b"\x76\x2f\x31\x01"
+
+
+def check_capture_bytes(data: bytes, what: str) -> bytes:
+    """``data`` if it looks like a whole OpenEXR file, else :class:`OSError` naming ``what``."""
+    if len(data) < 8 or data[:4] != EXR_MAGIC:
+        raise OSError(f"{what}: the capture is not an OpenEXR file ({len(data)} bytes, starting {data[:8]!r})")
+    return data
+
+
+def read_capture_bytes(path: str) -> bytes:
+    """The bytes of the capture file ``path`` (a farm worker sends them back), checked whole."""
+    with open(path, "rb") as fh:
+        data = fh.read()
+    size = os.path.getsize(path)
+    if len(data) != size:
+        raise OSError(f"{path}: read {len(data)} of the capture's {size} bytes")
+    return check_capture_bytes(data, path)
+
+
 def stored(env: Environment, path: str) -> Environment:
     """``Environment.load(path)`` of the half-float cube :func:`write_capture` wrote from ``env``, without the read.
 
@@ -196,8 +217,7 @@ def run_chunk(chunk: dict) -> dict:
                     envs.append(_capture(task, target))
                     fitted.append(i)
                     if remote and task["mode"] != "written":
-                        with open(target, "rb") as fh:
-                            result["capture_data"] = fh.read()
+                        result["capture_data"] = read_capture_bytes(target)
                 except OSError as exc:  # disk full, read-only folder: the bake stops (module doc)
                     result["reason"] = result["io_error"] = str(exc)
                     break
@@ -232,4 +252,4 @@ def run_chunk_with(shared: dict, chunk: dict) -> dict:
     return run_chunk(chunk)
 
 
-__all__ = ["setup", "run_chunk", "run_chunk_with", "write_capture", "stored", "exit_with_parent"]
+__all__ = ["setup", "run_chunk", "check_capture_bytes", "read_capture_bytes", "run_chunk_with", "write_capture", "stored", "exit_with_parent"]
