@@ -165,7 +165,7 @@ def probe_split(env: Environment, settings: FitSettings):
     """The split a fit with ``settings`` makes of ``env`` (``FitSettings.lights``): ``(residual, lights (k, 6))``."""
     if not settings.lights:
         return env, np.zeros((0, 6), np.float32)
-    return extract_lights(env, settings.lights, settings.light_threshold, settings.light_radius)
+    return extract_lights(env, settings.lights, settings.light_threshold, settings.light_radius, settings.light_min_share)
 
 
 def same_lights(env: Environment, settings: FitSettings, extra, tag: str, base, terms, views, cache, resolution):

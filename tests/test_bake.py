@@ -211,8 +211,12 @@ def test_probe_lights_are_baked_recorded_and_can_be_turned_off(tmp_path, capsys)
         layer = Usd.Stage.Open(str(out))
         outs[name] = (read_probe(layer.GetPrimAtPath("/World/P0")), layer.GetRootLayer().customLayerData)
     probe, data = outs["lights"]
-    assert probe.lights.shape == (1, 6) and data["usdShExp"]["fit"]["lights"] == FitSettings().lights
-    assert np.degrees(np.arccos(probe.lights[0, :3] @ sun)) < 1.5  # the sun's direction, in the stage frame
+    assert 1 <= len(probe.lights) <= FitSettings().lights and data["usdShExp"]["fit"]["lights"] == FitSettings().lights
+    assert data["usdShExp"]["fit"]["light_min_share"] == FitSettings().light_min_share
+    # the first light is the sun: its direction in the stage frame, and most of the 500 x 4-degree disc's power
+    assert np.degrees(np.arccos(probe.lights[0, :3] @ sun)) < 1.5
+    disc = 500.0 * 2.0 * np.pi * (1.0 - np.cos(np.radians(4.0)))
+    assert 0.8 * disc < probe.lights[0, 3:].mean() < 1.02 * disc, (probe.lights[0], disc)
     probe, data = outs["none"]
     assert probe.lights.shape == (0, 6) and data["usdShExp"]["fit"]["lights"] == 0
     code, _, err = run_cli(capsys, tmp_path / "sun.usda", "-o", tmp_path / "bad.usda", "--probe-lights", -1)

@@ -1,5 +1,6 @@
 """Environments: geometry, I/O through OpenImageIO, colour through OpenColorIO, lookups."""
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -282,3 +283,26 @@ def test_a_cube_mip_taken_as_a_cube_keeps_its_box_chain():
     assert len(half.mips) == len(fresh.mips) == 4
     for a, b in zip(half.mips, fresh.mips):
         assert np.array_equal(a, b)
+
+
+def test_a_saved_cube_is_whole_when_save_returns_even_while_its_frame_is_held(tmp_path):
+    """OpenImageIO 3.2 writes a cube-map EXR when its writer is destroyed, not at close(); a profiler that
+    holds the frame of ``save`` (Dask's does) kept the writer alive past the rename: an empty capture."""
+    env = Environment.from_cube(np.random.default_rng(2).random((6 * 8, 8, 3), dtype=np.float32))
+    held = []
+
+    def profiler(frame, event, arg):
+        if event == "call" and frame.f_code is Environment.save.__code__:
+            held.append(frame)
+
+    path = tmp_path / "held.exr"
+    sys.setprofile(profiler)
+    try:
+        env.save(path, dtype="float")
+    finally:
+        sys.setprofile(None)
+    try:
+        assert held and path.stat().st_size > 1000
+        assert np.array_equal(Environment.load(path).data, env.data)
+    finally:
+        held.clear()

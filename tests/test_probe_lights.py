@@ -63,6 +63,28 @@ def test_extraction_finds_the_sun_and_leaves_an_overcast_sky_alone():
     assert none.shape == (0, 6) and same is overcast
 
 
+def test_a_peak_below_the_minimum_share_of_the_power_stays_in_the_residual():
+    """A sun and a faint lamp: with min_share 0 both become lights; with a share above the lamp's (its
+    power over the capture's, from the texels), only the sun does and the lamp's texels are untouched."""
+    env = _sun_sky()
+    dirs, w = env.texel_directions(), env.solid_angles()
+    lamp = np.array([-0.6, 0.0, 0.8])
+    data = env.radiance().copy()
+    spot = dirs @ lamp >= np.cos(np.radians(3.0))
+    data[spot] = 60.0  # 300 x the sky, far from the sun
+    env = Environment.from_cube(data.reshape(env.data.shape))
+    luminance = env.radiance().astype(np.float64) @ np.array([0.2126, 0.7152, 0.0722])
+    level = 20.0 * float(luminance @ w / w.sum())
+    share = float(((luminance - level) * w)[spot].sum() / (luminance @ w))  # the lamp's excess, as a share
+    assert 0.0005 < share < 0.05
+    both = extract_lights(env, 4, 20.0, 12.0, min_share=0.0)[1]
+    assert both.shape == (2, 6) and np.degrees(np.arccos(both[1, :3] @ lamp)) < 1.0
+    residual, only_sun = extract_lights(env, 4, 20.0, 12.0, min_share=1.5 * share)
+    np.testing.assert_array_equal(only_sun, both[:1])
+    np.testing.assert_array_equal(residual.radiance()[spot], env.radiance()[spot])
+    assert extract_lights(env, 4, 20.0, 12.0, min_share=0.5 * share)[1].shape == (2, 6)
+
+
 def test_a_probe_with_lights_reproduces_a_sunny_sky_far_better_than_without():
     env = _sun_sky()
     n, v = _views(3000, seed=1)

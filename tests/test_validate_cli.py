@@ -71,7 +71,9 @@ def run(capsys, *args) -> tuple[int, dict | None, str]:
 @pytest.fixture(scope="module")
 def qa_stage(tmp_path_factory):
     """Three probes, two captures: a fitted sky probe (split-sum built from the capture), the same with
-    an authored split-sum file, and a fitted probe of a constant environment."""
+    an authored split-sum file, and a fitted probe of a constant environment; fitted without probe lights
+    (``lights=0``: the sky's brightest part, 3 to 10 x its mean, would be one), so QA has one comparison
+    (the comparisons of probes with lights: test_validate_qa.py)."""
     folder = tmp_path_factory.mktemp("qa")
     env = sky()
     env.save(folder / "sky.exr")
@@ -79,9 +81,9 @@ def qa_stage(tmp_path_factory):
     const.save(folder / "const.exr")
     SplitSum.from_environment(Environment.load(folder / "sky.exr"), face_size=16, samples=64).save(folder / "ss.exr")
     stage = new_stage(folder / "probes.usda")
-    add_probe(stage, "/World/Sky", fit(env, samples=512), "./sky.exr")
-    add_probe(stage, "/World/SkyAuthored", fit(env, samples=512, seed=1), "./sky.exr", "./ss.exr")
-    add_probe(stage, "/World/Constant", fit(const, samples=512), "./const.exr")
+    add_probe(stage, "/World/Sky", fit(env, samples=512, lights=0), "./sky.exr")
+    add_probe(stage, "/World/SkyAuthored", fit(env, samples=512, seed=1, lights=0), "./sky.exr", "./ss.exr")
+    add_probe(stage, "/World/Constant", fit(const, samples=512, lights=0), "./const.exr")
     stage.Save()
     return folder
 
@@ -113,11 +115,11 @@ def test_good_stage_passes_and_reports_every_number(qa_run):
         # bytes: an authored chain's own; a built baseline's are the engine's 128 chain, whatever face QA built
         face = 16 if item["path"] == "/World/SkyAuthored" else 128
         assert item["bytes"] == {
-            "she_float32": 720, "she_float16": 360,  # the default fit: Lp 5, Lq 3, Lt 2 = 60 RGB coefficients
+            "she_float32": 720, "she_float16": 360,  # the default model, Lp 5, Lq 3, Lt 2 = 60 RGB coefficients, no lights
             "splitsum_bc6h": SplitSum.nbytes_chain(face, "bc6h"), "splitsum_rgba16f": SplitSum.nbytes_chain(face, "rgba16f"),
         }
         assert set(item["mse"]["mse"]) == {"she", "splitsum", "splitsum_same_lights"} and item["summary"]["cases"] == 12
-        # these skies have no peak over 10 x their mean: no probe lights, and one comparison under both names
+        # fitted with lights=0: no probe lights, and one comparison under both names
         assert (item["lights"], item["same_lights"]) == (0, NO_LIGHTS) and item["summary_same_lights"] == item["summary"]
         assert item["mse"]["mse"]["splitsum_same_lights"] == item["mse"]["mse"]["splitsum"]
     assert by_path["/World/Sky"]["capture_key"] == by_path["/World/SkyAuthored"]["capture_key"]  # one sky.exr

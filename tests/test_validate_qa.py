@@ -25,6 +25,7 @@ from test_validate_cli import new_stage as api_stage
 from usd_shexp import qa
 from usd_shexp.cli import main
 from usd_shexp.environment import Environment
+from usd_shexp.fit import FitSettings
 from usd_shexp.light_separation import extract_lights
 from usd_shexp.splitsum import SplitSum
 from usd_shexp.usd.bake import BakeOptions, bake_stage
@@ -73,14 +74,14 @@ def test_with_lights_both_comparisons_are_reported_and_same_lights_is_near_1(lit
     assert code == 0, err
     (item,) = [p for p in data["qa"] if p["mse"]]
     assert item["lights"] == 1 and item["lights_reproduced"] is True  # the sun, found again by the layer's settings
-    assert "threshold 10, radius 12 deg, the layer's fit settings" in item["same_lights"]
+    assert "threshold 3, radius 8 deg, the layer's fit settings" in item["same_lights"]
     assert set(item["mse"]["mse"]) == {"she", "splitsum", SAME}
     same, e2e = np.array(data["aggregate_same_lights"]["ratio"]), np.array(data["aggregate"]["ratio"])
     assert data["aggregate"] == item["summary"] and data["aggregate_same_lights"] == item["summary_same_lights"]
-    # measured: same lights 1.27 .83 .52 .44 .49 .55; end to end .0053 .0024 .0014 .0013 .0016 .0018
+    # measured: same lights .92 .77 .51 .43 .48 .57; end to end .0064 .0017 .00044 .00035 .00045 .00057
     assert 0.8 < same[0] < 2.0 and np.all((0.2 < same) & (same < 2.5)), same
     assert np.all(e2e < 0.02) and np.all(same / e2e > 50), (same, e2e)
-    # the split-sum's error is the sun's: with the sun drawn as a light it drops by two orders (measured 186x)
+    # the split-sum's error is the sun's: with the sun drawn as a light it drops by two orders (measured 120x)
     mse = item["mse"]["mse"]
     assert mse["splitsum"]["gold"][0] > 50 * mse[SAME]["gold"][0]
     assert "same lights (split-sum of the capture with the same peaks split off" in err
@@ -95,7 +96,8 @@ def test_same_lights_numbers_are_the_protocols(baked, lit_run):
     stage = Usd.Stage.Open(str(baked["lit"]))
     probe = read_probe(stage.GetPrimAtPath(item["path"]))
     env = Environment.load(item["capture"])
-    residual, lights = extract_lights(env, 4, 10.0, 12.0)
+    d = FitSettings()
+    residual, lights = extract_lights(env, d.lights, d.light_threshold, d.light_radius, d.light_min_share)
     np.testing.assert_array_equal(lights, probe.lights)
     views = qa.sphere_views(8)
     want = qa.compare(env, {"same": SplitSum.from_environment(residual, face_size=16, samples=64),
@@ -107,9 +109,9 @@ def test_same_lights_numbers_are_the_protocols(baked, lit_run):
 
 
 def test_thresholds_read_the_end_to_end_comparison(baked):
-    """--max-mse-ratio 1: the same-lights ratio at alpha 0.25 (1.27) is above it, the end-to-end one is not."""
-    code, data, err = validate(baked["lit"], "--max-mse-ratio", "1")
-    assert data["aggregate_same_lights"]["ratio"][0] > 1 > data["aggregate"]["ratio"][0]
+    """--max-mse-ratio 0.5: the same-lights ratio at alpha 0.25 (0.92) is above it, the end-to-end one is not."""
+    code, data, err = validate(baked["lit"], "--max-mse-ratio", "0.5")
+    assert data["aggregate_same_lights"]["ratio"][0] > 0.5 > data["aggregate"]["ratio"][0]
     assert (code, data["threshold_failures"]) == (0, []), err
 
 
@@ -121,7 +123,7 @@ def test_without_lights_the_two_comparisons_are_one(baked):
     assert item["mse"]["mse"][SAME] == item["mse"]["mse"]["splitsum"]
     assert item["summary_same_lights"] == item["summary"] and data["aggregate_same_lights"] == data["aggregate"]
     assert data["qa_settings"]["tasks"] == 2  # a reference and one chain: nothing computed twice
-    # the sun left in the coefficients: measured 4.4 at alpha 0.25 against the lit probe's 0.0053 end to end
+    # the sun left in the coefficients: measured 4.4 at alpha 0.25 against the lit probe's 0.0064 end to end
     assert 3.0 < data["aggregate"]["ratio"][0] < 6.0
     assert "(no probe lights: same lights = end to end)" in err
 

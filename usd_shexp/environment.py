@@ -243,9 +243,13 @@ class Environment:
             if out is None or not out.open(tmp, spec):
                 raise OSError(f"{path}: cannot write image: {oiio.geterror()}")
             ok = out.write_image(np.ascontiguousarray(img, dtype=np.float32))
-            ok = out.close() and ok  # close writes what is buffered: its failure is a failed write too
-            if not ok:
-                raise OSError(f"{path}: failed writing image: {oiio.geterror()}")
+            ok = out.close() and ok
+            # OpenImageIO 3.2 writes an EXR with a textureformat only when its writer is destroyed
+            # (close() returns having written nothing): destroy it here, before the rename, not when
+            # this frame is freed -- which a profiler holding the frame (Dask's) delays past the rename.
+            del out
+            if not ok or os.path.getsize(tmp) == 0:
+                raise OSError(f"{path}: failed writing image: {oiio.geterror() or 'nothing was written'}")
 
     # -- geometry -----------------------------------------------------------
     @property

@@ -107,15 +107,18 @@ class FitSettings:
     ``(alpha / alpha_lo)^-alpha_emphasis`` per sample (more weight on the
     sharp lobes).  Probe lights (:mod:`usd_shexp.probe_lights`): up to
     ``lights`` peaks (texels above ``light_threshold`` x the mean luminance
-    within ``light_radius`` degrees of the brightest) are split off the
+    within ``light_radius`` degrees of the brightest, each carrying more than
+    ``light_min_share`` of the capture's luminance power) are split off the
     capture as point lights before the fit, and SHE fits the rest.
 
     ``FitSettings()`` is the measured default (benchmarks/bench_core.py, issue
     10's log): Lp 5, Lq 3, Lt 2 (60 coefficients a channel, 720 bytes as
     float32), ``c = (0.25, 0.10, 0)``, 8,192 samples, face-16 targets,
     3 x 4 Levenberg-Marquardt steps, power 1 (the geometric mean of per-case
-    MSE the QA reports) and emphasis 1, and up to 4 probe lights (threshold
-    10, radius 12 degrees; 24 bytes each as float32).
+    MSE the QA reports) and emphasis 1, and up to 6 probe lights (threshold
+    3, radius 8 degrees, at least 0.5 % of the capture's power each; 24
+    bytes each as float32: at most 864 bytes a probe, 504 with float16
+    coefficients).
     ``FitSettings.preset("talk")`` (:data:`TALK`) is the talk's model with
     the fit as it was before (the numbers of issue 10's first row): ``Lp = 4``,
     ``Lq = 2``, ``c = 1/2`` for all bands, no tail, 2,048 samples, face-32
@@ -139,9 +142,10 @@ class FitSettings:
     q_attenuation: float = 0.10
     t_attenuation: float = 0.0
     alpha_emphasis: float = 1.0
-    lights: int = 4
-    light_threshold: float = 10.0
-    light_radius: float = 12.0
+    lights: int = 6
+    light_threshold: float = 3.0
+    light_radius: float = 8.0
+    light_min_share: float = 0.005
 
     @property
     def attenuation(self) -> tuple[float, float, float]:
@@ -195,9 +199,11 @@ class Fitter:
             raise ValueError(f"attenuation constants must be finite and >= 0, got {settings.attenuation}")
         if settings.target_face < 1:
             raise ValueError(f"target_face must be >= 1, got {settings.target_face}")
-        if settings.lights < 0 or not (settings.light_threshold > 0 and 0 < settings.light_radius <= 180):
-            raise ValueError(f"lights must be >= 0, light_threshold > 0 and light_radius in (0, 180] degrees, got "
-                             f"{settings.lights}, {settings.light_threshold}, {settings.light_radius}")
+        if settings.lights < 0 or not (settings.light_threshold > 0 and 0 < settings.light_radius <= 180
+                                       and 0 <= settings.light_min_share < 1):
+            raise ValueError(f"lights must be >= 0, light_threshold > 0, light_radius in (0, 180] degrees and "
+                             f"light_min_share in [0, 1), got {settings.lights}, {settings.light_threshold}, "
+                             f"{settings.light_radius}, {settings.light_min_share}")
         n_t = num_coefficients(settings.t_degree) if settings.t_degree >= 0 else 0
         n_coeffs = num_coefficients(settings.p_degree) + num_coefficients(settings.q_degree) + n_t
         if settings.samples < 4 * n_coeffs:
@@ -265,7 +271,7 @@ class Fitter:
         s = self.settings
         if s.lights:  # the brightest peaks become the probes' point lights; SHE fits the rest
             with one_blas_thread():  # small products: a BLAS thread pool costs more than the work
-                split = [extract_lights(e, s.lights, s.light_threshold, s.light_radius) for e in envs]
+                split = [extract_lights(e, s.lights, s.light_threshold, s.light_radius, s.light_min_share) for e in envs]
             envs, lights = [r for r, _ in split], [ls for _, ls in split]
         rad = np.stack([self.capture_radiance(e) for e in envs], axis=-1)  # (T, 3, B)
         t, c, b = rad.shape

@@ -233,7 +233,8 @@ __all__ = ["SeparatedLight", "separate_peak", "peak_excess", "disc_of", "from_di
            "LUMINANCE", "THRESHOLD", "RADIUS"]
 
 
-def extract_lights(env: Environment, count: int, threshold: float, radius: float) -> tuple[Environment, np.ndarray]:
+def extract_lights(env: Environment, count: int, threshold: float, radius: float,
+                   min_share: float = 0.0) -> tuple[Environment, np.ndarray]:
     """Split up to ``count`` peaks off ``env``: ``(residual, lights (k, 6) float32)``, ``k <= count``.
 
     Each row is a probe light, ``[direction xyz, power rgb]``
@@ -242,7 +243,10 @@ def extract_lights(env: Environment, count: int, threshold: float, radius: float
     brightest first, all against one level: ``threshold`` x the mean
     luminance of ``env`` itself (so a peak already clamped to the level is
     never split again); the search stops when nothing exceeds it, so an
-    overcast sky keeps all its light in the residual (``k = 0``).  The
+    overcast sky keeps all its light in the residual (``k = 0``), and when
+    a peak's excess carries no more than ``min_share`` of ``env``'s
+    luminance power (``sum_t Y(L_t) omega_t``): a light that small is not
+    worth its 24 bytes and its shader terms, and stays in the residual.  The
     texel arrays are shared between the peaks (one luminance pass).
     """
     if threshold <= 0 or radius <= 0:
@@ -251,6 +255,7 @@ def extract_lights(env: Environment, count: int, threshold: float, radius: float
     rad = env.radiance()
     lum = _luminance(rad)
     mean = float(lum @ omega / omega.sum())
+    floor = max(float(min_share), 0.0) * float(lum @ omega)
     lights = []
     for _ in range(max(int(count), 0) if mean > 0 else 0):
         found = _clamp_peak(rad, lum, omega, dirs, threshold * mean, radius, SMOOTH)
@@ -258,7 +263,7 @@ def extract_lights(env: Environment, count: int, threshold: float, radius: float
             break
         pick, excess = found
         u = _luminance(excess) * omega[pick]
-        if not u.sum() > 0:
+        if not u.sum() > floor:
             break
         if not lights:
             rad = rad.copy()

@@ -151,17 +151,17 @@ def add_terms(*lightings):
 
 
 def residual_splitsum(env: Environment, count: int, threshold: float, radius: float, face: int, samples: int,
-                      alphas=QA_ALPHAS):
+                      alphas=QA_ALPHAS, min_share: float = 0.0):
     """The split-sum baseline of the fair comparison: ``(chain, lights (k, 6))``.
 
     ``env``'s peaks split off as a fit with probe lights does
     (:func:`usd_shexp.light_separation.extract_lights` with ``count``,
-    ``threshold``, ``radius``), the residual prefiltered into a chain of face
+    ``threshold``, ``radius``, ``min_share``), the residual prefiltered into a chain of face
     ``face`` with ``samples`` GGX samples per texel (only the levels
     ``alphas`` read, :meth:`usd_shexp.splitsum.SplitSum.from_environment`);
     the renderer draws the lights for it (:func:`point_light_terms`).
     """
-    residual, lights = extract_lights(env, count, threshold, radius)
+    residual, lights = extract_lights(env, count, threshold, radius, min_share)
     return SplitSum.from_environment(residual, face, samples, alphas), lights
 
 

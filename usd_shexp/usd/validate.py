@@ -258,7 +258,7 @@ def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, spl
             owners.append((key, "built"))
         for split in cap.splits:  # the same-lights baselines: the residual's chain (and the lights split off)
             tasks.append((qa.residual_splitsum, (cap.env, split.count, split.threshold, split.radius, cap.face,
-                                                 splitsum_samples, qa.QA_ALPHAS)))
+                                                 splitsum_samples, qa.QA_ALPHAS, split.min_share)))
             owners.append((key, split))
     t0 = time.perf_counter()
     # A spawn worker costs seconds of imports; few captures run here (the quadrature is multi-threaded).

@@ -46,13 +46,15 @@ class LightSplit:
 
     ``count``: peaks at most; ``threshold``: x the capture's mean luminance;
     ``radius``: degrees; ``source``: where the settings come from (``"layer"``
-    or ``"defaults"``).
+    or ``"defaults"``); ``min_share``: the smallest share of the capture's
+    luminance power a peak carries.
     """
 
     count: int
     threshold: float
     radius: float
     source: str
+    min_share: float = 0.0
 
     def describe(self, lights: int, reproduced: bool | None) -> str:
         """One line for the report: how the same-lights baseline was made."""
@@ -90,8 +92,9 @@ def light_split(prim, probe, cache: dict) -> LightSplit | None:
     settings = fit_settings(prim, cache)
     if settings is None:
         defaults = FitSettings()
-        return LightSplit(count, defaults.light_threshold, defaults.light_radius, "defaults")
-    return LightSplit(max(settings.lights, count), settings.light_threshold, settings.light_radius, "layer")
+        return LightSplit(count, defaults.light_threshold, defaults.light_radius, "defaults", defaults.light_min_share)
+    return LightSplit(max(settings.lights, count), settings.light_threshold, settings.light_radius, "layer",
+                      settings.light_min_share)
 
 
 def same_lights_terms(probe, views) -> list:
