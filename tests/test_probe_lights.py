@@ -110,3 +110,43 @@ def test_lights_round_trip_and_bad_lights_are_refused():
     for bad in ([[0.0, 0.0, 2.0, 1.0, 1.0, 1.0]], [[*SUN, -1.0, 0.0, 0.0]], [[*SUN, np.nan, 0.0, 0.0]]):
         with pytest.raises(ValueError, match="lights"):
             ShExpProbe(p=np.zeros((1, 3)), q=np.zeros((0, 3)), p_degree=0, q_degree=0, lights=bad)
+
+
+def _extract_by_brute_force(env: Environment, count: int, threshold: float, radius: float, smooth: float = 3.0):
+    """The algorithm of light_separation's module doc, written out with dense dot products per peak."""
+    dirs, w = env.texel_directions(), env.solid_angles()
+    rad = env.radiance().astype(np.float32).copy()
+    lum = rad.astype(np.float64) @ np.array([0.2126, 0.7152, 0.0722])
+    level = threshold * float(lum @ w / w.sum())
+    lights = []
+    for _ in range(count):
+        cand = np.flatnonzero(lum > level * (1.0 + 1e-6))
+        if cand.size == 0:
+            break
+        weight = (lum[cand] - level) * w[cand]
+        near = dirs[cand] @ dirs[cand].T >= np.cos(np.radians(smooth))
+        smoothed = near.astype(np.float64) @ weight
+        order = np.argsort(-lum[cand], kind="stable")
+        centre = cand[order[int(np.argmax(smoothed[order]))]]
+        pick = cand[dirs[cand] @ dirs[centre] >= np.cos(np.radians(radius))]
+        original = rad[pick].astype(np.float64)
+        excess = original - (original * (level / lum[pick])[:, None]).astype(np.float32).astype(np.float64)
+        rad[pick] = (original - excess).astype(np.float32)
+        lum[pick] = rad[pick].astype(np.float64) @ np.array([0.2126, 0.7152, 0.0722])
+        u = (excess @ np.array([0.2126, 0.7152, 0.0722])) * w[pick]
+        lights.append(np.concatenate([u @ dirs[pick] / np.linalg.norm(u @ dirs[pick]), excess.T @ w[pick]]))
+    return rad, np.asarray(lights, np.float32).reshape(-1, 6)
+
+
+def test_extraction_at_a_low_threshold_is_the_brute_force_algorithm():
+    """Many peaks over a bright, noisy sky at 2 x the mean (thousands of candidates, where the
+    incremental k-d tree search matters): the same lights and residual as the dense algorithm."""
+    rng = np.random.default_rng(4)
+    env = _sun_sky(face=32, sun_deg=5.0, sun_radiance=(3.0, 2.5, 2.0))
+    data = env.radiance().copy() * rng.uniform(0.5, 6.0, (env.texel_count, 1)).astype(np.float32)
+    env = Environment.from_cube(data.reshape(env.data.shape))
+    residual, lights = extract_lights(env, 8, threshold=2.0, radius=10.0)
+    want_rad, want = _extract_by_brute_force(env, 8, 2.0, 10.0)
+    assert lights.shape == want.shape and lights.shape[0] == 8
+    np.testing.assert_allclose(lights, want, rtol=1e-6, atol=1e-9)
+    np.testing.assert_array_equal(residual.radiance(), want_rad)

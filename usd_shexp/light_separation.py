@@ -19,7 +19,7 @@ Peak finding (:func:`separate_peak`), on texel luminance
   of it (a smoothed brightest texel: one hot pixel does not outweigh a sun;
   the :data:`MAX_CENTRES` brightest candidates are tried, the sum runs over
   the :data:`MAX_SMOOTHED` of largest excess, which bounds the work for
-  large textures).
+  large textures; the pairs within ``smooth`` come from k-d trees).
 * The light: every candidate within ``radius`` degrees (default 12) of the
   centre is clamped to luminance ``T`` keeping its colour ratios,
   ``L'_t = L_t T / Y_t``; the light is the excess ``X_t = L_t - L'_t``,
@@ -177,24 +177,93 @@ def peak_excess(env: Environment, threshold: float = THRESHOLD, radius: float = 
     return _clamp_peak(rad, lum, omega, env.texel_directions(), threshold * mean, radius, smooth)
 
 
+def _smoothed_excess(centres: np.ndarray, points: np.ndarray, weight: np.ndarray, smooth: float) -> np.ndarray:
+    """``sum_s weight_s [centre_c . point_s >= cos(smooth)]`` per centre ``(C,)``: unit ``(C, 3)``, ``(S, 3)``.
+
+    The pairs come from k-d trees of the two sets within the chord ``2 sin(smooth / 2)`` (a little
+    more, so that the dot-product test decides every pair): work grows with the pairs found, not
+    with ``C x S`` (a large texture with many texels above the level).
+    """
+    from scipy.spatial import cKDTree
+
+    chord = 2.0 * np.sin(np.radians(smooth) / 2.0) * (1.0 + 1e-9) + 1e-12
+    pairs = cKDTree(centres).sparse_distance_matrix(cKDTree(points), chord, output_type="ndarray")
+    c, p = pairs["i"], pairs["j"]
+    inside = np.einsum("ij,ij->i", centres[c], points[p]) >= np.cos(np.radians(smooth))
+    return np.bincount(c[inside], weights=weight[p[inside]], minlength=centres.shape[0])
+
+
+class _PeakSearch:
+    """The peaks of one capture at one level, taken one after another (:func:`extract_lights`).
+
+    The smoothed excess of every candidate is summed once, over the candidate pairs within
+    ``smooth`` (one k-d tree); clamping a peak changes only its texels' excess, so only their
+    pairs are updated.  The centre and the texels chosen are :func:`_clamp_peak`'s (the same
+    centres, the same sums up to their order), for at most :data:`MAX_SMOOTHED` candidates.
+    """
+
+    def __init__(self, lum: np.ndarray, omega: np.ndarray, dirs: np.ndarray, level: float, smooth: float):
+        from scipy.spatial import cKDTree
+
+        self.level, self.omega, self.dirs = level, omega, dirs
+        self.cand = _candidates(lum, level)
+        points = dirs[self.cand]
+        tree = cKDTree(points)
+        chord = 2.0 * np.sin(np.radians(smooth) / 2.0) * (1.0 + 1e-9) + 1e-12
+        pairs = tree.sparse_distance_matrix(tree, chord, output_type="ndarray")
+        i, j = pairs["i"], pairs["j"]
+        keep = (i != j) & (np.einsum("ij,ij->i", points[i], points[j]) >= np.cos(np.radians(smooth)))
+        self.i, self.j = i[keep], j[keep]  # both orders of every pair
+        self.weight = (lum[self.cand] - level) * omega[self.cand]
+        self.smoothed = self.weight + np.bincount(self.i, weights=self.weight[self.j], minlength=self.cand.size)
+        self.alive = np.ones(self.cand.size, bool)
+
+    def peak(self, lum: np.ndarray, radius: float) -> np.ndarray | None:
+        """The texels of the next peak (flat indices), or None when no candidate is left."""
+        live = np.flatnonzero(self.alive)
+        if live.size == 0:
+            return None
+        order = live[np.argsort(-lum[self.cand[live]], kind="stable")[:MAX_CENTRES]]
+        centre = self.cand[order[int(np.argmax(self.smoothed[order]))]]
+        texels = self.cand[live]
+        return texels[self.dirs[texels] @ self.dirs[centre] >= np.cos(np.radians(radius))]
+
+    def clamped(self, pick: np.ndarray, lum: np.ndarray) -> None:
+        """Update the sums after the texels ``pick`` took their new luminance ``lum[pick]``."""
+        pos = np.searchsorted(self.cand, pick)
+        alive = lum[pick] > self.level * (1.0 + 1e-6)
+        delta = np.zeros(self.cand.size)
+        delta[pos] = np.where(alive, (lum[pick] - self.level) * self.omega[pick], 0.0) - self.weight[pos]
+        self.weight[pos] += delta[pos]
+        self.alive[pos] = alive
+        sel = delta[self.j] != 0.0
+        np.add.at(self.smoothed, self.i[sel], delta[self.j[sel]])
+        self.smoothed[pos] += delta[pos]
+
+
+def _candidates(lum: np.ndarray, level: float) -> np.ndarray:
+    return np.flatnonzero(lum > level * (1.0 + 1e-6))  # a texel clamped to the level (float32) is not a peak
+
+
 def _clamp_peak(rad, lum, omega, dirs, level: float, radius: float, smooth: float):
     """:func:`peak_excess` at an absolute luminance ``level`` on flat texel arrays ``(T, 3)``, ``(T,)``."""
-    cand = np.flatnonzero(lum > level * (1.0 + 1e-6))  # a texel clamped to the level (float32) is not a peak
+    cand = _candidates(lum, level)
     if cand.size == 0:
         return None
     weight = (lum[cand] - level) * omega[cand]
     centres = cand[np.argsort(-lum[cand], kind="stable")[:MAX_CENTRES]]
     strong = np.argsort(-weight, kind="stable")[:MAX_SMOOTHED]  # the smoothing sums over these
-    cos_smooth = np.cos(np.radians(smooth))
-    smoothed = np.concatenate([
-        ((dirs[centres[i:i + 128]] @ dirs[cand[strong]].T) >= cos_smooth) @ weight[strong]
-        for i in range(0, centres.size, 128)
-    ])
+    smoothed = _smoothed_excess(dirs[centres], dirs[cand[strong]], weight[strong], smooth)
     centre = centres[int(np.argmax(smoothed))]
     pick = cand[dirs[cand] @ dirs[centre] >= np.cos(np.radians(radius))]
+    return pick, _excess(rad, lum, pick, level)
+
+
+def _excess(rad, lum, pick, level: float) -> np.ndarray:
+    """``L_t - L'_t`` (float64, ``(K, 3)``) of the texels ``pick`` clamped to luminance ``level`` (module doc)."""
     original = rad[pick].astype(np.float64)
     clamped = (original * (level / lum[pick])[:, None]).astype(np.float32)
-    return pick, original - clamped.astype(np.float64)
+    return original - clamped.astype(np.float64)
 
 
 def separate_peak(env: Environment, threshold: float = THRESHOLD, radius: float = RADIUS, smooth: float = SMOOTH,
@@ -256,9 +325,16 @@ def extract_lights(env: Environment, count: int, threshold: float, radius: float
     lum = _luminance(rad)
     mean = float(lum @ omega / omega.sum())
     floor = max(float(min_share), 0.0) * float(lum @ omega)
-    lights = []
+    level = threshold * mean
+    lights, search = [], None
     for _ in range(max(int(count), 0) if mean > 0 else 0):
-        found = _clamp_peak(rad, lum, omega, dirs, threshold * mean, radius, SMOOTH)
+        if search is None and _candidates(lum, level).size <= MAX_SMOOTHED:
+            search = _PeakSearch(lum, omega, dirs, level, SMOOTH)
+        if search is not None:  # the peaks of one search (its sums kept up to date)
+            pick = search.peak(lum, radius)
+            found = None if pick is None else (pick, _excess(rad, lum, pick, level))
+        else:  # more candidates than the smoothing sums over: each peak searched afresh
+            found = _clamp_peak(rad, lum, omega, dirs, level, radius, SMOOTH)
         if found is None:
             break
         pick, excess = found
@@ -269,6 +345,8 @@ def extract_lights(env: Environment, count: int, threshold: float, radius: float
             rad = rad.copy()
         rad[pick] = (rad[pick].astype(np.float64) - excess).astype(np.float32)
         lum[pick] = _luminance(rad[pick])
+        if search is not None:
+            search.clamped(pick, lum)
         mean_dir = u @ dirs[pick]
         lights.append(np.concatenate([mean_dir / np.linalg.norm(mean_dir), excess.T @ omega[pick]]))
     if not lights:
