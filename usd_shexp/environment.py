@@ -244,10 +244,7 @@ class Environment:
                 raise OSError(f"{path}: cannot write image: {oiio.geterror()}")
             ok = out.write_image(np.ascontiguousarray(img, dtype=np.float32))
             ok = out.close() and ok
-            # OpenImageIO 3.2 writes an EXR with a textureformat only when its writer is destroyed
-            # (close() returns having written nothing): destroy it here, before the rename, not when
-            # this frame is freed -- which a profiler holding the frame (Dask's) delays past the rename.
-            del out
+            del out  # OIIO 3.2 writes a cube/lat-long EXR when the writer dies, not at close(): before the rename
             if not ok or os.path.getsize(tmp) == 0:
                 raise OSError(f"{path}: failed writing image: {oiio.geterror() or 'nothing was written'}")
 
