@@ -113,7 +113,7 @@ class FitSettings:
 
     ``FitSettings()`` is the measured default (benchmarks/bench_core.py, issue
     10's log): Lp 5, Lq 3, Lt 2 (60 coefficients a channel, 720 bytes as
-    float32), ``c = (0.25, 0.10, 0)``, 8,192 samples, face-16 targets,
+    float32), ``c = (0.30, 0.10, 0)``, 8,192 samples, face-16 targets,
     3 x 4 Levenberg-Marquardt steps, power 1 (the geometric mean of per-case
     MSE the QA reports) and emphasis 1, and up to 6 probe lights (threshold
     3, radius 8 degrees, at least 0.5 % of the capture's power each; 24
@@ -138,7 +138,7 @@ class FitSettings:
     reweight_power: float = 1.0
     alpha_bins: int = 6
     t_degree: int = 2
-    p_attenuation: float = 0.25
+    p_attenuation: float = 0.30
     q_attenuation: float = 0.10
     t_attenuation: float = 0.0
     alpha_emphasis: float = 1.0
