@@ -177,43 +177,44 @@ def peak_excess(env: Environment, threshold: float = THRESHOLD, radius: float = 
     return _clamp_peak(rad, lum, omega, env.texel_directions(), threshold * mean, radius, smooth)
 
 
-def _smoothed_excess(centres: np.ndarray, points: np.ndarray, weight: np.ndarray, smooth: float) -> np.ndarray:
-    """``sum_s weight_s [centre_c . point_s >= cos(smooth)]`` per centre ``(C,)``: unit ``(C, 3)``, ``(S, 3)``.
+def _pairs_within(a: np.ndarray, b: np.ndarray | None, smooth: float) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs ``(i, j)`` of unit vectors ``a (A, 3)``, ``b (B, 3)`` (None: ``a`` itself) with
+    ``a_i . b_j >= cos(smooth)``.
 
-    The pairs come from k-d trees of the two sets within the chord ``2 sin(smooth / 2)`` (a little
-    more, so that the dot-product test decides every pair): work grows with the pairs found, not
-    with ``C x S`` (a large texture with many texels above the level).
+    From k-d trees within the chord ``2 sin(smooth / 2)`` (a little more, so that the dot-product
+    test decides every pair): work grows with the pairs found, not with ``A x B`` (a texture with
+    thousands of texels above the level).
     """
     from scipy.spatial import cKDTree
 
     chord = 2.0 * np.sin(np.radians(smooth) / 2.0) * (1.0 + 1e-9) + 1e-12
-    pairs = cKDTree(centres).sparse_distance_matrix(cKDTree(points), chord, output_type="ndarray")
-    c, p = pairs["i"], pairs["j"]
-    inside = np.einsum("ij,ij->i", centres[c], points[p]) >= np.cos(np.radians(smooth))
-    return np.bincount(c[inside], weights=weight[p[inside]], minlength=centres.shape[0])
+    tree = cKDTree(a)
+    pairs = tree.sparse_distance_matrix(tree if b is None else cKDTree(b), chord, output_type="ndarray")
+    i, j = pairs["i"], pairs["j"]
+    inside = np.einsum("ij,ij->i", a[i], (a if b is None else b)[j]) >= np.cos(np.radians(smooth))
+    return i[inside], j[inside]
+
+
+def _smoothed_excess(centres: np.ndarray, points: np.ndarray, weight: np.ndarray, smooth: float) -> np.ndarray:
+    """``sum_s weight_s [centre_c . point_s >= cos(smooth)]`` per centre ``(C,)``: unit ``(C, 3)``, ``(S, 3)``."""
+    c, p = _pairs_within(centres, points, smooth)
+    return np.bincount(c, weights=weight[p], minlength=centres.shape[0])
 
 
 class _PeakSearch:
     """The peaks of one capture at one level, taken one after another (:func:`extract_lights`).
 
     The smoothed excess of every candidate is summed once, over the candidate pairs within
-    ``smooth`` (one k-d tree); clamping a peak changes only its texels' excess, so only their
+    ``smooth`` (:func:`_pairs_within`); clamping a peak changes only its texels' excess, so only their
     pairs are updated.  The centre and the texels chosen are :func:`_clamp_peak`'s (the same
     centres, the same sums up to their order), for at most :data:`MAX_SMOOTHED` candidates.
     """
 
     def __init__(self, lum: np.ndarray, omega: np.ndarray, dirs: np.ndarray, level: float, smooth: float):
-        from scipy.spatial import cKDTree
-
         self.level, self.omega, self.dirs = level, omega, dirs
         self.cand = _candidates(lum, level)
-        points = dirs[self.cand]
-        tree = cKDTree(points)
-        chord = 2.0 * np.sin(np.radians(smooth) / 2.0) * (1.0 + 1e-9) + 1e-12
-        pairs = tree.sparse_distance_matrix(tree, chord, output_type="ndarray")
-        i, j = pairs["i"], pairs["j"]
-        keep = (i != j) & (np.einsum("ij,ij->i", points[i], points[j]) >= np.cos(np.radians(smooth)))
-        self.i, self.j = i[keep], j[keep]  # both orders of every pair
+        i, j = _pairs_within(dirs[self.cand], None, smooth)
+        self.i, self.j = i[i != j], j[i != j]  # both orders of every pair; a texel's own excess is added below
         self.weight = (lum[self.cand] - level) * omega[self.cand]
         self.smoothed = self.weight + np.bincount(self.i, weights=self.weight[self.j], minlength=self.cand.size)
         self.alive = np.ones(self.cand.size, bool)
