@@ -21,7 +21,7 @@ the MSE cost of storing the coefficients as float16, and the median fit and
 prefilter times.
 
 A preset with probe lights (``FitSettings.lights``: SHE keeps the
-capture's brightest peaks as point lights and fits the rest) also gets the
+capture's brightest peaks as disc lights and fits the rest) also gets the
 fair table: split-sum prefiltered from the same residual plus the same point
 lights, against the reference of the full capture.
 
@@ -151,7 +151,7 @@ def lit_baseline(residual: Environment, tag: str, lighting, terms, views, cache:
     ``terms``, cached by content (``tag`` names the lights).
 
     Also ``floor``: the MSE of the exact residual plus the same lights, i.e. the error of drawing the
-    excess as those lights (a disc, point lights), which both methods carry.
+    excess as those lights (a disc, the probe lights), which both methods carry.
     """
     tag = repr((resolution, PREFILTER_SAMPLES, sorted(BASELINES), "separated", tag))
     key = hashlib.sha256(residual.data.tobytes() + tag.encode() + np.asarray(terms[0][0]).tobytes()).hexdigest()[:24]
@@ -162,15 +162,15 @@ def lit_baseline(residual: Environment, tag: str, lighting, terms, views, cache:
 
 
 def probe_split(env: Environment, settings: FitSettings):
-    """The split a fit with ``settings`` makes of ``env`` (``FitSettings.lights``): ``(residual, lights (k, 6))``."""
+    """The split a fit with ``settings`` makes of ``env`` (``FitSettings.lights``): ``(residual, lights (k, 7))``."""
     if not settings.lights:
-        return env, np.zeros((0, 6), np.float32)
+        return env, np.zeros((0, 7), np.float32)
     return extract_lights(env, settings.lights, settings.light_threshold, settings.light_radius, settings.light_min_share)
 
 
 def same_lights(env: Environment, settings: FitSettings, extra, tag: str, base, terms, views, cache, resolution):
     """Split-sum given every light SHE has: prefiltered from the residual the fit sees, plus the probe's
-    point lights and ``extra`` (the bake's separated disc, or None); ``base`` when there are none."""
+    disc lights and ``extra`` (the bake's separated disc, or None); ``base`` when there are none."""
     residual, lights = probe_split(env, settings)
     lighting = qa.add_terms(extra, qa.point_light_terms(lights, views))
     if lighting is None:
@@ -278,9 +278,9 @@ def print_separated(rows, presets, summary) -> None:
               f"  share {lt['powerShare'] * 100:5.1f} % of the capture's power")
     print_section(rows, presets, "she_sep", "same_sep", summary, "/separated",
                   "(a) same separation: SHE(residual) + disc / split-sum(residual) + disc, vs the full capture; "
-                  "split-sum also gets the probe's own point lights and is prefiltered from what the fit saw")
+                  "split-sum also gets the probe's own disc lights and is prefiltered from what the fit saw")
     print_section(rows, presets, "she_sep", "baseline", summary, "/end-to-end",
-                  "(b) end to end: SHE(residual) + disc (and its own point lights) / plain split-sum of the full capture")
+                  "(b) end to end: SHE(residual) + disc (and its own disc lights) / plain split-sum of the full capture")
 
 
 def print_section(rows, presets, key, base_key, summary, tag, title) -> None:
@@ -349,8 +349,8 @@ def main(argv=None) -> int:
     print_per_env(rows, presets)
     if any(FitSettings.preset(p).lights for p in presets):
         print_section(rows, presets, "she", "same", summary, "/same-lights",
-                      "the same lights: SHE (with its point lights, FitSettings.lights) / split-sum prefiltered from "
-                      "the residual the fit saw, plus the same point lights (the plain table above gives split-sum none)")
+                      "the same lights: SHE (with its disc lights, FitSettings.lights) / split-sum prefiltered from "
+                      "the residual the fit saw, plus the same disc lights (the plain table above gives split-sum none)")
     if args.separate:
         print_separated(rows, presets, summary)
     print("\nfloat16 coefficients: MSE(float16) / MSE(float32) - 1 over all cases")

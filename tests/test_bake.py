@@ -216,9 +216,11 @@ def test_probe_lights_are_baked_recorded_and_can_be_turned_off(tmp_path, capsys)
     # the first light is the sun: its direction in the stage frame, and most of the 500 x 4-degree disc's power
     assert np.degrees(np.arccos(probe.lights[0, :3] @ sun)) < 1.5
     disc = 500.0 * 2.0 * np.pi * (1.0 - np.cos(np.radians(4.0)))
-    assert 0.8 * disc < probe.lights[0, 3:].mean() < 1.02 * disc, (probe.lights[0], disc)
+    assert 0.8 * disc < probe.lights[0, 3:6].mean() < 1.02 * disc, (probe.lights[0], disc)
+    # its angle: the 8-degree disc as face-16 texels (5.6 degrees each) see it; measured 11.2
+    assert 7.0 < probe.lights[0, 6] < 14.0, probe.lights[0]
     probe, data = outs["none"]
-    assert probe.lights.shape == (0, 6) and data["usdShExp"]["fit"]["lights"] == 0
+    assert probe.lights.shape == (0, 7) and data["usdShExp"]["fit"]["lights"] == 0
     code, _, err = run_cli(capsys, tmp_path / "sun.usda", "-o", tmp_path / "bad.usda", "--probe-lights", -1)
     assert code == 2 and "--probe-lights must be >= 0" in err
 

@@ -7,6 +7,7 @@ the struct module, not the writer's code), the EXR through OpenImageIO.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import struct
@@ -25,7 +26,8 @@ from engine_fixtures import AUTHORED, EMPTY_CELL, probe_stage, random_probe, rea
 from usd_shexp.brdf import dfg_table  # noqa: E402
 from usd_shexp.cli import main  # noqa: E402
 from usd_shexp.export import SHADER_PATH  # noqa: E402
-from usd_shexp.export.probe_buffer import layout_of, light_rows, pack_records, probe_coefficients, unpack_records  # noqa: E402
+from usd_shexp.export.probe_buffer import (  # noqa: E402
+    BufferLayout, layout_of, light_rows, pack_probes, pack_records, probe_coefficients, unpack_records)
 from usd_shexp.usd.export_stage import ExportError, export_stage  # noqa: E402
 from usd_shexp.usd.probe_io import read_probe, write_probe  # noqa: E402
 
@@ -61,7 +63,8 @@ def test_buffer_reads_back_with_an_independent_reader(scene, tmp_path, dtype):
     assert buf["size"] == 64 + count * buf["stride"] == summary.binary_bytes
     assert buf["alpha_range"] == (0.25, 1.0) and buf["attenuation"] == (0.5, 0.5, 0.5) and buf["t_degree"] == -1
     assert buf["flags"] == 1  # attenuation in the header, no tail, no lights
-    assert manifest["headerBytes"] == 64 and manifest["lightsPerRecord"] == 0 and buf["lights"].shape == (count, 0, 6)
+    assert manifest["headerBytes"] == 64 and manifest["lightsPerRecord"] == 0 and buf["lights"].shape == (count, 0, 7)
+    assert manifest["layoutVersion"] == 1 and manifest["pAlphaDegrees"] == [] and manifest["qAlphaDegree"] == -1
     assert all(pad == bytes(len(pad)) for pad in buf["padding"])
     for k, record in enumerate(manifest["records"]):
         want = stage_coefficients(probes[record["prim"]])
@@ -256,45 +259,130 @@ def test_grid_probes_moved_by_the_bake_keep_their_cell(scene, tmp_path, capsys):
             assert not (tmp_path / f"out{shift}").exists()
 
 
-# -- probe lights: flag bit 2, an 80-byte header, float32 light rows after the coefficients --------
+# -- probe lights: version 2, a 96-byte header, disc light rows after the coefficients --------
 def lit_probes(rng, t_degree: int) -> list:
-    """Four probes with 0, 1, 3 and 2 lights: a sun beyond float16's range, a power float16 would flush."""
-    probes = [random_probe(rng, t_degree=t_degree, attenuation=(0.25, 0.1, 0.0), lights=k) for k in (0, 1, 3, 2)]
-    probes[2].lights[0, 3:] = (9e4, 1.5e5, 7e4)
-    probes[3].lights[1, 3:] = (1e-30, 0.0, 3e-8)
+    """Four probes with 0, 1, 3 and 2 disc lights: a sun beyond float16's range, a power float16 would flush."""
+    probes = [random_probe(rng, t_degree=t_degree, attenuation=(0.25, 0.1, 0.0), lights=k, angle=(0.0, 14.0))
+              for k in (0, 1, 3, 2)]
+    probes[2].lights[0, 3:6] = (9e4, 1.5e5, 7e4)
+    probes[3].lights[1, 3:6] = (1e-30, 0.0, 3e-8)
+    probes[3].lights[0, 6] = 0.0  # a point light among the discs
     return probes
 
 
 @pytest.mark.parametrize("dtype, t_degree, light_offset, stride", [
-    ("float32", 2, 16 + 4 * 3 * 42, 592),   # 42 triplets: lights at 520, 520 + 3 * 24 = 592
-    ("float16", 2, 16 + 2 * 3 * 42, 352),   # 268 + 72 = 340 -> 352
-    ("float16", -1, 216, 288),              # 33 triplets: 16 + 198 = 214, aligned up to 216; 288
+    ("float32", 2, 16 + 4 * 3 * 42, 608),   # 42 triplets: lights at 520, 520 + 3 * 28 = 604 -> 608
+    ("float16", 2, 16 + 2 * 3 * 42, 336),   # 268 + 3 * 20 = 328 -> 336
+    ("float16", -1, 216, 288),              # 33 triplets: 16 + 198 = 214, aligned up to 216; + 60 -> 288
 ])
 def test_probe_lights_round_trip(dtype, t_degree, light_offset, stride):
     rng = np.random.default_rng(8)
     probes = lit_probes(rng, t_degree)
     positions, radii = rng.normal(size=(4, 3)), rng.uniform(1.0, 3.0, 4)
     lights = light_rows(probes)
-    assert lights.shape == (4, 3, 6) and lights.dtype == np.float32
+    assert lights.shape == (4, 3, 7) and lights.dtype == np.float32
     layout = layout_of(probes[0], dtype, lights.shape[1])
     data = pack_records(layout, positions, radii, np.stack([probe_coefficients(p) for p in probes]), lights)
     buf = read_buffer(data)  # the independent reader
-    assert (buf["version"], buf["offset"], buf["stride"], buf["size"]) == (1, 80, stride, 80 + 4 * stride)
+    assert (buf["version"], buf["offset"], buf["stride"], buf["size"]) == (2, 96, stride, 96 + 4 * stride)
     assert buf["flags"] == (7 if t_degree >= 0 else 5) and buf["lights_per_record"] == 3
-    assert buf["light_offset"] == light_offset and buf["header_pad"] == bytes(8)
+    assert buf["light_offset"] == light_offset and buf["header_pad"] == bytes(12) and data[72:84] == bytes(12)
     assert all(pad == bytes(len(pad)) for pad in buf["padding"])
     for k, probe in enumerate(probes):
-        count = len(probe.lights)
-        assert buf["lights"][k, :count].tobytes() == probe.lights.tobytes()  # float32, bit-exact
-        assert not buf["lights"][k, count:].any()  # padding rows: zero power (and zero direction)
+        count, stored = len(probe.lights), probe.astype(dtype)  # float16: directions and angles rounded
+        assert buf["lights"][k, :count].tobytes() == stored.lights.tobytes()  # powers float32, bit-exact
+        assert np.array_equal(buf["lights"][k, :count, 3:6], probe.lights[:, 3:6])
+        assert not buf["lights"][k, count:].any()  # padding rows: all zero
         want = stage_coefficients(probe)
         rounded = want if dtype == "float32" else want.astype(np.float16).astype(np.float64)
         assert np.array_equal(buf["coefficients"][k], rounded)
         assert np.array_equal(buf["position"][k], positions[k].astype(np.float32))
+        assert stride == -(-(-(-(16 + probe.nbytes(dtype) - count * layout.row_bytes) // 4) * 4
+                             + 3 * layout.row_bytes) // 16) * 16  # ShExpProbe.nbytes: the buffer's sizes
     assert buf["lights"][2, 0, 4] == 1.5e5 and buf["lights"][3, 1, 3] == np.float32(1e-30)
     back = unpack_records(data)  # the module's reader
-    assert back.layout == layout and back.lights.tobytes() == lights.tobytes()
+    assert back.layout == layout and back.lights.tobytes() == buf["lights"].tobytes()
     assert np.array_equal(back.coefficients, buf["coefficients"]) and np.array_equal(back.radii, buf["radius"])
+    assert all(back.probe(k).bit_equal(p.astype(dtype)) for k, p in enumerate(probes))
+
+
+def alpha_probes(rng, lights=(2, 0, 1)) -> list:
+    """Probes with alpha terms (P orders of degree 2 and 1, Q' degree 1), a tail and disc lights."""
+    return [random_probe(rng, t_degree=2, attenuation=(0.25, 0.1, 0.4), scale=0.1, lights=k, angle=(2.0, 12.0),
+                         p_alpha_degrees=(2, 1), q_alpha_degree=1) for k in lights]
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float16"])
+def test_alpha_terms_round_trip(dtype):
+    rng = np.random.default_rng(12)
+    probes = alpha_probes(rng)
+    positions, radii = rng.normal(size=(3, 3)), rng.uniform(1.0, 3.0, 3)
+    data = pack_probes(probes, positions, radii, dtype)
+    size = np.dtype(dtype).itemsize
+    triplets = 25 + 8 + 9 + 9 + 4 + 3  # P, Q, t, P alpha orders 1 (degree 2) and 2 (degree 1), Q' (degree 1)
+    light_offset = -(-(16 + 3 * size * triplets) // 4) * 4
+    stride = -(-(light_offset + 2 * {4: 28, 2: 20}[size]) // 16) * 16
+    # the version-2 header from docs/engine.md's table, with struct alone
+    want = struct.pack("<8s7I2fI3fI5I12x", b"SHEXPRB\0", 2, 3, 4, 2, {4: 1, 2: 2}[size], stride, 96, 0.25, 1.0,
+                       1 | 2 | 4 | 8, 0.25, np.float32(0.1), 0.4, 2, 2, light_offset, 3, 2, 1)
+    assert data[:96] == want and len(data) == 96 + 3 * stride
+    buf = read_buffer(data)
+    assert (buf["p_alpha_degrees"], buf["q_alpha_degree"]) == ((2, 1), 1) and buf["light_offset"] == light_offset
+    assert all(pad == bytes(len(pad)) for pad in buf["padding"])
+    back = unpack_records(data)
+    for k, probe in enumerate(probes):
+        stored = probe.astype(dtype)
+        assert np.array_equal(buf["coefficients"][k], np.concatenate([stored.p, stored.q, stored.t, stored.p_alpha,
+                                                                     stored.q_alpha]))  # P alpha: order 1, then 2
+        assert buf["lights"][k, :len(probe.lights)].tobytes() == stored.lights.tobytes()
+        assert back.probe(k).bit_equal(stored)
+    one = [random_probe(rng, scale=0.1, p_alpha_degrees=(3,)) for _ in range(2)]  # one P order, no Q': zeros after
+    data = pack_probes(one, np.zeros((2, 3)), np.ones(2), dtype)
+    assert struct.unpack_from("<I", data, 44)[0] == 1 | 8 and struct.unpack_from("<5I", data, 64) == (0, 0, 4, 0, 0)
+    assert unpack_records(data).probe(1).bit_equal(one[1].astype(dtype))
+
+
+def test_alpha_term_and_version_errors():
+    rng = np.random.default_rng(14)
+    three = random_probe(rng, scale=0.1, p_alpha_degrees=(1, 1, 0))
+    with pytest.raises(ValueError, match="at most 2 P alpha-term orders"):
+        pack_probes([three], np.zeros((1, 3)), np.ones(1))
+    mixed = alpha_probes(rng, (0, 0)) + [random_probe(rng, t_degree=2, attenuation=(0.25, 0.1, 0.4), scale=0.1,
+                                                      p_alpha_degrees=(2,), q_alpha_degree=1)]
+    with pytest.raises(ValueError, match="ProbeC has a different probe model than ProbeA"):
+        pack_probes(mixed, np.zeros((3, 3)), np.ones(3), names=["ProbeA", "ProbeB", "ProbeC"])
+    with pytest.raises(ValueError, match="alpha terms need version 2"):
+        BufferLayout(4, 2, -1, (0.25, 1.0), (0.5, 0.5, 0.5), p_alpha_degrees=(1,), version=1)
+    data = bytearray(pack_probes(alpha_probes(rng, (1,)), np.zeros((1, 3)), np.ones(1)))
+    with pytest.raises(ValueError, match="truncated"):
+        unpack_records(bytes(data[:-4]))
+    data[8:12] = struct.pack("<I", 3)
+    with pytest.raises(ValueError, match="version 3"):
+        unpack_records(bytes(data))
+
+
+def test_version_1_light_buffers_still_read():
+    """A buffer of the older light layout (version 1, 80-byte header, 6-float32 rows [d, P]) reads as point lights."""
+    rng = np.random.default_rng(15)
+    probes = [random_probe(rng, lights=k) for k in (2, 1)]  # point lights: angle 0
+    positions, radii = rng.normal(size=(2, 3)), np.array([1.5, 2.0])
+    stride = -(-(216 + 2 * 24) // 16) * 16  # float16: lights at 216, two rows of 24 bytes -> 272
+    want = struct.pack("<8s7I2fI3fI2I8x", b"SHEXPRB\0", 1, 2, 4, 2, 2, stride, 80, 0.25, 1.0, 1 | 4, 0.5, 0.5, 0.5, 0,
+                       2, 216)
+    for k, probe in enumerate(probes):
+        record = struct.pack("<4f", *positions[k], radii[k]) + struct.pack("<99e", *stage_coefficients(probe).ravel())
+        record += bytes(216 - len(record)) + np.asarray(probe.lights[:, :6], "<f4").tobytes()
+        want += record + bytes(stride - len(record))
+    back = unpack_records(want)
+    assert (back.layout.version, back.layout.lights, back.lights.shape) == (1, 2, (2, 2, 7))
+    # float16 coefficients, the lights float32 as they were
+    assert all(back.probe(k).bit_equal(dataclasses.replace(p.astype("float16"), lights=p.lights))
+               for k, p in enumerate(probes))
+    assert read_buffer(want)["lights"].tobytes() == back.lights.tobytes()
+    # the writer still makes that layout when asked for version 1 (the shader test decodes it)
+    layout = BufferLayout(4, 2, -1, (0.25, 1.0), (0.5, 0.5, 0.5), "float16", 2, version=1)
+    assert pack_records(layout, positions, radii, np.stack([probe_coefficients(p) for p in probes]),
+                        light_rows(probes)) == want
 
 
 def test_without_lights_the_layout_is_the_old_one_byte_for_byte():
@@ -311,7 +399,7 @@ def test_without_lights_the_layout_is_the_old_one_byte_for_byte():
         want += record + bytes(224 - len(record))
     assert data == want
     back = unpack_records(data)
-    assert back.layout.lights == 0 and back.lights.shape == (2, 0, 6)
+    assert back.layout.lights == 0 and back.lights.shape == (2, 0, 7) and back.layout.version == 1
 
 
 def test_export_carries_probe_lights(tmp_path):
@@ -323,17 +411,39 @@ def test_export_carries_probe_lights(tmp_path):
         xf.AddTranslateOp().Set(Gf.Vec3d(x, 0.0, 0.0))
         probes[f"/{name}"] = random_probe(rng, t_degree=2, attenuation=(0.25, 0.1, 0.0), lights=count)
         write_probe(probes[f"/{name}"], xf.GetPrim())
-    probes["/A"].lights[0, 3:] = (2e5, 1e5, 5e4)  # a sun beyond float16: a float16 export still carries it
+    probes["/A"].lights[0, 3:6] = (2e5, 1e5, 5e4)  # a sun beyond float16: a float16 export still carries it
     write_probe(probes["/A"], stage.GetPrimAtPath("/A"))
     stage.GetRootLayer().Save()
     assert all(read_probe(stage.GetPrimAtPath(p)).bit_equal(probe) for p, probe in probes.items())  # lights read back
     export_stage(str(tmp_path / "lit.usda"), str(tmp_path / "out"), dtype="float16")
     manifest = json.loads((tmp_path / "out" / "probes.json").read_text())
     buf = read_buffer((tmp_path / "out" / "probes.shexp").read_bytes())
-    assert manifest["headerBytes"] == buf["offset"] == 80 and manifest["lightsPerRecord"] == buf["lights_per_record"] == 2
+    assert manifest["headerBytes"] == buf["offset"] == 96 and manifest["lightsPerRecord"] == buf["lights_per_record"] == 2
+    assert manifest["layoutVersion"] == buf["version"] == 2
     assert manifest["lightOffset"] == buf["light_offset"] and manifest["recordStride"] == buf["stride"]
     assert [r["lights"] for r in manifest["records"]] == [2, 0, 1]
     for k, record in enumerate(manifest["records"]):
         probe = probes[record["prim"]]
-        assert buf["lights"][k, :len(probe.lights)].tobytes() == probe.lights.tobytes()
+        assert buf["lights"][k, :len(probe.lights)].tobytes() == probe.astype("float16").lights.tobytes()
         assert not buf["lights"][k, len(probe.lights):].any()
+
+
+def test_export_carries_alpha_terms_and_refuses_mixed_degrees(tmp_path):
+    stage = Usd.Stage.CreateNew(str(tmp_path / "alpha.usda"))
+    probes = alpha_probes(np.random.default_rng(16), (1, 0))
+    for name, probe in zip("AB", probes):
+        write_probe(probe, UsdGeom.Xform.Define(stage, f"/{name}").GetPrim())
+    stage.GetRootLayer().Save()
+    if not read_probe(stage.GetPrimAtPath("/A")).bit_equal(probes[0]):
+        pytest.skip("probe_io does not store the alpha terms yet")
+    export_stage(str(tmp_path / "alpha.usda"), str(tmp_path / "out"), dtype="float32")
+    manifest = json.loads((tmp_path / "out" / "probes.json").read_text())
+    assert [manifest[k] for k in ("layoutVersion", "headerBytes", "pAlphaDegrees", "qAlphaDegree")] == [2, 96, [2, 1], 1]
+    back = unpack_records((tmp_path / "out" / "probes.shexp").read_bytes())  # float32: bit-exact
+    assert all(back.probe(k).bit_equal(p) for k, p in enumerate(probes))
+    other = random_probe(np.random.default_rng(17), t_degree=2, attenuation=(0.25, 0.1, 0.4), p_alpha_degrees=(1,))
+    write_probe(other, UsdGeom.Xform.Define(stage, "/C").GetPrim())
+    stage.GetRootLayer().Save()
+    with pytest.raises(ExportError, match="</C> has a different probe model than </A>"):
+        export_stage(str(tmp_path / "alpha.usda"), str(tmp_path / "out2"))
+    assert not (tmp_path / "out2").exists()

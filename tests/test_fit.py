@@ -154,10 +154,14 @@ def test_a_record_from_before_the_tail_and_attenuation_reads_as_the_model_it_was
     assert settings.seed == 3 and settings.alpha_range == (0.25, 1.0)
     assert settings == FitSettings(**{**old, "alpha_range": (0.25, 1.0)}, t_degree=TALK.t_degree,
                                    p_attenuation=0.5, q_attenuation=0.5, t_attenuation=0.5, alpha_emphasis=0.0,
-                                   lights=0)
+                                   lights=0, p_alpha_degrees=(), q_alpha_degree=-1)
     # a layer from before the probe lights (tail and attenuation recorded) was fitted without lights
     tail_era = {**old, "t_degree": 2, "p_attenuation": 0.25, "q_attenuation": 0.1, "t_attenuation": 0.0}
     assert FitSettings.from_record(tail_era).lights == 0
+    # ... and one from before the alpha terms (lights recorded) without them; a recorded list reads as a tuple
+    light_era = {**tail_era, "lights": 6, "light_threshold": 3.0, "light_radius": 8.0, "light_min_share": 0.005}
+    assert (FitSettings.from_record(light_era).p_alpha_degrees, FitSettings.from_record(light_era).q_alpha_degree) == ((), -1)
+    assert FitSettings.from_record({**light_era, "p_alpha_degrees": [2, 1]}).p_alpha_degrees == (2, 1)
     with pytest.raises(ValueError, match="unknown fit settings"):
         FitSettings.from_record({**old, "lobes": 2})
 

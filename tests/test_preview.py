@@ -489,7 +489,7 @@ def test_probe_lights_in_statistics_legend_and_plugin_report(tmp_path):
     from usd_shexp.usd.usdview_plugin import statistics_report
 
     stage = Usd.Stage.CreateNew(str(tmp_path / "lit.usda"))
-    lights = np.array([[0, 1, 0, 3e4, 2.5e4, 2e4], [0.6, 0, 0.8, 1.5, 1.25, 1], [0, 0, -1, 0.1, 0.2, 0.3]], np.float32)
+    lights = np.array([[0, 1, 0, 3e4, 2.5e4, 2e4, 0.53], [0.6, 0, 0.8, 1.5, 1.25, 1, 12.0], [0, 0, -1, 0.1, 0.2, 0.3, 0]], np.float32)
     lit = make_probe(4)
     lit.lights = lights
     write_probe(lit, UsdGeom.Xform.Define(stage, "/World/Lit").GetPrim())

@@ -1,13 +1,14 @@
-"""Probe lights: the point-light terms, their extraction before the fit, and what they buy on the QA protocol."""
+"""Probe lights: the disc-light terms, their extraction before the fit, and what they buy on the QA protocol."""
 
 import numpy as np
 import pytest
 
 from usd_shexp import Environment, qa
 from usd_shexp.fit import FitSettings, Fitter
-from usd_shexp.light_separation import extract_lights
+from usd_shexp.disc_light import light_terms as exact_disc_terms
+from usd_shexp.light_separation import SeparatedLight, extract_lights
 from usd_shexp.probe import ShExpProbe
-from usd_shexp.probe_lights import light_terms
+from usd_shexp.probe_lights import disc_directions, light_terms
 from usd_shexp.quadrature_kernel import texel_terms
 from usd_shexp.reference import reflectance_terms
 from usd_shexp.sampling import tangent_frames
@@ -48,19 +49,46 @@ def test_light_terms_are_the_reference_integrand_for_one_direction():
         np.testing.assert_allclose(e1, k1[0], rtol=1e-9, atol=1e-12)
     below = (n @ SUN) < 0
     assert np.all(light_terms(lights[:1], n[below], v[below], np.full(below.sum(), 0.5))[0] == 0.0)
+    # angle 0 in a 7-float row is the same point light
+    seven = np.concatenate([lights, np.zeros((2, 1))], axis=1)
+    np.testing.assert_array_equal(light_terms(seven, n, v, np.full(400, 0.5))[0], light_terms(lights, n, v, np.full(400, 0.5))[0])
+
+
+def test_the_twelve_node_disc_rule_has_the_disc_s_moments_and_converges_to_the_exact_disc():
+    d = SUN
+    for angle in (2.0, 10.0, 30.0):
+        nodes = disc_directions(d, angle)
+        c = np.cos(np.radians(angle / 2))
+        np.testing.assert_allclose(np.linalg.norm(nodes, axis=1), 1.0, rtol=0, atol=1e-12)
+        # two Gauss-Legendre nodes in mu integrate mu and mu^2 exactly; six azimuths cancel the mean tangent
+        np.testing.assert_allclose(np.mean(nodes @ d), (1 + c) / 2, rtol=1e-12)
+        np.testing.assert_allclose(np.mean((nodes @ d) ** 2), (1 + c + c * c) / 3, rtol=1e-12)
+        np.testing.assert_allclose(nodes.mean(axis=0), (1 + c) / 2 * d, atol=1e-12)
+        assert np.all(nodes @ d >= c - 1e-12)
+    n, v = _views(2000, seed=3)
+    power = np.array([2.0, 1.0, 0.5])
+    for angle, alpha, tol in ((10.0, 0.25, 0.015), (10.0, 0.6, 0.002), (20.0, 0.25, 0.03)):  # measured .0075 .0004 .014
+        mine = light_terms(np.array([[*d, *power, angle]]), n, v, np.full(2000, alpha))
+        ((e0, e1),) = exact_disc_terms(SeparatedLight(d, power, angle), n, v, [alpha], 64, 128)
+        point = light_terms(np.array([[*d, *power]]), n, v, np.full(2000, alpha))
+        err = np.sqrt(np.mean((mine[0] - e0) ** 2) / np.mean(e0 ** 2))
+        err_point = np.sqrt(np.mean((point[0] - e0) ** 2) / np.mean(e0 ** 2))
+        assert err < tol and err < 0.2 * err_point, (angle, alpha, err, err_point)  # the point: .11 .015 .33
 
 
 def test_extraction_finds_the_sun_and_leaves_an_overcast_sky_alone():
     env = _sun_sky()
     residual, lights = extract_lights(env, 4, threshold=20.0, radius=12.0)
-    assert lights.shape == (1, 6)  # one peak; the sky never reaches 20x the mean
+    assert lights.shape == (1, 7)  # one peak; the sky never reaches 20x the mean
     assert np.degrees(np.arccos(np.clip(lights[0, :3] @ SUN, -1, 1))) < 0.5
     w = env.solid_angles()
     # power is conserved: what left the capture is in the light
-    np.testing.assert_allclose((env.radiance() - residual.radiance()).T.astype(np.float64) @ w, lights[0, 3:], rtol=1e-5)
+    np.testing.assert_allclose((env.radiance() - residual.radiance()).T.astype(np.float64) @ w, lights[0, 3:6], rtol=1e-5)
+    # the angle: a uniform 2-degree-radius disc (4 degrees across), up to the face-32 texels along its rim
+    assert 3.4 < lights[0, 6] < 4.6, lights[0]
     overcast = Environment.constant((0.3, 0.3, 0.3), face_size=16)
     same, none = extract_lights(overcast, 4, threshold=20.0, radius=12.0)
-    assert none.shape == (0, 6) and same is overcast
+    assert none.shape == (0, 7) and same is overcast
 
 
 def test_a_peak_below_the_minimum_share_of_the_power_stays_in_the_residual():
@@ -78,11 +106,11 @@ def test_a_peak_below_the_minimum_share_of_the_power_stays_in_the_residual():
     share = float(((luminance - level) * w)[spot].sum() / (luminance @ w))  # the lamp's excess, as a share
     assert 0.0005 < share < 0.05
     both = extract_lights(env, 4, 20.0, 12.0, min_share=0.0)[1]
-    assert both.shape == (2, 6) and np.degrees(np.arccos(both[1, :3] @ lamp)) < 1.0
+    assert both.shape == (2, 7) and np.degrees(np.arccos(both[1, :3] @ lamp)) < 1.0
     residual, only_sun = extract_lights(env, 4, 20.0, 12.0, min_share=1.5 * share)
     np.testing.assert_array_equal(only_sun, both[:1])
     np.testing.assert_array_equal(residual.radiance()[spot], env.radiance()[spot])
-    assert extract_lights(env, 4, 20.0, 12.0, min_share=0.5 * share)[1].shape == (2, 6)
+    assert extract_lights(env, 4, 20.0, 12.0, min_share=0.5 * share)[1].shape == (2, 7)
 
 
 def test_a_probe_with_lights_reproduces_a_sunny_sky_far_better_than_without():
@@ -91,7 +119,7 @@ def test_a_probe_with_lights_reproduces_a_sunny_sky_far_better_than_without():
     settings = FitSettings(samples=2048, target_face=8)
     with_lights = Fitter(settings).fit(env)
     without = Fitter(FitSettings(samples=2048, target_face=8, lights=0)).fit(env)
-    assert with_lights.lights.shape == (1, 6) and without.lights.shape == (0, 6)
+    assert with_lights.lights.shape == (1, 7) and without.lights.shape == (0, 7)
     gold = np.asarray(qa.MATERIALS["gold"])
     for alpha in (0.25, 0.49, 1.0):
         e0, e1 = reflectance_terms(env, n, v, alpha)
@@ -102,12 +130,15 @@ def test_a_probe_with_lights_reproduces_a_sunny_sky_far_better_than_without():
 
 def test_lights_round_trip_and_bad_lights_are_refused():
     probe = ShExpProbe(p=np.zeros((1, 3)), q=np.zeros((0, 3)), p_degree=0, q_degree=0,
-                       lights=[[*SUN, 1.5, 2.5, 3.5]])
+                       lights=[[*SUN, 1.5, 2.5, 1e6, 7.3]])
     back = ShExpProbe.from_json(probe.to_json())
     assert back.bit_equal(probe) and back.lights.dtype == np.float32
-    assert probe.astype(np.float16).lights.tobytes() == probe.lights.tobytes()  # lights stay float32
-    assert probe.nbytes() == 3 * 4 + 6 * 4
-    for bad in ([[0.0, 0.0, 2.0, 1.0, 1.0, 1.0]], [[*SUN, -1.0, 0.0, 0.0]], [[*SUN, np.nan, 0.0, 0.0]]):
+    half = probe.astype(np.float16).lights
+    assert half[0, 3:6].tobytes() == probe.lights[0, 3:6].tobytes()  # powers stay float32 (1e6 > float16's range)
+    np.testing.assert_array_equal(half[0, [0, 1, 2, 6]], probe.lights[0, [0, 1, 2, 6]].astype(np.float16))
+    assert probe.nbytes() == 3 * 4 + 7 * 4 and probe.nbytes("float16") == 3 * 2 + 4 * 2 + 3 * 4
+    for bad in ([[0.0, 0.0, 2.0, 1.0, 1.0, 1.0]], [[*SUN, -1.0, 0.0, 0.0]], [[*SUN, np.nan, 0.0, 0.0]],
+                [[*SUN, 1.0, 1.0, 1.0, 181.0]], [[*SUN, 1.0, 1.0, 1.0, -1.0]]):
         with pytest.raises(ValueError, match="lights"):
             ShExpProbe(p=np.zeros((1, 3)), q=np.zeros((0, 3)), p_degree=0, q_degree=0, lights=bad)
 
@@ -134,8 +165,11 @@ def _extract_by_brute_force(env: Environment, count: int, threshold: float, radi
         rad[pick] = (original - excess).astype(np.float32)
         lum[pick] = rad[pick].astype(np.float64) @ np.array([0.2126, 0.7152, 0.0722])
         u = (excess @ np.array([0.2126, 0.7152, 0.0722])) * w[pick]
-        lights.append(np.concatenate([u @ dirs[pick] / np.linalg.norm(u @ dirs[pick]), excess.T @ w[pick]]))
-    return rad, np.asarray(lights, np.float32).reshape(-1, 6)
+        d = u @ dirs[pick] / np.linalg.norm(u @ dirs[pick])
+        mean_cos = u @ ((dirs[pick] @ d) * (1.0 - w[pick] / (4.0 * np.pi))) / u.sum()  # texels as caps
+        angle = 2.0 * np.degrees(np.arccos(np.clip(2.0 * mean_cos - 1.0, -1.0, 1.0)))
+        lights.append(np.concatenate([d, excess.T @ w[pick], [angle]]))
+    return rad, np.asarray(lights, np.float32).reshape(-1, 7)
 
 
 def test_extraction_at_a_low_threshold_is_the_brute_force_algorithm():

@@ -23,9 +23,8 @@ from pxr import Plug, Sdf, Usd, UsdGeom, Vt  # conftest.py registered the plugin
 
 from usd_shexp import ShExpProbe
 from usd_shexp.plugins import PluginRegistrationError, plugin_paths, register_plugins
-from usd_shexp.usd.probe_io import (
-    MODEL_FALLBACKS, ProbeDataError, author_spec, names, read_probe, read_spec, write_probe,
-)
+from usd_shexp.usd.probe_io import MODEL_FALLBACKS, ProbeDataError, names, read_probe, write_probe
+from usd_shexp.usd.probe_specs import author_spec, read_spec
 
 REPO = Path(__file__).resolve().parent.parent
 RESOURCES = REPO / "plugins" / "usdShExp" / "resources"
@@ -42,15 +41,20 @@ def run_python(code: str, env_extra: dict | None = None, cwd=None) -> subprocess
 
 
 def random_lights(rng, count: int) -> np.ndarray:
-    """``(count, 6)`` float32 lights: unit directions (normalised in float64), powers spanning decades."""
+    """``(count, 7)`` float32 lights: unit directions (normalised in float64), powers spanning decades,
+    angular diameters 0 to 30 degrees (the first a point light)."""
     d = rng.standard_normal((count, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    return np.concatenate([d, 10.0 ** rng.uniform(-2, 5, (count, 3))], axis=1).astype(np.float32)
+    angles = rng.uniform(0.0, 30.0, (count, 1)) * (np.arange(count) > 0)[:, None]
+    return np.concatenate([d, 10.0 ** rng.uniform(-2, 5, (count, 3)), angles], axis=1).astype(np.float32)
 
 
-def random_probe(p_degree=4, q_degree=2, seed=0, t_degree=1, lights=2) -> ShExpProbe:
+def random_probe(p_degree=4, q_degree=2, seed=0, t_degree=1, lights=2, alpha_terms=((2, 1), 1)) -> ShExpProbe:
     rng = np.random.default_rng(seed)
     n_t = (t_degree + 1) ** 2 if t_degree >= 0 else 0
+    pa_degrees, qa_degree = alpha_terms or ((), -1)
+    n_pa = sum((d + 1) ** 2 for d in pa_degrees)
+    n_qa = (qa_degree + 1) ** 2 - 1 if qa_degree >= 1 else 0
     lo = np.float32(rng.uniform(0.05, 0.5))
     hi = np.float32(rng.uniform(0.6, 1.0))
     return ShExpProbe(
@@ -67,6 +71,10 @@ def random_probe(p_degree=4, q_degree=2, seed=0, t_degree=1, lights=2) -> ShExpP
         t=rng.standard_normal((n_t, 3)).astype(np.float32) * 0.5,
         t_degree=t_degree,
         lights=random_lights(rng, lights),
+        p_alpha=rng.standard_normal((n_pa, 3)).astype(np.float32),
+        p_alpha_degrees=pa_degrees,
+        q_alpha=rng.standard_normal((n_qa, 3)).astype(np.float32) * 0.3,
+        q_alpha_degree=qa_degree,
     )
 
 
@@ -118,6 +126,11 @@ LIGHT_PROBE_PROPERTIES = {
     names.T: ("color3f[]", False, []),
     names.LIGHT_DIRECTIONS: ("vector3f[]", False, []),
     names.LIGHT_POWERS: ("color3f[]", False, []),
+    names.LIGHT_ANGLES: ("float[]", False, []),
+    names.P_ALPHA_DEGREES: ("int[]", True, []),
+    names.P_ALPHA: ("color3f[]", False, []),
+    names.Q_ALPHA_DEGREE: ("int", True, -1),
+    names.Q_ALPHA: ("color3f[]", False, []),
     names.P_ATTENUATION: ("float", True, 0.5),
     names.Q_ATTENUATION: ("float", True, 0.5),
     names.T_ATTENUATION: ("float", True, 0.5),
@@ -187,27 +200,55 @@ def test_docs_say_what_the_light_numbers_mean():
         assert phrase in directions, phrase
     for phrase in ("integral of the light's radiance over its solid angle", "radiance x sr, >= 0",
                    "illuminance at normal incidence of the equivalent directional light", "colour space of shexp:p",
-                   "GGX directional light", "docs/method.md", "E0 += P_k D(n.h_k) V(n.v, n.d_k) max(n.d_k, 0)",
-                   "(1 - v.h_k)^5", "h_k = normalize(v + d_k)", "Empty (the fallback) means no lights"):
+                   "GGX directional lights", "docs/schema.md", "E0 += P_k / 12 D(n.h) V(n.v, n.l_kj) max(n.l_kj, 0)",
+                   "(1 - v.h)^5", "h = normalize(v + l_kj)", "Empty (the fallback) means no lights"):
         assert phrase in powers, phrase
-    assert "point lights" in " ".join(definition.GetDocumentation().split())
+    angles = doc(names.LIGHT_ANGLES)
+    for phrase in ("Angular diameter in degrees", "0 to 180", "inputs:angle", "c = cos(angle / 2)",
+                   "(j + 1/2) pi / 3", "t1 = normalize(d x e)", "0 is a point light", "empty (the fallback)"):
+        assert phrase in angles, phrase
+    assert "disc lights" in " ".join(definition.GetDocumentation().split())
+    for name, phrase in ((names.P_ALPHA, "p_i + phi pa_1,i + phi^2 pa_2,i"), (names.P_ALPHA_DEGREES, "phi = (2 alpha"),
+                         (names.Q_ALPHA, "phi g_l(alpha; qAttenuation) Y_i(h_r) qa_i")):
+        assert phrase in doc(name), name
 
 
 def test_a_probe_without_the_new_attributes_reads_as_the_talks_model(tmp_path):
     """A layer written before the tail and attenuation attributes existed (plain attributes only)."""
     stage, prim = new_xform(tmp_path)
-    probe = random_probe(t_degree=-1, lights=0)
+    probe = random_probe(t_degree=-1, lights=0, alpha_terms=None)
     probe.attenuation = (0.5, 0.5, 0.5)
     write_probe(probe, prim)
     for name in (names.T_DEGREE, names.T, names.P_ATTENUATION, names.Q_ATTENUATION, names.T_ATTENUATION,
-                 names.LIGHT_DIRECTIONS, names.LIGHT_POWERS):
+                 names.LIGHT_DIRECTIONS, names.LIGHT_POWERS, names.LIGHT_ANGLES, names.P_ALPHA_DEGREES, names.P_ALPHA,
+                 names.Q_ALPHA_DEGREE, names.Q_ALPHA):
         assert prim.RemoveProperty(name)
     stage, prim = reopen(stage)
     assert not prim.GetAttribute(names.LIGHT_POWERS).HasAuthoredValue()
     back = read_probe(prim)
     assert back.t_degree == -1 and back.t.shape == (0, 3) and back.attenuation == (0.5, 0.5, 0.5)
-    assert back.lights.shape == (0, 6) and back.lights.dtype == np.float32
+    assert back.lights.shape == (0, 7) and back.lights.dtype == np.float32
+    assert (back.p_alpha_degrees, back.q_alpha_degree, back.p_alpha.shape, back.q_alpha.shape) == ((), -1, (0, 3), (0, 3))
     assert back.bit_equal(probe)
+
+
+def test_lights_without_angles_read_as_point_lights_and_bad_alpha_terms_are_refused(tmp_path):
+    """A layer from before the lights had an angle; alpha-term arrays whose lengths do not match their degrees."""
+    stage, prim = new_xform(tmp_path)
+    probe = random_probe(lights=3)
+    write_probe(probe, prim)
+    assert prim.RemoveProperty(names.LIGHT_ANGLES)
+    back = read_probe(prim)
+    np.testing.assert_array_equal(back.lights[:, :6], probe.lights[:, :6])
+    assert np.all(back.lights[:, 6] == 0.0)
+    prim.GetAttribute(names.P_ALPHA).Set(Vt.Vec3fArray.FromNumpy(probe.p_alpha[:-1]))
+    with pytest.raises(ProbeDataError, match=r"<Probe>\.shexp:pAlpha: has 12 entries, expected 13 for shexp:pAlphaDegrees"
+                                             .replace("<Probe>", "</World/Probe>")):
+        read_probe(prim)
+    prim.GetAttribute(names.P_ALPHA).Set(Vt.Vec3fArray.FromNumpy(probe.p_alpha))
+    prim.GetAttribute(names.Q_ALPHA_DEGREE).Set(0)
+    with pytest.raises(ProbeDataError, match="shexp:qAlphaDegree: must be -1"):
+        read_probe(prim)
 
 
 def test_fallbacks_on_a_prim_and_where_the_apis_apply(tmp_path):
@@ -243,12 +284,15 @@ def test_round_trip_is_bit_identical(tmp_path, fmt, degrees):
     assert back.color_space == "lin_rec709_scene"
     assert back.extra == probe.extra
     assert back.t_degree == probe.t_degree and back.attenuation == probe.attenuation
-    assert back.lights.dtype == np.float32 and back.lights.shape == (degrees[3], 6)
+    assert back.lights.dtype == np.float32 and back.lights.shape == (degrees[3], 7)
     assert back.lights.tobytes() == probe.lights.tobytes()
+    assert back.p_alpha.tobytes() == probe.p_alpha.tobytes() and back.q_alpha.tobytes() == probe.q_alpha.tobytes()
+    assert (back.p_alpha_degrees, back.q_alpha_degree) == ((2, 1), 1) and back.p_alpha.shape == (13, 3)
 
 
-def test_lights_are_two_attributes_on_disk_and_in_the_bake_layer(tmp_path):
-    """Directions as vector3f[], powers as color3f[] in the coefficients' colour space; the Sdf writer agrees."""
+def test_lights_are_three_attributes_on_disk_and_in_the_bake_layer(tmp_path):
+    """Directions as vector3f[], powers as color3f[] in the coefficients' colour space, angles as float[];
+    the Sdf writer agrees."""
     probe = random_probe(seed=9, lights=3)
     probe.color_space = "lin_ap1_scene"
     stage, prim = new_xform(tmp_path)
@@ -257,9 +301,11 @@ def test_lights_are_two_attributes_on_disk_and_in_the_bake_layer(tmp_path):
     layer = Sdf.Layer.FindOrOpen(str(tmp_path / "probes.usda"))
     directions = layer.GetAttributeAtPath(f"/World/Probe.{names.LIGHT_DIRECTIONS}")
     powers = layer.GetAttributeAtPath(f"/World/Probe.{names.LIGHT_POWERS}")
-    assert (str(directions.typeName), str(powers.typeName)) == ("vector3f[]", "color3f[]")
+    angles = layer.GetAttributeAtPath(f"/World/Probe.{names.LIGHT_ANGLES}")
+    assert (str(directions.typeName), str(powers.typeName), str(angles.typeName)) == ("vector3f[]", "color3f[]", "float[]")
     assert np.asarray(directions.default, np.float32).tobytes() == probe.lights[:, :3].tobytes()
-    assert np.asarray(powers.default, np.float32).tobytes() == probe.lights[:, 3:].tobytes()
+    assert np.asarray(powers.default, np.float32).tobytes() == probe.lights[:, 3:6].tobytes()
+    assert np.asarray(angles.default, np.float32).tobytes() == np.ascontiguousarray(probe.lights[:, 6]).tobytes()
     assert powers.GetInfo("colorSpace") == "lin_ap1_scene"
     back = read_probe(prim)
     assert back.bit_equal(probe) and back.color_space == "lin_ap1_scene"

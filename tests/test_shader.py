@@ -10,8 +10,9 @@ views, the light below the horizon and grazing it).  A missing GL context is
 a failure, never a skip.
 
 Budgets (docs/engine.md): float32 records match within 1e-3 relative; float16
-records match the float16-rounded probe within 1e-3 and the float32 probe
-within the worst case of the rounding (:func:`float16_budget`).
+records match the float16-rounded probe within 1e-3 and, for probes without
+lights (float16 rounds the lights' directions too), the float32 probe within
+the worst case of the rounding (:func:`float16_budget`).
 """
 
 from __future__ import annotations
@@ -31,7 +32,8 @@ register_plugins()
 from engine_fixtures import AUTHORED, probe_stage, random_lights, random_probe, read_buffer  # noqa: E402
 from usd_shexp.export import SHADER_PATH  # noqa: E402
 from usd_shexp.export.dfg_files import dfg_texels  # noqa: E402
-from usd_shexp.export.probe_buffer import layout_of, light_rows, pack_records, probe_coefficients  # noqa: E402
+from usd_shexp.export.probe_buffer import BufferLayout, layout_of, light_rows, pack_probes, pack_records  # noqa: E402
+from usd_shexp.export.probe_buffer import probe_coefficients  # noqa: E402
 from usd_shexp.probe import ShExpProbe  # noqa: E402
 from usd_shexp.probe_lights import light_terms  # noqa: E402
 from usd_shexp.qa import MATERIALS  # noqa: E402
@@ -50,11 +52,16 @@ def float16_budget(probe: ShExpProbe) -> np.ndarray:
     Rounding moves each coefficient by at most ``2^-11 |c| + 2^-25`` (the
     second term for subnormals) and ``|g_l Y_i| <= sqrt((2l+1)/(4 pi))``, so
     ``|delta log| <= beta = sum_i sqrt((2l+1)/(4 pi)) (2^-11 |c_i| + 2^-25)``
-    over P, Q and t, and E (a positive combination of PQ and PQ T) is off by
-    at most ``expm1(beta)``; 1e-5 more for float32 arithmetic.
+    over P, Q, t and the alpha terms (``|phi| <= 1``), and E (a positive
+    combination of PQ and PQ T) is off by at most ``expm1(beta)``; 1e-5 more
+    for float32 arithmetic.  (The lights' float16 directions are not in it:
+    compare probes with lights against the rounded probe.)
     """
     beta = np.zeros(3)
-    blocks = [(probe.p, 0), (probe.q, 1)] + ([(probe.t, 0)] if getattr(probe, "t_degree", -1) >= 0 else [])
+    blocks = [(probe.p, 0), (probe.q, 1), (probe.p_alpha, 0), (probe.q_alpha, 1)]
+    blocks += [(probe.t, 0)] if probe.t_degree >= 0 else []
+    if len(probe.p_alpha):  # order k's block restarts at SH index 0
+        blocks[2:3] = [(b, 0) for b in np.split(probe.p_alpha, np.cumsum([(d + 1) ** 2 for d in probe.p_alpha_degrees])[:-1])]
     for block, first in blocks:
         band = np.floor(np.sqrt(np.arange(len(block)) + first))
         beta += (np.sqrt((2 * band + 1) / (4 * np.pi))[:, None] * (2.0**-11 * np.abs(block) + 2.0**-25)).sum(axis=0)
@@ -151,9 +158,7 @@ def relative_error(got: np.ndarray, want: np.ndarray) -> np.ndarray:
 
 def probe_buffer(probes: list[ShExpProbe], dtype: str) -> bytes:
     """The probes packed by the exporter's writer (positions and radii unused here), lights included."""
-    lights = light_rows(probes)
-    return pack_records(layout_of(probes[0], dtype, lights.shape[1]), np.zeros((len(probes), 3)), np.ones(len(probes)),
-                        np.stack([probe_coefficients(p) for p in probes]), lights)
+    return pack_probes(probes, np.zeros((len(probes), 3)), np.ones(len(probes)), dtype)
 
 
 def sample_sets(probes: list[ShExpProbe], seed: int = 1, samples: int = SAMPLES) -> list[tuple[np.ndarray, ...]]:
@@ -174,12 +179,6 @@ def gpu_evaluate(ctx, buffer: bytes, sets: list[tuple[np.ndarray, ...]]) -> np.n
 
 def numpy_evaluate(probes: list[ShExpProbe], sets) -> np.ndarray:
     return np.concatenate([p.evaluate(*s) for p, s in zip(probes, sets)])
-
-
-def rounded(probe: ShExpProbe, dtype) -> ShExpProbe:
-    """``probe`` with every coefficient block rounded through ``dtype``."""
-    blocks = {k: getattr(probe, k).astype(dtype).astype(np.float32) for k in ("p", "q", "t") if hasattr(probe, k)}
-    return dataclasses.replace(probe, **blocks)
 
 
 def report(name: str, err: np.ndarray) -> None:
@@ -207,7 +206,7 @@ def test_records_match_evaluate(gl, dtype):
     report(f"{dtype} records vs the float32 probe", err)
     assert np.all(np.isfinite(got)) and np.all(err <= budgets(probes, sets, dtype))
     # against the probe rounded to the stored type, decoding adds nothing beyond float32 arithmetic
-    stored = relative_error(got, numpy_evaluate([rounded(p, dtype) for p in probes], sets))
+    stored = relative_error(got, numpy_evaluate([p.astype(dtype) for p in probes], sets))
     report(f"{dtype} records vs the probe rounded to {dtype}", stored)
     assert stored.max() < FLOAT32_BUDGET
 
@@ -274,8 +273,10 @@ def light_views(rng, probe: ShExpProbe, per_case: int = 64):
 @pytest.mark.parametrize("dtype", ["float32", "float16"])
 def test_probe_lights_match_evaluate(gl, dtype):
     rng = np.random.default_rng(13)
-    probes = [random_probe(rng, t_degree=2, attenuation=(0.25, 0.1, 0.0), lights=k) for k in (1, 4, 0, 2)]
-    probes[1].lights[0, 3:] = (9e4, 7e4, 5e4)  # a sun: beyond float16's range, the lights stay float32
+    probes = [random_probe(rng, t_degree=2, attenuation=(0.25, 0.1, 0.0), lights=k, angle=(0.5, 14.0))
+              for k in (1, 4, 0, 2)]
+    probes[1].lights[0, 3:6] = (9e4, 7e4, 5e4)  # a sun: beyond float16's range, the powers stay float32
+    probes[1].lights[1, 6] = 0.0  # a point light among the discs
     views = [light_views(rng, p) for p in probes]
     sets, case = [s for s, _ in views], np.concatenate([c for _, c in views])
     got = gpu_evaluate(gl, probe_buffer(probes, dtype), sets)
@@ -283,8 +284,10 @@ def test_probe_lights_match_evaluate(gl, dtype):
     err = relative_error(got, want)
     for k, name in enumerate(LIGHT_CASES):
         report(f"{dtype} records with lights, {name}", err[case == k])
-    assert np.all(np.isfinite(got)) and np.all(err <= budgets(probes, sets, dtype))
-    stored = relative_error(got, numpy_evaluate([rounded(p, dtype) for p in probes], sets))
+    # float16 records round the lights' directions too, which moves a light's term beyond the coefficients'
+    # bound near the horizon (n.l -> 0) and on sharp lobes: they are held to the rounded probe alone
+    assert np.all(np.isfinite(got)) and (dtype == "float16" or np.all(err <= budgets(probes, sets, dtype)))
+    stored = relative_error(got, numpy_evaluate([p.astype(dtype) for p in probes], sets))
     report(f"{dtype} records with lights vs the probe rounded to {dtype}", stored)
     assert stored.max() < FLOAT32_BUDGET
     # the lights carry the peaks: without them the answer is far off there, and below the horizon they add nothing
@@ -293,6 +296,45 @@ def test_probe_lights_match_evaluate(gl, dtype):
     assert np.median(lit_off[case == 0]) > 0.1 and lit_off[case == 0].max() > 1e3 * FLOAT32_BUDGET
     alone = np.concatenate([np.full(len(s[2]), len(p.lights) == 1) for p, s in zip(probes, sets)])
     assert np.array_equal(unlit[alone & (case == 3)], want[alone & (case == 3)])
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float16"])
+def test_alpha_terms_and_disc_lights_match_evaluate(gl, dtype):
+    """Alpha terms (P orders of degree 2 and 1, Q' of degree 1), a tail and disc lights 2 to 12 degrees wide."""
+    rng = np.random.default_rng(19)
+    probes = [random_probe(rng, t_degree=2, attenuation=(0.25, 0.1, 0.4), scale=0.1, lights=k, angle=(2.0, 12.0),
+                           p_alpha_degrees=(2, 1), q_alpha_degree=1) for k in (2, 0, 3)]
+    views = [light_views(rng, p) for p in probes]
+    sets = [tuple(np.concatenate([a, b]) for a, b in zip(s, r)) for (s, _), r in zip(views, sample_sets(probes, 19, 1024))]
+    peak = np.concatenate([np.r_[c == 0, np.zeros(1024, bool)] if len(p.lights) else np.zeros(len(c) + 1024, bool)
+                           for p, (_, c) in zip(probes, views)])
+    got = gpu_evaluate(gl, probe_buffer(probes, dtype), sets)
+    stored = [p.astype(dtype) for p in probes]
+    want = numpy_evaluate(stored, sets)
+    err = relative_error(got, want)
+    report(f"{dtype} records with alpha terms and disc lights vs the probe rounded to {dtype}", err)
+    assert np.all(np.isfinite(got)) and err.max() < FLOAT32_BUDGET
+    # every new term matters: without either P order, without Q', or with point lights the answer is far off
+    for change in (dict(p_alpha=None, p_alpha_degrees=(), q_alpha=None, q_alpha_degree=-1),
+                   dict(p_alpha=lambda p: p.p_alpha[:9], p_alpha_degrees=(2,)), dict(q_alpha=None, q_alpha_degree=-1)):
+        other = [dataclasses.replace(p, **{k: f(p) if callable(f) else f for k, f in change.items()}) for p in stored]
+        assert relative_error(numpy_evaluate(other, sets), want).max() > 10 * FLOAT32_BUDGET, change
+    points = [dataclasses.replace(p, lights=np.c_[p.lights[:, :6], np.zeros(len(p.lights))]) for p in stored]
+    assert relative_error(numpy_evaluate(points, sets), want)[peak].max() > 100 * FLOAT32_BUDGET
+
+
+def test_version_1_light_buffers_decode(gl):
+    """The older light layout (version 1, 6-float32 rows [d, P]) still decodes, as point lights."""
+    rng = np.random.default_rng(21)
+    probes = [random_probe(rng, lights=k) for k in (1, 2)]
+    layout = BufferLayout(4, 2, -1, (0.25, 1.0), (0.5, 0.5, 0.5), "float16", 2, version=1)
+    buffer = pack_records(layout, np.zeros((2, 3)), np.ones(2), np.stack([probe_coefficients(p) for p in probes]),
+                          light_rows(probes))
+    sets = [light_views(rng, p)[0] for p in probes]
+    want = numpy_evaluate([dataclasses.replace(p.astype("float16"), lights=p.lights) for p in probes], sets)
+    err = relative_error(gpu_evaluate(gl, buffer, sets), want)
+    report("version-1 float16 records with point lights vs the rounded probe", err)
+    assert err.max() < FLOAT32_BUDGET
 
 
 def reference_weights(x: np.ndarray, manifest: dict) -> dict[int, float]:
@@ -337,11 +379,11 @@ def test_blending_at_off_grid_points_matches_numpy(gl, tmp_path, with_lights):
     read = read_buffer(buffer)
     coefficients = read["coefficients"]
     template = next(iter(probes.values()))
-    lights = np.zeros((len(coefficients), 3, 6), dtype=np.float32)  # record k: k % 4 lights, zero rows after
+    lights = np.zeros((len(coefficients), 3, 7), dtype=np.float32)  # record k: k % 4 lights, zero rows after
     if with_lights:
         light_rng = np.random.default_rng(17)
         for k in range(len(lights)):
-            lights[k, :k % 4] = random_lights(light_rng, k % 4)
+            lights[k, :k % 4] = random_lights(light_rng, k % 4, angle=(0.0, 12.0))
         buffer = pack_records(layout_of(template, "float32", 3), read["position"], read["radius"], coefficients, lights)
     vol = manifest["volumes"][0]
     rng = np.random.default_rng(11)
@@ -398,6 +440,8 @@ def test_shipped_sample_exports_and_decodes(gl, tmp_path):
         # the default bake splits the dome's sun off as probe lights: they are decoded too
         assert manifest["lightsPerRecord"] >= 1 and sum(len(p.lights) for p in probes) >= len(probes) // 2
         sets = sample_sets(probes, samples=512)
-        err = relative_error(gpu_evaluate(gl, (bundle / "probes.shexp").read_bytes(), sets), numpy_evaluate(probes, sets))
-        report(f"shipped sample, {dtype}", err)
-        assert np.all(err <= budgets(probes, sets, dtype))
+        got = gpu_evaluate(gl, (bundle / "probes.shexp").read_bytes(), sets)
+        report(f"shipped sample, {dtype}", relative_error(got, numpy_evaluate(probes, sets)))
+        err = relative_error(got, numpy_evaluate([p.astype(dtype) for p in probes], sets))  # float16: lights too
+        report(f"shipped sample, {dtype}, vs the probes rounded to {dtype}", err)
+        assert err.max() < FLOAT32_BUDGET

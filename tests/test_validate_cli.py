@@ -115,7 +115,7 @@ def test_good_stage_passes_and_reports_every_number(qa_run):
         # bytes: an authored chain's own; a built baseline's are the engine's 128 chain, whatever face QA built
         face = 16 if item["path"] == "/World/SkyAuthored" else 128
         assert item["bytes"] == {
-            "she_float32": 720, "she_float16": 360,  # the default model, Lp 5, Lq 3, Lt 2 = 60 RGB coefficients, no lights
+            "she_float32": 780, "she_float16": 390,  # the default model: Lp 4, Lq 3, Lt 2, alpha terms 13 + 3 = 65 RGB, no lights
             "splitsum_bc6h": SplitSum.nbytes_chain(face, "bc6h"), "splitsum_rgba16f": SplitSum.nbytes_chain(face, "rgba16f"),
         }
         assert set(item["mse"]["mse"]) == {"she", "splitsum", "splitsum_same_lights"} and item["summary"]["cases"] == 12
@@ -130,9 +130,9 @@ def test_good_stage_passes_and_reports_every_number(qa_run):
     assert 0 < data["timings"]["qa_shared_s"] < data["timings"]["qa_s"] < data["timings"]["total_s"]
     agg = data["aggregate"]
     assert agg["cases"] == 3 * 6 * 2 and agg["alphas"] == list(qa.QA_ALPHAS) and data["aggregate_same_lights"] == agg
-    assert data["bytes"]["she_float32"]["total"] == 3 * 720
+    assert data["bytes"]["she_float32"]["total"] == 3 * 780
     assert "QA: all 3 of 3 baked probe(s) (2 distinct capture(s)), spheres 8 px" in err
-    assert "bytes per probe: SHE 720 (float32) / 360 (float16)" in err
+    assert "bytes per probe: SHE 780 (float32) / 390 (float16)" in err
 
 
 def test_qa_numbers_are_the_protocols(qa_stage, qa_run):

@@ -1,8 +1,8 @@
-"""``usd-shexp validate``'s two comparisons for probes with point lights: same lights and end to end.
+"""``usd-shexp validate``'s two comparisons for probes with disc lights: same lights and end to end.
 
 A real bake on disk (a dome whose texture is a smooth sky plus an 8-degree
 sun, face-32 OpenEXR captures): with probe lights (the default fit) the sun
-becomes the probe's point light; with ``probe_lights=0`` it stays in the
+becomes the probe's disc light; with ``probe_lights=0`` it stays in the
 coefficients.  The numbers quoted were measured at the small QA settings
 below (spheres 8 px, a face-16 split-sum of 64 samples).
 """
@@ -78,9 +78,10 @@ def test_with_lights_both_comparisons_are_reported_and_same_lights_is_near_1(lit
     assert set(item["mse"]["mse"]) == {"she", "splitsum", SAME}
     same, e2e = np.array(data["aggregate_same_lights"]["ratio"]), np.array(data["aggregate"]["ratio"])
     assert data["aggregate"] == item["summary"] and data["aggregate_same_lights"] == item["summary_same_lights"]
-    # measured: same lights .92 .77 .51 .43 .48 .57; end to end .0064 .0017 .00044 .00035 .00045 .00057
-    assert 0.8 < same[0] < 2.0 and np.all((0.2 < same) & (same < 2.5)), same
-    assert np.all(e2e < 0.02) and np.all(same / e2e > 50), (same, e2e)
+    # measured: same lights 1.72 .75 .28 .14 .11 .16; end to end .00029 .00029 .00016 .0001 .00009 .00015
+    # (8-pixel spheres, a face-16 chain of 64 samples: the sun, a 4-degree disc, is drawn as one by both)
+    assert 0.8 < same[0] < 2.5 and np.all((0.05 < same) & (same < 2.5)), (same, e2e)
+    assert np.all(e2e < 0.002) and np.all(same / e2e > 50), (same, e2e)
     # the split-sum's error is the sun's: with the sun drawn as a light it drops by two orders (measured 120x)
     mse = item["mse"]["mse"]
     assert mse["splitsum"]["gold"][0] > 50 * mse[SAME]["gold"][0]
@@ -123,8 +124,8 @@ def test_without_lights_the_two_comparisons_are_one(baked):
     assert item["mse"]["mse"][SAME] == item["mse"]["mse"]["splitsum"]
     assert item["summary_same_lights"] == item["summary"] and data["aggregate_same_lights"] == data["aggregate"]
     assert data["qa_settings"]["tasks"] == 2  # a reference and one chain: nothing computed twice
-    # the sun left in the coefficients: measured 4.4 at alpha 0.25 against the lit probe's 0.0064 end to end
-    assert 3.0 < data["aggregate"]["ratio"][0] < 6.0
+    # the sun left in the coefficients: measured 1.83 at alpha 0.25 against the lit probe's 0.00029 end to end
+    assert 1.2 < data["aggregate"]["ratio"][0] < 3.0
     assert "(no probe lights: same lights = end to end)" in err
 
 
@@ -150,7 +151,7 @@ def test_split_settings_come_from_the_layer(baked, lit_run, tmp_path):
     code, data, err = validate(edited)
     (item,) = [p for p in data["qa"] if p["mse"]]
     assert item["lights_reproduced"] is False and "threshold 1e+06" in item["same_lights"]
-    assert "redoing the split does not give the point lights of 1 probe(s)" in err
+    assert "redoing the split does not give the disc lights of 1 probe(s)" in err
 
     source = Usd.Stage.Open(str(baked["lit"]))
     probe = read_probe(source.GetPrimAtPath(item["path"]))

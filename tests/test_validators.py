@@ -19,7 +19,8 @@ from pxr import Gf, Plug, Sdf, Usd, UsdGeom, UsdValidation, Vt
 from usd_shexp.probe import ShExpProbe
 from usd_shexp.usd import validators as v
 from usd_shexp.usd.probe_io import (
-    ALPHA_RANGE, CAPTURE, LEGACY_SPLIT_SUM, LIGHT_DIRECTIONS, LIGHT_POWERS, P, P_DEGREE, Q, VOLUME_SPACING, write_probe,
+    ALPHA_RANGE, CAPTURE, LEGACY_SPLIT_SUM, LIGHT_ANGLES, LIGHT_DIRECTIONS, LIGHT_POWERS, P, P_DEGREE, Q, VOLUME_SPACING,
+    write_probe,
 )
 
 REPO = Path(__file__).resolve().parent.parent
@@ -27,7 +28,7 @@ PLUGIN_DIR = REPO / "plugins" / "shexpValidators"
 
 
 #: Two probe lights: a sun-like one (powers of HDRI suns reach 1e4-1e5) and a dim one; unit directions.
-GOOD_LIGHTS = np.array([[0.6, 0.8, 0.0, 2.0e4, 1.8e4, 1.5e4], [0.0, 0.0, -1.0, 0.5, 0.5, 0.25]], np.float32)
+GOOD_LIGHTS = np.array([[0.6, 0.8, 0.0, 2.0e4, 1.8e4, 1.5e4, 0.53], [0.0, 0.0, -1.0, 0.5, 0.5, 0.25, 9.0]], np.float32)
 
 
 def good_probe(seed: int = 0) -> ShExpProbe:
@@ -220,6 +221,20 @@ def _break_light_negative_power(stage):
     return ("ShExpNegativeLightPower", "/World/Probe", LIGHT_POWERS, "Error"), set()
 
 
+def _break_light_angle(stage):
+    attr = stage.GetPrimAtPath("/World/Probe").GetAttribute(LIGHT_ANGLES)
+    values = np.array(attr.Get(), np.float32)
+    values[1] = 200.0  # more than a hemisphere across
+    attr.Set(Vt.FloatArray.FromNumpy(values))
+    return ("ShExpLightAngle", "/World/Probe", LIGHT_ANGLES, "Error"), set()
+
+
+def _break_light_angle_count(stage):
+    attr = stage.GetPrimAtPath("/World/Probe").GetAttribute(LIGHT_ANGLES)
+    attr.Set(attr.Get()[:1])  # two lights, one angle
+    return ("ShExpLightCount", "/World/Probe", LIGHT_ANGLES, "Error"), set()
+
+
 def _break_light_color_space(stage):
     stage.GetPrimAtPath("/World/Probe").GetAttribute(LIGHT_POWERS).SetColorSpace("no_such_space")
     return ("ShExpUnknownColorSpace", "/World/Probe", LIGHT_POWERS, "Error"), set()
@@ -325,7 +340,7 @@ BREAKERS = [
     _break_volume_bounds, _break_volume_spacing, _break_volume_count, _break_volume_overflow, _break_position,
     _break_damaged_capture, _break_dome_damaged, _break_dome_square, _break_light_count, _break_light_type,
     _break_light_nan_direction, _break_light_inf_power, _break_light_not_unit, _break_light_negative_power,
-    _break_light_color_space,
+    _break_light_angle, _break_light_angle_count, _break_light_color_space,
 ]
 
 
@@ -480,6 +495,10 @@ def test_a_probe_without_light_attributes_passes(tmp_path):
     """Probes baked before lights existed: neither attribute authored (the schema's [] fallbacks)."""
     stage = good_stage(tmp_path)
     prim = stage.GetPrimAtPath("/World/Probe")
+    assert prim.RemoveProperty(LIGHT_ANGLES)  # baked before lights had an angle: point lights, fine
+    stage.Save()
+    assert len(prim.GetAttribute(LIGHT_ANGLES).Get()) == 0 and len(prim.GetAttribute(LIGHT_POWERS).Get()) > 0
+    assert direct_findings(stage) == [] and registry_findings(stage) == []
     assert prim.RemoveProperty(LIGHT_DIRECTIONS) and prim.RemoveProperty(LIGHT_POWERS)
     stage.Save()
     assert len(prim.GetAttribute(LIGHT_POWERS).Get()) == 0

@@ -24,7 +24,7 @@ Per batch of probes (:meth:`Fitter.fit_many`; every probe-and-channel pair
 is an independent problem solved side by side):
 
 0. probe lights: up to ``lights`` peaks of each capture are split off as
-   point lights (:mod:`usd_shexp.probe_lights`); the steps below fit the
+   disc lights (:mod:`usd_shexp.probe_lights`); the steps below fit the
    residual capture;
 1. log fit: ``c = argmin |A c - log(max(E0, floor) / S)|^2`` with ``S`` the
    directional albedo (the model is ``E0_hat = S PQ``, see
@@ -60,11 +60,15 @@ from .brdf import dfg_table
 from .fit_samples import fit_samples, target_weights
 from .environment import CUBE, Environment
 from .light_separation import extract_lights
-from .probe import ShExpProbe, design_matrix, reflect_frame, tail_matrix
+from .probe import ShExpProbe, alpha_term_counts, design_matrix, reflect_frame, tail_matrix
 from .refine import Refiner, kernels
 from .target_tables import TargetTables
 from .sh import TALK_ATTENUATION, num_coefficients
 
+#: Fewest fit samples per coefficient of a channel (the least-squares problems stay well over-determined).
+MIN_SAMPLES_PER_COEFFICIENT = 3
+#: P alpha-term orders the engine buffer carries (docs/engine.md).
+MAX_ALPHA_ORDERS = 2
 #: Target floor as a fraction of the capture's mean radiance (max over channels).
 FLOOR_FRACTION = 1e-4
 #: Reconstruction level of the dark probe: 2^-20 (about 1e-6).
@@ -109,7 +113,7 @@ class FitSettings:
     ``lights`` peaks (texels above ``light_threshold`` x the mean luminance
     within ``light_radius`` degrees of the brightest, each carrying more than
     ``light_min_share`` of the capture's luminance power) are split off the
-    capture as point lights before the fit, and SHE fits the rest.
+    capture as disc lights before the fit, and SHE fits the rest.
 
     ``FitSettings()`` is the measured default (benchmarks/bench_core.py, issue
     10's log): Lp 5, Lq 3, Lt 2 (60 coefficients a channel, 720 bytes as
@@ -127,7 +131,7 @@ class FitSettings:
     The first six fields keep their positions (callers pass them positionally).
     """
 
-    p_degree: int = 5
+    p_degree: int = 4
     q_degree: int = 3
     alpha_range: tuple[float, float] = (0.25, 1.0)
     samples: int = 8192
@@ -146,6 +150,8 @@ class FitSettings:
     light_threshold: float = 3.0
     light_radius: float = 8.0
     light_min_share: float = 0.005
+    p_alpha_degrees: tuple[int, ...] = (2, 1)
+    q_alpha_degree: int = 1
 
     @property
     def attenuation(self) -> tuple[float, float, float]:
@@ -173,6 +179,8 @@ class FitSettings:
         values = dict(record)
         if "alpha_range" in values:
             values["alpha_range"] = tuple(float(a) for a in values["alpha_range"])
+        if "p_alpha_degrees" in values:
+            values["p_alpha_degrees"] = tuple(int(d) for d in values["p_alpha_degrees"])
         return replace(TALK, **values)
 
 
@@ -180,7 +188,7 @@ class FitSettings:
 TALK = FitSettings(
     p_degree=4, q_degree=2, samples=2048, target_face=32, refine_steps=5, reweight_power=0.5, t_degree=-1,
     p_attenuation=TALK_ATTENUATION, q_attenuation=TALK_ATTENUATION, t_attenuation=TALK_ATTENUATION, alpha_emphasis=0.0,
-    lights=0,
+    lights=0, p_alpha_degrees=(), q_alpha_degree=-1,
 )
 PRESETS = {"default": FitSettings(), "talk": TALK}
 
@@ -204,12 +212,18 @@ class Fitter:
             raise ValueError(f"lights must be >= 0, light_threshold > 0, light_radius in (0, 180] degrees and "
                              f"light_min_share in [0, 1), got {settings.lights}, {settings.light_threshold}, "
                              f"{settings.light_radius}, {settings.light_min_share}")
+        if (len(settings.p_alpha_degrees) > MAX_ALPHA_ORDERS or any(d < 0 for d in settings.p_alpha_degrees)
+                or settings.q_alpha_degree == 0 or settings.q_alpha_degree < -1):
+            raise ValueError(f"p_alpha_degrees must be at most {MAX_ALPHA_ORDERS} degrees >= 0 and q_alpha_degree -1 "
+                             f"(none) or >= 1, got {settings.p_alpha_degrees}, {settings.q_alpha_degree}")
         n_t = num_coefficients(settings.t_degree) if settings.t_degree >= 0 else 0
-        n_coeffs = num_coefficients(settings.p_degree) + num_coefficients(settings.q_degree) + n_t
-        if settings.samples < 4 * n_coeffs:
+        n_coeffs = (num_coefficients(settings.p_degree) + num_coefficients(settings.q_degree) + n_t
+                    + sum(alpha_term_counts(settings.p_alpha_degrees, settings.q_alpha_degree)))
+        if settings.samples < MIN_SAMPLES_PER_COEFFICIENT * n_coeffs:
             raise ValueError(
-                f"samples={settings.samples} is too few for degrees {settings.p_degree}/{settings.q_degree}/{settings.t_degree}"
-            )
+                f"samples={settings.samples} is too few for degrees {settings.p_degree}/{settings.q_degree}/"
+                f"{settings.t_degree} and alpha terms {settings.p_alpha_degrees}/{settings.q_alpha_degree} "
+                f"({n_coeffs} coefficients a channel: at least {MIN_SAMPLES_PER_COEFFICIENT * n_coeffs} samples)")
         self.settings = settings
         with one_blas_thread():
             self._build(settings, materials)
@@ -218,7 +232,8 @@ class Fitter:
         self.n, self.v, self.alpha = fit_samples(settings.samples, settings.alpha_range, settings.seed)
         r, h, nv = reflect_frame(self.n, self.v)
         c_p, c_q, c_t = settings.attenuation
-        self.design = design_matrix(r, h, self.alpha, settings.p_degree, settings.q_degree, c_p, c_q)
+        self.design = design_matrix(r, h, self.alpha, settings.p_degree, settings.q_degree, c_p, c_q,
+                                    settings.p_alpha_degrees, settings.q_alpha_degree, settings.alpha_range)
         self.tail = tail_matrix(r, self.alpha, settings.t_degree, c_t)
         q, r_ = np.linalg.qr(self.design)
         self._r_inv_qt = np.linalg.solve(r_, q.T)  # least-squares solver of the log fit, (K, M)
@@ -229,6 +244,8 @@ class Fitter:
         self.scale, self.bias = table.scale_bias(nv, self.alpha)  # A, B
         self.f0 = np.array(list((materials or DEFAULT_MATERIALS).values()), dtype=np.float64)  # (m, 3)
         self.n_p = num_coefficients(settings.p_degree)
+        self.n_q = num_coefficients(settings.q_degree) - 1
+        self.n_pa, _ = alpha_term_counts(settings.p_alpha_degrees, settings.q_alpha_degree)
         lo_r, hi_r = np.sqrt(settings.alpha_range[0]), np.sqrt(settings.alpha_range[1])
         self.alpha_bin = np.minimum(
             ((np.sqrt(self.alpha) - lo_r) / (hi_r - lo_r) * settings.alpha_bins).astype(np.int64), settings.alpha_bins - 1
@@ -269,7 +286,7 @@ class Fitter:
         ``return_exceptions`` comes back as the exception so the others are kept.
         """
         s = self.settings
-        if s.lights:  # the brightest peaks become the probes' point lights; SHE fits the rest
+        if s.lights:  # the brightest peaks become the probes' disc lights; SHE fits the rest
             with one_blas_thread():  # small products: a BLAS thread pool costs more than the work
                 split = [extract_lights(e, s.lights, s.light_threshold, s.light_radius, s.light_min_share) for e in envs]
             envs, lights = [r for r, _ in split], [ls for _, ls in split]
@@ -380,9 +397,14 @@ class Fitter:
 
     def _probe(self, coeffs: np.ndarray, tail: np.ndarray, err: float) -> ShExpProbe:
         s = self.settings
+        a, b, c = self.n_p, self.n_p + self.n_q, self.n_p + self.n_q + self.n_pa  # x = [p; q; p_alpha; q_alpha]
         return ShExpProbe(
-            p=coeffs[: self.n_p],
-            q=coeffs[self.n_p :],
+            p=coeffs[:a],
+            q=coeffs[a:b],
+            p_alpha=coeffs[b:c],
+            p_alpha_degrees=s.p_alpha_degrees,
+            q_alpha=coeffs[c:],
+            q_alpha_degree=s.q_alpha_degree,
             p_degree=s.p_degree,
             q_degree=s.q_degree,
             alpha_range=s.alpha_range,

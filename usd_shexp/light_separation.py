@@ -289,14 +289,20 @@ def disc_of(env: Environment, pick: np.ndarray, excess: np.ndarray, source: str 
     """The uniform disc with the excess's power, direction and spread (module doc)."""
     omega = env.solid_angles()[pick]
     dirs = env.texel_directions()[pick]
-    u = _luminance(excess) * omega
+    d, angle = _disc_shape(_luminance(excess) * omega, dirs, omega)
+    power = excess.T @ omega
+    total = float(_luminance(env.radiance()) @ env.solid_angles())
+    return SeparatedLight(d, power, angle, float(_luminance(power) / total), "dome-peak", source)
+
+
+def _disc_shape(u: np.ndarray, dirs: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, float]:
+    """``(d, angle)``: the excess-weighted mean direction and the angular diameter (degrees) of the
+    uniform disc with the excess's mean cosine about it (module doc); ``u``: the texels' ``Y(X_t) w_t``."""
     mean_dir = u @ dirs
     d = mean_dir / np.linalg.norm(mean_dir)
     mean_cos = float(u @ ((dirs @ d) * (1.0 - omega / (4.0 * np.pi))) / u.sum())
     half = float(np.arccos(np.clip(2.0 * mean_cos - 1.0, -1.0, 1.0)))
-    power = excess.T @ omega
-    total = float(_luminance(env.radiance()) @ env.solid_angles())
-    return SeparatedLight(d, power, np.degrees(2.0 * half), float(_luminance(power) / total), "dome-peak", source)
+    return d, float(np.degrees(2.0 * half))
 
 
 __all__ = ["SeparatedLight", "separate_peak", "peak_excess", "disc_of", "from_distant_light", "extract_lights",
@@ -305,18 +311,18 @@ __all__ = ["SeparatedLight", "separate_peak", "peak_excess", "disc_of", "from_di
 
 def extract_lights(env: Environment, count: int, threshold: float, radius: float,
                    min_share: float = 0.0) -> tuple[Environment, np.ndarray]:
-    """Split up to ``count`` peaks off ``env``: ``(residual, lights (k, 6) float32)``, ``k <= count``.
+    """Split up to ``count`` peaks off ``env``: ``(residual, lights (k, 7) float32)``, ``k <= count``.
 
-    Each row is a probe light, ``[direction xyz, power rgb]``
-    (:mod:`usd_shexp.probe_lights`): the direction and power of
-    :func:`disc_of`.  Peaks are taken one at a time from what is left, the
+    Each row is a probe light, ``[direction xyz, power rgb, angle]``
+    (:mod:`usd_shexp.probe_lights`): the direction, power and angular
+    diameter (degrees) of :func:`disc_of`.  Peaks are taken one at a time from what is left, the
     brightest first, all against one level: ``threshold`` x the mean
     luminance of ``env`` itself (so a peak already clamped to the level is
     never split again); the search stops when nothing exceeds it, so an
     overcast sky keeps all its light in the residual (``k = 0``), and when
     a peak's excess carries no more than ``min_share`` of ``env``'s
     luminance power (``sum_t Y(L_t) omega_t``): a light that small is not
-    worth its 24 bytes and its shader terms, and stays in the residual.  The
+    worth its 28 bytes and its shader terms, and stays in the residual.  The
     texel arrays are shared between the peaks (one luminance pass).
     """
     if threshold <= 0 or radius <= 0:
@@ -348,8 +354,8 @@ def extract_lights(env: Environment, count: int, threshold: float, radius: float
         lum[pick] = _luminance(rad[pick])
         if search is not None:
             search.clamped(pick, lum)
-        mean_dir = u @ dirs[pick]
-        lights.append(np.concatenate([mean_dir / np.linalg.norm(mean_dir), excess.T @ omega[pick]]))
+        d, angle = _disc_shape(u, dirs[pick], omega[pick])
+        lights.append(np.concatenate([d, excess.T @ omega[pick], [angle]]))
     if not lights:
-        return env, np.zeros((0, 6), np.float32)
+        return env, np.zeros((0, 7), np.float32)
     return Environment(rad.reshape(env.data.shape), env.layout, env.source), np.asarray(lights, np.float32)

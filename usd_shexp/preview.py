@@ -196,7 +196,7 @@ def render_probe(
         "q_degree": probe.q_degree,
         "bytes": probe.nbytes(),
         "alpha_range": list(probe.alpha_range),
-        "lights": probe.lights.astype(np.float64).tolist(),  # [[dx, dy, dz, Pr, Pg, Pb]] (probe_lights)
+        "lights": probe.lights.astype(np.float64).tolist(),  # [[dx, dy, dz, Pr, Pg, Pb, angle]] (probe_lights)
     }
     return ProbeRender(name, alphas, materials, views, view, images, errors, info)
 

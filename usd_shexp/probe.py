@@ -7,10 +7,21 @@ Model (method.md, "The SHE model"), per colour channel::
     g_l(alpha; c) = exp(-l (l+1) c alpha)   band attenuation
     log PQ = sum_{i < (Lp+1)^2}     g_l(i)(alpha; c_p) Y_i(r)   p_i
            + sum_{1 <= i < (Lq+1)^2} g_l(i)(alpha; c_q) Y_i(h_r) q_i
+           + sum_k phi^k sum_{i < (L_k+1)^2} g_l(i)(alpha; c_p) Y_i(r) p^(k)_i    (alpha terms)
+           + phi sum_{1 <= i < (L'+1)^2} g_l(i)(alpha; c_q) Y_i(h_r) q'_i
+    phi    = (2 alpha - lo - hi) / (hi - lo)  in [-1, 1] over the fitted range
     log T  = sum_{i < (Lt+1)^2}     g_l(i)(alpha; c_t) Y_i(r)   t_i   (T = 1 without a tail block)
     E0_hat = S(n.v, alpha) PQ
     E1_hat = B(n.v, alpha) PQ T
     E_hat  = F0 E0_hat + (1 - F0) E1_hat = F0 S PQ + (1 - F0) B PQ T
+
+The *alpha terms* (``p_alpha_degrees = (L_1, L_2, ...)``: P's low bands
+up to degree ``L_k`` get a coefficient of ``phi^k``; ``q_alpha_degree = L'``:
+Q's bands 1..L' a coefficient of ``phi``) let the low bands' coefficients
+vary with roughness as polynomials, ``p_i(alpha) = p_i + phi p^(1)_i + phi^2
+p^(2)_i``: the fixed attenuation ``g_l`` alone cannot follow how a real
+capture's filtered log radiance changes with alpha.  None (the fallback, and
+the talk's model) is the model without them.
 
 plus, for a probe with ``lights`` (the brightest sources split off the
 capture before the fit, :mod:`usd_shexp.probe_lights`), their GGX terms
@@ -45,7 +56,7 @@ from typing import Any
 import numpy as np
 
 from .brdf import dfg_table
-from .probe_lights import LIGHT_FLOATS, light_terms
+from .probe_lights import LIGHT_FLOATS, as_rows, light_terms
 from .sh import TALK_ATTENUATION, num_coefficients, real_sh, vmf_attenuation
 
 #: Working colour space of every coefficient unless a probe says otherwise.
@@ -67,6 +78,18 @@ def reflect_frame(n: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray,
     return r, h, nv
 
 
+def alpha_factor(alpha: np.ndarray, alpha_range: tuple[float, float]) -> np.ndarray:
+    """``phi = (2 alpha - lo - hi) / (hi - lo)``: -1 at the fitted range's low end, +1 at its high end."""
+    lo, hi = (float(a) for a in alpha_range)
+    return (2.0 * np.asarray(alpha, dtype=np.float64) - lo - hi) / (hi - lo)
+
+
+def alpha_term_counts(p_alpha_degrees, q_alpha_degree: int) -> tuple[int, int]:
+    """Coefficients a channel of the alpha terms: ``(sum_k (L_k+1)^2, (L'+1)^2 - 1)`` (0 for none)."""
+    return (sum(num_coefficients(int(d)) for d in p_alpha_degrees),
+            num_coefficients(q_alpha_degree) - 1 if q_alpha_degree >= 1 else 0)
+
+
 def design_matrix(
     r: np.ndarray,
     h: np.ndarray,
@@ -75,16 +98,31 @@ def design_matrix(
     q_degree: int,
     c_p: float = TALK_ATTENUATION,
     c_q: float = TALK_ATTENUATION,
+    p_alpha_degrees: tuple[int, ...] = (),
+    q_alpha_degree: int = -1,
+    alpha_range: tuple[float, float] = (0.25, 1.0),
 ) -> np.ndarray:
-    """Rows ``[g(alpha; c_p) Y(r), g(alpha; c_q) Y(h_r) without DC]``: ``[N, P + Q]``.
+    """Rows ``[gY(r), gY(h_r) without DC, phi^k gY(r) up to L_k for each k, phi gY(h_r) 1..L']``.
 
-    The matrix that maps the stacked coefficients ``[p; q]`` to log PQ.
+    The matrix ``[N, K]`` that maps the stacked coefficients ``[p; q;
+    p_alpha; q_alpha]`` to log PQ (module docstring; ``g`` with ``c_p`` on
+    the ``Y(r)`` columns and ``c_q`` on the ``Y(h_r)`` ones).
     """
     npc, nqc = num_coefficients(p_degree), num_coefficients(q_degree)
     alpha = np.broadcast_to(np.asarray(alpha, dtype=np.float64), r.shape[:-1])
-    yp = real_sh(p_degree, r) * vmf_attenuation(npc, alpha, c_p)
-    yq = (real_sh(q_degree, h) * vmf_attenuation(nqc, alpha, c_q))[..., 1:]
-    return np.concatenate([yp, yq], axis=-1)
+    p_alpha_degrees = tuple(int(d) for d in p_alpha_degrees)
+    top_p = max((p_degree,) + p_alpha_degrees)
+    top_q = max(q_degree, q_alpha_degree)
+    yp_all = real_sh(top_p, r) * vmf_attenuation(num_coefficients(top_p), alpha, c_p)
+    yq_all = real_sh(top_q, h) * vmf_attenuation(num_coefficients(top_q), alpha, c_q)
+    cols = [yp_all[..., :npc], yq_all[..., 1:nqc]]
+    if p_alpha_degrees or q_alpha_degree >= 1:
+        phi = alpha_factor(alpha, alpha_range)[..., None]
+        for k, degree in enumerate(p_alpha_degrees, start=1):
+            cols.append(yp_all[..., : num_coefficients(degree)] * phi**k)
+        if q_alpha_degree >= 1:
+            cols.append(yq_all[..., 1 : num_coefficients(q_alpha_degree)] * phi)
+    return np.concatenate(cols, axis=-1)
 
 
 def tail_matrix(r: np.ndarray, alpha: np.ndarray, t_degree: int, c_t: float = TALK_ATTENUATION) -> np.ndarray:
@@ -128,8 +166,13 @@ class ShExpProbe:
     ``g_l(alpha; c) = exp(-l (l+1) c alpha)`` (talk: 1/2 each).
     ``t``: ``((t_degree+1)^2, 3)`` float32, the tail factor's coefficients;
     ``t_degree = -1`` means no tail term (``T = 1``, ``t`` of shape ``(0, 3)``).
-    ``lights``: ``(k, 6)`` float32 point lights ``[direction xyz, power rgb]``
-    (:mod:`usd_shexp.probe_lights`; ``k = 0``: none).
+    ``lights``: ``(k, 7)`` float32 disc lights ``[direction xyz, power rgb,
+    angular diameter in degrees]`` (:mod:`usd_shexp.probe_lights`; ``k = 0``:
+    none; angle 0: a point light; rows of 6 read as angle 0).
+    ``p_alpha``: ``(sum_k (L_k+1)^2, 3)`` float32, the alpha terms of P
+    (``p_alpha_degrees = (L_1, L_2, ...)``, order k's block after order
+    k-1's); ``q_alpha``: ``((L'+1)^2 - 1, 3)``, Q's (``q_alpha_degree = L'``,
+    -1: none).  Empty by default (no alpha terms, the talk's model).
     ``color_space``: colour space of the reconstructed radiance.
     Provenance: ``samples`` (fit sample count), ``seed``, ``fit_error``
     (relative RMS error of E0 over the fit samples).
@@ -149,14 +192,23 @@ class ShExpProbe:
     t: np.ndarray | None = None
     t_degree: int = -1
     lights: np.ndarray | None = None
+    p_alpha: np.ndarray | None = None
+    p_alpha_degrees: tuple[int, ...] = ()
+    q_alpha: np.ndarray | None = None
+    q_alpha_degree: int = -1
 
     def __post_init__(self):
         self.p = np.ascontiguousarray(self.p, dtype=np.float32)
         self.q = np.ascontiguousarray(self.q, dtype=np.float32)
         self.p_degree, self.q_degree, self.t_degree = int(self.p_degree), int(self.q_degree), int(self.t_degree)
         self.t = np.ascontiguousarray(np.zeros((0, 3)) if self.t is None else self.t, dtype=np.float32).reshape(-1, 3)
-        lights = np.zeros((0, LIGHT_FLOATS)) if self.lights is None else self.lights
-        self.lights = np.ascontiguousarray(lights, dtype=np.float32).reshape(-1, LIGHT_FLOATS)
+        self.p_alpha_degrees = tuple(int(d) for d in self.p_alpha_degrees)
+        self.q_alpha_degree = int(self.q_alpha_degree)
+        self.p_alpha = np.ascontiguousarray(np.zeros((0, 3)) if self.p_alpha is None else self.p_alpha,
+                                            dtype=np.float32).reshape(-1, 3)
+        self.q_alpha = np.ascontiguousarray(np.zeros((0, 3)) if self.q_alpha is None else self.q_alpha,
+                                            dtype=np.float32).reshape(-1, 3)
+        self.lights = as_rows(np.zeros((0, LIGHT_FLOATS)) if self.lights is None else self.lights)
         # float32, the precision of USD's float2 shexp:alphaRange and float shexp:*Attenuation, so they round-trip.
         self.alpha_range = tuple(float(np.float32(a)) for a in self.alpha_range)
         self.attenuation = tuple(float(np.float32(c)) for c in self.attenuation)
@@ -169,12 +221,22 @@ class ShExpProbe:
             raise ValueError(f"ShExpProbe.q must have shape {want_q} for q_degree {self.q_degree}, got {self.q.shape}")
         if self.t_degree < -1 or self.t.shape != want_t:
             raise ValueError(f"ShExpProbe.t must have shape {want_t} for t_degree {self.t_degree}, got {self.t.shape}")
+        if any(d < 0 for d in self.p_alpha_degrees) or self.q_alpha_degree < -1:
+            raise ValueError(f"ShExpProbe alpha-term degrees must be >= 0 (P) and >= -1 (Q), got "
+                             f"{self.p_alpha_degrees}, {self.q_alpha_degree}")
+        want_pa, want_qa = alpha_term_counts(self.p_alpha_degrees, self.q_alpha_degree)
+        if self.p_alpha.shape != (want_pa, 3) or self.q_alpha.shape != (want_qa, 3):
+            raise ValueError(f"ShExpProbe.p_alpha / q_alpha must have shapes {(want_pa, 3)} / {(want_qa, 3)} for alpha "
+                             f"degrees {self.p_alpha_degrees} / {self.q_alpha_degree}, got {self.p_alpha.shape} / "
+                             f"{self.q_alpha.shape}")
         lo, hi = self.alpha_range
         if not (0.0 < lo < hi <= 1.0):
             raise ValueError(f"ShExpProbe.alpha_range must satisfy 0 < lo < hi <= 1, got {self.alpha_range}")
         norms = np.linalg.norm(self.lights[:, :3].astype(np.float64), axis=1)
-        if not (np.all(np.isfinite(self.lights)) and np.all(np.abs(norms - 1.0) < 1e-3) and np.all(self.lights[:, 3:] >= 0)):
-            raise ValueError(f"ShExpProbe.lights must be rows [unit direction, power >= 0], got {self.lights.tolist()}")
+        if not (np.all(np.isfinite(self.lights)) and np.all(np.abs(norms - 1.0) < 1e-3) and np.all(self.lights[:, 3:] >= 0)
+                and np.all(self.lights[:, 6] <= 180.0)):
+            raise ValueError(f"ShExpProbe.lights must be rows [unit direction, power >= 0, angle in [0, 180] degrees], "
+                             f"got {self.lights.tolist()}")
         if len(self.attenuation) != 3 or not all(np.isfinite(c) and c >= 0.0 for c in self.attenuation):
             raise ValueError(f"ShExpProbe.attenuation must be three finite constants >= 0, got {self.attenuation}")
 
@@ -194,7 +256,7 @@ class ShExpProbe:
         """log P Q, ``(N, 3)``, for broadcast ``(N, 3)`` n, v and ``(N,)`` alpha."""
         r, h, _ = reflect_frame(n, v)
         a = self.design(r, h, alpha)
-        coeffs = np.concatenate([self.p, self.q]).astype(np.float64)
+        coeffs = np.concatenate([self.p, self.q, self.p_alpha, self.q_alpha]).astype(np.float64)
         return a @ coeffs
 
     def log_tail(self, n: np.ndarray, v: np.ndarray, alpha: np.ndarray) -> np.ndarray:
@@ -203,9 +265,10 @@ class ShExpProbe:
         return tail_matrix(r, alpha, self.t_degree, self.attenuation[2]) @ self.t.astype(np.float64)
 
     def design(self, r: np.ndarray, h: np.ndarray, alpha: np.ndarray) -> np.ndarray:
-        """This probe's design matrix ``[N, P + Q]`` (see :func:`design_matrix`)."""
+        """This probe's design matrix ``[N, K]`` (see :func:`design_matrix`)."""
         c_p, c_q, _ = self.attenuation
-        return design_matrix(r, h, alpha, self.p_degree, self.q_degree, c_p, c_q)
+        return design_matrix(r, h, alpha, self.p_degree, self.q_degree, c_p, c_q, self.p_alpha_degrees,
+                             self.q_alpha_degree, self.alpha_range)
 
     def terms(self, n, v, alpha) -> tuple[np.ndarray, np.ndarray]:
         """``(E0_hat, E1_hat) = (S PQ, B PQ T)``, each ``(N, 3)``, alpha clamped."""
@@ -238,20 +301,26 @@ class ShExpProbe:
     # -- storage ----------------------------------------------------------
     @property
     def coefficient_count(self) -> int:
-        """Coefficients per colour channel (P + Q + T; 33 for the talk's degrees)."""
-        return self.p.shape[0] + self.q.shape[0] + self.t.shape[0]
+        """Coefficients per colour channel (P + Q + T + alpha terms; 33 for the talk's degrees)."""
+        return self.p.shape[0] + self.q.shape[0] + self.t.shape[0] + self.p_alpha.shape[0] + self.q_alpha.shape[0]
 
     def nbytes(self, dtype="float32") -> int:
-        """Bytes of the coefficients stored as ``dtype`` plus the lights (always float32), e.g. 396 for the talk's model."""
-        return self.coefficient_count * 3 * np.dtype(dtype).itemsize + self.lights.size * 4
+        """Bytes as the engine buffer stores the probe with scalar type ``dtype`` (docs/engine.md), e.g. 396 for
+        the talk's model as float32: the coefficients in ``dtype``, and per light its direction and angle in
+        ``dtype`` and its power in float32 (a sun's power can exceed float16's range)."""
+        size = np.dtype(dtype).itemsize
+        return self.coefficient_count * 3 * size + len(self.lights) * (4 * size + 12)
 
     def astype(self, dtype) -> "ShExpProbe":
-        """This probe with its coefficients rounded through ``dtype`` (e.g. float16 storage); lights stay float32."""
+        """This probe rounded through ``dtype`` as the engine buffer stores it (e.g. float16): the
+        coefficients and the lights' directions and angles; the lights' powers stay float32."""
         def cast(a):
             return a.astype(dtype).astype(np.float32)
 
-        # lights stay float32: they are stored so everywhere (a sun's power can exceed float16's range)
-        return replace(self, p=cast(self.p), q=cast(self.q), t=cast(self.t), extra=dict(self.extra))
+        lights = self.lights.copy()
+        lights[:, :3], lights[:, 6] = cast(lights[:, :3]), cast(lights[:, 6])
+        return replace(self, p=cast(self.p), q=cast(self.q), t=cast(self.t), p_alpha=cast(self.p_alpha),
+                       q_alpha=cast(self.q_alpha), lights=lights, extra=dict(self.extra))
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-Python dict (JSON-safe); float32 values survive exactly."""
@@ -260,6 +329,10 @@ class ShExpProbe:
             "q": self.q.astype(np.float64).tolist(),
             "t": self.t.astype(np.float64).tolist(),
             "lights": self.lights.astype(np.float64).tolist(),
+            "p_alpha": self.p_alpha.astype(np.float64).tolist(),
+            "p_alpha_degrees": list(self.p_alpha_degrees),
+            "q_alpha": self.q_alpha.astype(np.float64).tolist(),
+            "q_alpha_degree": self.q_alpha_degree,
             "p_degree": self.p_degree,
             "q_degree": self.q_degree,
             "t_degree": self.t_degree,
@@ -290,7 +363,11 @@ class ShExpProbe:
             attenuation=tuple(data.get("attenuation", (TALK_ATTENUATION,) * 3)),
             t=np.asarray(data.get("t", []), dtype=np.float32).reshape(-1, 3),
             t_degree=data.get("t_degree", -1),
-            lights=np.asarray(data.get("lights", []), dtype=np.float32).reshape(-1, LIGHT_FLOATS),
+            lights=as_rows(data.get("lights", [])),
+            p_alpha=np.asarray(data.get("p_alpha", []), dtype=np.float32).reshape(-1, 3),
+            p_alpha_degrees=tuple(data.get("p_alpha_degrees", ())),
+            q_alpha=np.asarray(data.get("q_alpha", []), dtype=np.float32).reshape(-1, 3),
+            q_alpha_degree=data.get("q_alpha_degree", -1),
         )
 
     def to_json(self) -> str:
@@ -312,4 +389,8 @@ class ShExpProbe:
             and self.q.tobytes() == other.q.tobytes()
             and self.t.tobytes() == other.t.tobytes()
             and self.lights.tobytes() == other.lights.tobytes()
+            and self.p_alpha_degrees == other.p_alpha_degrees
+            and self.q_alpha_degree == other.q_alpha_degree
+            and self.p_alpha.tobytes() == other.p_alpha.tobytes()
+            and self.q_alpha.tobytes() == other.q_alpha.tobytes()
         )

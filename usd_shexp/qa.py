@@ -16,10 +16,10 @@ With light separation (:mod:`usd_shexp.light_separation`) the methods are
 fitted or prefiltered on the capture's *residual* and the renderer draws the
 separated lights: :func:`compare` with ``lighting`` adds to each named
 method the light terms it gets (exact quadrature of a disc,
-:func:`usd_shexp.disc_light.light_terms`; a probe's own point lights,
+:func:`usd_shexp.disc_light.light_terms`; a probe's own disc lights,
 :func:`point_light_terms`), and the reference stays that of the FULL
 capture.  The fair comparison gives split-sum every light SHE has (the
-bake's separated light and the probe's point lights, the split-sum
+bake's separated light and the probe's disc lights, the split-sum
 prefiltered from the same residual the fit saw); the end-to-end one compares
 with a plain split-sum chain of the full capture.
 """
@@ -33,7 +33,7 @@ import numpy as np
 
 from .environment import Environment
 from .light_separation import extract_lights
-from .probe_lights import light_terms as probe_light_terms
+from .probe_lights import as_rows, light_terms as probe_light_terms
 from .reference import reflectance_terms_multi
 from .splitsum import SplitSum
 
@@ -133,9 +133,9 @@ def reference_terms(env: Environment, views: SphereViews, alphas=QA_ALPHAS):
 
 
 def point_light_terms(lights, views: SphereViews, alphas=QA_ALPHAS):
-    """``[(E0, E1), ...]`` per alpha on ``views``' samples of point lights ``(k, 6)`` (a probe's ``lights``,
+    """``[(E0, E1), ...]`` per alpha on ``views``' samples of probe lights ``(k, 7)`` (a probe's ``lights``,
     :mod:`usd_shexp.probe_lights`); None when there are none."""
-    lights = np.asarray(lights, dtype=np.float64).reshape(-1, 6)
+    lights = as_rows(lights)
     if not len(lights):
         return None
     count = views.n.shape[0]
@@ -152,7 +152,7 @@ def add_terms(*lightings):
 
 def residual_splitsum(env: Environment, count: int, threshold: float, radius: float, face: int, samples: int,
                       alphas=QA_ALPHAS, min_share: float = 0.0):
-    """The split-sum baseline of the fair comparison: ``(chain, lights (k, 6))``.
+    """The split-sum baseline of the fair comparison: ``(chain, lights (k, 7))``.
 
     ``env``'s peaks split off as a fit with probe lights does
     (:func:`usd_shexp.light_separation.extract_lights` with ``count``,

@@ -1,4 +1,4 @@
-// shexp.glsl: reference decoder for usd-shexp probe buffers (layout version 1).
+// shexp.glsl: reference decoder for usd-shexp probe buffers (layout versions 1 and 2).
 //
 // Plain GLSL 4.30 functions; paste or #include them after your own #version
 // line.  The file declares three resources (override the bindings by defining
@@ -17,16 +17,21 @@
 //   g_l(alpha; c) = exp(-l (l+1) c alpha)
 //   log PQ = sum_{i <  (Lp+1)^2} g_l(alpha; c_p) Y_i(r)   p_i
 //          + sum_{1 <= i < (Lq+1)^2} g_l(alpha; c_q) Y_i(h_r) q_i
+//          + sum_k phi^k sum_{i < (L_k+1)^2} g_l(alpha; c_p) Y_i(r) p^(k)_i   (alpha terms, flag bit 3)
+//          + phi sum_{1 <= i < (L'+1)^2} g_l(alpha; c_q) Y_i(h_r) q'_i
+//   phi    = (2 alpha - alpha_min - alpha_max) / (alpha_max - alpha_min)
 //   T      = exp(sum_{i < (Lt+1)^2} g_l(alpha; c_t) Y_i(r) t_i)   (1 without a tail)
 //   E0     = S PQ     + sum_j P_j x_j,              S = A + B from the DFG table
-//   E1     = B PQ T   + sum_j P_j x_j (1 - v.h_j)^5
+//   E1     = B PQ T   + sum_j P_j x_j (1 - l.h_j)^5
 //   E      = F0 E0 + (1 - F0) E1
 //
 // with, for probe light j (flag bit 2: direction d_j toward the light,
-// power P_j), h_j = normalize(v + d_j) and the GGX BRDF of a directional
-// light: x_j = D(n.h_j) V(n.v, n.d_j) max(n.d_j, 0) (GGX D, height-correlated
-// Smith V, alpha the same clamped alpha).  Cost: L GGX evaluations per
-// blended probe per pixel.
+// power P_j, angular diameter a_j), the GGX BRDF of a directional light,
+// x = D(n.h) V(n.v, n.l) max(n.l, 0), h = normalize(v + l) (GGX D,
+// height-correlated Smith V, alpha the same clamped alpha), summed over the
+// disc's 12 nodes l with P_j / 12 each (shexp_disc_light_add); a_j = 0: the
+// point light l = d_j with P_j.  Cost: 12 GGX evaluations per disc light
+// (1 per point light) per blended probe per pixel.
 //
 // Y_i are the real spherical harmonics of usd-shexp (index i = l*l + l + m,
 // polar axis +Z, no Condon-Shortley phase), evaluated by the normalised
@@ -60,11 +65,14 @@ const uint SHEXP_FLOAT16 = 2u;
 const uint SHEXP_FLAG_ATTENUATION = 1u;  // header bytes 48-59: f32 c_p, c_q, c_t
 const uint SHEXP_FLAG_TAIL = 2u;         // header bytes 60-63: u32 tail degree; records carry t
 const uint SHEXP_FLAG_LIGHTS = 4u;       // header bytes 64-71: u32 lights per record, u32 their offset
+const uint SHEXP_FLAG_ALPHA_TERMS = 8u;  // version 2, header bytes 72-83: P alpha orders 1, 2 (degree + 1), Q' degree
 const float SHEXP_PI = 3.14159265358979;
 const float SHEXP_SQRT2 = 1.4142135623730951;
 const float SHEXP_Y00 = 0.28209479177387814;  // sqrt(1 / (4 pi))
 
-// -- header (64 bytes = words 0..15; 80 bytes = words 0..19 with probe lights) ----
+// -- header (version 1: 64 bytes = words 0..15, 80 = words 0..19 in its light layout;
+//    version 2: 96 bytes = words 0..23) -------------------------------------------
+uint shexp_version() { return shexp_words[2]; }
 uint shexp_probe_count() { return shexp_words[3]; }
 int shexp_p_degree() { return int(shexp_words[4]); }
 int shexp_q_degree() { return int(shexp_words[5]); }
@@ -90,6 +98,15 @@ uint shexp_light_count() {
     return (shexp_flags() & SHEXP_FLAG_LIGHTS) != 0u ? shexp_words[16] : 0u;
 }
 
+// Header word w of version 2's alpha-term degrees (bytes 72-83 = words 18..20); 0 without alpha terms.
+uint shexp_alpha_word(uint w) {
+    return shexp_version() >= 2u && (shexp_flags() & SHEXP_FLAG_ALPHA_TERMS) != 0u ? shexp_words[w] : 0u;
+}
+
+// Degree L_k of P's alpha term of order k (1 or 2), and L' of Q's; -1 when the records carry none.
+int shexp_p_alpha_degree(int k) { return int(shexp_alpha_word(17u + uint(k))) - 1; }
+int shexp_q_alpha_degree() { return shexp_alpha_word(20u) >= 1u ? int(shexp_alpha_word(20u)) : -1; }
+
 // -- records ---------------------------------------------------------------------
 // World position (stage units) in xyz, influence radius in w.
 vec4 shexp_position_radius(uint record) {
@@ -106,17 +123,31 @@ float shexp_scalar(uint record, uint s) {
 }
 
 // RGB coefficient j of a record: P is j in [0, (Lp+1)^2), Q follows without
-// its constant term, then the tail block.
+// its constant term, then the tail block, then the alpha terms (P order 1,
+// P order 2, Q' without its constant term).
 vec3 shexp_coefficient(uint record, uint j) {
     return vec3(shexp_scalar(record, 3u * j), shexp_scalar(record, 3u * j + 1u), shexp_scalar(record, 3u * j + 2u));
 }
 
-// Probe light j of a record: unit direction toward the light (xyz) and RGB
-// power, float32 at the header's light block offset.  A padding row is all zero.
-void shexp_light(uint record, uint j, out vec3 direction, out vec3 power) {
-    uint w = (shexp_first_record() + record * shexp_stride() + shexp_words[17]) / 4u + 6u * j;
-    direction = uintBitsToFloat(uvec3(shexp_words[w], shexp_words[w + 1u], shexp_words[w + 2u]));
-    power = uintBitsToFloat(uvec3(shexp_words[w + 3u], shexp_words[w + 4u], shexp_words[w + 5u]));
+// Probe light j of a record at the header's light block offset: unit
+// direction toward the light, RGB power (float32 always) and angular diameter
+// in degrees (0: a point light).  Version 2, float32 records: 7 float32
+// [d, angle, P]; float16 records: 4 float16 [d, angle], then 3 float32 [P]
+// (5 words); version 1: 6 float32 [d, P], angle 0.  A padding row is all zero.
+void shexp_light(uint record, uint j, out vec3 direction, out vec3 power, out float angle) {
+    bool v1 = shexp_version() < 2u, halves = !v1 && shexp_scalar_type() == SHEXP_FLOAT16;
+    uint w = (shexp_first_record() + record * shexp_stride() + shexp_words[17]) / 4u + (v1 ? 6u : halves ? 5u : 7u) * j;
+    if (halves) {
+        vec2 xy = unpackHalf2x16(shexp_words[w]), za = unpackHalf2x16(shexp_words[w + 1u]);  // .x: the lower address
+        direction = vec3(xy, za.x);
+        angle = za.y;
+        w += 2u;
+    } else {
+        direction = uintBitsToFloat(uvec3(shexp_words[w], shexp_words[w + 1u], shexp_words[w + 2u]));
+        angle = v1 ? 0.0 : uintBitsToFloat(shexp_words[w + 3u]);
+        w += v1 ? 3u : 4u;
+    }
+    power = uintBitsToFloat(uvec3(shexp_words[w], shexp_words[w + 1u], shexp_words[w + 2u]));
 }
 
 // -- blends: up to SHEXP_MAX_BLEND (record, weight) pairs ---------------------------
@@ -309,7 +340,7 @@ vec3 shexp_sh_sum(ShexpBlend b, uint block, int degree, int first_index, vec3 d,
 }
 
 // -- probe lights -----------------------------------------------------------------
-// Add weight * power * x to e0 and weight * power * x (1 - v.h)^5 to e1, with
+// Add weight * power * x to e0 and weight * power * x (1 - l.h)^5 to e1, with
 // x = D(n.h) V(n.v, n.l) max(n.l, 0) the GGX BRDF (times n.l) of a directional
 // light from unit direction l, h = normalize(v + l), nv = clamp(n.v, 0, 1):
 //   D = a2 / (pi t^2),  t = (n.h)^2 (a2 - 1) + 1,  a2 = alpha^2
@@ -327,11 +358,42 @@ void shexp_light_add(vec3 l, vec3 power, float weight, vec3 n, vec3 v, float nv,
     float t = nh * nh * (a2 - 1.0) + 1.0;
     float d = a2 / (SHEXP_PI * t * t);
     float vis = 0.5 / (nl * sqrt(nv * nv * (1.0 - a2) + a2) + nv * sqrt(nl * nl * (1.0 - a2) + a2));
-    float s = 1.0 - clamp(dot(v, h), 0.0, 1.0);
+    float s = 1.0 - clamp(dot(l, h), 0.0, 1.0);  // = v.h for a unit l
     float s2 = s * s;
     vec3 x = (weight * d * vis * nl) * power;
     e0 += x;
     e1 += x * (s2 * s2 * s);
+}
+
+// A disc light of angular diameter angle (degrees) about d: the fixed 12-node
+// rule of usd_shexp/probe_lights.py, each node a directional light of
+// power / 12 through shexp_light_add; angle 0: the point light d (as stored).
+//   t1 = normalize(cross(d, |d.x| < 0.9 ? +X : +Y)),  t2 = cross(d, t1)   (d normalised)
+//   c = cos(angle / 2),  mu_i = c + (1 - c) (1/2 -+ 1/(2 sqrt 3)),  i = 0, 1
+//   phi_j = (j + 1/2) pi / 3,  j = 0..5
+//   l_ij = sqrt(1 - mu_i^2) (cos phi_j t1 + sin phi_j t2) + mu_i d
+// 1 - c = 2 sin^2(angle / 4) and 1 - mu^2 = (1 - mu)(1 + mu), so a narrow
+// disc keeps its width in float32.
+void shexp_disc_light_add(vec3 d, vec3 power, float angle, float weight, vec3 n, vec3 v, float nv, float alpha,
+                          inout vec3 e0, inout vec3 e1) {
+    float len = length(d);
+    if (!(len > 0.0)) return;  // a padding row (all zero)
+    d /= len;  // a float16 direction is unit only to about 5e-4
+    if (!(angle > 0.0)) { shexp_light_add(d, power, weight, n, v, nv, alpha, e0, e1); return; }
+    vec3 t1 = normalize(cross(d, abs(d.x) < 0.9 ? vec3(1.0, 0.0, 0.0) : vec3(0.0, 1.0, 0.0)));
+    vec3 t2 = cross(d, t1);
+    float half_sin = sin(radians(angle) * 0.25);
+    float one_minus_c = 2.0 * half_sin * half_sin;
+    for (int i = 0; i < 2; ++i) {
+        float one_minus_mu = one_minus_c * (i == 0 ? 0.5 + 0.5 / sqrt(3.0) : 0.5 - 0.5 / sqrt(3.0));
+        float mu = 1.0 - one_minus_mu;
+        float s = sqrt(max(one_minus_mu * (1.0 + mu), 0.0));
+        for (int j = 0; j < 6; ++j) {
+            float phi = (float(j) + 0.5) * (SHEXP_PI / 3.0);
+            vec3 l = s * (cos(phi) * t1 + sin(phi) * t2) + mu * d;
+            shexp_light_add(l, power, weight / 12.0, n, v, nv, alpha, e0, e1);
+        }
+    }
 }
 
 // E for a blend of probes (weights need not sum to 1: they are normalised here).
@@ -351,9 +413,21 @@ vec3 shexp_evaluate_blend(ShexpBlend b, vec3 n, vec3 v, float alpha, vec3 f0) {
     vec3 h = normalize(n + r);
     vec3 c = shexp_attenuation();
     int lp = shexp_p_degree(), lq = shexp_q_degree(), lt = shexp_t_degree();
-    uint np = uint((lp + 1) * (lp + 1));
-    uint nq = uint((lq + 1) * (lq + 1) - 1);
+    uint np = uint((lp + 1) * (lp + 1)), nq = uint((lq + 1) * (lq + 1) - 1);
+    uint nt = lt >= 0 ? uint((lt + 1) * (lt + 1)) : 0u;
     vec3 log_pq = shexp_sh_sum(b, 0u, lp, 0, r, alpha, c.x) + shexp_sh_sum(b, np, lq, 1, h, alpha, c.y);
+    // the alpha terms follow the tail: phi^k times P's low bands, phi times Q's
+    float phi = (2.0 * alpha - range.x - range.y) / (range.y - range.x), phi_k = 1.0;
+    uint block = np + nq + nt;
+    for (int k = 1; k <= 2; ++k) {
+        int lk = shexp_p_alpha_degree(k);
+        if (lk < 0) break;
+        phi_k *= phi;
+        log_pq += phi_k * shexp_sh_sum(b, block, lk, 0, r, alpha, c.x);
+        block += uint((lk + 1) * (lk + 1));
+    }
+    int lq_alpha = shexp_q_alpha_degree();
+    if (lq_alpha >= 1) log_pq += phi * shexp_sh_sum(b, block, lq_alpha, 1, h, alpha, c.y);
     vec3 pq = exp(min(log_pq, vec3(80.0)));
     vec3 tail = lt >= 0 ? exp(min(shexp_sh_sum(b, np + nq, lt, 0, r, alpha, c.z), vec3(80.0))) : vec3(1.0);
     vec2 ab = shexp_dfg_lookup(nv, alpha);
@@ -362,8 +436,9 @@ vec3 shexp_evaluate_blend(ShexpBlend b, vec3 n, vec3 v, float alpha, vec3 f0) {
     for (int i = 0; i < b.count; ++i) {
         for (uint j = 0u; j < lights; ++j) {
             vec3 l, power;
-            shexp_light(b.record[i], j, l, power);
-            shexp_light_add(l, power, b.weight[i], n, v, nv, alpha, e0, e1);
+            float angle;
+            shexp_light(b.record[i], j, l, power, angle);
+            shexp_disc_light_add(l, power, angle, b.weight[i], n, v, nv, alpha, e0, e1);
         }
     }
     return f0 * e0 + (vec3(1.0) - f0) * e1;

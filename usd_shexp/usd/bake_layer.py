@@ -2,7 +2,7 @@
 
 :func:`write_layer` authors exactly what :func:`usd_shexp.usd.probe_io.write_probe`
 would through a stage (``ShExpLightProbeAPI`` prepended to ``apiSchemas``,
-and :func:`usd_shexp.usd.probe_io.author_spec`: the same attribute names,
+and :func:`usd_shexp.usd.probe_specs.author_spec`: the same attribute names,
 types, variability and ``colorSpace`` metadata), but with Sdf specs inside
 one ``Sdf.ChangeBlock``: the Usd-level path recomposes per attribute and
 takes minutes for thousands of probes.  Each probe prim also carries
@@ -23,7 +23,8 @@ from pxr import Gf, Sdf, Vt
 
 from ..atomic_write import atomic_path
 from .bake_journal import Baked
-from .probe_io import LIGHT_PROBE_API, author_spec, read_spec
+from .probe_io import LIGHT_PROBE_API
+from .probe_specs import author_spec, read_spec
 from .sublayer import STAGE_METADATA, new_sublayer, relative  # noqa: F401  (relative: part of this interface)
 
 #: customData key of a probe prim's bake record.

@@ -22,10 +22,11 @@
 ``dfg.exr`` and ``shexp.glsl`` into a folder at once
 (:func:`usd_shexp.export.staged_folder.staged_folder`).  Every input problem
 is an :class:`ExportError` with a one-line message naming the stage and prim.
-Each record carries its probe's lights as ``read_probe`` returns them
-(``ShExpProbe.lights``, float32); the buffer holds as many light rows per
-record as the probe with the most has (:func:`usd_shexp.export.probe_buffer.light_rows`),
-and none, in the old layout, when no probe has lights.
+Each record carries its probe's disc lights as ``read_probe`` returns them
+(``ShExpProbe.lights``, float32) and its alpha terms; the buffer holds as
+many light rows per record as the probe with the most has
+(:func:`usd_shexp.export.probe_buffer.light_rows`), and it is the version-1
+layout when no probe has lights or alpha terms, version 2 otherwise.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ from pxr import Usd, UsdGeom
 from ..export import SHADER_PATH
 from ..export.dfg_files import write_dfg
 from ..export.influence import AUTHORED, default_radii
-from ..export.probe_buffer import SCALAR_TYPES, VERSION, layout_of, light_rows, pack_records, probe_coefficients
+from ..export.probe_buffer import SCALAR_TYPES, layout_of, light_rows, pack_records, probe_coefficients
 from ..export.staged_folder import staged_folder
 from .probe_io import INFLUENCE_RADIUS, VOLUME_SPACING, ProbeDataError, read_probe
 from .probes import VOLUME_MAX_SHIFT, grid_counts, grid_points, probe_prims, volume_prims, world_bounds
@@ -133,7 +134,7 @@ def _read_all(stage, where: str, time) -> list[tuple[Usd.Prim, object]]:
 
 
 def _check_consistent(where: str, probes: list[tuple[Usd.Prim, object]]) -> None:
-    """One buffer holds probes of one model: degrees, range, attenuation, colour space.
+    """One buffer holds probes of one model: degrees, alpha-term degrees, range, attenuation, colour space.
 
     The number of probe lights may differ (the buffer pads to the most).
     """
@@ -141,6 +142,12 @@ def _check_consistent(where: str, probes: list[tuple[Usd.Prim, object]]) -> None
 
     def key(p):
         return (layout_of(p), p.color_space)
+
+    for prim, probe in probes:
+        try:
+            layout_of(probe)
+        except ValueError as exc:  # e.g. more alpha-term orders than the buffer holds
+            raise ExportError(f"{where}: <{prim.GetPath()}>: {_one_line(exc)}") from None
 
     for prim, probe in probes[1:]:
         if key(probe) != key(first):
@@ -248,7 +255,7 @@ def manifest(stage, stage_path: str, records: list[Record], volumes: list[Volume
     authored = sum(1 for r in records if r.volume is None)
     return {
         "format": "usd-shexp probe buffer",
-        "layoutVersion": VERSION,
+        "layoutVersion": layout.version,
         "binary": BINARY_NAME,
         "shader": SHADER_NAME,
         "stage": os.path.abspath(stage_path),
@@ -262,6 +269,8 @@ def manifest(stage, stage_path: str, records: list[Record], volumes: list[Volume
         "pDegree": layout.p_degree,
         "qDegree": layout.q_degree,
         "tailDegree": layout.t_degree,
+        "pAlphaDegrees": list(layout.p_alpha_degrees),
+        "qAlphaDegree": layout.q_alpha_degree,
         "attenuation": list(layout.attenuation),
         "alphaRange": list(layout.alpha_range),
         "colorSpace": first.color_space,
@@ -291,7 +300,7 @@ def export_stage(stage_path: str, output: str, dtype: str = "float16", time=Usd.
         raise ExportError(f"--dtype must be one of {sorted(SCALAR_TYPES)}, got {dtype!r}")
     stage = open_stage(stage_path, ExportError)
     records, volumes = collect_probes(stage, stage_path, time)
-    lights = light_rows([r.probe for r in records])  # (K, L, 6) float32, L = the most any probe has
+    lights = light_rows([r.probe for r in records])  # (K, L, 7) float32, L = the most any probe has
     layout = layout_of(records[0].probe, dtype, lights=lights.shape[1])
     coefficients = np.stack([probe_coefficients(r.probe) for r in records])
     if dtype == "float16":

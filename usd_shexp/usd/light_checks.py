@@ -1,21 +1,23 @@
-"""The probe-light check: ``shexp:lightDirections`` and ``shexp:lightPowers`` as a renderer needs them.
+"""The probe-light check: ``shexp:lightDirections``, ``shexp:lightPowers`` and ``shexp:lightAngles`` as a renderer needs them.
 
-A probe's point lights (:mod:`usd_shexp.probe_lights`) are two arrays of
-one entry per light, paired by index: unit directions toward the lights
-(stage frame) and RGB powers (radiance x sr, >= 0).  :func:`check_lights`
+A probe's disc lights (:mod:`usd_shexp.probe_lights`) are arrays of one
+entry per light, paired by index: unit directions toward the lights
+(stage frame), RGB powers (radiance x sr, >= 0) and angular diameters
+(degrees in [0, 180]; an empty array: every light a point light).  :func:`check_lights`
 reports every problem :func:`usd_shexp.usd.probe_io.light_problems` finds
 (the rules the reader enforces), each naming the prim and the attribute:
 
 =============================  ========  ===========================================================
 error name                     severity  fires when
 =============================  ========  ===========================================================
-``ShExpLightCount``            error     the arrays differ in length, or one is not an array of 3-vectors
+``ShExpLightCount``            error     the arrays differ in length (the angles may be empty), or one has the wrong type
 ``ShExpNonFiniteLight``        error     a direction or power holds NaN or inf
 ``ShExpLightNotUnit``          error     ``| |d| - 1 | > 1e-3`` for a direction ``d``
 ``ShExpNegativeLightPower``    error     a power component is negative
+``ShExpLightAngle``            error     an angle is not finite or outside [0, 180] degrees
 =============================  ========  ===========================================================
 
-Neither attribute authored (a probe baked before lights existed) reads as
+No attribute authored (a probe baked before lights existed) reads as
 no lights and is fine.
 """
 
@@ -25,7 +27,7 @@ import numpy as np
 from pxr import Usd, Vt
 
 from .findings import Finding, finding
-from .probe_io import LIGHT_DIRECTIONS, LIGHT_POWERS, light_problems
+from .probe_io import LIGHT_ANGLES, LIGHT_DIRECTIONS, LIGHT_POWERS, light_problems
 
 #: Error name of each kind of :func:`usd_shexp.usd.probe_io.light_problems`.
 ERRORS = {
@@ -33,6 +35,7 @@ ERRORS = {
     "finite": "ShExpNonFiniteLight",
     "unit": "ShExpLightNotUnit",
     "negative": "ShExpNegativeLightPower",
+    "angle": "ShExpLightAngle",
 }
 _TYPES = {LIGHT_DIRECTIONS: "vector3f[]", LIGHT_POWERS: "color3f[]"}
 
@@ -47,10 +50,16 @@ def check_lights(prim: Usd.Prim) -> list[Finding]:
             found.append(finding(ERRORS["count"], "error", prim, name,
                                  f"holds a {type(value).__name__}, expected {type_label}"))
         arrays[name] = np.asarray([] if value is None or found else value, dtype=np.float64).reshape(-1, 3)
+    attr = prim.GetAttribute(LIGHT_ANGLES)
+    angles = attr.Get() if attr else None
+    if angles is not None and not isinstance(angles, Vt.FloatArray):
+        found.append(finding(ERRORS["count"], "error", prim, LIGHT_ANGLES,
+                             f"holds a {type(angles).__name__}, expected float[]"))
     if found:
         return found
+    angles = np.asarray([] if angles is None else angles, dtype=np.float64)
     return [finding(ERRORS[kind], "error", prim, name, message)
-            for kind, name, message in light_problems(arrays[LIGHT_DIRECTIONS], arrays[LIGHT_POWERS])]
+            for kind, name, message in light_problems(arrays[LIGHT_DIRECTIONS], arrays[LIGHT_POWERS], angles)]
 
 
 __all__ = ["ERRORS", "check_lights"]

@@ -14,9 +14,14 @@ Where `ShExpProbe` fields go (attribute, type):
   ``shexp:tDegree`` (fallback -1: no tail), uniform int
 * ``p`` ``(P, 3)``, ``q`` ``(Q, 3)``, ``t`` ``(T, 3)``: ``shexp:p``, ``shexp:q``,
   ``shexp:t`` (fallback []), color3f[]
-* ``lights`` ``(k, 6)``: ``[:, :3]`` (unit directions toward the lights, stage frame)
-  ``shexp:lightDirections``, vector3f[], and ``[:, 3:]`` (RGB powers, radiance x sr)
-  ``shexp:lightPowers``, color3f[] (fallback [] each: no lights, k = 0)
+* ``lights`` ``(k, 7)``: ``[:, :3]`` (unit directions toward the lights, stage frame)
+  ``shexp:lightDirections``, vector3f[], ``[:, 3:6]`` (RGB powers, radiance x sr)
+  ``shexp:lightPowers``, color3f[] (fallback [] each: no lights, k = 0), and ``[:, 6]``
+  (angular diameters, degrees) ``shexp:lightAngles``, float[] (fallback []: every light
+  a point light, angle 0, as probes baked before the lights had an angle)
+* ``p_alpha_degrees``, ``q_alpha_degree``: ``shexp:pAlphaDegrees`` (uniform int[], fallback []),
+  ``shexp:qAlphaDegree`` (uniform int, fallback -1): no alpha terms, the model before they existed
+* ``p_alpha``, ``q_alpha``: ``shexp:pAlpha``, ``shexp:qAlpha``, color3f[] (fallback [])
 * ``attenuation`` ``(c_p, c_q, c_t)``: ``shexp:pAttenuation``, ``shexp:qAttenuation``,
   ``shexp:tAttenuation``, uniform float (fallback 0.5, the talk's model)
 * ``alpha_range``: ``shexp:alphaRange``, uniform float2
@@ -43,7 +48,8 @@ import numpy as np
 from pxr import Gf, Sdf, Usd, Vt
 
 from ..plugins import register_plugins
-from ..probe import WORKING_SPACE, ShExpProbe
+from ..probe import WORKING_SPACE, ShExpProbe, alpha_term_counts
+from ..probe_lights import as_rows
 from ..sh import num_coefficients
 
 # -- schema tokens (shared with the bake and the validator) ------------------
@@ -60,8 +66,14 @@ Q_ATTENUATION = "shexp:qAttenuation"
 T_ATTENUATION = "shexp:tAttenuation"
 LIGHT_DIRECTIONS = "shexp:lightDirections"
 LIGHT_POWERS = "shexp:lightPowers"
+LIGHT_ANGLES = "shexp:lightAngles"
+P_ALPHA_DEGREES = "shexp:pAlphaDegrees"
+P_ALPHA = "shexp:pAlpha"
+Q_ALPHA_DEGREE = "shexp:qAlphaDegree"
+Q_ALPHA = "shexp:qAlpha"
 #: Fallbacks of the model attributes added after the first release (probes baked before read as the talk's model).
-MODEL_FALLBACKS = {T_DEGREE: -1, P_ATTENUATION: 0.5, Q_ATTENUATION: 0.5, T_ATTENUATION: 0.5}
+MODEL_FALLBACKS = {T_DEGREE: -1, P_ATTENUATION: 0.5, Q_ATTENUATION: 0.5, T_ATTENUATION: 0.5, P_ALPHA_DEGREES: (),
+                   Q_ALPHA_DEGREE: -1}
 ALPHA_RANGE = "shexp:alphaRange"
 CAPTURE = "shexp:capture"
 FIT_SAMPLES = "shexp:fit:samples"
@@ -91,7 +103,7 @@ _UNKNOWN_FIT_ERROR = -1.0
 #: Largest ``| |d| - 1 |`` of a light direction (as `ShExpProbe` requires).
 UNIT_TOLERANCE = 1e-3
 #: Attributes that carry the coefficients' ``colorSpace`` metadata.
-COLOR_ATTRIBUTES = (P, Q, T, LIGHT_POWERS)
+COLOR_ATTRIBUTES = (P, Q, T, P_ALPHA, Q_ALPHA, LIGHT_POWERS)
 
 
 class ProbeDataError(ValueError):
@@ -117,20 +129,31 @@ def _checked_int(prim, name: str, value: int, bounds: tuple[int, int]) -> int:
     return value
 
 
-def light_problems(directions: np.ndarray, powers: np.ndarray) -> list[tuple[str, str, str]]:
+def light_problems(directions: np.ndarray, powers: np.ndarray, angles=()) -> list[tuple[str, str, str]]:
     """What is wrong with a probe's lights: ``[(kind, attribute, message)]``, empty when nothing.
 
-    ``directions (k, 3)``, ``powers (k', 3)``.  Kinds: ``"count"`` (k != k'),
+    ``directions (k, 3)``, ``powers (k', 3)``, ``angles (k'',)`` (empty: all
+    point lights).  Kinds: ``"count"`` (k != k', or k'' neither 0 nor k),
     ``"finite"`` (NaN or inf), ``"unit"`` (``| |d| - 1 | > UNIT_TOLERANCE``),
-    ``"negative"`` (a power component < 0).  Shared by the reader, the writer
-    and the validators.
+    ``"negative"`` (a power component < 0), ``"angle"`` (an angular diameter
+    outside [0, 180] degrees).  Shared by the reader, the writer and the
+    validators.
     """
     directions = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
     powers = np.asarray(powers, dtype=np.float64).reshape(-1, 3)
+    angles = np.asarray(angles, dtype=np.float64).reshape(-1)
     if len(directions) != len(powers):
         return [("count", LIGHT_POWERS, f"has {len(powers)} entries, {LIGHT_DIRECTIONS} has {len(directions)} "
                  "(one power per light direction)")]
+    if len(angles) not in (0, len(directions)):
+        return [("count", LIGHT_ANGLES, f"has {len(angles)} entries, {LIGHT_DIRECTIONS} has {len(directions)} "
+                 "(one angle per light, or none: point lights)")]
     found = []
+    with np.errstate(invalid="ignore"):
+        bad = np.flatnonzero(~(np.isfinite(angles) & (angles >= 0.0) & (angles <= 180.0)))
+    if bad.size:
+        found.append(("angle", LIGHT_ANGLES, f"light {int(bad[0])} has angle {angles[bad[0]]:.6g}, expected an "
+                      "angular diameter in [0, 180] degrees"))
     for name, arr in ((LIGHT_DIRECTIONS, directions), (LIGHT_POWERS, powers)):
         bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
         if bad.size:
@@ -148,12 +171,13 @@ def light_problems(directions: np.ndarray, powers: np.ndarray) -> list[tuple[str
     return found
 
 
-def _checked_lights(prim, lights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(directions, powers)`` of ``lights (k, 6)`` as contiguous float32; :class:`ProbeDataError` if unsound."""
-    lights = np.asarray(lights, dtype=np.float32).reshape(-1, 6)
-    directions, powers = np.ascontiguousarray(lights[:, :3]), np.ascontiguousarray(lights[:, 3:])
-    _refuse(prim, light_problems(directions, powers))
-    return directions, powers
+def _checked_lights(prim, lights: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(directions, powers, angles)`` of ``lights (k, 7)`` as contiguous float32; :class:`ProbeDataError` if unsound."""
+    lights = as_rows(lights)
+    directions, powers = np.ascontiguousarray(lights[:, :3]), np.ascontiguousarray(lights[:, 3:6])
+    angles = np.ascontiguousarray(lights[:, 6])
+    _refuse(prim, light_problems(directions, powers, angles))
+    return directions, powers, angles
 
 
 def _refuse(prim, problems: list[tuple[str, str, str]]) -> None:
@@ -177,7 +201,7 @@ def probe_values(probe: ShExpProbe, prim, time=Usd.TimeCode.Default(), extra: di
         raise ProbeDataError(f"{_where(prim, FIT_ERROR)}: fit error must be finite and >= 0 (or NaN), got {fit_error}")
     vt, uniform, varying = Sdf.ValueTypeNames, Sdf.VariabilityUniform, Sdf.VariabilityVarying
     default = Usd.TimeCode.Default()
-    directions, powers = _checked_lights(prim, probe.lights)
+    directions, powers, angles = _checked_lights(prim, probe.lights)
     values = [  # (name, type, value, variability, time)
         (P_DEGREE, vt.Int, _checked_int(prim, P_DEGREE, probe.p_degree, _INT32), uniform, default),
         (Q_DEGREE, vt.Int, _checked_int(prim, Q_DEGREE, probe.q_degree, _INT32), uniform, default),
@@ -185,8 +209,14 @@ def probe_values(probe: ShExpProbe, prim, time=Usd.TimeCode.Default(), extra: di
         (Q, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(probe.q), varying, time),
         (T_DEGREE, vt.Int, _checked_int(prim, T_DEGREE, probe.t_degree, (-1, 32)), uniform, default),
         (T, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(probe.t), varying, time),
+        (P_ALPHA_DEGREES, vt.IntArray, Vt.IntArray([_checked_int(prim, P_ALPHA_DEGREES, d, (0, 32))
+                                                    for d in probe.p_alpha_degrees]), uniform, default),
+        (P_ALPHA, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(probe.p_alpha), varying, time),
+        (Q_ALPHA_DEGREE, vt.Int, _checked_int(prim, Q_ALPHA_DEGREE, probe.q_alpha_degree, (-1, 32)), uniform, default),
+        (Q_ALPHA, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(probe.q_alpha), varying, time),
         (LIGHT_DIRECTIONS, vt.Vector3fArray, Vt.Vec3fArray.FromNumpy(directions), varying, time),
         (LIGHT_POWERS, vt.Color3fArray, Vt.Vec3fArray.FromNumpy(powers), varying, time),
+        (LIGHT_ANGLES, vt.FloatArray, Vt.FloatArray.FromNumpy(angles), varying, time),
         (P_ATTENUATION, vt.Float, float(probe.attenuation[0]), uniform, default),
         (Q_ATTENUATION, vt.Float, float(probe.attenuation[1]), uniform, default),
         (T_ATTENUATION, vt.Float, float(probe.attenuation[2]), uniform, default),
@@ -301,6 +331,25 @@ def _tail(prim, time) -> tuple[int, np.ndarray]:
     return t_degree, _coefficients(prim, T, num_coefficients(t_degree), T_DEGREE, t_degree, time)
 
 
+def _alpha_terms(prim, time) -> tuple[tuple[int, ...], np.ndarray, int, np.ndarray]:
+    """``(p_alpha_degrees, p_alpha, q_alpha_degree, q_alpha)``; ``()``, -1 and empty arrays where none."""
+    p_degrees = tuple(int(d) for d in _model_value(prim, P_ALPHA_DEGREES, Sdf.ValueTypeNames.IntArray))
+    if any(not 0 <= d <= 32 for d in p_degrees):
+        raise ProbeDataError(f"{_where(prim, P_ALPHA_DEGREES)}: every entry must be an SH degree in [0, 32], "
+                             f"got {list(p_degrees)}")
+    q_degree = int(_model_value(prim, Q_ALPHA_DEGREE, Sdf.ValueTypeNames.Int))
+    if q_degree != -1 and not 1 <= q_degree <= 32:
+        raise ProbeDataError(f"{_where(prim, Q_ALPHA_DEGREE)}: must be -1 (no alpha term) or an SH degree in "
+                             f"[1, 32], got {q_degree}")
+    (n_pa, n_qa), empty = alpha_term_counts(p_degrees, q_degree), np.zeros((0, 3), np.float32)
+    authored = lambda name: bool(prim.GetAttribute(name)) and prim.GetAttribute(name).HasValue()  # noqa: E731
+    p_alpha = (_coefficients(prim, P_ALPHA, n_pa, P_ALPHA_DEGREES, list(p_degrees), time)
+               if n_pa or authored(P_ALPHA) else empty)
+    q_alpha = (_coefficients(prim, Q_ALPHA, n_qa, Q_ALPHA_DEGREE, q_degree, time)
+               if n_qa or authored(Q_ALPHA) else empty)
+    return p_degrees, p_alpha, q_degree, q_alpha
+
+
 def read_attenuation(prim) -> tuple[float, float, float]:
     """``(c_p, c_q, c_t)`` of the prim (schema fallback 0.5 each); :class:`ProbeDataError` when not finite and >= 0."""
     values = []
@@ -313,13 +362,18 @@ def read_attenuation(prim) -> tuple[float, float, float]:
 
 
 def read_lights(prim, time=Usd.TimeCode.Default()) -> np.ndarray:
-    """The prim's lights ``(k, 6)`` float32 (``k = 0`` where none are authored); :class:`ProbeDataError` if unsound."""
+    """The prim's lights ``(k, 7)`` float32 (``k = 0`` where none are authored; angle 0 where
+    ``shexp:lightAngles`` is empty); :class:`ProbeDataError` if unsound."""
     arrays = []
     for name, type_name in ((LIGHT_DIRECTIONS, Sdf.ValueTypeNames.Vector3fArray), (LIGHT_POWERS, Sdf.ValueTypeNames.Color3fArray)):
         value = _value(prim, name, type_name, time, required=False)
         arrays.append(np.asarray([] if value is None else value, dtype=np.float32).reshape(-1, 3))
-    _refuse(prim, light_problems(*arrays))
-    return np.concatenate(arrays, axis=1)
+    value = _value(prim, LIGHT_ANGLES, Sdf.ValueTypeNames.FloatArray, time, required=False)
+    angles = np.asarray([] if value is None else value, dtype=np.float32).reshape(-1)
+    _refuse(prim, light_problems(*arrays, angles))
+    if not len(angles):
+        angles = np.zeros(len(arrays[0]), np.float32)
+    return np.concatenate(arrays + [angles[:, None]], axis=1)
 
 
 def _color_space(prim, lights: bool = False) -> str:
@@ -351,6 +405,7 @@ def read_probe(prim, time=Usd.TimeCode.Default()) -> ShExpProbe:
     p = _coefficients(prim, P, num_coefficients(p_degree), P_DEGREE, p_degree, time)
     q = _coefficients(prim, Q, num_coefficients(q_degree) - 1, Q_DEGREE, q_degree, time)
     t_degree, t = _tail(prim, time)
+    p_alpha_degrees, p_alpha, q_alpha_degree, q_alpha = _alpha_terms(prim, time)
     lights = read_lights(prim, time)
     lo, hi = (float(x) for x in _value(prim, ALPHA_RANGE, vt.Float2, default))
     if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi <= 1.0):
@@ -387,57 +442,8 @@ def read_probe(prim, time=Usd.TimeCode.Default()) -> ShExpProbe:
         t=t,
         t_degree=t_degree,
         lights=lights,
+        p_alpha=p_alpha,
+        p_alpha_degrees=p_alpha_degrees,
+        q_alpha=q_alpha,
+        q_alpha_degree=q_alpha_degree,
     )
-
-
-# -- the same probe as Sdf specs (the bake's layer writer: thousands of probes in one change block) --
-def author_spec(spec, probe: ShExpProbe, capture: str | None = None) -> None:
-    """Author on ``spec`` (an ``Sdf.PrimSpec``) the attributes :func:`write_probe` authors.
-
-    Same names, types, variability and ``colorSpace`` metadata as
-    :func:`write_probe`, from the same :func:`probe_values`; ``capture``
-    (an asset path as it should be authored) replaces ``probe.extra``.  The
-    caller adds ``ShExpLightProbeAPI`` to the spec's ``apiSchemas``.
-    """
-    extra = {} if capture is None else {"capture": capture}
-    for name, type_name, value, variability, _ in probe_values(probe, spec, extra=extra):
-        attr = Sdf.AttributeSpec(spec, name, type_name, variability, False)
-        attr.default = Gf.Vec2f(*value) if type_name == Sdf.ValueTypeNames.Float2 else value
-        if name in COLOR_ATTRIBUTES:
-            attr.SetInfo("colorSpace", probe.color_space)
-
-
-def _spec_value(spec, name: str):
-    attr = spec.attributes.get(name) if spec else None
-    return None if attr is None else attr.default
-
-
-def read_spec(spec) -> tuple[ShExpProbe, str | None]:
-    """``(probe, capture asset path or None)`` from an ``Sdf.PrimSpec`` :func:`author_spec` wrote.
-
-    Reads the spec's own opinions only (no composition, no schema
-    fallbacks but those of the model attributes and lights added after the
-    first release).  Raises ``ValueError``/``TypeError``/``KeyError`` when a value is
-    missing or malformed.
-    """
-    value = lambda name: _spec_value(spec, name)  # noqa: E731
-    model = lambda name: MODEL_FALLBACKS[name] if value(name) is None else value(name)  # noqa: E731
-    fit_error = float(value(FIT_ERROR))
-    capture = value(CAPTURE)
-    probe = ShExpProbe(
-        p=np.asarray(value(P), dtype=np.float32).reshape(-1, 3),
-        q=np.asarray(value(Q), dtype=np.float32).reshape(-1, 3),
-        p_degree=int(value(P_DEGREE)),
-        q_degree=int(value(Q_DEGREE)),
-        t=np.asarray(value(T) or [], dtype=np.float32).reshape(-1, 3),
-        t_degree=int(model(T_DEGREE)),
-        lights=np.concatenate([np.asarray(value(n) or [], dtype=np.float32).reshape(-1, 3)
-                               for n in (LIGHT_DIRECTIONS, LIGHT_POWERS)], axis=1),
-        attenuation=tuple(float(model(n)) for n in (P_ATTENUATION, Q_ATTENUATION, T_ATTENUATION)),
-        alpha_range=tuple(float(x) for x in value(ALPHA_RANGE)),
-        color_space=str(spec.attributes[P].GetInfo("colorSpace")),
-        samples=int(value(FIT_SAMPLES)),
-        seed=int(value(FIT_SEED)),
-        fit_error=float("nan") if fit_error < 0 else fit_error,
-    )
-    return probe, (capture.path if capture else None)

@@ -25,7 +25,7 @@
    are then both of the residual, i.e. compared with the same separation (the
    identical light term would cancel from both errors), and the report's
    ``qa_settings["separated_lights"]`` says what was separated.  A probe
-   with point lights (``FitSettings.lights``) is compared twice
+   with disc lights (``FitSettings.lights``) is compared twice
    (:mod:`usd_shexp.usd.validate_lights`): with the same lights (split-sum
    of the capture with the same peaks split off, plus the probe's lights;
    ``summary_same_lights``, ``aggregate_same_lights``) and end to end (the
@@ -199,7 +199,7 @@ def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, spl
     (:func:`usd_shexp.qa.reference_terms`) and, when a probe of it has no
     authored split-sum, one built chain of face ``splitsum_face`` (None: the
     capture's own, :func:`capture_face`; only the levels the QA alphas
-    read are prefiltered) and, per split its probes' point lights need
+    read are prefiltered) and, per split its probes' disc lights need
     (:func:`usd_shexp.usd.validate_lights.light_split`), one chain of the
     residual (:func:`usd_shexp.qa.residual_splitsum`); these run in ``jobs`` processes when there are
     more than :data:`usd_shexp.task_pool.MIN_ITEMS_PER_JOB` distinct captures per job,

@@ -1,16 +1,16 @@
-"""The QA's fair baseline for probes with point lights: split-sum given the same separation.
+"""The QA's fair baseline for probes with disc lights: split-sum given the same separation.
 
 A probe baked with probe lights (``FitSettings.lights``,
 :mod:`usd_shexp.probe_lights`) was fitted to its capture's *residual*, the
 capture with up to ``lights`` peaks split off
 (:func:`usd_shexp.light_separation.extract_lights` with ``light_threshold``
-and ``light_radius``), and the renderer draws the probe's point lights.
+and ``light_radius``), and the renderer draws the probe's disc lights.
 ``usd-shexp validate`` then makes two comparisons against the reference of
 the FULL capture:
 
 * **same lights** (:data:`SAME_LIGHTS`, the fair one): split-sum prefiltered
   from that residual (:func:`usd_shexp.qa.residual_splitsum`) plus the
-  probe's own point lights (:func:`same_lights_terms`);
+  probe's own disc lights (:func:`same_lights_terms`);
 * **end to end** (``"splitsum"``): the plain split-sum chain of the full
   capture (what an engine without the lights would ship).
 
@@ -60,7 +60,7 @@ class LightSplit:
         """One line for the report: how the same-lights baseline was made."""
         where = "the layer's fit settings" if self.source == "layer" else "the default fit settings (no fit record)"
         text = (f"split-sum of the capture with up to {self.count} peak(s) split off (threshold {self.threshold:g}, "
-                f"radius {self.radius:g} deg, {where}) plus the probe's {lights} point light(s)")
+                f"radius {self.radius:g} deg, {where}) plus the probe's {lights} disc light(s)")
         return text if reproduced is not False else text + "; the split does NOT reproduce the probe's lights"
 
 
@@ -98,11 +98,11 @@ def light_split(prim, probe, cache: dict) -> LightSplit | None:
 
 
 def same_lights_terms(probe, views) -> list:
-    """The probe's point lights on ``views``' samples, per QA alpha, in the working space
+    """The probe's disc lights on ``views``' samples, per QA alpha, in the working space
     (:func:`usd_shexp.qa.point_light_terms`; the powers converted from the probe's colour space)."""
     lights = probe.lights.astype(np.float64)
     if probe.color_space != WORKING_SPACE:
-        lights[:, 3:] = convert(lights[:, 3:], probe.color_space, WORKING_SPACE)
+        lights[:, 3:6] = convert(lights[:, 3:6], probe.color_space, WORKING_SPACE)
     return qa.point_light_terms(lights, views)
 
 

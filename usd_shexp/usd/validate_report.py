@@ -21,7 +21,7 @@ from .probe_io import P, Q
 
 #: Why a probe has no QA when neither coefficient array holds anything.
 NOT_BAKED = f"not baked ({P} and {Q} are empty)"
-#: ``ProbeQA.same_lights`` of a probe without point lights: its two comparisons are one.
+#: ``ProbeQA.same_lights`` of a probe without disc lights: its two comparisons are one.
 NO_LIGHTS = "no probe lights: the same as end to end"
 
 
@@ -49,7 +49,7 @@ class ProbeQA:
     result: qa.QAResult | None = None
     summary: dict | None = None  # end to end
     summary_same_lights: dict | None = None
-    lights: int = 0  # the probe's point lights
+    lights: int = 0  # the probe's disc lights
     same_lights: str | None = None
     lights_reproduced: bool | None = None
     bytes: dict = field(default_factory=dict)
@@ -154,16 +154,16 @@ def _comparison_lines(report: ValidationReport) -> list[str]:
                 "(no probe lights: same lights = end to end)",
                 f"QA: SHE wins {agg['win_share']:.1%} of the cases"]
     lines = [
-        f"QA over {agg['cases']} cases ({len(lit)} of {len(done)} probe(s) with point lights), SHE / split-sum "
+        f"QA over {agg['cases']} cases ({len(lit)} of {len(done)} probe(s) with disc lights), SHE / split-sum "
         "MSE ratio by alpha:",
-        f"  same lights (split-sum of the capture with the same peaks split off, plus the same point lights): "
+        f"  same lights (split-sum of the capture with the same peaks split off, plus the same disc lights): "
         f"{_ratios(same)}; SHE wins {same['win_share']:.1%}",
         f"  end to end (split-sum of the full capture; the thresholds read this): {_ratios(agg)}; "
         f"SHE wins {agg['win_share']:.1%}",
     ]
     off = [p.path for p in lit if p.lights_reproduced is False]
     if off:
-        lines.append(f"QA: redoing the split does not give the point lights of {len(off)} probe(s) (first <{off[0]}>): "
+        lines.append(f"QA: redoing the split does not give the disc lights of {len(off)} probe(s) (first <{off[0]}>): "
                      "their same-lights split-sum is not of the residual their fit saw")
     return lines
 

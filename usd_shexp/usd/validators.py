@@ -30,6 +30,7 @@ error name                              severity  fires when
 ``ShExpNonFiniteLight``                 error     a light direction or power is NaN or infinite
 ``ShExpLightNotUnit``                   error     a light direction is not unit (tolerance 1e-3)
 ``ShExpNegativeLightPower``             error     a light power component is negative
+``ShExpLightAngle``                     error     a light's angular diameter is not in [0, 180] degrees
 ``ShExpNonFinitePosition``              error     the probe's world-space position is NaN or infinite
 ``ShExpUnresolvableCapture``            error     ``shexp:capture`` is authored but does not resolve
 ``ShExpDamagedCapture``                 error     ``shexp:capture`` resolves but does not read as an image
@@ -335,7 +336,8 @@ CHECKS: tuple[Check, ...] = (
           ("ShExpInvalidAlphaRange",), check_alpha_range),
     Check("ProbeShaderRange", "The SHE reconstruction must not over- or underflow float32/float16 shaders.",
           LIGHT_PROBE_API, ("ShExpFloat32Range", "ShExpFloat16Range"), check_shader_range),
-    Check("ProbeLights", "Probe lights: as many powers as unit directions, finite, powers >= 0.", LIGHT_PROBE_API,
+    Check("ProbeLights", "Probe lights: as many powers (and angles, unless none) as unit directions, finite, "
+          "powers >= 0, angles in [0, 180] degrees.", LIGHT_PROBE_API,
           tuple(LIGHT_ERRORS.values()), check_lights),
     Check("ProbePosition", "A probe's world-space position must be finite.", LIGHT_PROBE_API,
           ("ShExpNonFinitePosition",), check_position),
