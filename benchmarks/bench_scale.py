@@ -51,12 +51,14 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade  # noqa: E402
 
 from usd_shexp.environment import Environment  # noqa: E402
 from usd_shexp.usd.bake import BakeOptions, bake_stage  # noqa: E402
+from usd_shexp.usd.probe_io import P, P_ALPHA, Q, Q_ALPHA, T  # noqa: E402
 from usd_shexp.usd.probes import grid_points  # noqa: E402
 
 HDRI = os.path.join(os.path.dirname(HERE), "..", "shared", "hdri", "courtyard.exr")
 STREET = 4.0  # grid spacing along x and z (m)
 STOREY = 1.5  # grid spacing along y (m)
 CLEAR = 0.6  # building faces keep this far from the grid lines
+COEFFICIENT_ATTRIBUTES = (P, Q, T, P_ALPHA, Q_ALPHA)  # the SHE coefficients of a probe (lights not counted)
 
 
 def grid_dims(n: int) -> tuple[int, int, int]:
@@ -80,6 +82,7 @@ def make_city(folder: str, probes: int, seed: int = 0) -> tuple[str, list[str]]:
     path = os.path.join(folder, "city.usda")
     stage = Usd.Stage.CreateNew(path)
     UsdGeom.SetStageUpAxis(stage, "Y")
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)  # the city is built in metres (STREET, STOREY)
     stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/World").GetPrim())
     if os.path.isfile(HDRI):
         sky = os.path.abspath(HDRI)
@@ -267,7 +270,8 @@ def layer_stats(output: str) -> dict:
         spec = layer.GetPrimAtPath(path)
         if "shexp:p" in spec.attributes:
             probes += 1
-            floats.append(3 * (len(spec.attributes["shexp:p"].default) + len(spec.attributes["shexp:q"].default)))
+            floats.append(3 * sum(len(spec.attributes[name].default or []) for name in COEFFICIENT_ATTRIBUTES
+                                  if name in spec.attributes))
     return {"bytes": os.path.getsize(output), "bytes_per_probe": os.path.getsize(output) / max(probes, 1),
             "probes": probes, "max_coefficient_floats_per_probe": max(floats), "coefficient_type": "float32 (color3f[])"}
 
