@@ -111,7 +111,7 @@ def test_fit_rejects_bad_settings():
         Fitter(FitSettings(t_degree=-2))
     with pytest.raises(ValueError, match="attenuation"):
         Fitter(FitSettings(q_attenuation=-0.1))
-    with pytest.raises(ValueError, match=r"light_min_share in \[0, 1\), got 6, 3.0, 8.0, 1.0"):
+    with pytest.raises(ValueError, match=r"light_min_share in \[0, 1\), got 6, 1.5, 8.0, 1.0"):
         Fitter(FitSettings(light_min_share=1.0))
 
 

@@ -74,7 +74,7 @@ def test_with_lights_both_comparisons_are_reported_and_same_lights_is_near_1(lit
     assert code == 0, err
     (item,) = [p for p in data["qa"] if p["mse"]]
     assert item["lights"] == 1 and item["lights_reproduced"] is True  # the sun, found again by the layer's settings
-    assert "threshold 3, radius 8 deg, the layer's fit settings" in item["same_lights"]
+    assert "threshold 1.5, radius 8 deg, the layer's fit settings" in item["same_lights"]
     assert set(item["mse"]["mse"]) == {"she", "splitsum", SAME}
     same, e2e = np.array(data["aggregate_same_lights"]["ratio"]), np.array(data["aggregate"]["ratio"])
     assert data["aggregate"] == item["summary"] and data["aggregate_same_lights"] == item["summary_same_lights"]

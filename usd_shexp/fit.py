@@ -116,13 +116,14 @@ class FitSettings:
     capture as disc lights before the fit, and SHE fits the rest.
 
     ``FitSettings()`` is the measured default (benchmarks/bench_core.py, issue
-    10's log): Lp 5, Lq 3, Lt 2 (60 coefficients a channel, 720 bytes as
-    float32), ``c = (0.30, 0.10, 0)``, 8,192 samples, face-16 targets,
-    3 x 4 Levenberg-Marquardt steps, power 1 (the geometric mean of per-case
-    MSE the QA reports) and emphasis 1, and up to 6 probe lights (threshold
-    3, radius 8 degrees, at least 0.5 % of the capture's power each; 24
-    bytes each as float32: at most 864 bytes a probe, 504 with float16
-    coefficients).
+    10's log): Lp 4, Lq 3, Lt 2 and the alpha terms ``p_alpha_degrees =
+    (2, 1)``, ``q_alpha_degree = 1`` (:mod:`usd_shexp.probe`; 65
+    coefficients a channel, 780 bytes as float32), ``c = (0.30, 0.10, 0)``,
+    8,192 samples, face-16 targets, 3 x 4 Levenberg-Marquardt steps, power 1
+    (the geometric mean of per-case MSE the QA reports) and emphasis 1, and
+    up to 6 probe disc lights (threshold 1.5, radius 8 degrees, at least
+    0.5 % of the capture's power each; 28 bytes each as float32, 20 in a
+    float16 buffer: at most 948 bytes a probe, 510 in a float16 buffer).
     ``FitSettings.preset("talk")`` (:data:`TALK`) is the talk's model with
     the fit as it was before (the numbers of issue 10's first row): ``Lp = 4``,
     ``Lq = 2``, ``c = 1/2`` for all bands, no tail, 2,048 samples, face-32
@@ -147,7 +148,7 @@ class FitSettings:
     t_attenuation: float = 0.0
     alpha_emphasis: float = 1.0
     lights: int = 6
-    light_threshold: float = 3.0
+    light_threshold: float = 1.5
     light_radius: float = 8.0
     light_min_share: float = 0.005
     p_alpha_degrees: tuple[int, ...] = (2, 1)

@@ -178,8 +178,8 @@ def peak_excess(env: Environment, threshold: float = THRESHOLD, radius: float = 
 
 
 def _pairs_within(a: np.ndarray, b: np.ndarray | None, smooth: float) -> tuple[np.ndarray, np.ndarray]:
-    """Index pairs ``(i, j)`` of unit vectors ``a (A, 3)``, ``b (B, 3)`` (None: ``a`` itself) with
-    ``a_i . b_j >= cos(smooth)``.
+    """Index pairs ``(i, j)`` of unit vectors ``a (A, 3)``, ``b (B, 3)`` with ``a_i . b_j >= cos(smooth)``;
+    for ``b`` None, the pairs of ``a`` with itself, in both orders, without ``i == j``.
 
     From k-d trees within the chord ``2 sin(smooth / 2)`` (a little more, so that the dot-product
     test decides every pair): work grows with the pairs found, not with ``A x B`` (a texture with
@@ -189,8 +189,12 @@ def _pairs_within(a: np.ndarray, b: np.ndarray | None, smooth: float) -> tuple[n
 
     chord = 2.0 * np.sin(np.radians(smooth) / 2.0) * (1.0 + 1e-9) + 1e-12
     tree = cKDTree(a)
-    pairs = tree.sparse_distance_matrix(tree if b is None else cKDTree(b), chord, output_type="ndarray")
-    i, j = pairs["i"], pairs["j"]
+    if b is None:  # i < j from the one tree (half the work of a tree against itself), then both orders
+        half = tree.query_pairs(chord, output_type="ndarray")
+        i, j = np.concatenate([half[:, 0], half[:, 1]]), np.concatenate([half[:, 1], half[:, 0]])
+    else:
+        pairs = tree.sparse_distance_matrix(cKDTree(b), chord, output_type="ndarray")
+        i, j = pairs["i"], pairs["j"]
     inside = np.einsum("ij,ij->i", a[i], (a if b is None else b)[j]) >= np.cos(np.radians(smooth))
     return i[inside], j[inside]
 
@@ -213,8 +217,7 @@ class _PeakSearch:
     def __init__(self, lum: np.ndarray, omega: np.ndarray, dirs: np.ndarray, level: float, smooth: float):
         self.level, self.omega, self.dirs = level, omega, dirs
         self.cand = _candidates(lum, level)
-        i, j = _pairs_within(dirs[self.cand], None, smooth)
-        self.i, self.j = i[i != j], j[i != j]  # both orders of every pair; a texel's own excess is added below
+        self.i, self.j = _pairs_within(dirs[self.cand], None, smooth)  # both orders; a texel's own excess: below
         self.weight = (lum[self.cand] - level) * omega[self.cand]
         self.smoothed = self.weight + np.bincount(self.i, weights=self.weight[self.j], minlength=self.cand.size)
         self.alive = np.ones(self.cand.size, bool)
