@@ -63,6 +63,13 @@ def as_rows(lights, dtype=np.float32) -> np.ndarray:
     return np.ascontiguousarray(lights.reshape(-1, LIGHT_FLOATS))
 
 
+def join_lights(directions: np.ndarray, powers: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """``(k, 7)`` float32 rows ``[d, P, angle]`` from ``(k, 3)``, ``(k, 3)``, ``(k,)``; empty ``angles``: point lights."""
+    if not len(angles):
+        angles = np.zeros(len(directions), np.float32)
+    return np.concatenate([directions, powers, np.asarray(angles, np.float32)[:, None]], axis=1).astype(np.float32)
+
+
 def disc_directions(direction: np.ndarray, angle: float) -> np.ndarray:
     """The :data:`NODES` unit node directions ``(12, 3)`` of a disc light (module docstring)."""
     d = np.asarray(direction, dtype=np.float64).reshape(3)

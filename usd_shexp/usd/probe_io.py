@@ -49,7 +49,7 @@ from pxr import Gf, Sdf, Usd, Vt
 
 from ..plugins import register_plugins
 from ..probe import WORKING_SPACE, ShExpProbe, alpha_term_counts
-from ..probe_lights import as_rows
+from ..probe_lights import as_rows, join_lights
 from ..sh import num_coefficients
 
 # -- schema tokens (shared with the bake and the validator) ------------------
@@ -371,9 +371,7 @@ def read_lights(prim, time=Usd.TimeCode.Default()) -> np.ndarray:
     value = _value(prim, LIGHT_ANGLES, Sdf.ValueTypeNames.FloatArray, time, required=False)
     angles = np.asarray([] if value is None else value, dtype=np.float32).reshape(-1)
     _refuse(prim, light_problems(*arrays, angles))
-    if not len(angles):
-        angles = np.zeros(len(arrays[0]), np.float32)
-    return np.concatenate(arrays + [angles[:, None]], axis=1)
+    return join_lights(*arrays, angles)
 
 
 def _color_space(prim, lights: bool = False) -> str:

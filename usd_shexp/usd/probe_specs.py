@@ -12,6 +12,7 @@ import numpy as np
 from pxr import Gf, Sdf
 
 from ..probe import ShExpProbe
+from ..probe_lights import join_lights
 from .probe_io import (
     ALPHA_RANGE, CAPTURE, COLOR_ATTRIBUTES, FIT_ERROR, FIT_SAMPLES, FIT_SEED, LIGHT_ANGLES, LIGHT_DIRECTIONS,
     LIGHT_POWERS, MODEL_FALLBACKS, P, P_ALPHA, P_ALPHA_DEGREES, P_ATTENUATION, P_DEGREE, Q, Q_ALPHA, Q_ALPHA_DEGREE,
@@ -43,10 +44,7 @@ def _spec_value(spec, name: str):
 def _spec_lights(value) -> np.ndarray:
     """``(k, 7)`` lights from a spec's values (angles 0 where ``shexp:lightAngles`` is empty)."""
     arrays = [np.asarray(value(n) or [], dtype=np.float32).reshape(-1, 3) for n in (LIGHT_DIRECTIONS, LIGHT_POWERS)]
-    angles = np.asarray(value(LIGHT_ANGLES) or [], dtype=np.float32).reshape(-1)
-    if not len(angles):
-        angles = np.zeros(len(arrays[0]), np.float32)
-    return np.concatenate(arrays + [angles[:, None]], axis=1)
+    return join_lights(*arrays, np.asarray(value(LIGHT_ANGLES) or [], dtype=np.float32).reshape(-1))
 
 
 def read_spec(spec) -> tuple[ShExpProbe, str | None]:
