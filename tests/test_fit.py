@@ -154,7 +154,7 @@ def test_a_record_from_before_the_tail_and_attenuation_reads_as_the_model_it_was
     assert settings.seed == 3 and settings.alpha_range == (0.25, 1.0)
     assert settings == FitSettings(**{**old, "alpha_range": (0.25, 1.0)}, t_degree=TALK.t_degree,
                                    p_attenuation=0.5, q_attenuation=0.5, t_attenuation=0.5, alpha_emphasis=0.0,
-                                   lights=0, p_alpha_degrees=(), q_alpha_degree=-1)
+                                   lights=0, p_alpha_degrees=(), q_alpha_degree=-1, p_shift=(0.0, 1.0))
     # a layer from before the probe lights (tail and attenuation recorded) was fitted without lights
     tail_era = {**old, "t_degree": 2, "p_attenuation": 0.25, "q_attenuation": 0.1, "t_attenuation": 0.0}
     assert FitSettings.from_record(tail_era).lights == 0

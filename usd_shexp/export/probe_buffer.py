@@ -22,7 +22,8 @@ Little-endian throughout.  A header of 64 bytes (version 1) or 96 bytes
     72-75   u32 P alpha order-1 degree L1 + 1  (0: none)
     76-79   u32 P alpha order-2 degree L2 + 1  (0: none)
     80-83   u32 Q alpha degree L'              (0: none)
-    84-95   zero
+    84-91   f32 kappa, e of P's direction      (flag bit 4, FLAG_P_SHIFT; else zero: d = r)
+    92-95   zero
 
     record: f32 x, y, z (world position, stage units), f32 influence radius,
             then RGB triplets in the scalar type: P ((Lp+1)^2 of them, SH
@@ -47,8 +48,11 @@ sets it.  Flag bit 1 (``FLAG_TAIL``): the records carry the tail block and
 bytes 60-63 its degree; clear means ``T = 1``.  Flag bit 2 (``FLAG_LIGHTS``):
 the records carry disc probe lights (:mod:`usd_shexp.probe_lights`).  Flag
 bit 3 (``FLAG_ALPHA_TERMS``): the records carry alpha terms (at most two P
-orders), bytes 72-83 their degrees.  A buffer whose probes have neither
-lights nor alpha terms is version 1, the 64-byte-header layout byte for
+orders), bytes 72-83 their degrees.  Flag bit 4 (``FLAG_P_SHIFT``): P and its
+alpha terms are evaluated at ``d = normalize((1 - s) r + s n)``, ``s = kappa
+sqrt(alpha) (1 - n.v)^e`` (:func:`usd_shexp.probe.p_direction`), bytes 84-91
+``(kappa, e)``; clear: ``d = r``.  A buffer whose probes have no lights, no
+alpha terms and no shift is version 1, the 64-byte-header layout byte for
 byte; any other is version 2.
 
 :func:`pack_probes` packs `ShExpProbe` s (which must share one layout: degrees,
@@ -68,7 +72,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..probe import ShExpProbe, alpha_term_counts
+from ..probe import NO_SHIFT, ShExpProbe, alpha_term_counts
 from ..probe_lights import LIGHT_FLOATS, as_rows
 
 MAGIC = b"SHEXPRB\x00"
@@ -83,9 +87,10 @@ FLAG_ATTENUATION = 1 << 0
 FLAG_TAIL = 1 << 1
 FLAG_LIGHTS = 1 << 2
 FLAG_ALPHA_TERMS = 1 << 3
+FLAG_P_SHIFT = 1 << 4
 MAX_P_ALPHA_ORDERS = 2
 _HEADER = struct.Struct("<8s7I2fI3fI")
-_V2_HEADER = struct.Struct("<5I12x")
+_V2_HEADER = struct.Struct("<5I2f4x")
 assert _HEADER.size == HEADER_BYTES and _HEADER.size + _V2_HEADER.size == V2_HEADER_BYTES
 #: bytes of one light row: version 1 (6 float32), version 2 by scalar type
 _ROW_BYTES = {(1, "float32"): 24, (1, "float16"): 24, (2, "float32"): 28, (2, "float16"): 20}
@@ -112,6 +117,7 @@ class BufferLayout:
     p_alpha_degrees: tuple[int, ...] = ()
     q_alpha_degree: int = -1
     version: int = 0
+    p_shift: tuple[float, float] = NO_SHIFT
 
     def __post_init__(self):
         if self.dtype not in SCALAR_TYPES:
@@ -124,15 +130,20 @@ class BufferLayout:
                              f"got degrees {degrees}")
         object.__setattr__(self, "p_alpha_degrees", degrees)
         object.__setattr__(self, "q_alpha_degree", int(self.q_alpha_degree) if self.q_alpha_degree >= 1 else -1)
+        object.__setattr__(self, "p_shift", tuple(float(c) for c in self.p_shift))
         if self.version == 0:
-            object.__setattr__(self, "version", 2 if self.lights or self.has_alpha_terms else 1)
-        if self.version not in VERSIONS or (self.version == 1 and self.has_alpha_terms):
+            object.__setattr__(self, "version", 2 if self.lights or self.has_alpha_terms or self.has_shift else 1)
+        if self.version not in VERSIONS or (self.version == 1 and (self.has_alpha_terms or self.has_shift)):
             raise ValueError(f"probe buffer version {self.version} cannot hold this layout (versions {VERSIONS}; "
-                             "alpha terms need version 2)")
+                             "alpha terms need version 2, and so does P's shift)")
 
     @property
     def has_alpha_terms(self) -> bool:
         return bool(self.p_alpha_degrees) or self.q_alpha_degree >= 1
+
+    @property
+    def has_shift(self) -> bool:
+        return self.p_shift[0] != 0.0
 
     @property
     def triplets(self) -> int:
@@ -170,7 +181,7 @@ class BufferLayout:
     @property
     def flags(self) -> int:
         return (FLAG_ATTENUATION | (FLAG_TAIL if self.t_degree >= 0 else 0) | (FLAG_LIGHTS if self.lights else 0)
-                | (FLAG_ALPHA_TERMS if self.has_alpha_terms else 0))
+                | (FLAG_ALPHA_TERMS if self.has_alpha_terms else 0) | (FLAG_P_SHIFT if self.has_shift else 0))
 
     def header(self, count: int) -> bytes:
         """The header bytes (:attr:`header_bytes` of them) for ``count`` records."""
@@ -182,7 +193,7 @@ class BufferLayout:
             return head + (struct.pack("<2I8x", self.lights, self.light_offset) if self.lights else b"")
         orders = [d + 1 for d in self.p_alpha_degrees] + [0] * (MAX_P_ALPHA_ORDERS - len(self.p_alpha_degrees))
         return head + _V2_HEADER.pack(self.lights, self.light_offset if self.lights else 0, *orders,
-                                      max(self.q_alpha_degree, 0))
+                                      max(self.q_alpha_degree, 0), *(self.p_shift if self.has_shift else (0.0, 0.0)))
 
 
 def probe_coefficients(probe) -> np.ndarray:
@@ -219,6 +230,7 @@ def layout_of(probe, dtype: str = "float16", lights: int = 0) -> BufferLayout:
         lights=int(lights),
         p_alpha_degrees=tuple(getattr(probe, "p_alpha_degrees", ())),
         q_alpha_degree=int(getattr(probe, "q_alpha_degree", -1)),
+        p_shift=tuple(getattr(probe, "p_shift", NO_SHIFT)),
     )
 
 
@@ -327,7 +339,8 @@ class Records:
         lights = self.lights[k][np.any(self.lights[k][:, :3] != 0, axis=1)]
         return ShExpProbe(p=p, q=q, p_degree=lay.p_degree, q_degree=lay.q_degree, alpha_range=lay.alpha_range,
                           attenuation=lay.attenuation, t=t, t_degree=lay.t_degree, lights=lights, p_alpha=p_alpha,
-                          p_alpha_degrees=lay.p_alpha_degrees, q_alpha=q_alpha, q_alpha_degree=lay.q_alpha_degree)
+                          p_alpha_degrees=lay.p_alpha_degrees, q_alpha=q_alpha, q_alpha_degree=lay.q_alpha_degree,
+                          p_shift=lay.p_shift)
 
 
 def _read_layout(data: bytes) -> tuple[BufferLayout, int, int, int]:
@@ -343,20 +356,21 @@ def _read_layout(data: bytes) -> tuple[BufferLayout, int, int, int]:
     size = V2_HEADER_BYTES if version == 2 else LIGHTS_HEADER_BYTES if flags & FLAG_LIGHTS else HEADER_BYTES
     if len(data) < size:
         raise ValueError(f"probe buffer truncated: {len(data)} bytes, its version-{version} header needs {size}")
-    lights, light_offset, p_orders, q_alpha = 0, 0, (), -1
+    lights, light_offset, p_orders, q_alpha, p_shift = 0, 0, (), -1, NO_SHIFT
     if version == 2:
-        lights, light_offset, order1, order2, q_alpha = _V2_HEADER.unpack_from(data, HEADER_BYTES)
+        lights, light_offset, order1, order2, q_alpha, kappa, power = _V2_HEADER.unpack_from(data, HEADER_BYTES)
+        p_shift = (kappa, power) if flags & FLAG_P_SHIFT else NO_SHIFT
         p_orders = tuple(d - 1 for d in (order1, order2) if d)
         if (order2 and not order1) or bool(flags & FLAG_ALPHA_TERMS) != bool(p_orders or q_alpha):
             raise ValueError("probe buffer: the alpha-terms flag and the alpha-term degrees disagree")
     elif flags & FLAG_LIGHTS:
         lights, light_offset = struct.unpack_from("<2I", data, HEADER_BYTES)
-    if bool(flags & FLAG_LIGHTS) != bool(lights) or flags & FLAG_ALPHA_TERMS and version == 1:
+    if bool(flags & FLAG_LIGHTS) != bool(lights) or flags & (FLAG_ALPHA_TERMS | FLAG_P_SHIFT) and version == 1:
         raise ValueError(f"probe buffer: flags {flags:#x} disagree with the version-{version} header")
     dtype = {code: name for name, code in SCALAR_TYPES.items()}[scalar]
     layout = BufferLayout(lp, lq, lt if flags & FLAG_TAIL else -1, alpha_range,
                           attenuation if flags & FLAG_ATTENUATION else (0.5, 0.5, 0.5), dtype, lights, p_orders,
-                          q_alpha if q_alpha else -1, version)
+                          q_alpha if q_alpha else -1, version, p_shift)
     if lights and light_offset != layout.light_offset:
         raise ValueError("probe buffer: the light block offset does not follow the coefficients")
     if stride < layout.stride or offset < size or len(data) < offset + count * stride:
@@ -381,6 +395,6 @@ def unpack_records(data: bytes) -> Records:
 
 __all__ = [
     "MAGIC", "VERSION", "VERSIONS", "HEADER_BYTES", "LIGHTS_HEADER_BYTES", "V2_HEADER_BYTES", "SCALAR_TYPES",
-    "FLAG_ATTENUATION", "FLAG_TAIL", "FLAG_LIGHTS", "FLAG_ALPHA_TERMS", "MAX_P_ALPHA_ORDERS", "BufferLayout", "Records",
+    "FLAG_ATTENUATION", "FLAG_TAIL", "FLAG_LIGHTS", "FLAG_ALPHA_TERMS", "FLAG_P_SHIFT", "MAX_P_ALPHA_ORDERS", "BufferLayout", "Records",
     "probe_coefficients", "light_rows", "layout_of", "pack_records", "pack_probes", "unpack_records",
 ]

@@ -19,20 +19,19 @@ Where `ShExpProbe` fields go (attribute, type):
   ``shexp:lightPowers``, color3f[] (fallback [] each: no lights, k = 0), and ``[:, 6]``
   (angular diameters, degrees) ``shexp:lightAngles``, float[] (fallback []: every light
   a point light, angle 0, as probes baked before the lights had an angle)
-* ``p_alpha_degrees``, ``q_alpha_degree``: ``shexp:pAlphaDegrees`` (uniform int[], fallback []),
-  ``shexp:qAlphaDegree`` (uniform int, fallback -1): no alpha terms, the model before they existed
-* ``p_alpha``, ``q_alpha``: ``shexp:pAlpha``, ``shexp:qAlpha``, color3f[] (fallback [])
+* ``p_alpha_degrees``, ``q_alpha_degree``, ``p_alpha``, ``q_alpha``: ``shexp:pAlphaDegrees`` (uniform int[],
+  fallback []), ``shexp:qAlphaDegree`` (uniform int, fallback -1), ``shexp:pAlpha``, ``shexp:qAlpha`` (color3f[])
 * ``attenuation`` ``(c_p, c_q, c_t)``: ``shexp:pAttenuation``, ``shexp:qAttenuation``,
   ``shexp:tAttenuation``, uniform float (fallback 0.5, the talk's model)
+* ``p_shift`` ``(kappa, e)``: ``shexp:pShift``, uniform float2 (fallback (0, 1): P at r)
 * ``alpha_range``: ``shexp:alphaRange``, uniform float2
 * ``color_space``: ``colorSpace`` metadata of ``shexp:p``, ``shexp:q``, ``shexp:t``
   and ``shexp:lightPowers`` (read back as USD resolves it: the metadata, else ColorSpaceAPI, else
   lin_rec709_scene)
-* ``samples``, ``seed``: ``shexp:fit:samples``, ``shexp:fit:seed``, uniform int, int64
-* ``fit_error`` (NaN: unknown): ``shexp:fit:error`` (-1: unknown), uniform double
-* ``extra["capture"]``: ``shexp:capture``, asset
-* ``extra["influence_radius"]``: ``shexp:influenceRadius``, uniform float
-* ``extra["legacy_split_sum"]``: ``shexp:legacySplitSum``, asset
+* ``samples``, ``seed``, ``fit_error`` (NaN: unknown): ``shexp:fit:samples``, ``shexp:fit:seed``,
+  ``shexp:fit:error`` (-1: unknown), uniform int, int64, double
+* ``extra["capture"]``, ``extra["influence_radius"]``, ``extra["legacy_split_sum"]``: ``shexp:capture``
+  (asset), ``shexp:influenceRadius`` (uniform float), ``shexp:legacySplitSum`` (asset)
 
 Asset paths are stored and read back as authored (not resolved).  Other
 ``extra`` keys are not stored on the prim.  ``alpha_range`` is float32 in USD:
@@ -71,9 +70,10 @@ P_ALPHA_DEGREES = "shexp:pAlphaDegrees"
 P_ALPHA = "shexp:pAlpha"
 Q_ALPHA_DEGREE = "shexp:qAlphaDegree"
 Q_ALPHA = "shexp:qAlpha"
+P_SHIFT = "shexp:pShift"
 #: Fallbacks of the model attributes added after the first release (probes baked before read as the talk's model).
 MODEL_FALLBACKS = {T_DEGREE: -1, P_ATTENUATION: 0.5, Q_ATTENUATION: 0.5, T_ATTENUATION: 0.5, P_ALPHA_DEGREES: (),
-                   Q_ALPHA_DEGREE: -1}
+                   Q_ALPHA_DEGREE: -1, P_SHIFT: (0.0, 1.0)}
 ALPHA_RANGE = "shexp:alphaRange"
 CAPTURE = "shexp:capture"
 FIT_SAMPLES = "shexp:fit:samples"
@@ -97,8 +97,7 @@ EXTRA_ATTRIBUTES = {
     "legacy_split_sum": (LEGACY_SPLIT_SUM, Sdf.ValueTypeNames.Asset, Sdf.VariabilityVarying),
 }
 
-_INT32 = (-(2**31), 2**31 - 1)
-_INT64 = (-(2**63), 2**63 - 1)
+_INT32, _INT64 = (-(2**31), 2**31 - 1), (-(2**63), 2**63 - 1)
 _UNKNOWN_FIT_ERROR = -1.0
 #: Largest ``| |d| - 1 |`` of a light direction (as `ShExpProbe` requires).
 UNIT_TOLERANCE = 1e-3
@@ -220,6 +219,7 @@ def probe_values(probe: ShExpProbe, prim, time=Usd.TimeCode.Default(), extra: di
         (P_ATTENUATION, vt.Float, float(probe.attenuation[0]), uniform, default),
         (Q_ATTENUATION, vt.Float, float(probe.attenuation[1]), uniform, default),
         (T_ATTENUATION, vt.Float, float(probe.attenuation[2]), uniform, default),
+        (P_SHIFT, vt.Float2, probe.p_shift, uniform, default),
         (ALPHA_RANGE, vt.Float2, probe.alpha_range, uniform, default),
         (FIT_SAMPLES, vt.Int, _checked_int(prim, FIT_SAMPLES, probe.samples, (0, _INT32[1])), uniform, default),
         (FIT_SEED, vt.Int64, _checked_int(prim, FIT_SEED, probe.seed, _INT64), uniform, default),
@@ -350,15 +350,19 @@ def _alpha_terms(prim, time) -> tuple[tuple[int, ...], np.ndarray, int, np.ndarr
     return p_degrees, p_alpha, q_degree, q_alpha
 
 
-def read_attenuation(prim) -> tuple[float, float, float]:
-    """``(c_p, c_q, c_t)`` of the prim (schema fallback 0.5 each); :class:`ProbeDataError` when not finite and >= 0."""
+def read_attenuation(prim) -> tuple[tuple[float, float, float], tuple[float, float]]:
+    """``((c_p, c_q, c_t), p_shift)`` of the prim (fallbacks 0.5 each and (0, 1)); :class:`ProbeDataError` when a
+    constant is not finite and >= 0, or ``p_shift`` not ``(kappa in [0, 1], e in [0, 16])``."""
     values = []
     for name in (P_ATTENUATION, Q_ATTENUATION, T_ATTENUATION):
         c = float(_model_value(prim, name, Sdf.ValueTypeNames.Float))
         if not (math.isfinite(c) and c >= 0.0):
             raise ProbeDataError(f"{_where(prim, name)}: band attenuation constant must be finite and >= 0, got {c}")
         values.append(c)
-    return tuple(values)
+    kappa, power = (float(x) for x in _model_value(prim, P_SHIFT, Sdf.ValueTypeNames.Float2))
+    if not (0.0 <= kappa <= 1.0 and 0.0 <= power <= 16.0):
+        raise ProbeDataError(f"{_where(prim, P_SHIFT)}: must be (kappa in [0, 1], exponent in [0, 16]), got ({kappa}, {power})")
+    return tuple(values), (kappa, power)
 
 
 def read_lights(prim, time=Usd.TimeCode.Default()) -> np.ndarray:
@@ -397,14 +401,14 @@ def read_probe(prim, time=Usd.TimeCode.Default()) -> ShExpProbe:
         raise ProbeDataError(f"cannot read a probe from an {prim!r} (is its stage still open?)")
     if LIGHT_PROBE_API not in prim.GetPrimTypeInfo().GetAppliedAPISchemas():
         raise ProbeDataError(f"<{prim.GetPath()}>: {LIGHT_PROBE_API} is not applied")
-    vt = Sdf.ValueTypeNames
-    default = Usd.TimeCode.Default()
+    vt, default = Sdf.ValueTypeNames, Usd.TimeCode.Default()
     p_degree, q_degree = _degree(prim, P_DEGREE), _degree(prim, Q_DEGREE)
     p = _coefficients(prim, P, num_coefficients(p_degree), P_DEGREE, p_degree, time)
     q = _coefficients(prim, Q, num_coefficients(q_degree) - 1, Q_DEGREE, q_degree, time)
     t_degree, t = _tail(prim, time)
     p_alpha_degrees, p_alpha, q_alpha_degree, q_alpha = _alpha_terms(prim, time)
     lights = read_lights(prim, time)
+    attenuation, p_shift = read_attenuation(prim)
     lo, hi = (float(x) for x in _value(prim, ALPHA_RANGE, vt.Float2, default))
     if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi <= 1.0):
         raise ProbeDataError(f"{_where(prim, ALPHA_RANGE)}: must satisfy 0 < lo < hi <= 1, got ({lo}, {hi})")
@@ -426,17 +430,14 @@ def read_probe(prim, time=Usd.TimeCode.Default()) -> ShExpProbe:
                 raise ProbeDataError(f"{_where(prim, name)}: must be finite and >= 0, got {value}")
             extra[key] = value.path if type_name == vt.Asset else float(value)
     return ShExpProbe(
-        p=p,
-        q=q,
-        p_degree=p_degree,
-        q_degree=q_degree,
-        alpha_range=(lo, hi),
+        p=p, q=q, p_degree=p_degree, q_degree=q_degree, alpha_range=(lo, hi),
         color_space=_color_space(prim, lights=len(lights) > 0),
         samples=int(samples),
         seed=int(seed),
         fit_error=float(fit_error),
         extra=extra,
-        attenuation=read_attenuation(prim),
+        attenuation=attenuation,
+        p_shift=p_shift,
         t=t,
         t_degree=t_degree,
         lights=lights,

@@ -29,19 +29,25 @@ RANGE_RESOLUTION = 8
 
 
 @lru_cache(maxsize=16)
-def _range_design(
-    p_degree: int, q_degree: int, alpha_range: tuple[float, float], alpha_count: int, attenuation=(0.5, 0.5)
-) -> np.ndarray:
+def _range_design(model: tuple, alpha_count: int) -> np.ndarray:
     """Design matrix ``(alpha_count * N, K)`` of the QA sphere samples at alphas across the range.
 
-    Probe-independent (degrees and range only), so built once for every
-    probe that shares them.
+    ``model``: :func:`_model_key`.  Probe-independent (the model's degrees,
+    range and constants only), so built once for every probe that shares them.
     """
+    p_degree, q_degree, alpha_range, attenuation, p_alpha_degrees, q_alpha_degree, p_shift = model
     views = sphere_views(RANGE_RESOLUTION)
     r, h, _ = reflect_frame(views.n, views.v)
-    return np.concatenate(
-        [design_matrix(r, h, np.full(len(r), a), p_degree, q_degree, *attenuation) for a in np.linspace(*alpha_range, alpha_count)]
-    )
+    return np.concatenate([
+        design_matrix(r, h, np.full(len(r), a), p_degree, q_degree, *attenuation, p_alpha_degrees, q_alpha_degree,
+                      alpha_range, p_shift)
+        for a in np.linspace(*alpha_range, alpha_count)
+    ])
+
+
+def _model_key(probe: ShExpProbe) -> tuple:
+    return (probe.p_degree, probe.q_degree, tuple(probe.alpha_range), tuple(probe.attenuation[:2]),
+            tuple(probe.p_alpha_degrees), probe.q_alpha_degree, tuple(probe.p_shift))
 
 
 @lru_cache(maxsize=16)
@@ -60,8 +66,8 @@ def log_radiance_extent(probe: ShExpProbe, alpha_count: int = 4) -> tuple[float,
     covers, with a tail block, ``log T`` and ``log PQ T``.  A tail factor that underflows only
     removes the (then negligible) tail term ``B PQ T``, but one that overflows breaks the shader.
     """
-    design = _range_design(probe.p_degree, probe.q_degree, tuple(probe.alpha_range), alpha_count, probe.attenuation[:2])
-    log = design @ np.concatenate([probe.p, probe.q]).astype(np.float64)
+    design = _range_design(_model_key(probe), alpha_count)
+    log = design @ np.concatenate([probe.p, probe.q, probe.p_alpha, probe.q_alpha]).astype(np.float64)
     hi = log.max()
     if probe.t_degree >= 0:
         tail = _range_tail_design(probe.t_degree, tuple(probe.alpha_range), alpha_count, probe.attenuation[2])
