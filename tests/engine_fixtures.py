@@ -32,12 +32,12 @@ def random_lights(rng, count: int, power=(5.0, 60.0), angle=(0.0, 0.0)) -> np.nd
 
 
 def random_probe(rng, p_degree=4, q_degree=2, t_degree=-1, attenuation=None, scale=0.3, lights=0, angle=(0.0, 0.0),
-                 p_alpha_degrees=(), q_alpha_degree=-1, p_shift=None) -> ShExpProbe:
+                 p_alpha_degrees=(), q_alpha_degree=-1, p_lobe=None) -> ShExpProbe:
     """A probe with random coefficients: p_0 about 1.5 (log radiance), the rest N(0, scale).
 
     ``lights``: that many random probe lights (:func:`random_lights`, angular
     diameters in ``angle``); ``p_alpha_degrees``, ``q_alpha_degree``: alpha
-    terms of those degrees, N(0, scale / 3) each; ``p_shift``: P's direction shift (None: none).
+    terms of those degrees, N(0, scale / 3) each; ``p_lobe``: P's lobe (None: none).
     """
     p = rng.normal(0.0, scale, ((p_degree + 1) ** 2, 3))
     p[0] += 1.5 + rng.uniform(-0.5, 0.5, 3)
@@ -52,8 +52,8 @@ def random_probe(rng, p_degree=4, q_degree=2, t_degree=-1, attenuation=None, sca
         kwargs.update(p_alpha_degrees=p_alpha_degrees, q_alpha_degree=q_alpha_degree,
                       p_alpha=rng.normal(0.0, scale / 3, (sum((d + 1) ** 2 for d in p_alpha_degrees), 3)),
                       q_alpha=rng.normal(0.0, scale / 3, (max((q_alpha_degree + 1) ** 2 - 1, 0), 3)))
-    if p_shift is not None:
-        kwargs["p_shift"] = p_shift
+    if p_lobe is not None:
+        kwargs["p_lobe"] = p_lobe
     return ShExpProbe(p=p, q=q, p_degree=p_degree, q_degree=q_degree, **kwargs)
 
 

@@ -245,8 +245,8 @@ def test_probe_layer_structure_and_reproducible_captures(tmp_path):
     settings = layer.customLayerData["usdShExp"]["settings"]
     assert settings["capture_size"] == 8 and settings["fit_samples"] == 256 and settings["seed"] == 0
     record = dict(layer.customLayerData["usdShExp"]["fit"])
-    record["alpha_range"] = tuple(record["alpha_range"])
-    assert FitSettings.from_record(record) == FitSettings(**record) == options.fit_settings()
+    assert FitSettings.from_record(record) == options.fit_settings()
+    assert list(record["p_lobe"]) == list(options.fit_settings().p_lobe) and len(record["p_alpha_degrees"]) == 2
     specs = []
     layer.Traverse(Sdf.Path.absoluteRootPath, lambda p: specs.append(p) if p.IsPrimPath() else None)
     for path in specs:

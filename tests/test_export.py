@@ -342,19 +342,19 @@ def test_alpha_terms_round_trip(dtype):
     assert unpack_records(data).probe(1).bit_equal(one[1].astype(dtype))
 
 
-def test_p_shift_is_carried_in_the_version_2_header():
-    """P's direction shift alone makes a version-2 buffer: flag bit 4, (kappa, e) at bytes 84-91."""
+def test_p_lobe_is_carried_in_the_version_2_header():
+    """P's lobe alone makes a version-2 buffer: flag bit 4, float16 (kappa, e, beta, f) at bytes 84-91."""
     rng = np.random.default_rng(15)
-    probes = [random_probe(rng, t_degree=1, attenuation=(0.3, 0.1, 0.0), scale=0.1, p_shift=(0.5, 1.5)) for _ in range(2)]
+    probes = [random_probe(rng, t_degree=1, attenuation=(0.3, 0.1, 0.0), scale=0.1, p_lobe=(0.5, 1.5, 0.3, 2.0)) for _ in range(2)]
     data = pack_probes(probes, np.zeros((2, 3)), np.ones(2), "float16")
     assert struct.unpack_from("<2I", data, 8) == (2, 2) and struct.unpack_from("<I", data, 32)[0] == 96
     assert struct.unpack_from("<I", data, 44)[0] == 1 | 2 | 16
-    assert struct.unpack_from("<2f", data, 84) == (0.5, 1.5) and data[92:96] == bytes(4)
+    assert struct.unpack_from("<4e", data, 84) == (0.5, 1.5, float(np.float16(0.3)), 2.0) and data[92:96] == bytes(4)
     back = unpack_records(data)
-    assert back.layout.p_shift == (0.5, 1.5) and back.probe(1).bit_equal(probes[1].astype("float16"))
-    plain = [dataclasses.replace(p, p_shift=(0.0, 1.0)) for p in probes]  # no shift: version 1, zeros where it would be
+    assert back.layout.p_lobe == probes[1].p_lobe and back.probe(1).bit_equal(probes[1].astype("float16"))
+    plain = [dataclasses.replace(p, p_lobe=(0.0, 1.0, 0.0, 1.0)) for p in probes]  # no lobe: version 1
     data = pack_probes(plain, np.zeros((2, 3)), np.ones(2), "float16")
-    assert struct.unpack_from("<I", data, 8)[0] == 1 and unpack_records(data).layout.p_shift == (0.0, 1.0)
+    assert struct.unpack_from("<I", data, 8)[0] == 1 and unpack_records(data).layout.p_lobe == (0.0, 1.0, 0.0, 1.0)
     with pytest.raises(ValueError, match="ProbeB has a different probe model than ProbeA"):
         pack_probes([probes[0], plain[1]], np.zeros((2, 3)), np.ones(2), names=["ProbeA", "ProbeB"])
 

@@ -35,11 +35,13 @@ def test_constant_environment_is_reproduced_exactly(fitter):
     env = Environment.constant([2.0, 1.0, 0.25])
     probe = fitter.fit(env)
     n, v, a = fitter.n[:300], fitter.v[:300], fitter.alpha[:300]
-    np.testing.assert_allclose(probe.evaluate(n, v, a), reflectance(env, n, v, a), rtol=2e-3)
-    np.testing.assert_allclose(probe.q, 0.0, atol=2e-3)  # only the DFG table's interpolation error is left
+    # only the DFG table's interpolation error (and the targets' quadrature error) is left; P's bands above 0,
+    # sharpened at grazing views (P's lobe), carry a little of it there
+    np.testing.assert_allclose(probe.evaluate(n, v, a), reflectance(env, n, v, a), rtol=2.5e-3)
+    np.testing.assert_allclose(probe.q, 0.0, atol=2e-3)
     assert np.max(np.abs(probe.log_tail(n, v, a))) < 3e-3  # E1 = B exactly: T = 1 but for quadrature error
     f0 = np.array([0.04, 0.5, 1.0])
-    np.testing.assert_allclose(probe.evaluate(n, v, a, f0=f0), reflectance(env, n, v, a, f0=f0), rtol=2e-3)
+    np.testing.assert_allclose(probe.evaluate(n, v, a, f0=f0), reflectance(env, n, v, a, f0=f0), rtol=2.5e-3)
 
 
 def test_same_seed_gives_bit_identical_coefficients():
@@ -143,6 +145,25 @@ def test_she_beats_split_sum_at_every_roughness_on_a_real_hdri(fitter):
     assert np.all(result.ratio("gold") < 0.3) and np.all(result.ratio("dielectric") < 0.3)
 
 
+def test_fit_settings_round_trip_through_a_layer(tmp_path):
+    """customLayerData holds every preset's settings (empty and 4-long tuples included) and gives them back."""
+    from dataclasses import asdict
+
+    from pxr import Sdf
+
+    from usd_shexp.fit import PRESETS, FitSettings
+    from usd_shexp.usd.bake_report import vt
+
+    path = str(tmp_path / "record.usda")
+    layer = Sdf.Layer.CreateNew(path)
+    layer.customLayerData = {name: vt(asdict(settings)) for name, settings in PRESETS.items()}
+    layer.Save()
+    back = Sdf.Layer.OpenAsAnonymous(path).customLayerData
+    for name, settings in PRESETS.items():
+        assert FitSettings.from_record(dict(back[name])) == settings, name
+    assert FitSettings.from_record(dict(back["talk"])).p_alpha_degrees == ()
+
+
 def test_a_record_from_before_the_tail_and_attenuation_reads_as_the_model_it_was():
     """Layers baked before issue 10 record no t_degree / attenuation: they were the talk's model."""
     from usd_shexp.fit import TALK, FitSettings
@@ -154,7 +175,7 @@ def test_a_record_from_before_the_tail_and_attenuation_reads_as_the_model_it_was
     assert settings.seed == 3 and settings.alpha_range == (0.25, 1.0)
     assert settings == FitSettings(**{**old, "alpha_range": (0.25, 1.0)}, t_degree=TALK.t_degree,
                                    p_attenuation=0.5, q_attenuation=0.5, t_attenuation=0.5, alpha_emphasis=0.0,
-                                   lights=0, p_alpha_degrees=(), q_alpha_degree=-1, p_shift=(0.0, 1.0))
+                                   lights=0, p_alpha_degrees=(), q_alpha_degree=-1, p_lobe=(0.0, 1.0, 0.0, 1.0))
     # a layer from before the probe lights (tail and attenuation recorded) was fitted without lights
     tail_era = {**old, "t_degree": 2, "p_attenuation": 0.25, "q_attenuation": 0.1, "t_attenuation": 0.0}
     assert FitSettings.from_record(tail_era).lights == 0

@@ -140,38 +140,39 @@ def test_band_attenuation_of_p_q_and_t_closed_form():
     np.testing.assert_allclose(probe.evaluate(n, v, alpha, f0=f0), np.repeat(want[:, None], 3, 1), rtol=1e-6)
 
 
-def test_p_shift_closed_form():
-    # log PQ = exp(-2 c_p alpha) Y_1^0(d) p_2 with d = normalize((1 - s) r + s n), s = kappa sqrt(alpha) (1 - n.v)^e,
-    # written here from n itself (the probe recovers n from r and h_r).
-    cp, kappa, power = 0.3, 0.6, 1.5
+def test_p_lobe_closed_form():
+    # log PQ = exp(-2 c_p alpha_p) Y_1^0(d) p_2 with d = normalize((1 - s) r + s n), s = kappa sqrt(alpha) (1 - n.v)^e
+    # and alpha_p = alpha (1 - beta (1 - n.v)^f), written here from n itself (the probe recovers n from r and h_r).
+    cp, kappa, e, beta, f = 0.3, 0.625, 1.5, 0.375, 2.0  # float16 numbers, as a probe stores them
     p, q = np.zeros((25, 3)), np.zeros((8, 3))
     p[2] = 0.8
     n, v, alpha = _frame(7)
     nv = np.sum(n * v, 1)
     r = 2 * nv[:, None] * n - v
-    s = kappa * np.sqrt(alpha) * (1 - nv) ** power
+    s = kappa * np.sqrt(alpha) * (1 - nv) ** e
     d = (1 - s)[:, None] * r + s[:, None] * n
     d /= np.linalg.norm(d, axis=1, keepdims=True)
+    alpha_p = alpha * (1 - beta * (1 - nv) ** f)
     k = np.sqrt(3 / (4 * np.pi))
-    shifted = ShExpProbe(p=p, q=q, attenuation=(cp, 0.5, 0.5), p_shift=(kappa, power))
     a, b = dfg_table().scale_bias(nv, alpha)
-    want = np.exp(np.exp(-2 * cp * alpha) * k * d[:, 2] * 0.8) * (a + b)
-    np.testing.assert_allclose(shifted.evaluate(n, v, alpha), np.repeat(want[:, None], 3, 1), rtol=1e-6)
-    assert np.max(np.abs(s)) > 0.2  # the samples do lean
+    lobed = ShExpProbe(p=p, q=q, attenuation=(cp, 0.5, 0.5), p_lobe=(kappa, e, beta, f))
+    want = np.exp(np.exp(-2 * cp * alpha_p) * k * d[:, 2] * 0.8) * (a + b)
+    np.testing.assert_allclose(lobed.evaluate(n, v, alpha), np.repeat(want[:, None], 3, 1), rtol=1e-6)
+    assert np.max(s) > 0.2 and np.min(alpha_p / alpha) < 0.75  # the samples do lean and sharpen
     plain = ShExpProbe(p=p, q=q, attenuation=(cp, 0.5, 0.5))
     want_r = np.exp(np.exp(-2 * cp * alpha) * k * r[:, 2] * 0.8) * (a + b)
     np.testing.assert_allclose(plain.evaluate(n, v, alpha)[:, 0], want_r, rtol=1e-6)
     # kappa = 1, e = 0 at alpha = 1: P at the normal whatever the view
-    full = ShExpProbe(p=p, q=q, attenuation=(cp, 0.5, 0.5), p_shift=(1.0, 0.0))
+    full = ShExpProbe(p=p, q=q, attenuation=(cp, 0.5, 0.5), p_lobe=(1.0, 0.0, 0.0, 1.0))
     a1, b1 = dfg_table().scale_bias(nv, np.ones_like(nv))
     want_n = np.exp(np.exp(-2 * cp) * k * n[:, 2] * 0.8) * (a1 + b1)
     np.testing.assert_allclose(full.evaluate(n, v, 1.0)[:, 0], want_n, rtol=1e-6)
-    back = ShExpProbe.from_json(shifted.to_json())
-    assert back.bit_equal(shifted) and back.p_shift == (float(np.float32(0.6)), 1.5)
-    assert not back.bit_equal(plain)
-    for bad in ((1.5, 1.0), (-0.1, 1.0), (0.5, -1.0), (0.5,)):
-        with pytest.raises(ValueError, match="p_shift"):
-            ShExpProbe(p=p, q=q, p_shift=bad)
+    back = ShExpProbe.from_json(lobed.to_json())
+    assert back.bit_equal(lobed) and back.p_lobe == (kappa, e, beta, f) and not back.bit_equal(plain)
+    assert ShExpProbe(p=p, q=q, p_lobe=(0.3, 2, 0.3, 2)).p_lobe == (float(np.float16(0.3)), 2.0, float(np.float16(0.3)), 2.0)
+    for bad in ((1.5, 1, 0, 1), (-0.1, 1, 0, 1), (0.5, -1, 0, 1), (0.5, 1, 1.0, 1), (0.5, 1, 0, 17), (0.5, 1)):
+        with pytest.raises(ValueError, match="p_lobe"):
+            ShExpProbe(p=p, q=q, p_lobe=bad)
 
 
 def test_tail_and_attenuation_round_trip_and_validation():

@@ -75,7 +75,8 @@ def random_probe(p_degree=4, q_degree=2, seed=0, t_degree=1, lights=2, alpha_ter
         p_alpha_degrees=pa_degrees,
         q_alpha=rng.standard_normal((n_qa, 3)).astype(np.float32) * 0.3,
         q_alpha_degree=qa_degree,
-        p_shift=(float(np.float32(rng.uniform(0.1, 0.9))), 1.5) if alpha_terms else (0.0, 1.0),
+        p_lobe=(float(np.float16(rng.uniform(0.1, 0.9))), 1.5, float(np.float16(rng.uniform(0, 0.5))), 2.0)
+        if alpha_terms else (0.0, 1.0, 0.0, 1.0),
     )
 
 
@@ -135,7 +136,7 @@ LIGHT_PROBE_PROPERTIES = {
     names.P_ATTENUATION: ("float", True, 0.5),
     names.Q_ATTENUATION: ("float", True, 0.5),
     names.T_ATTENUATION: ("float", True, 0.5),
-    names.P_SHIFT: ("float2", True, (0.0, 1.0)),
+    names.P_LOBE: ("float4", True, (0.0, 1.0, 0.0, 1.0)),
     names.ALPHA_RANGE: ("float2", True, (0.25, 1.0)),
     names.CAPTURE: ("asset", False, ""),
     names.FIT_SAMPLES: ("int", True, 0),
@@ -212,7 +213,8 @@ def test_docs_say_what_the_light_numbers_mean():
     assert "disc lights" in " ".join(definition.GetDocumentation().split())
     for name, phrase in ((names.P_ALPHA, "p_i + phi pa_1,i + phi^2 pa_2,i"), (names.P_ALPHA_DEGREES, "phi = (2 alpha"),
                          (names.Q_ALPHA, "phi g_l(alpha; qAttenuation) Y_i(h_r) qa_i"),
-                         (names.P_SHIFT, "s = kappa sqrt(alpha) (1 - n.v)^e")):
+                         (names.P_LOBE, "s = kappa sqrt(alpha) (1 - n.v)^e"),
+                         (names.P_LOBE, "alpha_p = alpha (1 - beta (1 - n.v)^f)")):
         assert phrase in doc(name), name
 
 
@@ -224,7 +226,7 @@ def test_a_probe_without_the_new_attributes_reads_as_the_talks_model(tmp_path):
     write_probe(probe, prim)
     for name in (names.T_DEGREE, names.T, names.P_ATTENUATION, names.Q_ATTENUATION, names.T_ATTENUATION,
                  names.LIGHT_DIRECTIONS, names.LIGHT_POWERS, names.LIGHT_ANGLES, names.P_ALPHA_DEGREES, names.P_ALPHA,
-                 names.Q_ALPHA_DEGREE, names.Q_ALPHA, names.P_SHIFT):
+                 names.Q_ALPHA_DEGREE, names.Q_ALPHA, names.P_LOBE):
         assert prim.RemoveProperty(name)
     stage, prim = reopen(stage)
     assert not prim.GetAttribute(names.LIGHT_POWERS).HasAuthoredValue()
@@ -232,7 +234,7 @@ def test_a_probe_without_the_new_attributes_reads_as_the_talks_model(tmp_path):
     assert back.t_degree == -1 and back.t.shape == (0, 3) and back.attenuation == (0.5, 0.5, 0.5)
     assert back.lights.shape == (0, 7) and back.lights.dtype == np.float32
     assert (back.p_alpha_degrees, back.q_alpha_degree, back.p_alpha.shape, back.q_alpha.shape) == ((), -1, (0, 3), (0, 3))
-    assert back.p_shift == (0.0, 1.0) and back.bit_equal(probe)
+    assert back.p_lobe == (0.0, 1.0, 0.0, 1.0) and back.bit_equal(probe)
 
 
 def test_lights_without_angles_read_as_point_lights_and_bad_alpha_terms_are_refused(tmp_path):
@@ -253,9 +255,9 @@ def test_lights_without_angles_read_as_point_lights_and_bad_alpha_terms_are_refu
     with pytest.raises(ProbeDataError, match="shexp:qAlphaDegree: must be -1"):
         read_probe(prim)
     prim.GetAttribute(names.Q_ALPHA_DEGREE).Set(probe.q_alpha_degree)
-    assert read_probe(prim).p_shift == probe.p_shift and probe.p_shift[0] > 0
-    prim.GetAttribute(names.P_SHIFT).Set(Gf.Vec2f(1.5, 1.0))
-    with pytest.raises(ProbeDataError, match=r"</World/Probe>\.shexp:pShift: must be \(kappa in \[0, 1\]"):
+    assert read_probe(prim).p_lobe == probe.p_lobe and probe.p_lobe[0] > 0
+    prim.GetAttribute(names.P_LOBE).Set(Gf.Vec4f(0.5, 2.0, 1.0, 2.0))
+    with pytest.raises(ProbeDataError, match=r"</World/Probe>\.shexp:pLobe: must be \(kappa in \[0, 1\], e in \[0, 16\], beta in \[0, 1\)"):
         read_probe(prim)
 
 

@@ -300,11 +300,11 @@ def test_probe_lights_match_evaluate(gl, dtype):
 
 @pytest.mark.parametrize("dtype", ["float32", "float16"])
 def test_alpha_terms_and_disc_lights_match_evaluate(gl, dtype):
-    """Alpha terms (P orders of degree 2 and 1, Q' of degree 1), P's shift, a tail and disc lights 2 to 12 degrees
+    """Alpha terms (P orders of degree 2 and 1, Q' of degree 1), P's lobe, a tail and disc lights 2 to 12 degrees
     wide."""
     rng = np.random.default_rng(19)
     probes = [random_probe(rng, t_degree=2, attenuation=(0.25, 0.1, 0.4), scale=0.1, lights=k, angle=(2.0, 12.0),
-                           p_alpha_degrees=(2, 1), q_alpha_degree=1, p_shift=(0.5, 2.0)) for k in (2, 0, 3)]
+                           p_alpha_degrees=(2, 1), q_alpha_degree=1, p_lobe=(0.5, 2.0, 0.3, 2.0)) for k in (2, 0, 3)]
     views = [light_views(rng, p) for p in probes]
     sets = [tuple(np.concatenate([a, b]) for a, b in zip(s, r)) for (s, _), r in zip(views, sample_sets(probes, 19, 1024))]
     peak = np.concatenate([np.r_[c == 0, np.zeros(1024, bool)] if len(p.lights) else np.zeros(len(c) + 1024, bool)
@@ -315,8 +315,8 @@ def test_alpha_terms_and_disc_lights_match_evaluate(gl, dtype):
     err = relative_error(got, want)
     report(f"{dtype} records with alpha terms and disc lights vs the probe rounded to {dtype}", err)
     assert np.all(np.isfinite(got)) and err.max() < FLOAT32_BUDGET
-    # every new term matters: without either P order, Q', P's shift, or with point lights the answer is far off
-    for change in (dict(p_alpha=None, p_alpha_degrees=(), q_alpha=None, q_alpha_degree=-1), dict(p_shift=(0.0, 1.0)),
+    # every new term matters: without either P order, Q', P's lean or sharpening, or with point lights the answer is far off
+    for change in (dict(p_alpha=None, p_alpha_degrees=(), q_alpha=None, q_alpha_degree=-1), dict(p_lobe=(0.5, 2.0, 0.0, 1.0)), dict(p_lobe=(0.0, 1.0, 0.3, 2.0)),
                    dict(p_alpha=lambda p: p.p_alpha[:9], p_alpha_degrees=(2,)), dict(q_alpha=None, q_alpha_degree=-1)):
         other = [dataclasses.replace(p, **{k: f(p) if callable(f) else f for k, f in change.items()}) for p in stored]
         assert relative_error(numpy_evaluate(other, sets), want).max() > 10 * FLOAT32_BUDGET, change

@@ -124,8 +124,10 @@ def test_without_lights_the_two_comparisons_are_one(baked):
     assert item["mse"]["mse"][SAME] == item["mse"]["mse"]["splitsum"]
     assert item["summary_same_lights"] == item["summary"] and data["aggregate_same_lights"] == data["aggregate"]
     assert data["qa_settings"]["tasks"] == 2  # a reference and one chain: nothing computed twice
-    # the sun left in the coefficients: measured 1.83 at alpha 0.25 against the lit probe's 0.00029 end to end
-    assert 1.2 < data["aggregate"]["ratio"][0] < 3.0
+    # the sun left in the coefficients of this small fit (256 samples): measured 3.28 at alpha 0.25 (1.83 before
+    # P's lobe, which helps real captures without lights: 0.888 -> 0.728 on ../shared/hdri) against the lit
+    # probe's 0.00029 end to end
+    assert 1.2 < data["aggregate"]["ratio"][0] < 5.0
     assert "(no probe lights: same lights = end to end)" in err
 
 

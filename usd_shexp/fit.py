@@ -60,7 +60,8 @@ from .brdf import dfg_table
 from .fit_samples import fit_samples, target_weights
 from .environment import CUBE, Environment
 from .light_separation import extract_lights
-from .probe import NO_SHIFT, ShExpProbe, alpha_term_counts, design_matrix, reflect_frame, tail_matrix
+from .p_lobe import NO_LOBE, lobe_problem, rounded
+from .probe import ShExpProbe, alpha_term_counts, design_matrix, reflect_frame, tail_matrix
 from .refine import Refiner, kernels
 from .target_tables import TargetTables
 from .sh import TALK_ATTENUATION, num_coefficients
@@ -115,13 +116,12 @@ class FitSettings:
     ``light_min_share`` of the capture's luminance power) are split off the
     capture as disc lights before the fit, and SHE fits the rest.
 
-    ``p_shift = (kappa, e)``: P's direction leans toward the normal
-    (:func:`usd_shexp.probe.p_direction`).
+    ``p_lobe = (kappa, e, beta, f)``: P's view-dependent lobe (:mod:`usd_shexp.p_lobe`).
 
     ``FitSettings()`` is the measured default (benchmarks/bench_core.py, issue
     10's log): Lp 4, Lq 3, Lt 2, the alpha terms ``p_alpha_degrees = (2, 1)``,
     ``q_alpha_degree = 1`` (65 coefficients a channel, 780 bytes as float32),
-    P's shift ``(0.5, 2)``, ``c = (0.30, 0.10, 0)``,
+    P's lobe ``(0.5, 2, 0.4, 1)``, ``c = (0.30, 0.10, 0)``,
     8,192 samples, face-16 targets, 3 x 4 Levenberg-Marquardt steps, power 1
     (the geometric mean of per-case MSE the QA reports) and emphasis 1, and
     up to 6 probe disc lights (threshold 1.5, radius 8 degrees, at least
@@ -130,7 +130,7 @@ class FitSettings:
     ``FitSettings.preset("talk")`` (:data:`TALK`) is the talk's model with
     the fit as it was before (the numbers of issue 10's first row): ``Lp = 4``,
     ``Lq = 2``, ``c = 1/2`` for all bands, no tail, 2,048 samples, face-32
-    targets, 3 x 5 steps, power 1/2, no emphasis, no probe lights, no shift.  (The steps reuse
+    targets, 3 x 5 steps, power 1/2, no emphasis, no probe lights, no P lobe.  (The steps reuse
     one normal matrix per round, :meth:`usd_shexp.refine.Refiner.run`.)  The first six fields
     keep their positions (callers pass them positionally).
     """
@@ -156,7 +156,7 @@ class FitSettings:
     light_min_share: float = 0.005
     p_alpha_degrees: tuple[int, ...] = (2, 1)
     q_alpha_degree: int = 1
-    p_shift: tuple[float, float] = (0.5, 2.0)
+    p_lobe: tuple[float, float, float, float] = (0.5, 2.0, 0.4, 1.0)
 
     @property
     def attenuation(self) -> tuple[float, float, float]:
@@ -181,7 +181,7 @@ class FitSettings:
         unknown = set(record) - set(cls.__dataclass_fields__)
         if unknown:
             raise ValueError(f"unknown fit settings {sorted(unknown)} (a newer usd-shexp wrote this layer?)")
-        kinds = {"alpha_range": float, "p_alpha_degrees": int, "p_shift": float}  # JSON lists -> tuples
+        kinds = {"alpha_range": float, "p_alpha_degrees": int, "p_lobe": float}  # JSON lists -> tuples
         values = {k: tuple(kinds[k](x) for x in v) if k in kinds else v for k, v in record.items()}
         return replace(TALK, **values)
 
@@ -190,7 +190,7 @@ class FitSettings:
 TALK = FitSettings(
     p_degree=4, q_degree=2, samples=2048, target_face=32, refine_steps=5, reweight_power=0.5, t_degree=-1,
     p_attenuation=TALK_ATTENUATION, q_attenuation=TALK_ATTENUATION, t_attenuation=TALK_ATTENUATION, alpha_emphasis=0.0,
-    lights=0, p_alpha_degrees=(), q_alpha_degree=-1, p_shift=NO_SHIFT,
+    lights=0, p_alpha_degrees=(), q_alpha_degree=-1, p_lobe=NO_LOBE,
 )
 PRESETS = {"default": FitSettings(), "talk": TALK}
 
@@ -218,8 +218,8 @@ class Fitter:
                 or settings.q_alpha_degree == 0 or settings.q_alpha_degree < -1):
             raise ValueError(f"p_alpha_degrees must be at most {MAX_ALPHA_ORDERS} degrees >= 0 and q_alpha_degree -1 "
                              f"(none) or >= 1, got {settings.p_alpha_degrees}, {settings.q_alpha_degree}")
-        if len(settings.p_shift) != 2 or not (0 <= settings.p_shift[0] <= 1 and 0 <= settings.p_shift[1] <= 16):
-            raise ValueError(f"p_shift must be (kappa in [0, 1], exponent in [0, 16]), got {settings.p_shift}")
+        if lobe_problem(settings.p_lobe):
+            raise ValueError(f"p_lobe {lobe_problem(settings.p_lobe)}")
         n_t = num_coefficients(settings.t_degree) if settings.t_degree >= 0 else 0
         n_coeffs = (num_coefficients(settings.p_degree) + num_coefficients(settings.q_degree) + n_t
                     + sum(alpha_term_counts(settings.p_alpha_degrees, settings.q_alpha_degree)))
@@ -238,7 +238,7 @@ class Fitter:
         c_p, c_q, c_t = settings.attenuation
         self.design = design_matrix(r, h, self.alpha, settings.p_degree, settings.q_degree, c_p, c_q,
                                     settings.p_alpha_degrees, settings.q_alpha_degree, settings.alpha_range,
-                                    settings.p_shift)
+                                    rounded(settings.p_lobe))
         self.tail = tail_matrix(r, self.alpha, settings.t_degree, c_t)
         q, r_ = np.linalg.qr(self.design)
         self._r_inv_qt = np.linalg.solve(r_, q.T)  # least-squares solver of the log fit, (K, M)
@@ -419,7 +419,7 @@ class Fitter:
             attenuation=s.attenuation,
             t=tail,
             t_degree=s.t_degree,
-            p_shift=s.p_shift,
+            p_lobe=s.p_lobe,
         )
 
 

@@ -5,12 +5,12 @@ Model (method.md, "The SHE model"), per colour channel::
     r   = 2 (n.v) n - v                     reflection
     h_r = normalize(n + r)                  half-reflection
     g_l(alpha; c) = exp(-l (l+1) c alpha)   band attenuation
-    log PQ = sum_{i < (Lp+1)^2}     g_l(i)(alpha; c_p) Y_i(d)   p_i
+    log PQ = sum_{i < (Lp+1)^2}     g_l(i)(alpha_p; c_p) Y_i(d)   p_i
            + sum_{1 <= i < (Lq+1)^2} g_l(i)(alpha; c_q) Y_i(h_r) q_i
-           + sum_k phi^k sum_{i < (L_k+1)^2} g_l(i)(alpha; c_p) Y_i(d) p^(k)_i    (alpha terms)
+           + sum_k phi^k sum_{i < (L_k+1)^2} g_l(i)(alpha_p; c_p) Y_i(d) p^(k)_i  (alpha terms)
            + phi sum_{1 <= i < (L'+1)^2} g_l(i)(alpha; c_q) Y_i(h_r) q'_i
     phi    = (2 alpha - lo - hi) / (hi - lo)  in [-1, 1] over the fitted range
-    d      = normalize((1 - s) r + s n),  s = kappa sqrt(alpha) (1 - n.v)^e    P's direction
+    d, alpha_p                          P's lobe (below; d = r, alpha_p = alpha without one)
     log T  = sum_{i < (Lt+1)^2}     g_l(i)(alpha; c_t) Y_i(r)   t_i   (T = 1 without a tail block)
     E0_hat = S(n.v, alpha) PQ
     E1_hat = B(n.v, alpha) PQ T
@@ -24,15 +24,11 @@ p^(2)_i``: the fixed attenuation ``g_l`` alone cannot follow how a real
 capture's filtered log radiance changes with alpha.  None (the fallback, and
 the talk's model) is the model without them.
 
-*P's direction* ``d`` (``p_shift = (kappa, e)``; ``kappa = 0``, the
-fallback and the talk's model, is ``d = r``) leans from the mirror direction
-toward the normal the more the rougher the lobe and the more grazing the
-view: the GGX lobe's mass sits off the mirror direction, toward ``n``
-(Lagarde and de Rousiers' "dominant direction", Moving Frostbite to PBR,
-2014; its exact mean direction leans further, ``s`` about 0.47 at alpha
-0.25 and 1 at alpha 1 for grazing views, but in log space with Q's help
-the fit is best near half of that).  ``kappa`` lies in [0, 1], so ``s``
-does too and ``d`` is never degenerate (``n.r = n.v >= 0``).  T keeps ``r``.
+*P's lobe* (``p_lobe = (kappa, e, beta, f)``, :mod:`usd_shexp.p_lobe`): P
+and its alpha terms are evaluated at a direction ``d`` that leans from ``r``
+toward the normal and with a roughness ``alpha_p`` that sharpens their band
+attenuation at grazing views; :data:`NO_LOBE`, the fallback and the talk's
+model, is ``d = r``, ``alpha_p = alpha``.  T keeps ``r`` and ``alpha``.
 
 plus, for a probe with ``lights`` (the brightest sources split off the
 capture before the fit, :mod:`usd_shexp.probe_lights`), their GGX terms
@@ -67,13 +63,12 @@ from typing import Any
 import numpy as np
 
 from .brdf import dfg_table
+from .p_lobe import NO_LOBE, lobe_frame, lobe_problem, rounded
 from .probe_lights import LIGHT_FLOATS, as_rows, light_terms
 from .sh import TALK_ATTENUATION, num_coefficients, real_sh, vmf_attenuation
 
 #: Working colour space of every coefficient unless a probe says otherwise.
 WORKING_SPACE = "lin_rec709_scene"
-#: ``p_shift`` of a model without P's direction shift (``kappa = 0``: P at the mirror direction r).
-NO_SHIFT = (0.0, 1.0)
 
 
 def _normalize(x: np.ndarray) -> np.ndarray:
@@ -103,22 +98,6 @@ def alpha_term_counts(p_alpha_degrees, q_alpha_degree: int) -> tuple[int, int]:
             num_coefficients(q_alpha_degree) - 1 if q_alpha_degree >= 1 else 0)
 
 
-def p_direction(r: np.ndarray, h: np.ndarray, alpha: np.ndarray, p_shift: tuple[float, float]) -> np.ndarray:
-    """P's direction ``d = normalize((1 - s) r + s n)``, ``s = kappa sqrt(alpha) (1 - n.v)^e`` ``[..., 3]``.
-
-    ``p_shift = (kappa, e)``; the normal is recovered from ``r`` and ``h_r``
-    (``n = 2 (h_r.r) h_r - r``, since ``h_r`` bisects ``n`` and ``r``) and
-    ``n.v = n.r``.  ``kappa = 0`` gives ``r`` itself.
-    """
-    kappa, power = (float(x) for x in p_shift)
-    if kappa == 0.0:
-        return r
-    n = 2.0 * np.sum(h * r, axis=-1, keepdims=True) * h - r
-    nv = np.clip(np.sum(n * r, axis=-1, keepdims=True), 0.0, 1.0)
-    s = kappa * np.sqrt(np.asarray(alpha, dtype=np.float64))[..., None] * (1.0 - nv) ** power
-    return _normalize((1.0 - s) * r + s * n)
-
-
 def design_matrix(
     r: np.ndarray,
     h: np.ndarray,
@@ -130,21 +109,22 @@ def design_matrix(
     p_alpha_degrees: tuple[int, ...] = (),
     q_alpha_degree: int = -1,
     alpha_range: tuple[float, float] = (0.25, 1.0),
-    p_shift: tuple[float, float] = NO_SHIFT,
+    p_lobe: tuple[float, float, float, float] = NO_LOBE,
 ) -> np.ndarray:
     """Rows ``[gY(d), gY(h_r) without DC, phi^k gY(d) up to L_k for each k, phi gY(h_r) 1..L']``.
 
     The matrix ``[N, K]`` that maps the stacked coefficients ``[p; q;
     p_alpha; q_alpha]`` to log PQ (module docstring; ``g`` with ``c_p`` on
-    the ``Y(d)`` columns and ``c_q`` on the ``Y(h_r)`` ones; ``d``:
-    :func:`p_direction`, ``r`` without a shift).
+    the ``Y(d)`` columns, at ``alpha_p``, and ``c_q`` on the ``Y(h_r)`` ones;
+    ``d, alpha_p``: :func:`usd_shexp.p_lobe.lobe_frame`).
     """
     npc, nqc = num_coefficients(p_degree), num_coefficients(q_degree)
     alpha = np.broadcast_to(np.asarray(alpha, dtype=np.float64), r.shape[:-1])
     p_alpha_degrees = tuple(int(d) for d in p_alpha_degrees)
     top_p = max((p_degree,) + p_alpha_degrees)
     top_q = max(q_degree, q_alpha_degree)
-    yp_all = real_sh(top_p, p_direction(r, h, alpha, p_shift)) * vmf_attenuation(num_coefficients(top_p), alpha, c_p)
+    d, alpha_p = lobe_frame(r, h, alpha, p_lobe)
+    yp_all = real_sh(top_p, d) * vmf_attenuation(num_coefficients(top_p), alpha_p, c_p)
     yq_all = real_sh(top_q, h) * vmf_attenuation(num_coefficients(top_q), alpha, c_q)
     cols = [yp_all[..., :npc], yq_all[..., 1:nqc]]
     if p_alpha_degrees or q_alpha_degree >= 1:
@@ -204,8 +184,8 @@ class ShExpProbe:
     (``p_alpha_degrees = (L_1, L_2, ...)``, order k's block after order
     k-1's); ``q_alpha``: ``((L'+1)^2 - 1, 3)``, Q's (``q_alpha_degree = L'``,
     -1: none).  Empty by default (no alpha terms, the talk's model).
-    ``p_shift``: ``(kappa, e)`` of P's direction (module docstring;
-    default :data:`NO_SHIFT`, P at ``r``), float32 like the attenuation.
+    ``p_lobe``: ``(kappa, e, beta, f)`` of P's lobe (:mod:`usd_shexp.p_lobe`;
+    default :data:`NO_LOBE`), rounded to float16 numbers.
     ``color_space``: colour space of the reconstructed radiance.
     Provenance: ``samples`` (fit sample count), ``seed``, ``fit_error``
     (relative RMS error of E0 over the fit samples).
@@ -229,7 +209,7 @@ class ShExpProbe:
     p_alpha_degrees: tuple[int, ...] = ()
     q_alpha: np.ndarray | None = None
     q_alpha_degree: int = -1
-    p_shift: tuple[float, float] = NO_SHIFT
+    p_lobe: tuple[float, float, float, float] = NO_LOBE
 
     def __post_init__(self):
         self.p = np.ascontiguousarray(self.p, dtype=np.float32)
@@ -246,7 +226,10 @@ class ShExpProbe:
         # float32, the precision of USD's float2 shexp:alphaRange and float shexp:*Attenuation, so they round-trip.
         self.alpha_range = tuple(float(np.float32(a)) for a in self.alpha_range)
         self.attenuation = tuple(float(np.float32(c)) for c in self.attenuation)
-        self.p_shift = tuple(float(np.float32(c)) for c in self.p_shift)
+        self.p_lobe = rounded(self.p_lobe)
+        problem = lobe_problem(self.p_lobe)
+        if problem:
+            raise ValueError(f"ShExpProbe.p_lobe {problem}")
         want_p = (num_coefficients(self.p_degree), 3)
         want_q = (num_coefficients(self.q_degree) - 1, 3)
         want_t = (num_coefficients(self.t_degree) if self.t_degree >= 0 else 0, 3)
@@ -274,8 +257,6 @@ class ShExpProbe:
                              f"got {self.lights.tolist()}")
         if len(self.attenuation) != 3 or not all(np.isfinite(c) and c >= 0.0 for c in self.attenuation):
             raise ValueError(f"ShExpProbe.attenuation must be three finite constants >= 0, got {self.attenuation}")
-        if len(self.p_shift) != 2 or not (0.0 <= self.p_shift[0] <= 1.0 and 0.0 <= self.p_shift[1] <= 16.0):
-            raise ValueError(f"ShExpProbe.p_shift must be (kappa in [0, 1], exponent in [0, 16]), got {self.p_shift}")
 
     # -- reconstruction ---------------------------------------------------
     def clamp_alpha(self, alpha: np.ndarray) -> np.ndarray:
@@ -305,7 +286,7 @@ class ShExpProbe:
         """This probe's design matrix ``[N, K]`` (see :func:`design_matrix`)."""
         c_p, c_q, _ = self.attenuation
         return design_matrix(r, h, alpha, self.p_degree, self.q_degree, c_p, c_q, self.p_alpha_degrees,
-                             self.q_alpha_degree, self.alpha_range, self.p_shift)
+                             self.q_alpha_degree, self.alpha_range, self.p_lobe)
 
     def terms(self, n, v, alpha) -> tuple[np.ndarray, np.ndarray]:
         """``(E0_hat, E1_hat) = (S PQ, B PQ T)``, each ``(N, 3)``, alpha clamped."""
@@ -374,7 +355,7 @@ class ShExpProbe:
             "q_degree": self.q_degree,
             "t_degree": self.t_degree,
             "attenuation": list(self.attenuation),
-            "p_shift": list(self.p_shift),
+            "p_lobe": list(self.p_lobe),
             "alpha_range": list(self.alpha_range),
             "color_space": self.color_space,
             "samples": self.samples,
@@ -406,7 +387,7 @@ class ShExpProbe:
             p_alpha_degrees=tuple(data.get("p_alpha_degrees", ())),
             q_alpha=np.asarray(data.get("q_alpha", []), dtype=np.float32).reshape(-1, 3),
             q_alpha_degree=data.get("q_alpha_degree", -1),
-            p_shift=tuple(data.get("p_shift", NO_SHIFT)),
+            p_lobe=tuple(data.get("p_lobe", NO_LOBE)),
         )
 
     def to_json(self) -> str:
@@ -417,14 +398,14 @@ class ShExpProbe:
         return cls.from_dict(json.loads(text))
 
     def bit_equal(self, other: "ShExpProbe") -> bool:
-        """True when coefficients, lights, degrees, attenuation, P's shift and range are bit-identical."""
+        """True when coefficients, lights, degrees, attenuation, P's lobe and range are bit-identical."""
         return (
             self.p_degree == other.p_degree
             and self.q_degree == other.q_degree
             and self.t_degree == other.t_degree
             and self.alpha_range == other.alpha_range
             and self.attenuation == other.attenuation
-            and self.p_shift == other.p_shift
+            and self.p_lobe == other.p_lobe
             and self.p.tobytes() == other.p.tobytes()
             and self.q.tobytes() == other.q.tobytes()
             and self.t.tobytes() == other.t.tobytes()

@@ -22,7 +22,7 @@ Little-endian throughout.  A header of 64 bytes (version 1) or 96 bytes
     72-75   u32 P alpha order-1 degree L1 + 1  (0: none)
     76-79   u32 P alpha order-2 degree L2 + 1  (0: none)
     80-83   u32 Q alpha degree L'              (0: none)
-    84-91   f32 kappa, e of P's direction      (flag bit 4, FLAG_P_SHIFT; else zero: d = r)
+    84-91   f16 kappa, e, beta, f of P's lobe  (flag bit 4, FLAG_P_LOBE; else zero)
     92-95   zero
 
     record: f32 x, y, z (world position, stage units), f32 influence radius,
@@ -48,11 +48,11 @@ sets it.  Flag bit 1 (``FLAG_TAIL``): the records carry the tail block and
 bytes 60-63 its degree; clear means ``T = 1``.  Flag bit 2 (``FLAG_LIGHTS``):
 the records carry disc probe lights (:mod:`usd_shexp.probe_lights`).  Flag
 bit 3 (``FLAG_ALPHA_TERMS``): the records carry alpha terms (at most two P
-orders), bytes 72-83 their degrees.  Flag bit 4 (``FLAG_P_SHIFT``): P and its
-alpha terms are evaluated at ``d = normalize((1 - s) r + s n)``, ``s = kappa
-sqrt(alpha) (1 - n.v)^e`` (:func:`usd_shexp.probe.p_direction`), bytes 84-91
-``(kappa, e)``; clear: ``d = r``.  A buffer whose probes have no lights, no
-alpha terms and no shift is version 1, the 64-byte-header layout byte for
+orders), bytes 72-83 their degrees.  Flag bit 4 (``FLAG_P_LOBE``): P and its
+alpha terms are evaluated at P's lobe (:mod:`usd_shexp.p_lobe`), bytes 84-91
+its float16 ``(kappa, e, beta, f)``; clear: ``d = r``, ``alpha_p = alpha``.
+A buffer whose probes have no lights, no alpha terms and no P lobe is
+version 1, the 64-byte-header layout byte for
 byte; any other is version 2.
 
 :func:`pack_probes` packs `ShExpProbe` s (which must share one layout: degrees,
@@ -72,7 +72,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..probe import NO_SHIFT, ShExpProbe, alpha_term_counts
+from ..p_lobe import NO_LOBE
+from ..probe import ShExpProbe, alpha_term_counts
 from ..probe_lights import LIGHT_FLOATS, as_rows
 
 MAGIC = b"SHEXPRB\x00"
@@ -87,10 +88,10 @@ FLAG_ATTENUATION = 1 << 0
 FLAG_TAIL = 1 << 1
 FLAG_LIGHTS = 1 << 2
 FLAG_ALPHA_TERMS = 1 << 3
-FLAG_P_SHIFT = 1 << 4
+FLAG_P_LOBE = 1 << 4
 MAX_P_ALPHA_ORDERS = 2
 _HEADER = struct.Struct("<8s7I2fI3fI")
-_V2_HEADER = struct.Struct("<5I2f4x")
+_V2_HEADER = struct.Struct("<5I4e4x")
 assert _HEADER.size == HEADER_BYTES and _HEADER.size + _V2_HEADER.size == V2_HEADER_BYTES
 #: bytes of one light row: version 1 (6 float32), version 2 by scalar type
 _ROW_BYTES = {(1, "float32"): 24, (1, "float16"): 24, (2, "float32"): 28, (2, "float16"): 20}
@@ -117,7 +118,7 @@ class BufferLayout:
     p_alpha_degrees: tuple[int, ...] = ()
     q_alpha_degree: int = -1
     version: int = 0
-    p_shift: tuple[float, float] = NO_SHIFT
+    p_lobe: tuple[float, float, float, float] = NO_LOBE
 
     def __post_init__(self):
         if self.dtype not in SCALAR_TYPES:
@@ -130,20 +131,20 @@ class BufferLayout:
                              f"got degrees {degrees}")
         object.__setattr__(self, "p_alpha_degrees", degrees)
         object.__setattr__(self, "q_alpha_degree", int(self.q_alpha_degree) if self.q_alpha_degree >= 1 else -1)
-        object.__setattr__(self, "p_shift", tuple(float(c) for c in self.p_shift))
+        object.__setattr__(self, "p_lobe", tuple(float(c) for c in self.p_lobe))
         if self.version == 0:
-            object.__setattr__(self, "version", 2 if self.lights or self.has_alpha_terms or self.has_shift else 1)
-        if self.version not in VERSIONS or (self.version == 1 and (self.has_alpha_terms or self.has_shift)):
+            object.__setattr__(self, "version", 2 if self.lights or self.has_alpha_terms or self.has_lobe else 1)
+        if self.version not in VERSIONS or (self.version == 1 and (self.has_alpha_terms or self.has_lobe)):
             raise ValueError(f"probe buffer version {self.version} cannot hold this layout (versions {VERSIONS}; "
-                             "alpha terms need version 2, and so does P's shift)")
+                             "alpha terms need version 2, and so does P's lobe)")
 
     @property
     def has_alpha_terms(self) -> bool:
         return bool(self.p_alpha_degrees) or self.q_alpha_degree >= 1
 
     @property
-    def has_shift(self) -> bool:
-        return self.p_shift[0] != 0.0
+    def has_lobe(self) -> bool:
+        return self.p_lobe != NO_LOBE
 
     @property
     def triplets(self) -> int:
@@ -181,7 +182,7 @@ class BufferLayout:
     @property
     def flags(self) -> int:
         return (FLAG_ATTENUATION | (FLAG_TAIL if self.t_degree >= 0 else 0) | (FLAG_LIGHTS if self.lights else 0)
-                | (FLAG_ALPHA_TERMS if self.has_alpha_terms else 0) | (FLAG_P_SHIFT if self.has_shift else 0))
+                | (FLAG_ALPHA_TERMS if self.has_alpha_terms else 0) | (FLAG_P_LOBE if self.has_lobe else 0))
 
     def header(self, count: int) -> bytes:
         """The header bytes (:attr:`header_bytes` of them) for ``count`` records."""
@@ -193,7 +194,7 @@ class BufferLayout:
             return head + (struct.pack("<2I8x", self.lights, self.light_offset) if self.lights else b"")
         orders = [d + 1 for d in self.p_alpha_degrees] + [0] * (MAX_P_ALPHA_ORDERS - len(self.p_alpha_degrees))
         return head + _V2_HEADER.pack(self.lights, self.light_offset if self.lights else 0, *orders,
-                                      max(self.q_alpha_degree, 0), *(self.p_shift if self.has_shift else (0.0, 0.0)))
+                                      max(self.q_alpha_degree, 0), *(self.p_lobe if self.has_lobe else (0.0,) * 4))
 
 
 def probe_coefficients(probe) -> np.ndarray:
@@ -230,7 +231,7 @@ def layout_of(probe, dtype: str = "float16", lights: int = 0) -> BufferLayout:
         lights=int(lights),
         p_alpha_degrees=tuple(getattr(probe, "p_alpha_degrees", ())),
         q_alpha_degree=int(getattr(probe, "q_alpha_degree", -1)),
-        p_shift=tuple(getattr(probe, "p_shift", NO_SHIFT)),
+        p_lobe=tuple(getattr(probe, "p_lobe", NO_LOBE)),
     )
 
 
@@ -340,7 +341,7 @@ class Records:
         return ShExpProbe(p=p, q=q, p_degree=lay.p_degree, q_degree=lay.q_degree, alpha_range=lay.alpha_range,
                           attenuation=lay.attenuation, t=t, t_degree=lay.t_degree, lights=lights, p_alpha=p_alpha,
                           p_alpha_degrees=lay.p_alpha_degrees, q_alpha=q_alpha, q_alpha_degree=lay.q_alpha_degree,
-                          p_shift=lay.p_shift)
+                          p_lobe=lay.p_lobe)
 
 
 def _read_layout(data: bytes) -> tuple[BufferLayout, int, int, int]:
@@ -356,21 +357,21 @@ def _read_layout(data: bytes) -> tuple[BufferLayout, int, int, int]:
     size = V2_HEADER_BYTES if version == 2 else LIGHTS_HEADER_BYTES if flags & FLAG_LIGHTS else HEADER_BYTES
     if len(data) < size:
         raise ValueError(f"probe buffer truncated: {len(data)} bytes, its version-{version} header needs {size}")
-    lights, light_offset, p_orders, q_alpha, p_shift = 0, 0, (), -1, NO_SHIFT
+    lights, light_offset, p_orders, q_alpha, p_lobe = 0, 0, (), -1, NO_LOBE
     if version == 2:
-        lights, light_offset, order1, order2, q_alpha, kappa, power = _V2_HEADER.unpack_from(data, HEADER_BYTES)
-        p_shift = (kappa, power) if flags & FLAG_P_SHIFT else NO_SHIFT
+        lights, light_offset, order1, order2, q_alpha, *lobe = _V2_HEADER.unpack_from(data, HEADER_BYTES)
+        p_lobe = tuple(lobe) if flags & FLAG_P_LOBE else NO_LOBE
         p_orders = tuple(d - 1 for d in (order1, order2) if d)
         if (order2 and not order1) or bool(flags & FLAG_ALPHA_TERMS) != bool(p_orders or q_alpha):
             raise ValueError("probe buffer: the alpha-terms flag and the alpha-term degrees disagree")
     elif flags & FLAG_LIGHTS:
         lights, light_offset = struct.unpack_from("<2I", data, HEADER_BYTES)
-    if bool(flags & FLAG_LIGHTS) != bool(lights) or flags & (FLAG_ALPHA_TERMS | FLAG_P_SHIFT) and version == 1:
+    if bool(flags & FLAG_LIGHTS) != bool(lights) or flags & (FLAG_ALPHA_TERMS | FLAG_P_LOBE) and version == 1:
         raise ValueError(f"probe buffer: flags {flags:#x} disagree with the version-{version} header")
     dtype = {code: name for name, code in SCALAR_TYPES.items()}[scalar]
     layout = BufferLayout(lp, lq, lt if flags & FLAG_TAIL else -1, alpha_range,
                           attenuation if flags & FLAG_ATTENUATION else (0.5, 0.5, 0.5), dtype, lights, p_orders,
-                          q_alpha if q_alpha else -1, version, p_shift)
+                          q_alpha if q_alpha else -1, version, p_lobe)
     if lights and light_offset != layout.light_offset:
         raise ValueError("probe buffer: the light block offset does not follow the coefficients")
     if stride < layout.stride or offset < size or len(data) < offset + count * stride:
@@ -395,6 +396,6 @@ def unpack_records(data: bytes) -> Records:
 
 __all__ = [
     "MAGIC", "VERSION", "VERSIONS", "HEADER_BYTES", "LIGHTS_HEADER_BYTES", "V2_HEADER_BYTES", "SCALAR_TYPES",
-    "FLAG_ATTENUATION", "FLAG_TAIL", "FLAG_LIGHTS", "FLAG_ALPHA_TERMS", "FLAG_P_SHIFT", "MAX_P_ALPHA_ORDERS", "BufferLayout", "Records",
+    "FLAG_ATTENUATION", "FLAG_TAIL", "FLAG_LIGHTS", "FLAG_ALPHA_TERMS", "FLAG_P_LOBE", "MAX_P_ALPHA_ORDERS", "BufferLayout", "Records",
     "probe_coefficients", "light_rows", "layout_of", "pack_records", "pack_probes", "unpack_records",
 ]

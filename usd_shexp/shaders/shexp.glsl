@@ -66,7 +66,7 @@ const uint SHEXP_FLAG_ATTENUATION = 1u;  // header bytes 48-59: f32 c_p, c_q, c_
 const uint SHEXP_FLAG_TAIL = 2u;         // header bytes 60-63: u32 tail degree; records carry t
 const uint SHEXP_FLAG_LIGHTS = 4u;       // header bytes 64-71: u32 lights per record, u32 their offset
 const uint SHEXP_FLAG_ALPHA_TERMS = 8u;  // version 2, header bytes 72-83: P alpha orders 1, 2 (degree + 1), Q' degree
-const uint SHEXP_FLAG_P_SHIFT = 16u;     // version 2, header bytes 84-91: f32 kappa, e of P's direction
+const uint SHEXP_FLAG_P_LOBE = 16u;      // version 2, header bytes 84-91: f16 kappa, e, beta, f of P's lobe
 const float SHEXP_PI = 3.14159265358979;
 const float SHEXP_SQRT2 = 1.4142135623730951;
 const float SHEXP_Y00 = 0.28209479177387814;  // sqrt(1 / (4 pi))
@@ -108,11 +108,11 @@ uint shexp_alpha_word(uint w) {
 int shexp_p_alpha_degree(int k) { return int(shexp_alpha_word(17u + uint(k))) - 1; }
 int shexp_q_alpha_degree() { return shexp_alpha_word(20u) >= 1u ? int(shexp_alpha_word(20u)) : -1; }
 
-// (kappa, e) of P's direction d = normalize((1 - s) r + s n), s = kappa sqrt(alpha) (1 - n.v)^e;
-// (0, 1) when the flag is clear (d = r).
-vec2 shexp_p_shift() {
-    if (shexp_version() < 2u || (shexp_flags() & SHEXP_FLAG_P_SHIFT) == 0u) return vec2(0.0, 1.0);
-    return vec2(uintBitsToFloat(shexp_words[21]), uintBitsToFloat(shexp_words[22]));
+// (kappa, e, beta, f) of P's lobe: P at d = normalize((1 - s) r + s n), s = kappa sqrt(alpha) (1 - n.v)^e,
+// attenuated at alpha_p = alpha (1 - beta (1 - n.v)^f); (0, 1, 0, 1) when the flag is clear (d = r, alpha_p = alpha).
+vec4 shexp_p_lobe() {
+    if (shexp_version() < 2u || (shexp_flags() & SHEXP_FLAG_P_LOBE) == 0u) return vec4(0.0, 1.0, 0.0, 1.0);
+    return vec4(unpackHalf2x16(shexp_words[21]), unpackHalf2x16(shexp_words[22]));
 }
 
 // -- records ---------------------------------------------------------------------
@@ -420,13 +420,15 @@ vec3 shexp_evaluate_blend(ShexpBlend b, vec3 n, vec3 v, float alpha, vec3 f0) {
     vec3 r = normalize(2.0 * nv * n - v);
     vec3 h = normalize(n + r);
     vec3 c = shexp_attenuation();
-    vec2 shift = shexp_p_shift();
-    float s = shift.x * sqrt(alpha) * pow(max(1.0 - nv, 1e-30), shift.y);  // pow(0, y) is undefined in GLSL
-    vec3 d = normalize((1.0 - s) * r + s * n);  // P's direction (r without a shift)
+    vec4 lobe = shexp_p_lobe();
+    float grazing = max(1.0 - nv, 1e-30);  // pow(0, y) is undefined in GLSL
+    float s = lobe.x * sqrt(alpha) * pow(grazing, lobe.y);
+    vec3 d = normalize((1.0 - s) * r + s * n);  // P's direction (r without a lobe)
+    float alpha_p = alpha * (1.0 - lobe.z * pow(grazing, lobe.w));  // P's roughness
     int lp = shexp_p_degree(), lq = shexp_q_degree(), lt = shexp_t_degree();
     uint np = uint((lp + 1) * (lp + 1)), nq = uint((lq + 1) * (lq + 1) - 1);
     uint nt = lt >= 0 ? uint((lt + 1) * (lt + 1)) : 0u;
-    vec3 log_pq = shexp_sh_sum(b, 0u, lp, 0, d, alpha, c.x) + shexp_sh_sum(b, np, lq, 1, h, alpha, c.y);
+    vec3 log_pq = shexp_sh_sum(b, 0u, lp, 0, d, alpha_p, c.x) + shexp_sh_sum(b, np, lq, 1, h, alpha, c.y);
     // the alpha terms follow the tail: phi^k times P's low bands, phi times Q's
     float phi = (2.0 * alpha - range.x - range.y) / (range.y - range.x), phi_k = 1.0;
     uint block = np + nq + nt;
@@ -434,7 +436,7 @@ vec3 shexp_evaluate_blend(ShexpBlend b, vec3 n, vec3 v, float alpha, vec3 f0) {
         int lk = shexp_p_alpha_degree(k);
         if (lk < 0) break;
         phi_k *= phi;
-        log_pq += phi_k * shexp_sh_sum(b, block, lk, 0, d, alpha, c.x);
+        log_pq += phi_k * shexp_sh_sum(b, block, lk, 0, d, alpha_p, c.x);
         block += uint((lk + 1) * (lk + 1));
     }
     int lq_alpha = shexp_q_alpha_degree();

@@ -198,15 +198,22 @@ class BakeReport:
         }
 
 
+def vt(d: dict) -> dict:
+    """``d`` as ``customLayerData`` holds it: tuples (of any length, empty included) as ``double[]``, Nones dropped.
+
+    (``FitSettings.from_record`` turns the arrays back into tuples of its fields' types.)
+    """
+    from pxr import Vt
+
+    return {k: (Vt.DoubleArray([float(x) for x in v]) if isinstance(v, tuple) else v) for k, v in d.items() if v is not None}
+
+
 def layer_record(report: BakeReport) -> dict:
     """``customLayerData["usdShExp"]``: bake settings, the full FitSettings, version, scene hash, separated lights.
 
     ``FitSettings.from_record(record["fit"])`` rebuilds the fit exactly (the validator's reproduction).
     """
     from pxr import Gf
-
-    def vt(d: dict) -> dict:
-        return {k: (Gf.Vec2d(*v) if isinstance(v, tuple) else v) for k, v in d.items() if v is not None}
 
     bake = {k: v for k, v in asdict(report.options).items() if k not in RUN_OPTIONS}
     record = {

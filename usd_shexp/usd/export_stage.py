@@ -272,7 +272,7 @@ def manifest(stage, stage_path: str, records: list[Record], volumes: list[Volume
         "pAlphaDegrees": list(layout.p_alpha_degrees),
         "qAlphaDegree": layout.q_alpha_degree,
         "attenuation": list(layout.attenuation),
-        "pShift": list(layout.p_shift),
+        "pLobe": list(layout.p_lobe),
         "alphaRange": list(layout.alpha_range),
         "colorSpace": first.color_space,
         "units": "stage units (positions, radii, grid origin and spacing)",

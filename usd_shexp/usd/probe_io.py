@@ -23,7 +23,7 @@ Where `ShExpProbe` fields go (attribute, type):
   fallback []), ``shexp:qAlphaDegree`` (uniform int, fallback -1), ``shexp:pAlpha``, ``shexp:qAlpha`` (color3f[])
 * ``attenuation`` ``(c_p, c_q, c_t)``: ``shexp:pAttenuation``, ``shexp:qAttenuation``,
   ``shexp:tAttenuation``, uniform float (fallback 0.5, the talk's model)
-* ``p_shift`` ``(kappa, e)``: ``shexp:pShift``, uniform float2 (fallback (0, 1): P at r)
+* ``p_lobe`` ``(kappa, e, beta, f)``: ``shexp:pLobe``, uniform float4 (fallback (0, 1, 0, 1): none)
 * ``alpha_range``: ``shexp:alphaRange``, uniform float2
 * ``color_space``: ``colorSpace`` metadata of ``shexp:p``, ``shexp:q``, ``shexp:t``
   and ``shexp:lightPowers`` (read back as USD resolves it: the metadata, else ColorSpaceAPI, else
@@ -47,6 +47,7 @@ import numpy as np
 from pxr import Gf, Sdf, Usd, Vt
 
 from ..plugins import register_plugins
+from ..p_lobe import NO_LOBE, lobe_problem, rounded
 from ..probe import WORKING_SPACE, ShExpProbe, alpha_term_counts
 from ..probe_lights import as_rows, join_lights
 from ..sh import num_coefficients
@@ -70,10 +71,10 @@ P_ALPHA_DEGREES = "shexp:pAlphaDegrees"
 P_ALPHA = "shexp:pAlpha"
 Q_ALPHA_DEGREE = "shexp:qAlphaDegree"
 Q_ALPHA = "shexp:qAlpha"
-P_SHIFT = "shexp:pShift"
+P_LOBE = "shexp:pLobe"
 #: Fallbacks of the model attributes added after the first release (probes baked before read as the talk's model).
 MODEL_FALLBACKS = {T_DEGREE: -1, P_ATTENUATION: 0.5, Q_ATTENUATION: 0.5, T_ATTENUATION: 0.5, P_ALPHA_DEGREES: (),
-                   Q_ALPHA_DEGREE: -1, P_SHIFT: (0.0, 1.0)}
+                   Q_ALPHA_DEGREE: -1, P_LOBE: NO_LOBE}
 ALPHA_RANGE = "shexp:alphaRange"
 CAPTURE = "shexp:capture"
 FIT_SAMPLES = "shexp:fit:samples"
@@ -219,7 +220,7 @@ def probe_values(probe: ShExpProbe, prim, time=Usd.TimeCode.Default(), extra: di
         (P_ATTENUATION, vt.Float, float(probe.attenuation[0]), uniform, default),
         (Q_ATTENUATION, vt.Float, float(probe.attenuation[1]), uniform, default),
         (T_ATTENUATION, vt.Float, float(probe.attenuation[2]), uniform, default),
-        (P_SHIFT, vt.Float2, probe.p_shift, uniform, default),
+        (P_LOBE, vt.Float4, probe.p_lobe, uniform, default),
         (ALPHA_RANGE, vt.Float2, probe.alpha_range, uniform, default),
         (FIT_SAMPLES, vt.Int, _checked_int(prim, FIT_SAMPLES, probe.samples, (0, _INT32[1])), uniform, default),
         (FIT_SEED, vt.Int64, _checked_int(prim, FIT_SEED, probe.seed, _INT64), uniform, default),
@@ -351,18 +352,18 @@ def _alpha_terms(prim, time) -> tuple[tuple[int, ...], np.ndarray, int, np.ndarr
 
 
 def read_attenuation(prim) -> tuple[tuple[float, float, float], tuple[float, float]]:
-    """``((c_p, c_q, c_t), p_shift)`` of the prim (fallbacks 0.5 each and (0, 1)); :class:`ProbeDataError` when a
-    constant is not finite and >= 0, or ``p_shift`` not ``(kappa in [0, 1], e in [0, 16])``."""
+    """``((c_p, c_q, c_t), p_lobe)`` of the prim (fallbacks 0.5 each and no lobe); :class:`ProbeDataError` when a
+    constant is not finite and >= 0, or ``p_lobe`` is unsound (:func:`usd_shexp.p_lobe.lobe_problem`)."""
     values = []
     for name in (P_ATTENUATION, Q_ATTENUATION, T_ATTENUATION):
         c = float(_model_value(prim, name, Sdf.ValueTypeNames.Float))
         if not (math.isfinite(c) and c >= 0.0):
             raise ProbeDataError(f"{_where(prim, name)}: band attenuation constant must be finite and >= 0, got {c}")
         values.append(c)
-    kappa, power = (float(x) for x in _model_value(prim, P_SHIFT, Sdf.ValueTypeNames.Float2))
-    if not (0.0 <= kappa <= 1.0 and 0.0 <= power <= 16.0):
-        raise ProbeDataError(f"{_where(prim, P_SHIFT)}: must be (kappa in [0, 1], exponent in [0, 16]), got ({kappa}, {power})")
-    return tuple(values), (kappa, power)
+    lobe = rounded(float(x) for x in _model_value(prim, P_LOBE, Sdf.ValueTypeNames.Float4))
+    if lobe_problem(lobe):
+        raise ProbeDataError(f"{_where(prim, P_LOBE)}: {lobe_problem(lobe)}")
+    return tuple(values), lobe
 
 
 def read_lights(prim, time=Usd.TimeCode.Default()) -> np.ndarray:
@@ -408,7 +409,7 @@ def read_probe(prim, time=Usd.TimeCode.Default()) -> ShExpProbe:
     t_degree, t = _tail(prim, time)
     p_alpha_degrees, p_alpha, q_alpha_degree, q_alpha = _alpha_terms(prim, time)
     lights = read_lights(prim, time)
-    attenuation, p_shift = read_attenuation(prim)
+    attenuation, p_lobe = read_attenuation(prim)
     lo, hi = (float(x) for x in _value(prim, ALPHA_RANGE, vt.Float2, default))
     if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi <= 1.0):
         raise ProbeDataError(f"{_where(prim, ALPHA_RANGE)}: must satisfy 0 < lo < hi <= 1, got ({lo}, {hi})")
@@ -437,7 +438,7 @@ def read_probe(prim, time=Usd.TimeCode.Default()) -> ShExpProbe:
         fit_error=float(fit_error),
         extra=extra,
         attenuation=attenuation,
-        p_shift=p_shift,
+        p_lobe=p_lobe,
         t=t,
         t_degree=t_degree,
         lights=lights,

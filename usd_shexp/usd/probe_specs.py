@@ -16,7 +16,7 @@ from ..probe_lights import join_lights
 from .probe_io import (
     ALPHA_RANGE, CAPTURE, COLOR_ATTRIBUTES, FIT_ERROR, FIT_SAMPLES, FIT_SEED, LIGHT_ANGLES, LIGHT_DIRECTIONS,
     LIGHT_POWERS, MODEL_FALLBACKS, P, P_ALPHA, P_ALPHA_DEGREES, P_ATTENUATION, P_DEGREE, Q, Q_ALPHA, Q_ALPHA_DEGREE,
-    P_SHIFT, Q_ATTENUATION, Q_DEGREE, T, T_ATTENUATION, T_DEGREE, probe_values,
+    P_LOBE, Q_ATTENUATION, Q_DEGREE, T, T_ATTENUATION, T_DEGREE, probe_values,
 )
 
 
@@ -72,7 +72,7 @@ def read_spec(spec) -> tuple[ShExpProbe, str | None]:
         q_alpha=np.asarray(value(Q_ALPHA) or [], dtype=np.float32).reshape(-1, 3),
         q_alpha_degree=int(model(Q_ALPHA_DEGREE)),
         attenuation=tuple(float(model(n)) for n in (P_ATTENUATION, Q_ATTENUATION, T_ATTENUATION)),
-        p_shift=tuple(float(x) for x in model(P_SHIFT)),
+        p_lobe=tuple(float(x) for x in model(P_LOBE)),
         alpha_range=tuple(float(x) for x in value(ALPHA_RANGE)),
         color_space=str(spec.attributes[P].GetInfo("colorSpace")),
         samples=int(value(FIT_SAMPLES)),

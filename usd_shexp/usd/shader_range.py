@@ -35,19 +35,19 @@ def _range_design(model: tuple, alpha_count: int) -> np.ndarray:
     ``model``: :func:`_model_key`.  Probe-independent (the model's degrees,
     range and constants only), so built once for every probe that shares them.
     """
-    p_degree, q_degree, alpha_range, attenuation, p_alpha_degrees, q_alpha_degree, p_shift = model
+    p_degree, q_degree, alpha_range, attenuation, p_alpha_degrees, q_alpha_degree, p_lobe = model
     views = sphere_views(RANGE_RESOLUTION)
     r, h, _ = reflect_frame(views.n, views.v)
     return np.concatenate([
         design_matrix(r, h, np.full(len(r), a), p_degree, q_degree, *attenuation, p_alpha_degrees, q_alpha_degree,
-                      alpha_range, p_shift)
+                      alpha_range, p_lobe)
         for a in np.linspace(*alpha_range, alpha_count)
     ])
 
 
 def _model_key(probe: ShExpProbe) -> tuple:
     return (probe.p_degree, probe.q_degree, tuple(probe.alpha_range), tuple(probe.attenuation[:2]),
-            tuple(probe.p_alpha_degrees), probe.q_alpha_degree, tuple(probe.p_shift))
+            tuple(probe.p_alpha_degrees), probe.q_alpha_degree, tuple(probe.p_lobe))
 
 
 @lru_cache(maxsize=16)
