@@ -121,15 +121,16 @@ class FitSettings:
     ``FitSettings()`` is the measured default (benchmarks/bench_core.py, issue
     10's log): Lp 4, Lq 3, Lt 2, the alpha terms ``p_alpha_degrees = (2, 1)``,
     ``q_alpha_degree = 1`` (65 coefficients a channel, 780 bytes as float32),
-    P's lobe ``(0.5, 2, 0.4, 1)``, ``c = (0.30, 0.10, 0)``,
-    8,192 samples, face-16 targets, 3 x 4 Levenberg-Marquardt steps, power 1
-    (the geometric mean of per-case MSE the QA reports) and emphasis 1, and
+    P's lobe ``(0.5, 2, 0.4, 1)``, ``c = (0.30, 0.10, 0)``, alpha range
+    (0.18, 1), 8,192 samples, face-16 targets, 3 x 4 Levenberg-Marquardt
+    steps, power 1 (the geometric mean of per-case MSE the QA reports) and
+    emphasis 2 (the sharp lobes, where SHE is weakest, weigh most), and
     up to 6 probe disc lights (threshold 1.5, radius 8 degrees, at least
     0.5 % of the capture's power each; 28 bytes each as float32, 20 in a
     float16 buffer: at most 948 bytes a probe, 510 in a float16 buffer).
     ``FitSettings.preset("talk")`` (:data:`TALK`) is the talk's model with
     the fit as it was before (the numbers of issue 10's first row): ``Lp = 4``,
-    ``Lq = 2``, ``c = 1/2`` for all bands, no tail, 2,048 samples, face-32
+    ``Lq = 2``, ``c = 1/2`` for all bands, no tail, range (0.25, 1), 2,048 samples, face-32
     targets, 3 x 5 steps, power 1/2, no emphasis, no probe lights, no P lobe.  (The steps reuse
     one normal matrix per round, :meth:`usd_shexp.refine.Refiner.run`.)  The first six fields
     keep their positions (callers pass them positionally).
@@ -137,7 +138,7 @@ class FitSettings:
 
     p_degree: int = 4
     q_degree: int = 3
-    alpha_range: tuple[float, float] = (0.25, 1.0)
+    alpha_range: tuple[float, float] = (0.18, 1.0)
     samples: int = 8192
     seed: int = 0
     target_face: int = 16
@@ -149,7 +150,7 @@ class FitSettings:
     p_attenuation: float = 0.30
     q_attenuation: float = 0.10
     t_attenuation: float = 0.0
-    alpha_emphasis: float = 1.0
+    alpha_emphasis: float = 2.0
     lights: int = 6
     light_threshold: float = 1.5
     light_radius: float = 8.0
@@ -188,10 +189,9 @@ class FitSettings:
 
 #: The talk's model (HPG 2025): Lp 4, Lq 2, g_l = exp(-l (l+1) alpha / 2), no tail factor.
 TALK = FitSettings(
-    p_degree=4, q_degree=2, samples=2048, target_face=32, refine_steps=5, reweight_power=0.5, t_degree=-1,
-    p_attenuation=TALK_ATTENUATION, q_attenuation=TALK_ATTENUATION, t_attenuation=TALK_ATTENUATION, alpha_emphasis=0.0,
-    lights=0, p_alpha_degrees=(), q_alpha_degree=-1, p_lobe=NO_LOBE,
-)
+    p_degree=4, q_degree=2, alpha_range=(0.25, 1.0), samples=2048, target_face=32, refine_steps=5, reweight_power=0.5,
+    t_degree=-1, p_attenuation=TALK_ATTENUATION, q_attenuation=TALK_ATTENUATION, t_attenuation=TALK_ATTENUATION,
+    alpha_emphasis=0.0, lights=0, p_alpha_degrees=(), q_alpha_degree=-1, p_lobe=NO_LOBE)
 PRESETS = {"default": FitSettings(), "talk": TALK}
 
 
