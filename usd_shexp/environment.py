@@ -30,14 +30,14 @@ class EnvironmentInputError(ValueError):
     """Bad environment input; the message names the file and the problem."""
 
 
-def _box_half(img: np.ndarray) -> np.ndarray:
-    """2x box downsample of ``(H, W, C)`` with OpenImageIO (exact 2x2 means)."""
+def _box_reduce(img: np.ndarray, k: int = 2) -> np.ndarray:
+    """``k``x box downsample of ``(H, W, C)`` with OpenImageIO (exact k x k means; H, W multiples of k)."""
     import OpenImageIO as oiio
 
     h, w, c = img.shape
     buf = oiio.ImageBuf(np.ascontiguousarray(img, dtype=np.float32))
-    out = oiio.ImageBufAlgo.resize(buf, filtername="box", roi=oiio.ROI(0, w // 2, 0, h // 2, 0, 1, 0, c), nthreads=1)
-    return out.get_pixels(oiio.FLOAT).reshape(h // 2, w // 2, c)
+    out = oiio.ImageBufAlgo.resize(buf, filtername="box", roi=oiio.ROI(0, w // k, 0, h // k, 0, 1, 0, c), nthreads=1)
+    return out.get_pixels(oiio.FLOAT).reshape(h // k, w // k, c)
 
 
 @lru_cache(maxsize=16)
@@ -281,21 +281,22 @@ class Environment:
         return self._box_chain()
 
     def _box_chain(self, stop: int = 1) -> list[np.ndarray]:
-        """The mip chain down to a level of ``stop`` texels per edge (or the last even one)."""
+        """The solid-angle-weighted mip chain down to ``stop`` texels per edge (or the last even level);
+        with ``stop > 1`` and ``size / stop = 2^k``, one ``2^k x`` box step: only ``[data, stop]`` are made."""
         levels = [self.data]
         while True:
             cur = levels[-1]
             size = cur.shape[0] if self.layout == LATLONG else cur.shape[1]
             if size <= stop or size < 2 or size % 2:
                 break
+            k = size // stop if stop > 1 and size % stop == 0 and (size // stop) & (size // stop - 1) == 0 else 2
             omega = _solid_angles(self.layout, cur.shape[:-1])[..., None]
             stacked = np.concatenate([cur * omega, omega], axis=-1)
             if self.layout == CUBE:
-                img = cubemap.to_image(stacked)
-                half = cubemap.from_image(_box_half(img))
+                small = cubemap.from_image(_box_reduce(cubemap.to_image(stacked), k))
             else:
-                half = _box_half(stacked)
-            levels.append((half[..., :3] / np.maximum(half[..., 3:], 1e-30)).astype(np.float32))
+                small = _box_reduce(stacked, k)
+            levels.append((small[..., :3] / np.maximum(small[..., 3:], 1e-30)).astype(np.float32))
         return levels
 
     @property
