@@ -114,6 +114,19 @@ def test_mip_chain_is_area_weighted_box_filter(layout):
         np.testing.assert_allclose(e.mean_radiance(), env.mean_radiance(), rtol=1e-5)
 
 
+def test_cube_to_a_quarter_face_is_the_area_weighted_4x4_mean():
+    """to_cube(F / 4) of a cube of face F (the fit's 64 -> 16) is one 4 x 4 box step, weighted by solid angle."""
+    rng = np.random.default_rng(3)
+    env = Environment.from_cube(rng.random((6, 16, 16, 3)) * 3)
+    w = env.solid_angles().reshape(env.shape)[..., None]
+    lvl0 = env.data.astype(np.float64)
+    ref = (lvl0 * w).reshape(6, 4, 4, 4, 4, 3).sum((2, 4)) / w.reshape(6, 4, 4, 4, 4, 1).sum((2, 4))
+    quarter = env.to_cube(4)
+    assert quarter.data.shape == (6, 4, 4, 3)
+    np.testing.assert_allclose(quarter.data, ref, rtol=1e-5)
+    np.testing.assert_allclose(quarter.data, env.mips[2], rtol=1e-5)  # the 2 x 2 chain, two steps down
+
+
 def test_seamless_cube_filtering_across_face_edges():
     # A smooth function of direction: bilinear lookups near edges and corners stay close.
     f = 16
