@@ -146,6 +146,20 @@ def test_she_beats_split_sum_at_every_roughness_on_a_real_hdri(fitter):
     assert np.all(result.ratio("gold") < 0.3) and np.all(result.ratio("dielectric") < 0.3)
 
 
+def test_alpha_emphasis_closed_form():
+    """max(1, (alpha / knee)^-e), or (alpha / alpha_lo)^-e without a knee (the form layers before the knee had)."""
+    from usd_shexp.fit import FitSettings
+
+    alpha = np.array([0.18, 0.25, 0.49, 0.64, 0.81, 1.0])
+    s = FitSettings()
+    assert (s.alpha_emphasis, s.alpha_emphasis_knee) == (2.0, 0.64)
+    np.testing.assert_allclose(s.emphasis(alpha), [(0.64 / 0.18) ** 2, (0.64 / 0.25) ** 2, (0.64 / 0.49) ** 2, 1, 1, 1])
+    old = FitSettings(alpha_range=(0.25, 1.0), alpha_emphasis=1.0, alpha_emphasis_knee=0.0)
+    np.testing.assert_allclose(old.emphasis(alpha), 0.25 / alpha)
+    with pytest.raises(ValueError, match="alpha_emphasis_knee in \\[0, 1\\]"):
+        Fitter(FitSettings(alpha_emphasis_knee=1.5))
+
+
 def test_fit_settings_round_trip_through_a_layer(tmp_path):
     """customLayerData holds every preset's settings (empty and 4-long tuples included) and gives them back."""
     from dataclasses import asdict
@@ -176,7 +190,8 @@ def test_a_record_from_before_the_tail_and_attenuation_reads_as_the_model_it_was
     assert settings.seed == 3 and settings.alpha_range == (0.25, 1.0)
     assert settings == FitSettings(**{**old, "alpha_range": (0.25, 1.0)}, t_degree=TALK.t_degree,
                                    p_attenuation=0.5, q_attenuation=0.5, t_attenuation=0.5, alpha_emphasis=0.0,
-                                   lights=0, p_alpha_degrees=(), q_alpha_degree=-1, p_lobe=(0.0, 1.0, 0.0, 1.0))
+                                   lights=0, p_alpha_degrees=(), q_alpha_degree=-1, p_lobe=(0.0, 1.0, 0.0, 1.0),
+                                   alpha_emphasis_knee=0.0)
     # a layer from before the probe lights (tail and attenuation recorded) was fitted without lights
     tail_era = {**old, "t_degree": 2, "p_attenuation": 0.25, "q_attenuation": 0.1, "t_attenuation": 0.0}
     assert FitSettings.from_record(tail_era).lights == 0

@@ -50,7 +50,7 @@ An environment whose mean radiance is zero (a closed dark room) fits to the
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from functools import lru_cache
 
 import numpy as np
@@ -60,16 +60,13 @@ from .brdf import dfg_table
 from .fit_samples import fit_samples, target_weights
 from .environment import CUBE, Environment
 from .light_separation import extract_lights
-from .p_lobe import NO_LOBE, lobe_problem, rounded
+from .fit_settings import MAX_ALPHA_ORDERS, MIN_SAMPLES_PER_COEFFICIENT, PRESETS, TALK, FitSettings  # noqa: F401
+from .p_lobe import rounded
 from .probe import ShExpProbe, alpha_term_counts, design_matrix, reflect_frame, tail_matrix
 from .refine import Refiner, kernels
 from .target_tables import TargetTables
-from .sh import TALK_ATTENUATION, num_coefficients
+from .sh import num_coefficients
 
-#: Fewest fit samples per coefficient of a channel (the least-squares problems stay well over-determined).
-MIN_SAMPLES_PER_COEFFICIENT = 3
-#: P alpha-term orders the engine buffer carries (docs/engine.md).
-MAX_ALPHA_ORDERS = 2
 #: Target floor as a fraction of the capture's mean radiance (max over channels).
 FLOOR_FRACTION = 1e-4
 #: Reconstruction level of the dark probe: 2^-20 (about 1e-6).
@@ -94,105 +91,7 @@ def one_blas_thread():
     return _blas_controller().limit(limits=1, user_api="blas")
 
 
-@dataclass(frozen=True)
-class FitSettings:
-    """Every setting of the fit, stated once; the defaults are the measured ones.
 
-    Model (see :mod:`usd_shexp.probe`): degrees ``p_degree``/``q_degree`` of P
-    and Q, ``t_degree`` of the tail factor T (-1: no tail, ``T = 1``), and the
-    band attenuation constants ``p_attenuation``, ``q_attenuation``,
-    ``t_attenuation`` of ``g_l(alpha; c) = exp(-l (l+1) c alpha)``.
-    Fit: ``samples`` fit samples drawn with ``seed`` over ``alpha_range``;
-    ``target_face``: the cube face (texels per edge) on which the capture is
-    resampled (area-averaged, an exact box mip when the capture's face is
-    ``target_face * 2^k``) and the exact targets are integrated by the
-    midpoint rule; Levenberg-Marquardt with ``refine_steps`` steps, repeated
-    ``reweight + 1`` times with weights ``MSE^-reweight_power`` per
-    (material, alpha bin), ``alpha_bins`` bins uniform in sqrt(alpha), times
-    ``(alpha / alpha_lo)^-alpha_emphasis`` per sample (more weight on the
-    sharp lobes).  Probe lights (:mod:`usd_shexp.probe_lights`): up to
-    ``lights`` peaks (texels above ``light_threshold`` x the mean luminance
-    within ``light_radius`` degrees of the brightest, each carrying more than
-    ``light_min_share`` of the capture's luminance power) are split off the
-    capture as disc lights before the fit, and SHE fits the rest.
-
-    ``p_lobe = (kappa, e, beta, f)``: P's view-dependent lobe (:mod:`usd_shexp.p_lobe`).
-
-    ``FitSettings()`` is the measured default (benchmarks/bench_core.py, issue
-    10's log): Lp 4, Lq 3, Lt 2, the alpha terms ``p_alpha_degrees = (2, 1)``,
-    ``q_alpha_degree = 1`` (65 coefficients a channel, 780 bytes as float32),
-    P's lobe ``(0.5, 2, 0.4, 1)``, ``c = (0.30, 0.10, 0)``, alpha range
-    (0.18, 1), 8,192 samples, face-16 targets, 3 x 4 Levenberg-Marquardt
-    steps, power 1 (the geometric mean of per-case MSE the QA reports) and
-    emphasis 2 (the sharp lobes, where SHE is weakest, weigh most), and
-    up to 6 probe disc lights (threshold 1.5, radius 8 degrees, at least
-    0.5 % of the capture's power each; 28 bytes each as float32, 20 in a
-    float16 buffer: at most 948 bytes a probe, 510 in a float16 buffer).
-    ``FitSettings.preset("talk")`` (:data:`TALK`) is the talk's model with
-    the fit as it was before (the numbers of issue 10's first row): ``Lp = 4``,
-    ``Lq = 2``, ``c = 1/2`` for all bands, no tail, range (0.25, 1), 2,048 samples, face-32
-    targets, 3 x 5 steps, power 1/2, no emphasis, no probe lights, no P lobe.  (The steps reuse
-    one normal matrix per round, :meth:`usd_shexp.refine.Refiner.run`.)  The first six fields
-    keep their positions (callers pass them positionally).
-    """
-
-    p_degree: int = 4
-    q_degree: int = 3
-    alpha_range: tuple[float, float] = (0.18, 1.0)
-    samples: int = 8192
-    seed: int = 0
-    target_face: int = 16
-    refine_steps: int = 4
-    reweight: int = 2
-    reweight_power: float = 1.0
-    alpha_bins: int = 6
-    t_degree: int = 2
-    p_attenuation: float = 0.30
-    q_attenuation: float = 0.10
-    t_attenuation: float = 0.0
-    alpha_emphasis: float = 2.0
-    lights: int = 6
-    light_threshold: float = 1.5
-    light_radius: float = 8.0
-    light_min_share: float = 0.005
-    p_alpha_degrees: tuple[int, ...] = (2, 1)
-    q_alpha_degree: int = 1
-    p_lobe: tuple[float, float, float, float] = (0.5, 2.0, 0.4, 1.0)
-
-    @property
-    def attenuation(self) -> tuple[float, float, float]:
-        """``(c_p, c_q, c_t)``, as stored on a probe."""
-        return (self.p_attenuation, self.q_attenuation, self.t_attenuation)
-
-    @classmethod
-    def preset(cls, name: str) -> "FitSettings":
-        """Named settings: ``"default"`` (measured) or ``"talk"`` (the talk's model)."""
-        if name not in PRESETS:
-            raise ValueError(f"unknown fit preset {name!r}; choose one of {sorted(PRESETS)}")
-        return PRESETS[name]
-
-    @classmethod
-    def from_record(cls, record: dict) -> "FitSettings":
-        """The settings a layer's ``customLayerData["usdShExp"]["fit"]`` records.
-
-        A field that an older layer does not record did not exist when it was
-        baked, so it takes the value the fit had then, the :data:`TALK`
-        model's (no tail, ``c = 1/2``); unknown fields are an error.
-        """
-        unknown = set(record) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise ValueError(f"unknown fit settings {sorted(unknown)} (a newer usd-shexp wrote this layer?)")
-        kinds = {"alpha_range": float, "p_alpha_degrees": int, "p_lobe": float}  # JSON lists -> tuples
-        values = {k: tuple(kinds[k](x) for x in v) if k in kinds else v for k, v in record.items()}
-        return replace(TALK, **values)
-
-
-#: The talk's model (HPG 2025): Lp 4, Lq 2, g_l = exp(-l (l+1) alpha / 2), no tail factor.
-TALK = FitSettings(
-    p_degree=4, q_degree=2, alpha_range=(0.25, 1.0), samples=2048, target_face=32, refine_steps=5, reweight_power=0.5,
-    t_degree=-1, p_attenuation=TALK_ATTENUATION, q_attenuation=TALK_ATTENUATION, t_attenuation=TALK_ATTENUATION,
-    alpha_emphasis=0.0, lights=0, p_alpha_degrees=(), q_alpha_degree=-1, p_lobe=NO_LOBE)
-PRESETS = {"default": FitSettings(), "talk": TALK}
 
 
 class Fitter:
@@ -200,34 +99,7 @@ class Fitter:
 
     def __init__(self, settings: FitSettings | None = None, materials: dict | None = None, **kwargs):
         settings = settings or FitSettings(**kwargs)
-        lo, hi = settings.alpha_range
-        if not (0.0 < lo < hi <= 1.0):
-            raise ValueError(f"alpha_range must satisfy 0 < lo < hi <= 1, got {settings.alpha_range}")
-        if settings.t_degree < -1:
-            raise ValueError(f"t_degree must be -1 (no tail) or a degree >= 0, got {settings.t_degree}")
-        if not all(np.isfinite(c) and c >= 0.0 for c in settings.attenuation):
-            raise ValueError(f"attenuation constants must be finite and >= 0, got {settings.attenuation}")
-        if settings.target_face < 1:
-            raise ValueError(f"target_face must be >= 1, got {settings.target_face}")
-        if settings.lights < 0 or not (settings.light_threshold > 0 and 0 < settings.light_radius <= 180
-                                       and 0 <= settings.light_min_share < 1):
-            raise ValueError(f"lights must be >= 0, light_threshold > 0, light_radius in (0, 180] degrees and "
-                             f"light_min_share in [0, 1), got {settings.lights}, {settings.light_threshold}, "
-                             f"{settings.light_radius}, {settings.light_min_share}")
-        if (len(settings.p_alpha_degrees) > MAX_ALPHA_ORDERS or any(d < 0 for d in settings.p_alpha_degrees)
-                or settings.q_alpha_degree == 0 or settings.q_alpha_degree < -1):
-            raise ValueError(f"p_alpha_degrees must be at most {MAX_ALPHA_ORDERS} degrees >= 0 and q_alpha_degree -1 "
-                             f"(none) or >= 1, got {settings.p_alpha_degrees}, {settings.q_alpha_degree}")
-        if lobe_problem(settings.p_lobe):
-            raise ValueError(f"p_lobe {lobe_problem(settings.p_lobe)}")
-        n_t = num_coefficients(settings.t_degree) if settings.t_degree >= 0 else 0
-        n_coeffs = (num_coefficients(settings.p_degree) + num_coefficients(settings.q_degree) + n_t
-                    + sum(alpha_term_counts(settings.p_alpha_degrees, settings.q_alpha_degree)))
-        if settings.samples < MIN_SAMPLES_PER_COEFFICIENT * n_coeffs:
-            raise ValueError(
-                f"samples={settings.samples} is too few for degrees {settings.p_degree}/{settings.q_degree}/"
-                f"{settings.t_degree} and alpha terms {settings.p_alpha_degrees}/{settings.q_alpha_degree} "
-                f"({n_coeffs} coefficients a channel: at least {MIN_SAMPLES_PER_COEFFICIENT * n_coeffs} samples)")
+        settings.check()
         self.settings = settings
         with one_blas_thread():
             self._build(settings, materials)
@@ -373,7 +245,7 @@ class Fitter:
         # emphasis(s) w[m, bin(s), p]; so the sums over materials of the module docstring of
         # :mod:`usd_shexp.refine` are S^2, S B, B^2 (times emphasis) times these per-bin mixes.
         mix11, mix12, mix22 = f0 * f0, f0 * (1.0 - f0), (1.0 - f0) ** 2  # (m, 1, P)
-        emphasis = ((self.alpha / s.alpha_range[0]) ** -s.alpha_emphasis).astype(np.float32)  # (M,)
+        emphasis = s.emphasis(self.alpha).astype(np.float32)  # (M,)
         # E_m^2 = mix11 E0^2 + 2 mix12 E0 E1 + mix22 E1^2
         scale2 = np.maximum(mix11 * np.mean(t0 * t0, axis=0) + 2.0 * mix12 * np.mean(t0 * t1, axis=0)
                             + mix22 * np.mean(t1 * t1, axis=0), 1e-30)  # (m, 1, P): mean E_m^2
