@@ -20,7 +20,7 @@ from usd_shexp.probe import ShExpProbe
 from usd_shexp.usd import validators as v
 from usd_shexp.usd.probe_io import (
     ALPHA_RANGE, CAPTURE, LEGACY_SPLIT_SUM, LIGHT_ANGLES, LIGHT_DIRECTIONS, LIGHT_POWERS, P, P_DEGREE, Q, VOLUME_SPACING,
-    write_probe,
+    names, write_probe,
 )
 
 REPO = Path(__file__).resolve().parent.parent
@@ -164,6 +164,16 @@ def _break_nan(stage):
 def _break_alpha(stage):
     stage.GetPrimAtPath("/World/Probe").GetAttribute(ALPHA_RANGE).Set(Gf.Vec2f(0.8, 0.3))
     return ("ShExpInvalidAlphaRange", "/World/Probe", ALPHA_RANGE, "Error"), set()
+
+
+def _break_lobe(stage):
+    stage.GetPrimAtPath("/World/Probe").GetAttribute(names.P_LOBE).Set(Gf.Vec4f(np.nan, 2.0, 0.4, 1.0))
+    return ("ShExpModelConstant", "/World/Probe", names.P_LOBE, "Error"), set()
+
+
+def _break_attenuation(stage):
+    stage.GetPrimAtPath("/World/Probe").GetAttribute(names.Q_ATTENUATION).Set(-0.1)
+    return ("ShExpModelConstant", "/World/Probe", names.Q_ATTENUATION, "Error"), set()
 
 
 def _break_float32(stage):
@@ -340,7 +350,7 @@ BREAKERS = [
     _break_volume_bounds, _break_volume_spacing, _break_volume_count, _break_volume_overflow, _break_position,
     _break_damaged_capture, _break_dome_damaged, _break_dome_square, _break_light_count, _break_light_type,
     _break_light_nan_direction, _break_light_inf_power, _break_light_not_unit, _break_light_negative_power,
-    _break_light_angle, _break_light_angle_count, _break_light_color_space,
+    _break_light_angle, _break_light_angle_count, _break_light_color_space, _break_lobe, _break_attenuation,
 ]
 
 

@@ -181,7 +181,7 @@ def _checked_lights(prim, lights: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
 
 
 def _refuse(prim, problems: list[tuple[str, str, str]]) -> None:
-    """Raise :class:`ProbeDataError` for the first of :func:`light_problems`' ``problems``, if any."""
+    """Raise :class:`ProbeDataError` for the first of ``problems`` (:func:`light_problems`, :func:`model_constants`), if any."""
     if problems:
         raise ProbeDataError(f"{_where(prim, problems[0][1])}: {problems[0][2]}")
 
@@ -351,19 +351,16 @@ def _alpha_terms(prim, time) -> tuple[tuple[int, ...], np.ndarray, int, np.ndarr
     return p_degrees, p_alpha, q_degree, q_alpha
 
 
-def read_attenuation(prim) -> tuple[tuple[float, float, float], tuple[float, float]]:
-    """``((c_p, c_q, c_t), p_lobe)`` of the prim (fallbacks 0.5 each and no lobe); :class:`ProbeDataError` when a
-    constant is not finite and >= 0, or ``p_lobe`` is unsound (:func:`usd_shexp.p_lobe.lobe_problem`)."""
-    values = []
-    for name in (P_ATTENUATION, Q_ATTENUATION, T_ATTENUATION):
-        c = float(_model_value(prim, name, Sdf.ValueTypeNames.Float))
-        if not (math.isfinite(c) and c >= 0.0):
-            raise ProbeDataError(f"{_where(prim, name)}: band attenuation constant must be finite and >= 0, got {c}")
-        values.append(c)
+def model_constants(prim) -> tuple[tuple[float, float, float], tuple, list[tuple[str, str, str]]]:
+    """``((c_p, c_q, c_t), p_lobe, problems)`` (fallbacks 0.5 each, no lobe); ``problems`` as :func:`light_problems`'
+    (kind ``"constant"``): a constant not finite and >= 0, an unsound ``p_lobe`` (:func:`usd_shexp.p_lobe.lobe_problem`)."""
+    names = (P_ATTENUATION, Q_ATTENUATION, T_ATTENUATION)
+    values = tuple(float(_model_value(prim, name, Sdf.ValueTypeNames.Float)) for name in names)
+    problems = [("constant", name, f"band attenuation constant must be finite and >= 0, got {c}")
+                for name, c in zip(names, values) if not (math.isfinite(c) and c >= 0.0)]
     lobe = rounded(float(x) for x in _model_value(prim, P_LOBE, Sdf.ValueTypeNames.Float4))
-    if lobe_problem(lobe):
-        raise ProbeDataError(f"{_where(prim, P_LOBE)}: {lobe_problem(lobe)}")
-    return tuple(values), lobe
+    problems += [("constant", P_LOBE, lobe_problem(lobe))] if lobe_problem(lobe) else []
+    return values, lobe, problems
 
 
 def read_lights(prim, time=Usd.TimeCode.Default()) -> np.ndarray:
@@ -409,7 +406,8 @@ def read_probe(prim, time=Usd.TimeCode.Default()) -> ShExpProbe:
     t_degree, t = _tail(prim, time)
     p_alpha_degrees, p_alpha, q_alpha_degree, q_alpha = _alpha_terms(prim, time)
     lights = read_lights(prim, time)
-    attenuation, p_lobe = read_attenuation(prim)
+    attenuation, p_lobe, problems = model_constants(prim)
+    _refuse(prim, problems)
     lo, hi = (float(x) for x in _value(prim, ALPHA_RANGE, vt.Float2, default))
     if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi <= 1.0):
         raise ProbeDataError(f"{_where(prim, ALPHA_RANGE)}: must satisfy 0 < lo < hi <= 1, got ({lo}, {hi})")

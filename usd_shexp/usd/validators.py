@@ -24,6 +24,7 @@ error name                              severity  fires when
 ``ShExpCoefficientCount``               error     an array length does not match its degree [fix]
 ``ShExpNonFiniteCoefficient``           error     a coefficient is NaN or infinite
 ``ShExpInvalidAlphaRange``              error     not ``0 < lo < hi <= 1``
+``ShExpModelConstant``                  error     a band attenuation is not finite and >= 0, or ``shexp:pLobe`` is out of range
 ``ShExpFloat32Range``                   error     exp(log PQ) over/underflows float32 (T, PQ T: overflow)
 ``ShExpFloat16Range``                   warning   ... over/underflows float16 (a half-float shader)
 ``ShExpLightCount``                     error     light directions and powers differ in length (or type)
@@ -90,6 +91,7 @@ from .probe_io import (
     VOLUME_MAX_PROBES,  # noqa: F401  (re-exported)
     VOLUME_SPACING,  # noqa: F401
     ProbeDataError,
+    model_constants,
     read_probe,
 )
 
@@ -242,6 +244,15 @@ def check_alpha_range(prim: Usd.Prim) -> list[Finding]:
     ]
 
 
+def check_model_constants(prim: Usd.Prim) -> list[Finding]:
+    """The band attenuation constants and P's lobe must be what the reader accepts (:func:`model_constants`)."""
+    try:
+        problems = model_constants(prim)[2]
+    except ProbeDataError as exc:  # a value of the wrong type: the message names the attribute
+        return [_finding("ShExpModelConstant", "error", prim, None, str(exc))]
+    return [_finding("ShExpModelConstant", "error", prim, name, message) for _, name, message in problems]
+
+
 def _probe_if_sound(prim) -> ShExpProbe | None:
     """The prim's probe (:func:`usd_shexp.usd.probe_io.read_probe`) when its arrays, degrees and range are sound,
     else None."""
@@ -334,6 +345,8 @@ CHECKS: tuple[Check, ...] = (
           fix_doc=f"Re-author {P_DEGREE} and {Q_DEGREE} from the coefficient array lengths."),
     Check("ProbeAlphaRange", "shexp:alphaRange must satisfy 0 < lo < hi <= 1.", LIGHT_PROBE_API,
           ("ShExpInvalidAlphaRange",), check_alpha_range),
+    Check("ProbeModelConstants", "Band attenuation constants must be finite and >= 0, shexp:pLobe in its ranges.",
+          LIGHT_PROBE_API, ("ShExpModelConstant",), check_model_constants),
     Check("ProbeShaderRange", "The SHE reconstruction must not over- or underflow float32/float16 shaders.",
           LIGHT_PROBE_API, ("ShExpFloat32Range", "ShExpFloat16Range"), check_shader_range),
     Check("ProbeLights", "Probe lights: as many powers (and angles, unless none) as unit directions, finite, "
