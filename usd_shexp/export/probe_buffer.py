@@ -56,7 +56,7 @@ version 1, the 64-byte-header layout byte for
 byte; any other is version 2.
 
 :func:`pack_probes` packs `ShExpProbe` s (which must share one layout: degrees,
-alpha-term degrees, range, attenuation), :func:`pack_records` prepared
+alpha-term degrees, range, attenuation, P's lobe), :func:`pack_records` prepared
 arrays.  :func:`unpack_records` reads both versions, and the version-1 buffers with
 ``FLAG_LIGHTS`` written before version 2 (an 80-byte header, bytes 64-71 as
 in version 2, and light rows of 6 float32 ``[d_x, d_y, d_z, P_r, P_g,
@@ -302,14 +302,15 @@ def pack_records(layout: BufferLayout, positions: np.ndarray, radii: np.ndarray,
 
 def pack_probes(probes, positions: np.ndarray, radii: np.ndarray, dtype: str = "float16", names=None) -> bytes:
     """:func:`pack_records` of `ShExpProbe` s, which must share one layout (degrees, alpha terms, range,
-    attenuation); ``ValueError`` naming the first probe that does not (``names[k]``, else its index)."""
+    attenuation, P's lobe); ``ValueError`` naming the first probe that does not (``names[k]``, else its index)."""
     names = [f"probe {k}" for k in range(len(probes))] if names is None else list(names)
     lights = light_rows(probes)
     layout = layout_of(probes[0], dtype, lights.shape[1])
     for name, probe in zip(names[1:], probes[1:]):
         if layout_of(probe, dtype, lights.shape[1]) != layout:
             raise ValueError(f"{name} has a different probe model than {names[0]} (degrees, alpha-term degrees, "
-                             f"alpha range or attenuation): {layout_of(probe, dtype)} vs {layout_of(probes[0], dtype)}")
+                             f"alpha range, attenuation or P's lobe): {layout_of(probe, dtype)} vs "
+                             f"{layout_of(probes[0], dtype)}")
     coefficients = np.stack([probe_coefficients(p) for p in probes])
     return pack_records(layout, positions, radii, coefficients, lights)
 

@@ -134,7 +134,7 @@ def _read_all(stage, where: str, time) -> list[tuple[Usd.Prim, object]]:
 
 
 def _check_consistent(where: str, probes: list[tuple[Usd.Prim, object]]) -> None:
-    """One buffer holds probes of one model: degrees, alpha-term degrees, range, attenuation, colour space.
+    """One buffer holds probes of one model: degrees, alpha-term degrees, range, attenuation, P's lobe, colour space.
 
     The number of probe lights may differ (the buffer pads to the most).
     """
