@@ -6,7 +6,8 @@ import pytest
 from usd_shexp import Environment, qa
 from usd_shexp.fit import FitSettings, Fitter
 from usd_shexp.disc_light import light_terms as exact_disc_terms
-from usd_shexp.light_separation import SeparatedLight, extract_lights
+from usd_shexp.environment import CUBE, LATLONG
+from usd_shexp.light_separation import LUMINANCE, SeparatedLight, _grid_neighbours, _PeakSearch, extract_lights
 from usd_shexp.probe import ShExpProbe
 from usd_shexp.probe_lights import disc_directions, light_terms
 from usd_shexp.quadrature_kernel import texel_terms
@@ -184,3 +185,39 @@ def test_extraction_at_a_low_threshold_is_the_brute_force_algorithm():
     assert lights.shape == want.shape and lights.shape[0] == 8
     np.testing.assert_allclose(lights, want, rtol=1e-6, atol=1e-9)
     np.testing.assert_array_equal(residual.radiance(), want_rad)
+
+
+def test_grid_neighbour_table_holds_the_pairs_within_the_smoothing_radius():
+    """The neighbour table of a grid (shared by every capture with its layout and shape) holds exactly
+    the texel pairs that pass the smoothing test by dense dot products, both orders, no texel with
+    itself; a grid too fine for a table gets none (each capture is then searched with k-d trees)."""
+    cube = Environment.from_cube(np.ones((6, 12, 12, 3), np.float32))
+    latlong = Environment(np.ones((16, 32, 3), np.float32), LATLONG)
+    for env in (cube, latlong):
+        indptr, indices = _grid_neighbours(env.layout, tuple(env.shape), 12.0)
+        dirs = env.texel_directions()
+        want = dirs @ dirs.T >= np.cos(np.radians(12.0))
+        np.fill_diagonal(want, False)
+        got = np.zeros_like(want)
+        got[np.repeat(np.arange(env.texel_count), np.diff(indptr)), indices] = True
+        assert want.sum() > 4 * env.texel_count  # the test sees many pairs a texel
+        assert np.diff(indptr).sum() == want.sum() and np.array_equal(got, want)
+    assert _grid_neighbours(LATLONG, (2048, 4096), 3.0) is None
+
+
+def test_table_and_tree_searches_find_the_same_peaks():
+    """A capture's candidate pairs selected from its grid's table are the k-d tree's pairs: the same
+    smoothed excess, so the same centres and lights."""
+    rng = np.random.default_rng(5)
+    env = _sun_sky(face=32, sun_deg=5.0, sun_radiance=(3.0, 2.5, 2.0))
+    data = env.radiance() * rng.uniform(0.5, 6.0, (env.texel_count, 1)).astype(np.float32)
+    lum = data.astype(np.float64) @ LUMINANCE
+    omega, dirs = env.solid_angles(), env.texel_directions()
+    level = 2.0 * float(lum @ omega / omega.sum())
+    table = _grid_neighbours(CUBE, (6, 32, 32), 3.0)
+    searches = [_PeakSearch(lum.copy(), omega, dirs, level, 3.0, t) for t in (table, None)]
+    pairs = [set(zip(s.i.tolist(), s.j.tolist())) for s in searches]
+    assert len(pairs[0]) > 1000 and pairs[0] == pairs[1]
+    np.testing.assert_allclose(searches[0].smoothed, searches[1].smoothed, rtol=1e-12)
+    picks = [s.peak(lum, 10.0) for s in searches]
+    np.testing.assert_array_equal(picks[0], picks[1])

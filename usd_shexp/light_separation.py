@@ -19,7 +19,9 @@ Peak finding (:func:`separate_peak`), on texel luminance
   of it (a smoothed brightest texel: one hot pixel does not outweigh a sun;
   the :data:`MAX_CENTRES` brightest candidates are tried, the sum runs over
   the :data:`MAX_SMOOTHED` of largest excess, which bounds the work for
-  large textures; the pairs within ``smooth`` come from k-d trees).
+  large textures; the pairs within ``smooth`` come from the grid's neighbour
+  table, built once per layout and shape and shared by every capture, or,
+  for grids too fine for a table, from k-d trees per capture).
 * The light: every candidate within ``radius`` degrees (default 12) of the
   centre is clamped to luminance ``T`` keeping its colour ratios,
   ``L'_t = L_t T / Y_t``; the light is the excess ``X_t = L_t - L'_t``,
@@ -49,10 +51,11 @@ What a renderer draws for such a light is :mod:`usd_shexp.disc_light`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
-from .environment import Environment
+from .environment import Environment, _directions
 
 #: Rec. 709 luminance weights.
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
@@ -199,6 +202,46 @@ def _pairs_within(a: np.ndarray, b: np.ndarray | None, smooth: float) -> tuple[n
     return i[inside], j[inside]
 
 
+#: Grids whose neighbour table (:func:`_grid_neighbours`) would hold more pairs than this search per capture.
+MAX_GRID_PAIRS = 4_000_000
+
+
+@lru_cache(maxsize=8)
+def _grid_neighbours(layout: str, shape: tuple[int, ...], smooth: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """The texel pairs within ``smooth`` degrees of a layout and shape, computed once: CSR ``(indptr (T+1,),
+    indices)`` (both orders, no texel with itself; the pairs of :func:`_pairs_within`), or None when the
+    grid is too fine for a table (about ``T^2 (1 - cos smooth) / 2`` pairs above :data:`MAX_GRID_PAIRS`).
+
+    The table depends on the grid, not on the capture: every capture of a bake shares it, and a capture's
+    candidate pairs are a selection from it (:func:`_candidate_pairs`) instead of a k-d tree search.
+    """
+    count = int(np.prod(shape))
+    if count * count * (1.0 - np.cos(np.radians(smooth))) / 2.0 > MAX_GRID_PAIRS:
+        return None
+    dirs = _directions(layout, tuple(shape)).reshape(-1, 3)
+    i, j = _pairs_within(dirs, None, smooth)
+    order = np.lexsort((j, i))
+    i, j = i[order], j[order]
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(i, minlength=count))]).astype(np.int64)
+    for a in (indptr, j):
+        a.flags.writeable = False
+    return indptr, j.astype(np.int32)
+
+
+def _candidate_pairs(table: tuple[np.ndarray, np.ndarray], cand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs ``(i, j)`` of :func:`_pairs_within` among the candidates ``cand`` (sorted flat texel
+    indices), as positions in ``cand``, selected from a grid's neighbour table."""
+    indptr, indices = table
+    position = np.full(indptr.size - 1, -1, np.int64)
+    position[cand] = np.arange(cand.size)
+    starts, counts = indptr[cand], indptr[cand + 1] - indptr[cand]
+    first = np.cumsum(counts) - counts
+    flat = np.arange(int(counts.sum())) + np.repeat(starts - first, counts)
+    i, j = np.repeat(np.arange(cand.size), counts), position[indices[flat]]
+    inside = j >= 0
+    return i[inside], j[inside]
+
+
 def _smoothed_excess(centres: np.ndarray, points: np.ndarray, weight: np.ndarray, smooth: float) -> np.ndarray:
     """``sum_s weight_s [centre_c . point_s >= cos(smooth)]`` per centre ``(C,)``: unit ``(C, 3)``, ``(S, 3)``."""
     c, p = _pairs_within(centres, points, smooth)
@@ -214,22 +257,25 @@ class _PeakSearch:
     centres, the same sums up to their order), for at most :data:`MAX_SMOOTHED` candidates.
     """
 
-    def __init__(self, lum: np.ndarray, omega: np.ndarray, dirs: np.ndarray, level: float, smooth: float):
+    def __init__(self, lum: np.ndarray, omega: np.ndarray, dirs: np.ndarray, level: float, smooth: float,
+                 table: tuple[np.ndarray, np.ndarray] | None = None):
         self.level, self.omega, self.dirs = level, omega, dirs
         self.cand = _candidates(lum, level)
-        self.i, self.j = _pairs_within(dirs[self.cand], None, smooth)  # both orders; a texel's own excess: below
+        # both orders; a texel's own excess: below.  From the grid's table when there is one (the same pairs)
+        self.i, self.j = _candidate_pairs(table, self.cand) if table is not None else _pairs_within(
+            dirs[self.cand], None, smooth)
         self.weight = (lum[self.cand] - level) * omega[self.cand]
         self.smoothed = self.weight + np.bincount(self.i, weights=self.weight[self.j], minlength=self.cand.size)
         self.alive = np.ones(self.cand.size, bool)
+        self.by_lum = np.argsort(-lum[self.cand], kind="stable")  # candidate positions, brightest first
 
     def peak(self, lum: np.ndarray, radius: float) -> np.ndarray | None:
         """The texels of the next peak (flat indices), or None when no candidate is left."""
-        live = np.flatnonzero(self.alive)
-        if live.size == 0:
+        order = self.by_lum[self.alive[self.by_lum]][:MAX_CENTRES]  # the brightest live candidates
+        if order.size == 0:
             return None
-        order = live[np.argsort(-lum[self.cand[live]], kind="stable")[:MAX_CENTRES]]
         centre = self.cand[order[int(np.argmax(self.smoothed[order]))]]
-        texels = self.cand[live]
+        texels = self.cand[self.alive]
         return texels[self.dirs[texels] @ self.dirs[centre] >= np.cos(np.radians(radius))]
 
     def clamped(self, pick: np.ndarray, lum: np.ndarray) -> None:
@@ -240,6 +286,8 @@ class _PeakSearch:
         delta[pos] = np.where(alive, (lum[pick] - self.level) * self.omega[pick], 0.0) - self.weight[pos]
         self.weight[pos] += delta[pos]
         self.alive[pos] = alive
+        if alive.any():  # a texel still above the level changed its luminance: the order changes
+            self.by_lum = np.argsort(-lum[self.cand], kind="stable")
         sel = delta[self.j] != 0.0
         np.add.at(self.smoothed, self.i[sel], delta[self.j[sel]])
         self.smoothed[pos] += delta[pos]
@@ -339,7 +387,8 @@ def extract_lights(env: Environment, count: int, threshold: float, radius: float
     lights, search = [], None
     for _ in range(max(int(count), 0) if mean > 0 else 0):
         if search is None and _candidates(lum, level).size <= MAX_SMOOTHED:
-            search = _PeakSearch(lum, omega, dirs, level, SMOOTH)
+            table = _grid_neighbours(env.layout, tuple(env.shape), SMOOTH)  # shared by the grid's captures
+            search = _PeakSearch(lum, omega, dirs, level, SMOOTH, table)
         if search is not None:  # the peaks of one search (its sums kept up to date)
             pick = search.peak(lum, radius)
             found = None if pick is None else (pick, _excess(rad, lum, pick, level))
