@@ -234,12 +234,17 @@ def _candidate_pairs(table: tuple[np.ndarray, np.ndarray], cand: np.ndarray) -> 
     indptr, indices = table
     position = np.full(indptr.size - 1, -1, np.int64)
     position[cand] = np.arange(cand.size)
-    starts, counts = indptr[cand], indptr[cand + 1] - indptr[cand]
-    first = np.cumsum(counts) - counts
-    flat = np.arange(int(counts.sum())) + np.repeat(starts - first, counts)
+    flat, counts = _rows_of(indptr, cand)
     i, j = np.repeat(np.arange(cand.size), counts), position[indices[flat]]
     inside = j >= 0
     return i[inside], j[inside]
+
+
+def _rows_of(indptr: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The entries of CSR rows ``rows``, in row order: ``(flat entry indices, entries per row)``."""
+    starts, counts = indptr[rows], indptr[rows + 1] - indptr[rows]
+    first = np.cumsum(counts) - counts
+    return np.arange(int(counts.sum())) + np.repeat(starts - first, counts), counts
 
 
 def _smoothed_excess(centres: np.ndarray, points: np.ndarray, weight: np.ndarray, smooth: float) -> np.ndarray:
@@ -265,6 +270,10 @@ class _PeakSearch:
         self.i, self.j = _candidate_pairs(table, self.cand) if table is not None else _pairs_within(
             dirs[self.cand], None, smooth)
         self.weight = (lum[self.cand] - level) * omega[self.cand]
+        if np.any(np.diff(self.i) < 0):  # the k-d tree's pairs: sorted by i (the table's already are)
+            order = np.argsort(self.i, kind="stable")
+            self.i, self.j = self.i[order], self.j[order]
+        self.ptr = np.searchsorted(self.i, np.arange(self.cand.size + 1))  # CSR rows of the pairs
         self.smoothed = self.weight + np.bincount(self.i, weights=self.weight[self.j], minlength=self.cand.size)
         self.alive = np.ones(self.cand.size, bool)
         self.by_lum = np.argsort(-lum[self.cand], kind="stable")  # candidate positions, brightest first
@@ -288,8 +297,9 @@ class _PeakSearch:
         self.alive[pos] = alive
         if alive.any():  # a texel still above the level changed its luminance: the order changes
             self.by_lum = np.argsort(-lum[self.cand], kind="stable")
-        sel = delta[self.j] != 0.0
-        np.add.at(self.smoothed, self.i[sel], delta[self.j[sel]])
+        changed = pos[delta[pos] != 0.0]  # their pairs (i, changed) are the pairs (changed, j): symmetric
+        flat, counts = _rows_of(self.ptr, changed)
+        np.add.at(self.smoothed, self.j[flat], np.repeat(delta[changed], counts))
         self.smoothed[pos] += delta[pos]
 
 
