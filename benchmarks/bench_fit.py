@@ -21,6 +21,12 @@ ratio is printed (issue 12: at most 3x for the lone fit).
 ``--baseline CHECKOUT`` also times the ``usd_shexp`` package of another
 checkout (e.g. the commit before a change) side by side, as presets named
 ``base:<preset>``, for a before/after table from one run.
+The floor: each preset's arithmetic per probe, counted from its fitter's
+tables (normal matrices, evaluations, targets, log fit), at this core's
+float32 GEMM rate measured in the same run, plus for a lone fit the target
+tables read once at the memory's rate; printed next to the measured CPU times
+and issue 12's targets (what no implementation of the same fit can beat on
+this core).
 The split-sum prefilter of the same capture (face ``--prefilter-face``,
 1,024 samples, the chain of :class:`usd_shexp.SplitSum`) is timed once for
 the fit / prefilter ratio.
@@ -39,11 +45,13 @@ import time
 import warnings
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from usd_shexp import Environment, SplitSum  # noqa: E402
-from usd_shexp.fit import FitSettings, get_fitter  # noqa: E402
+from usd_shexp.fit import FitSettings, get_fitter, one_blas_thread  # noqa: E402
 
 SPIN = "while True: pass"
 PREFILTER_SAMPLES = 1024
@@ -76,6 +84,69 @@ def timings(fitters: dict, batches: list[int], repeats: int) -> dict:
                 out[name][b].append(((time.perf_counter() - wall) / b, (time.process_time() - cpu) / b))
     return {name: {b: tuple(statistics.median(x[i] for x in v) for i in (0, 1)) for b, v in d.items()}
             for name, d in out.items()}
+
+
+def work_per_probe(fitter) -> dict:
+    """A probe's arithmetic (flops, its three channels) and the bytes of target tables a batch streams.
+
+    From the fitter's own tables (``M`` samples, ``K`` + ``Kt`` coefficients a channel): per
+    Levenberg-Marquardt round one normal matrix, ``2 M`` times the packed ``J^T J`` columns
+    (``K(K+1)/2 + K Kt + Kt(Kt+1)/2``), and ``refine_steps + 1`` evaluations of ``4 M (K + Kt)``
+    (prediction and gradient products); the targets ``2 x`` the tables' entries; the log fit ``2 K M``.
+    """
+    s = fitter.settings
+    m, k = fitter.design.shape
+    kt = fitter.tail.shape[1]
+    rounds = s.reweight + 1
+    packed = k * (k + 1) // 2 + k * kt + kt * (kt + 1) // 2
+    entries = sum(table.size for _, _, table in fitter.target_tables.groups)
+    flops = {"normal matrices": rounds * 2 * m * packed, "evaluations": rounds * (s.refine_steps + 1) * 4 * m * (k + kt),
+             "targets": 2 * entries, "log fit": 2 * k * m}
+    return {"flops": {name: 3 * f for name, f in flops.items()}, "table_bytes": fitter.target_tables.nbytes}
+
+
+def machine_peak(repeats: int = 3) -> tuple[float, float]:
+    """``(GFLOP/s, GB/s)`` of one core: a float32 GEMM the shape of a batch's normal matrices, and a
+    read of 256 MB (numpy's sum), medians."""
+    a = np.random.default_rng(0).random((384, 8192), dtype=np.float32)
+    b = np.random.default_rng(1).random((8192, 2048), dtype=np.float32)
+    big = np.ones(1 << 26, np.float32)
+    gemm, read = [], []
+    with one_blas_thread():
+        a @ b
+        for _ in range(repeats):
+            t = time.perf_counter()
+            a @ b
+            gemm.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            big.sum()
+            read.append(time.perf_counter() - t)
+    return 2 * a.shape[0] * a.shape[1] * b.shape[1] / statistics.median(gemm) / 1e9, big.nbytes / statistics.median(read) / 1e9
+
+
+def floor_report(fitters: dict, results: dict, batches: list[int]) -> dict:
+    """Print and return the fit's floor on this machine next to the measured times (issue 12's targets:
+    10 ms lone, 1 ms batched): the arithmetic at the GEMM's rate, plus for a lone fit the target tables
+    read once at the memory's rate (a batch shares them)."""
+    gflops, gbps = machine_peak()
+    print(f"\nfloor on this machine (one core: float32 GEMM {gflops:.0f} GFLOP/s, memory read {gbps:.1f} GB/s)")
+    out = {"gflops": gflops, "gbps": gbps, "presets": {}}
+    for name, (fitter, _) in fitters.items():
+        if name.startswith("base:"):
+            continue
+        work = work_per_probe(fitter)
+        total = sum(work["flops"].values())
+        batched = total / gflops / 1e9
+        lone = batched + work["table_bytes"] / gbps / 1e9
+        parts = ", ".join(f"{k} {v / 1e6:.0f}" for k, v in work["flops"].items())
+        print(f"  {name}: {total / 1e6:.0f} MFLOP a probe ({parts}) + {work['table_bytes'] / 1e6:.0f} MB of target "
+              f"tables a batch")
+        measured = results[name]
+        print(f"    lone   >= {lone * 1e3:6.2f} ms, measured {measured[batches[0]][1] * 1e3:6.2f} ms CPU (issue 12: 10)")
+        print(f"    batch {batches[-1]} >= {batched * 1e3:6.2f} ms, measured {measured[batches[-1]][1] * 1e3:6.2f} ms "
+              f"CPU (issue 12: 1)")
+        out["presets"][name] = {**work, "lone_floor_s": lone, "batched_floor_s": batched}
+    return out
 
 
 def report(label: str, result: dict, batches: list[int]) -> None:
@@ -139,6 +210,7 @@ def main(argv=None) -> int:
         for name in fitters:
             print(f"  {name}: busy / as-is (wall) " + "  ".join(
                 f"{results['busy'][name][b][0] / results['idle'][name][b][0]:.2f}" for b in batches))
+    results["floor"] = floor_report(fitters, results["idle"], batches)
     if args.prefilter_face:
         wall, cpu = time.perf_counter(), time.process_time()
         SplitSum.from_environment(capture, args.prefilter_face, PREFILTER_SAMPLES).levels

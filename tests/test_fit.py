@@ -204,12 +204,18 @@ def test_a_record_from_before_the_tail_and_attenuation_reads_as_the_model_it_was
 
 
 def test_grouped_target_tables_equal_the_dense_products():
-    from usd_shexp.fit import fit_samples, target_weights
+    from usd_shexp.fit_samples import fit_samples, target_weights
     from usd_shexp.target_tables import TargetTables
 
     n, v, alpha = fit_samples(512, (0.25, 1.0), seed=3)
     w0, w1 = target_weights(n, v, alpha, 8)
     tables = TargetTables(n, w0, w1)
+    built = TargetTables.from_samples(n, v, alpha, 8)  # group by group, never the dense tables
+    assert (built.samples, built.texels) == (tables.samples, tables.texels) == w0.shape
+    for (rows, cols, table), (rows_b, cols_b, table_b) in zip(tables.groups, built.groups, strict=True):
+        np.testing.assert_array_equal(rows, rows_b)
+        np.testing.assert_array_equal(cols, cols_b)
+        np.testing.assert_allclose(table_b, table, rtol=1e-6, atol=0)
     assert sorted(np.concatenate([rows for rows, _, _ in tables.groups]).tolist()) == list(range(512))
     assert tables.nbytes < 0.8 * (w0.nbytes + w1.nbytes)  # the exact zeros below the surface are gone
     radiance = np.random.default_rng(0).random((w0.shape[1], 5)).astype(np.float32)

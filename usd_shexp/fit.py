@@ -57,7 +57,7 @@ import numpy as np
 from threadpoolctl import ThreadpoolController
 
 from .brdf import dfg_table
-from .fit_samples import fit_samples, target_weights
+from .fit_samples import fit_samples
 from .environment import CUBE, Environment
 from .light_separation import extract_lights
 from .fit_settings import MAX_ALPHA_ORDERS, MIN_SAMPLES_PER_COEFFICIENT, PRESETS, TALK, FitSettings  # noqa: F401
@@ -115,7 +115,7 @@ class Fitter:
         q, r_ = np.linalg.qr(self.design)
         self._r_inv_qt = np.linalg.solve(r_, q.T)  # least-squares solver of the log fit, (K, M)
         self.refiner = Refiner(self.design, self.tail)
-        self.target_tables = TargetTables(self.n, *target_weights(self.n, self.v, self.alpha, settings.target_face))
+        self.target_tables = TargetTables.from_samples(self.n, self.v, self.alpha, settings.target_face)
         table = dfg_table()
         self.albedo = table.albedo(nv, self.alpha)  # S(n.v, alpha)
         self.scale, self.bias = table.scale_bias(nv, self.alpha)  # A, B

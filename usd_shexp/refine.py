@@ -79,12 +79,14 @@ class Refiner:
     def _outer_tables(self):
         """Packed float32 tables of ``a a^T``, ``a b^T``, ``b b^T`` per sample (built on first use)."""
         if self._tables is None:
-            a, b = self.a, self.b
-            self._tables = (
-                (a[:, self._iu[0]] * a[:, self._iu[1]]).astype(np.float32),
-                (a[:, :, None] * b[:, None, :]).reshape(a.shape[0], -1).astype(np.float32),
-                (b[:, self._iut[0]] * b[:, self._iut[1]]).astype(np.float32),
-            )
+            m, k, kt = self.a.shape[0], self.k, self.kt
+            tables = tuple(np.empty((m, n), np.float32) for n in (self._iu[0].size, k * kt, self._iut[0].size))
+            for start in range(0, m, EVAL_ROWS):  # float64 products, rounded block by block: no (M, K^2) float64
+                a, b = self.a[start:start + EVAL_ROWS], self.b[start:start + EVAL_ROWS]
+                tables[0][start:start + EVAL_ROWS] = a[:, self._iu[0]] * a[:, self._iu[1]]
+                tables[1][start:start + EVAL_ROWS] = (a[:, :, None] * b[:, None, :]).reshape(a.shape[0], -1)
+                tables[2][start:start + EVAL_ROWS] = b[:, self._iut[0]] * b[:, self._iut[1]]
+            self._tables = tables
         return self._tables
 
     def predict32(self, x: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -19,9 +19,25 @@ from __future__ import annotations
 import numpy as np
 
 from .cubemap import direction_to_face
+from .fit_samples import target_weights
 
 #: Cells per cube-face edge of the sample grouping (6 x 4 x 4 = 96 groups).
 GROUP_CELLS = 4
+
+
+def _group_rows(n: np.ndarray, cells: int) -> list[np.ndarray]:
+    """The sample rows of each non-empty cube-face cell of the normals ``n (M, 3)`` (``cells x cells`` a face)."""
+    face, s, t = direction_to_face(n)
+    cs = np.minimum(((s + 1.0) * 0.5 * cells).astype(np.int64), cells - 1)
+    ct = np.minimum(((t + 1.0) * 0.5 * cells).astype(np.int64), cells - 1)
+    group = (face * cells + ct) * cells + cs
+    return [np.flatnonzero(group == g) for g in np.unique(group)]
+
+
+def _group(rows: np.ndarray, w0: np.ndarray, w1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(rows, texel columns, stacked [W0_g; W1_g])`` of a group from its rows' dense weights."""
+    cols = np.flatnonzero(np.any(w0 != 0.0, axis=0) | np.any(w1 != 0.0, axis=0))
+    return rows, cols, np.ascontiguousarray(np.concatenate([w0[:, cols], w1[:, cols]]))
 
 
 class TargetTables:
@@ -31,18 +47,19 @@ class TargetTables:
     """
 
     def __init__(self, n: np.ndarray, w0: np.ndarray, w1: np.ndarray, cells: int = GROUP_CELLS):
-        face, s, t = direction_to_face(n)
-        cs = np.minimum(((s + 1.0) * 0.5 * cells).astype(np.int64), cells - 1)
-        ct = np.minimum(((t + 1.0) * 0.5 * cells).astype(np.int64), cells - 1)
-        group = (face * cells + ct) * cells + cs
-        self.samples = w0.shape[0]
-        self.texels = w0.shape[1]
-        self.groups = []  # (sample rows, texel columns, stacked [W0_g; W1_g])
-        for g in np.unique(group):
-            rows = np.flatnonzero(group == g)
-            cols = np.flatnonzero(np.any(w0[rows] != 0.0, axis=0) | np.any(w1[rows] != 0.0, axis=0))
-            table = np.ascontiguousarray(np.concatenate([w0[np.ix_(rows, cols)], w1[np.ix_(rows, cols)]]))
-            self.groups.append((rows, cols, table))
+        self.samples, self.texels = w0.shape
+        self.groups = [_group(rows, w0[rows], w1[rows]) for rows in _group_rows(n, cells)]
+
+    @classmethod
+    def from_samples(cls, n, v, alpha, face_size: int, cells: int = GROUP_CELLS) -> "TargetTables":
+        """The tables of the samples ``(n, v, alpha)`` on a face-``face_size`` grid, without the dense
+        ``(M, T)`` weights: each group's rows are computed on their own
+        (:func:`usd_shexp.fit_samples.target_weights`), so the build holds one group's rows at a time."""
+        tables = cls.__new__(cls)
+        tables.samples, tables.texels = n.shape[0], 6 * face_size * face_size
+        tables.groups = [_group(rows, *target_weights(n[rows], v[rows], alpha[rows], face_size))
+                         for rows in _group_rows(n, cells)]
+        return tables
 
     @property
     def nbytes(self) -> int:
