@@ -154,6 +154,43 @@ def test_volume_over_its_maximum_count_is_a_failure(tmp_path):
     assert failures[0].path == "/World/Volume" and "125 probes exceeds shexp:volume:maxProbes = 100" in failures[0].reason
 
 
+def test_a_volume_whose_points_are_all_dropped_says_so(tmp_path):
+    """A volume inside a solid (here: authored in metres in a centimetre scene's block) gives no probe:
+    the bake's error names the volume and why its points went, not 'apply ShExpProbeVolumeAPI'."""
+    stage = new_stage(str(tmp_path / "v.usda"))
+    add_box(stage, "/World/Block", (0, 0, 0), 50.0)
+    add_volume(stage, "/World/Volume", (0, 0, 0), (2, 2, 2), (1, 1, 1), 0.1)
+    stage.GetRootLayer().Save()
+    with pytest.raises(BakeInputError, match=r"probe volume /World/Volume: none of its 27 grid points is usable "
+                                             r"\(inside geometry: 27; check its bounds"):
+        bake_stage(str(tmp_path / "v.usda"), str(tmp_path / "out.usda"), BakeOptions(jobs=0))
+    assert not (tmp_path / "out.usda").exists()
+
+
+def test_volume_settings_of_the_wrong_type_are_failures_naming_the_file(tmp_path):
+    """Attributes authored under another type name than the schema's (a user's hand-written layer)."""
+    cases = {'float shexp:volume:spacing = 2': "shexp:volume:spacing must be three numbers (float3), got 2.0 "
+                                               "(authored as float in ",
+             'float3 shexp:volume:clearance = (1, 1, 1)': "shexp:volume:clearance must be a number (float), got ",
+             'string shexp:volume:maxProbes = "lots"': "shexp:volume:maxProbes must be a number (int), got 'lots'",
+             'float shexp:volume:maxProbes = 2.5': "shexp:volume:maxProbes must be an integer, got 2.5"}
+    for i, (line, want) in enumerate(cases.items()):
+        folder = tmp_path / str(i)
+        folder.mkdir()
+        (folder / "v.usda").write_text(f"""#usda 1.0
+def Cube "Volume" (prepend apiSchemas = ["ShExpProbeVolumeAPI"])
+{{
+    double size = 4
+    uniform token purpose = "guide"
+    {line}
+}}
+""")
+        sites, failures = find_probes(Usd.Stage.Open(str(folder / "v.usda")))
+        assert sites == [] and [f.path for f in failures] == ["/Volume"]
+        assert want in failures[0].reason, failures[0].reason
+        assert i != 0 or failures[0].reason.endswith(f"{folder / 'v.usda'})")
+
+
 def test_discovery_honours_payloads_instances_and_up_axis(tmp_path):
     asset = new_stage(str(tmp_path / "asset.usda"))
     add_probe(asset, "/World/Inner", (1, 2, 3))

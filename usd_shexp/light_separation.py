@@ -206,7 +206,7 @@ def _pairs_within(a: np.ndarray, b: np.ndarray | None, smooth: float) -> tuple[n
 MAX_GRID_PAIRS = 4_000_000
 
 
-@lru_cache(maxsize=8)
+@lru_cache(maxsize=4)
 def _grid_neighbours(layout: str, shape: tuple[int, ...], smooth: float) -> tuple[np.ndarray, np.ndarray] | None:
     """The texel pairs within ``smooth`` degrees of a layout and shape, computed once: CSR ``(indptr (T+1,),
     indices)`` (both orders, no texel with itself; the pairs of :func:`_pairs_within`), or None when the

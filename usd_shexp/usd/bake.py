@@ -225,10 +225,8 @@ def _bake(stage, stage_path, output, report, options, progress, t_start) -> Bake
         report.timings["scene_s"] = _time.perf_counter() - t_start
         sites, discovery_failures = find_probes(stage, when, renderer, report.volumes)
         if not sites and not discovery_failures:
-            raise BakeInputError(
-                f"{stage_path}: no probes found: apply ShExpLightProbeAPI to an Xformable prim "
-                "or ShExpProbeVolumeAPI to a boundable prim"
-            )
+            raise BakeInputError(f"{stage_path}: no probes found: " + (_volumes_left_nothing(report.volumes) or (
+                "apply ShExpLightProbeAPI to an Xformable prim or ShExpProbeVolumeAPI to a boundable prim")))
         dome_env = dome_environment(stage, when) if options.capture in ("auto", "dome") else None
         tasks, dome_sites, plan_failed = plan(
             sites, options.capture, scene, dome_env, renderer, captures_dir, options.seed
@@ -321,6 +319,14 @@ def _bake(stage, stage_path, output, report, options, progress, t_start) -> Bake
     report.timings["write_s"] = _time.perf_counter() - t_write
     report.timings["total_s"] = _time.perf_counter() - t_start
     return report
+
+
+def _volumes_left_nothing(volumes: dict) -> str:
+    """Why the probe volumes gave no probe (every grid point dropped, by reason), or "" without volumes."""
+    return "; ".join(
+        f"probe volume {path}: none of its {r['grid']} grid points is usable ("
+        + ", ".join(f"{why}: {n}" for why, n in sorted(r["dropped"].items())) + "; check its bounds, "
+        "shexp:volume:spacing and shexp:volume:clearance against the scene's units)" for path, r in volumes.items())
 
 
 def _shared_state(options: BakeOptions, scene, renderer, pending: list[dict]) -> dict:

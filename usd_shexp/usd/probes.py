@@ -39,6 +39,8 @@ from .probe_io import LIGHT_PROBE_API, VOLUME_API, CAPTURE, VOLUME_SPACING, VOLU
 GRID_LIMIT = 100_000
 #: a volume point is moved at most this fraction of its smallest spacing
 VOLUME_MAX_SHIFT = 0.25
+#: The schema's value types of the volume attributes (ShExpProbeVolumeAPI), for messages.
+VOLUME_TYPES = {VOLUME_SPACING: "float3", VOLUME_CLEARANCE: "float", VOLUME_MAX_PROBES: "int"}
 #: reason of a grid point left out because an authored probe has its name
 NAME_TAKEN = "an authored probe has its name"
 
@@ -185,17 +187,40 @@ def world_bounds(prim: Usd.Prim, time) -> tuple[np.ndarray, np.ndarray] | None:
     return lo, hi
 
 
+def _volume_setting(prim, name: str, time, default, shape: tuple) -> np.ndarray | str:
+    """A volume attribute's value at ``time`` as float64 of ``shape`` (``default`` when not authored),
+    or what is wrong with it (a value of another type, as authored under a wrong type name)."""
+    attr = prim.GetAttribute(name)
+    raw = attr.Get(time) if attr else None
+    if raw is None:
+        return np.array(default, dtype=np.float64)
+    try:
+        value = np.array(raw, dtype=np.float64)
+    except (TypeError, ValueError):
+        value = None
+    if value is None or value.shape != shape:
+        want = "three numbers" if shape else "a number"
+        specs = attr.GetPropertyStack(time)
+        authored = f" (authored as {specs[0].typeName} in {specs[0].layer.identifier})" if specs else ""
+        return f"{name} must be {want} ({VOLUME_TYPES[name]}), got {raw!r}{authored}"
+    return value
+
+
 def _volume_sites(prim, time, xcache, geometry, taken, stats) -> tuple[list[ProbeSite], list[Failure]]:
     path = str(prim.GetPath())
-    spacing = np.array(prim.GetAttribute(VOLUME_SPACING).Get(time) or (1, 1, 1), dtype=np.float64)
-    clearance = prim.GetAttribute(VOLUME_CLEARANCE).Get(time)
-    clearance = 0.1 if clearance is None else float(clearance)
-    max_probes = prim.GetAttribute(VOLUME_MAX_PROBES).Get(time)
-    max_probes = 4096 if max_probes is None else int(max_probes)
-    if spacing.shape != (3,) or not np.all(np.isfinite(spacing)) or np.any(spacing <= 0):
-        return [], [Failure(path, f"{VOLUME_SPACING} must be three positive numbers, got {tuple(spacing)}")]
+    values = [_volume_setting(prim, name, time, default, shape) for name, default, shape in (
+        (VOLUME_SPACING, (1.0, 1.0, 1.0), (3,)), (VOLUME_CLEARANCE, 0.1, ()), (VOLUME_MAX_PROBES, 4096, ()))]
+    problems = [v for v in values if isinstance(v, str)]
+    if problems:
+        return [], [Failure(path, problems[0])]
+    spacing, clearance, max_probes = values[0], float(values[1]), values[2]
+    if not np.all(np.isfinite(spacing)) or np.any(spacing <= 0):
+        return [], [Failure(path, f"{VOLUME_SPACING} must be three positive numbers, got {tuple(spacing.tolist())}")]
     if not np.isfinite(clearance) or clearance < 0:
         return [], [Failure(path, f"{VOLUME_CLEARANCE} must be >= 0, got {clearance}")]
+    if not (np.isfinite(max_probes) and max_probes == int(max_probes)):
+        return [], [Failure(path, f"{VOLUME_MAX_PROBES} must be an integer, got {float(max_probes)}")]
+    max_probes = int(max_probes)
     bounds = world_bounds(prim, time)
     if bounds is None:
         return [], [Failure(path, "probe volume has empty or invalid world-space bounds")]
