@@ -21,7 +21,8 @@ capture and fit settings, into a ``.usdc`` layer:
    ray-cast probe is re-baked).
 
 Peak memory: the largest simultaneous resident set of this process and its
-workers (sampled from /proc every 0.1 s), and ``ru_maxrss`` of this process
+workers (sampled from /proc every 0.1 s; ``peak_rss_parts_gb``: this
+process's and each worker's at that moment, shared pages counted in each), and ``ru_maxrss`` of this process
 and of its largest worker.  CPU: the bake's processor seconds, this process
 and its (finished) workers together (``getrusage``), which a machine shared
 with other work inflates much less than the wall time.
@@ -144,14 +145,15 @@ def make_city(folder: str, probes: int, seed: int = 0) -> tuple[str, list[str]]:
 
 
 class PeakRSS:
-    """Largest simultaneous resident set (bytes) of this process and its descendants, sampled."""
+    """Largest simultaneous resident set (bytes) of this process and its descendants, sampled;
+    ``parts``: at that moment, this process's share and each descendant's (largest first)."""
 
     def __init__(self, interval: float = 0.1):
-        self.interval, self.peak, self._stop = interval, 0, threading.Event()
+        self.interval, self.peak, self.parts, self._stop = interval, 0, [], threading.Event()
 
     @staticmethod
-    def _tree_rss() -> int:
-        me, total, children = os.getpid(), 0, {}
+    def _tree_rss() -> tuple[int, list[int]]:
+        me, parts, children = os.getpid(), [], {}
         for pid in filter(str.isdigit, os.listdir("/proc")):
             try:
                 with open(f"/proc/{pid}/stat") as fh:
@@ -165,14 +167,16 @@ class PeakRSS:
             stack += children.get(pid, [])
             try:
                 with open(f"/proc/{pid}/statm") as fh:
-                    total += int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+                    parts.append(int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE"))
             except OSError:
                 pass
-        return total
+        return sum(parts), parts[:1] + sorted(parts[1:], reverse=True)
 
     def _run(self):
         while not self._stop.wait(self.interval):
-            self.peak = max(self.peak, self._tree_rss())
+            total, parts = self._tree_rss()
+            if total > self.peak:
+                self.peak, self.parts = total, parts
 
     def __enter__(self):
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -190,7 +194,7 @@ def cpu_seconds() -> float:
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def timed_bake(stage: str, out: str, jobs: int, incremental: bool) -> tuple[dict, float, int]:
+def timed_bake(stage: str, out: str, jobs: int, incremental: bool) -> tuple[dict, float, PeakRSS]:
     with PeakRSS() as rss:
         t0, c0 = time.perf_counter(), cpu_seconds()
         report = bake_stage(stage, out, BakeOptions(jobs=jobs, incremental=incremental))
@@ -198,7 +202,7 @@ def timed_bake(stage: str, out: str, jobs: int, incremental: bool) -> tuple[dict
     report.timings["bench_cpu_s"] = cpu_seconds() - c0
     if report.exit_code != 0:
         raise SystemExit(f"bench_scale: bake failed: {[(p.path, p.reason) for p in report.failed][:5]}")
-    return report, wall, rss.peak
+    return report, wall, rss
 
 
 def move_probes(stage_path: str, report, count: int = 10) -> list[str]:
@@ -276,7 +280,7 @@ def layer_stats(output: str) -> dict:
             "probes": probes, "max_coefficient_floats_per_probe": max(floats), "coefficient_type": "float32 (color3f[])"}
 
 
-def bake_row(name: str, report, wall: float, peak: int) -> dict:
+def bake_row(name: str, report, wall: float, rss: PeakRSS) -> dict:
     t = report.timings
     n = len(report.probes)
     reused = sum(p.reused == "coefficients" for p in report.probes)
@@ -292,7 +296,8 @@ def bake_row(name: str, report, wall: float, peak: int) -> dict:
         "fit_cpu_s": t.get("fit_cpu_s", 0),
         "write_s": t.get("write_s", 0),
         "probes_per_s": n / wall,
-        "peak_rss_gb": peak / 2**30,
+        "peak_rss_gb": rss.peak / 2**30,
+        "peak_rss_parts_gb": [b / 2**30 for b in rss.parts],  # this process, then its workers
     }
 
 
@@ -312,8 +317,8 @@ def main(argv=None) -> int:
     out = os.path.join(work, "build", "city_probes.usdc")
     result = {"probes": args.probes, "jobs": args.jobs, "cpus": os.cpu_count(), "workdir": work,
               "generate_s": time.perf_counter() - t0, "bakes": []}
-    report, wall, peak = timed_bake(stage, out, args.jobs, False)
-    result["bakes"].append(bake_row("full", report, wall, peak))
+    report, wall, rss = timed_bake(stage, out, args.jobs, False)
+    result["bakes"].append(bake_row("full", report, wall, rss))
     n = len(report.probes)
     result["capture_probes_per_s"] = n / (report.timings["capture_cpu_s"] / args.jobs)
     errors = np.array([p.fit_error for p in report.baked])
@@ -321,18 +326,18 @@ def main(argv=None) -> int:
     result["fit_error"]["max"] = float(errors.max())
     result["fit_alone"] = None if args.skip_fit_alone else fit_alone(report, args.jobs)
     result["layer"] = layer_stats(out)
-    report2, wall, peak = timed_bake(stage, out, args.jobs, True)
-    result["bakes"].append(bake_row("incremental, unchanged", report2, wall, peak))
+    report2, wall, rss = timed_bake(stage, out, args.jobs, True)
+    result["bakes"].append(bake_row("incremental, unchanged", report2, wall, rss))
     move_probes(stage, report)
-    report3, wall, peak = timed_bake(stage, out, args.jobs, True)
-    result["bakes"].append(bake_row("incremental, 10 probes moved", report3, wall, peak))
+    report3, wall, rss = timed_bake(stage, out, args.jobs, True)
+    result["bakes"].append(bake_row("incremental, 10 probes moved", report3, wall, rss))
     if not args.skip_light:
         s = Usd.Stage.Open(stage)
         op = UsdGeom.Xformable(s.GetPrimAtPath("/World/Lamp")).GetOrderedXformOps()[0]
         op.Set(op.Get() + Gf.Vec3d(1.0, 0, 0))
         s.GetRootLayer().Save()
-        report4, wall, peak = timed_bake(stage, out, args.jobs, True)
-        result["bakes"].append(bake_row("incremental, lamp moved", report4, wall, peak))
+        report4, wall, rss = timed_bake(stage, out, args.jobs, True)
+        result["bakes"].append(bake_row("incremental, lamp moved", report4, wall, rss))
     result["ru_maxrss_gb"] = {
         "this_process": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
         "largest_worker": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20,
