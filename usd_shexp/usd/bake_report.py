@@ -58,7 +58,7 @@ class BakeOptions:
     seed: int = setting(0, "base seed (per-probe seeds derive from it and the prim path)")
     fit_samples: int | None = None
     target_face: int | None = None
-    chunk_size: int = setting(64, "probes captured and fitted together (fixes the result; independent of --jobs)", 1)
+    chunk_size: int = setting(32, "probes captured and fitted together (fixes the result; independent of --jobs)", 1)
     jobs: int = setting(1, "worker processes (0: run in this process)", 0, flags=("-j", "--jobs"))
     strict: bool = setting(False, "stop at the first failed probe and write nothing")
     time: float | None = setting(None, "bake time code (default: the default time)")
