@@ -235,7 +235,7 @@ class Environment:
         spec = oiio.ImageSpec(img.shape[1], img.shape[0], 3, fmt)
         spec.attribute("textureformat", "CubeFace Environment" if self.layout == CUBE else "LatLong Environment")
         spec.attribute("compression", "zip")
-        if self.layout == CUBE:  # tiles of up to 64 x 64 (a face-64 face is one): 30 % less CPU than scanlines
+        if self.layout == CUBE:  # tiles of up to 64 x 64 (a face-64 face is one): 12 % less CPU than scanlines
             spec.tile_width = spec.tile_height = min(self.shape[1], 64)
         spec.attribute("DateTime", "")  # no time stamp: same pixels, same bytes
         with atomic_path(path) as tmp:

@@ -82,10 +82,11 @@ class Refiner:
             m, k, kt = self.a.shape[0], self.k, self.kt
             tables = tuple(np.empty((m, n), np.float32) for n in (self._iu[0].size, k * kt, self._iut[0].size))
             for start in range(0, m, EVAL_ROWS):  # float64 products, rounded block by block: no (M, K^2) float64
-                a, b = self.a[start:start + EVAL_ROWS], self.b[start:start + EVAL_ROWS]
-                tables[0][start:start + EVAL_ROWS] = a[:, self._iu[0]] * a[:, self._iu[1]]
-                tables[1][start:start + EVAL_ROWS] = (a[:, :, None] * b[:, None, :]).reshape(a.shape[0], -1)
-                tables[2][start:start + EVAL_ROWS] = b[:, self._iut[0]] * b[:, self._iut[1]]
+                rows = slice(start, start + EVAL_ROWS)
+                a, b = self.a[rows], self.b[rows]
+                tables[0][rows] = a[:, self._iu[0]] * a[:, self._iu[1]]
+                tables[1][rows] = (a[:, :, None] * b[:, None, :]).reshape(a.shape[0], -1)
+                tables[2][rows] = b[:, self._iut[0]] * b[:, self._iut[1]]
             self._tables = tables
         return self._tables
 

@@ -39,8 +39,6 @@ from .probe_io import LIGHT_PROBE_API, VOLUME_API, CAPTURE, VOLUME_SPACING, VOLU
 GRID_LIMIT = 100_000
 #: a volume point is moved at most this fraction of its smallest spacing
 VOLUME_MAX_SHIFT = 0.25
-#: The schema's value types of the volume attributes (ShExpProbeVolumeAPI), for messages.
-VOLUME_TYPES = {VOLUME_SPACING: "float3", VOLUME_CLEARANCE: "float", VOLUME_MAX_PROBES: "int"}
 #: reason of a grid point left out because an authored probe has its name
 NAME_TAKEN = "an authored probe has its name"
 
@@ -200,9 +198,11 @@ def _volume_setting(prim, name: str, time, default, shape: tuple) -> np.ndarray 
         value = None
     if value is None or value.shape != shape:
         want = "three numbers" if shape else "a number"
+        definition = Usd.SchemaRegistry().FindAppliedAPIPrimDefinition(VOLUME_API)
+        schema_type = definition.GetSchemaAttributeSpec(name).typeName
         specs = attr.GetPropertyStack(time)
         authored = f" (authored as {specs[0].typeName} in {specs[0].layer.identifier})" if specs else ""
-        return f"{name} must be {want} ({VOLUME_TYPES[name]}), got {raw!r}{authored}"
+        return f"{name} must be {want} ({schema_type}), got {raw!r}{authored}"
     return value
 
 
