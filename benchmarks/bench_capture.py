@@ -5,11 +5,15 @@ boxes; one textured), lit by a dome, a distant light and a sphere light.
 Prints the one-off renderer build (BVH + irradiance cache), the median
 ``CaptureRenderer.capture`` time per probe (each probe with its own seed,
 as a bake gives it), and, on the same scene and the same primary rays in
-the same run, the raw first-hit throughput of Embree: embreex's ``run`` on
-the renderer's own BVH (``output=1``: primID, t, u, v, what the capture
-reads) and trimesh's ``RayMeshIntersector.intersects_first`` on the same
-triangles.  ``capture_vs_raw`` = capture rays/s / raw rays/s (shading,
-lights and the cube average included); medians over the probes.  Also the
+the same run, the raw first-hit throughput of Embree: embreex's ``run``
+(one ray at a time, on a BVH of the same triangles built by embreex;
+``output=1``: primID, t, u, v, what the capture reads), trimesh's
+``RayMeshIntersector.intersects_first`` on the same triangles, and the
+capture's own query, coherent packets of 8 (:mod:`usd_shexp.embree_packets`).
+``capture_vs_raw`` = capture rays/s / embreex's raw rays/s (shading, lights
+and the cube average included), ``packets_vs_raw`` the packets' speed-up
+over embreex, ``capture_vs_packets`` the capture against its own first
+hits; medians over the probes.  Also the
 bake worker's cost per probe after the capture: writing the half-float
 EXR (``write_ms``) and the fit's view of it without reading it back
 (``stored_ms``, :func:`usd_shexp.usd.bake_worker.stored`).
@@ -30,6 +34,7 @@ import trimesh
 
 from usd_shexp.environment import Environment
 from usd_shexp.raycast import CaptureRenderer
+from usd_shexp.tracer import Tracer
 from usd_shexp.scene import DistantLight, DomeLight, Material, Mesh, Scene, SphereLight
 from usd_shexp.usd.bake_worker import stored, write_capture
 
@@ -84,8 +89,10 @@ def main(argv=None) -> int:
     rays = len(dirs)
     mesh = trimesh.Trimesh(renderer.vertices, renderer.faces, process=False)
     intersector = trimesh.ray.ray_pyembree.RayMeshIntersector(mesh)
+    embreex_scene = Tracer(renderer.vertices, renderer.faces, packets=False).scene  # embreex's own BVH and loop
+    packets = renderer.tracer.packets  # None where embreex bundles no libembree4: the capture uses embreex too
     seeds = rng.integers(0, 2**62, args.probes)  # a bake seeds every probe's capture differently
-    times, cpu, raw, tm, write, keep = [], [], [], [], [], []
+    times, cpu, raw, tm, pk, write, keep = [], [], [], [], [], [], []
     scratch = tempfile.mkdtemp(prefix="bench_capture_")
     for i, p in enumerate(probes):  # interleaved, so that a busy machine slows all three alike
         t, c = time.perf_counter(), time.process_time()
@@ -102,8 +109,12 @@ def main(argv=None) -> int:
         os.unlink(path)
         o = np.ascontiguousarray(np.broadcast_to(p.astype(np.float32), dirs.shape))
         t = time.perf_counter()
-        renderer.tracer.scene.run(o, dirs, output=1)
+        embreex_scene.run(o, dirs, output=1)
         raw.append(time.perf_counter() - t)
+        if packets is not None:
+            t = time.perf_counter()
+            packets.first_hits(p, dirs)
+            pk.append(time.perf_counter() - t)
         t = time.perf_counter()
         intersector.intersects_first(o, dirs)
         tm.append(time.perf_counter() - t)
@@ -123,6 +134,9 @@ def main(argv=None) -> int:
         "embree_raw_rays_per_s": round(raw_rps),
         "trimesh_first_hit_rays_per_s": round(rays / float(np.median(tm))),
         "capture_vs_raw": round(capture_rps / raw_rps, 3),
+        "embree_packets_rays_per_s": round(rays / float(np.median(pk))) if pk else None,
+        "packets_vs_raw": round(float(np.median(raw)) / float(np.median(pk)), 3) if pk else None,
+        "capture_vs_packets": round(float(np.median(pk)) / float(np.median(times)), 3) if pk else None,
         "median_cpu_ms_per_probe": round(1000 * float(np.median(cpu)), 2),
         "write_ms": round(1000 * float(np.median(write)), 2),
         "stored_ms": round(1000 * float(np.median(keep)), 2),

@@ -62,16 +62,30 @@ def sample_texture(tex: np.ndarray, st: np.ndarray, wrap=("repeat", "repeat")) -
 
 
 class Tracer:
-    """One Embree scene over world triangles ``vertices (V, 3)``, ``faces (F, 3)``; float32 rays."""
+    """One Embree scene over world triangles ``vertices (V, 3)``, ``faces (F, 3)``; float32 rays.
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+    Traced in packets of 8 (:mod:`usd_shexp.embree_packets`: rays from one
+    origin coherently, others with the hits of embreex's single-ray
+    ``run``) where embreex's bundled Embree library loads, else with
+    embreex's ``run``; ``packets=False`` asks for the latter.
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, packets: bool = True):
+        self.empty = len(faces) == 0
+        self.packets = self.scene = None
+        if self.empty:
+            return
+        from . import embree_packets  # numba: imported when a scene is traced, not with the module
+
+        api = embree_packets.load() if packets else None
+        if api is not None:
+            self.packets = embree_packets.PacketScene(api, vertices, faces)
+            return
         from embreex import rtcore_scene
         from embreex.mesh_construction import TriangleMesh
 
         self.scene = rtcore_scene.EmbreeScene()
-        self.empty = len(faces) == 0
-        if not self.empty:
-            self._mesh = TriangleMesh(self.scene, vertices.astype(np.float32), faces.astype(np.int32))
+        self._mesh = TriangleMesh(self.scene, vertices.astype(np.float32), faces.astype(np.int32))
 
     def intersect(self, origins, dirs):
         """``(prim (N,) int64, t (N,), u (N,), v (N,))`` float64; prim = -1 where the ray escapes."""
@@ -79,11 +93,16 @@ class Tracer:
         return prim.astype(np.int64), t, u.astype(np.float64), v.astype(np.float64)
 
     def first_hits(self, origins, dirs):
-        """:meth:`intersect` as Embree returns it: ``prim (N,) int32``, ``t (N,) float64`` (inf: escaped), ``u, v`` float32."""
+        """:meth:`intersect` as Embree returns it: ``prim (N,) int32``, ``t (N,) float64`` (inf: escaped), ``u, v`` float32.
+
+        ``origins``: ``(3,)`` (or ``(1, 3)``) shared by every ray, or ``(N, 3)``."""
         n = len(dirs)
         if self.empty or n == 0:
             z = np.zeros(n, np.float32)
             return np.full(n, ESCAPE, np.int32), np.full(n, np.inf), z, z
+        if self.packets is not None:
+            prim, t, u, v = self.packets.first_hits(origins, dirs)
+            return prim, t.astype(np.float64), u, v
         o = np.broadcast_to(np.asarray(origins, np.float32), dirs.shape)  # embreex reads strided arrays: no copy
         r = self.scene.run(o, np.ascontiguousarray(dirs, np.float32), output=1)
         prim = r["primID"]
@@ -95,6 +114,8 @@ class Tracer:
         n = len(dirs)
         if self.empty or n == 0:
             return np.ones(n, bool)
+        if self.packets is not None:
+            return ~self.packets.occluded(origins, dirs, tmax)
         o = np.ascontiguousarray(np.broadcast_to(origins, dirs.shape), np.float32)
         d = np.ascontiguousarray(dirs, np.float32)
         if tmax is None:
