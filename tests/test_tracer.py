@@ -99,3 +99,18 @@ def test_empty_scenes_and_bad_origins():
     with pytest.raises(ValueError, match=r"origins must be \(3,\) or \(4, 3\)"):
         Tracer(v, f).first_hits(np.zeros((2, 3)), fibonacci_sphere(4))
     assert Tracer(v, f).first_hits(np.zeros(3), np.zeros((0, 3)))[0].shape == (0,)
+
+
+def test_hits_do_not_depend_on_the_bvh_build_threads():
+    """Coherent traversal picks between tied triangles by the BVH: the BVH must not depend on Embree's
+    build threads (a bake's workers build their own), so neither do the captures."""
+    v, f = _scene(5)
+    api = embree_packets.load()
+    dirs = fibonacci_sphere(30_000)
+    one = embree_packets.PacketScene(api, v, f, config="threads=1")
+    many = embree_packets.PacketScene(api, v, f, config="threads=4")
+    for origin in (np.zeros(3), np.array([1.5, 0.5, -2.0])):
+        a, b = one.first_hits(origin, dirs), many.first_hits(origin, dirs)
+        assert all(np.array_equal(x, y) for x, y in zip(a, b))
+    with pytest.raises(RuntimeError, match="Embree"):
+        embree_packets.PacketScene(api, v, f, config="threads=-")

@@ -10,7 +10,8 @@ module loads the same ``libembree4`` that embreex's extension links (the
 wheel bundles it) through :mod:`ctypes`, builds the scene as embreex
 does (one triangle geometry, the robust scene flag, the default build
 quality), and fills packets of 8 rays in compiled loops (numba calls the
-library directly; the loops are cached on disk).
+library directly; the loops are cached on disk and release the GIL, so
+threads, such as a Dask worker's, trace side by side).
 
 Two query modes, each deterministic:
 
@@ -121,17 +122,20 @@ def _aligned(n: int, dtype, align: int = 64) -> np.ndarray:
 class PacketScene:
     """One committed Embree scene over ``vertices (V, 3)`` and ``faces (F, 3)``, traced in packets of 8.
 
-    Raises :class:`RuntimeError` naming Embree's error code if the device
-    or the build fails.  The vertex and index arrays are shared with Embree
+    ``config``: Embree's device configuration (``rtcNewDevice``; e.g.
+    ``"threads=1"``; None: Embree's defaults, as embreex).  The BVH, and so
+    every hit, is the same whatever the build's thread count
+    (``tests/test_tracer.py``).  Raises :class:`RuntimeError` naming
+    Embree's error code if the device or the build fails.  The vertex and index arrays are shared with Embree
     and kept alive here; the scene and device are released with the object.
     """
 
-    def __init__(self, api: _Api, vertices: np.ndarray, faces: np.ndarray):
+    def __init__(self, api: _Api, vertices: np.ndarray, faces: np.ndarray, config: str | None = None):
         self._api = api
         self._vertices = np.zeros((len(vertices), 4), np.float32)  # float3 at a 16-byte stride, as embreex lays them out
         self._vertices[:, :3] = vertices
         self._faces = np.ascontiguousarray(faces, np.uint32)
-        self._device = api.new_device(None)
+        self._device = api.new_device(None if config is None else config.encode())
         if not self._device:
             raise RuntimeError("Embree: rtcNewDevice failed")
         self._scene = api.new_scene(self._device)
@@ -196,7 +200,7 @@ def _origins(origins, n: int) -> tuple[np.ndarray, bool]:
     return np.ascontiguousarray(org), False
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _fill_rays(packet, valid, org, shared, dirs, start, far):  # pragma: no cover - compiled
     """Rays ``start .. start + 8`` of ``dirs`` into ``packet`` (``RTCRay8``); the rest of the packet invalid."""
     w = WIDTH
@@ -221,7 +225,7 @@ def _fill_rays(packet, valid, org, shared, dirs, start, far):  # pragma: no cove
         bits[18 * w + j] = INVALID  # geomID
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _intersect(fn, scene, org, shared, dirs, packet, valid, args, prim, t, u, v):  # pragma: no cover - compiled
     w = WIDTH
     n = dirs.shape[0]
@@ -239,7 +243,7 @@ def _intersect(fn, scene, org, shared, dirs, packet, valid, args, prim, t, u, v)
                 u[i], v[i] = packet[15 * w + j], packet[16 * w + j]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _occluded(fn, scene, org, shared, dirs, far, packet, valid, args, out):  # pragma: no cover - compiled
     w = WIDTH
     n = dirs.shape[0]
