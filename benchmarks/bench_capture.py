@@ -34,8 +34,8 @@ import trimesh
 
 from usd_shexp.environment import Environment
 from usd_shexp.raycast import CaptureRenderer
-from usd_shexp.tracer import Tracer
 from usd_shexp.scene import DistantLight, DomeLight, Material, Mesh, Scene, SphereLight
+from usd_shexp.tracer import Tracer
 from usd_shexp.usd.bake_worker import stored, write_capture
 
 

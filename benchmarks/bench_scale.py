@@ -13,7 +13,7 @@ capture and fit settings, into a ``.usdc`` layer:
 1. a full bake with ``--jobs``: wall time per stage (set-up, capture + fit
    in the worker chunks, layer write), probes per second, peak memory;
 2. fitting alone (unless ``--skip-fit-alone``): every written capture
-   re-loaded and fitted with ``Fitter.fit_many`` in 64-probe chunks on
+   re-loaded and fitted with ``Fitter.fit_many`` in the bake's chunks on
    ``--jobs`` processes;
 3. the layer: file size and the coefficient floats authored per probe;
 4. ``--incremental`` rebakes: unchanged, after moving ten probes, and (unless
@@ -240,8 +240,9 @@ def _fit_chunk(settings, files: list[str]):
     return t1 - t0, time.perf_counter() - t1, fits
 
 
-def fit_alone(report, jobs: int, chunk: int = 64) -> dict:
-    """Re-load every written capture and fit them in ``chunk``-probe batches on ``jobs`` processes."""
+def fit_alone(report, jobs: int) -> dict:
+    """Re-load every written capture and fit them in the bake's chunks (``--chunk-size`` probes in prim-path
+    order, :func:`usd_shexp.usd.bake_plan.make_chunks`) on ``jobs`` processes: bit-identical to the bake."""
     import concurrent.futures
     import multiprocessing
 
@@ -251,6 +252,7 @@ def fit_alone(report, jobs: int, chunk: int = 64) -> dict:
     paths = sorted(p.path for p in report.baked)
     by_path = {p.path: p for p in report.baked}
     settings = report.options.fit_settings()
+    chunk = report.options.chunk_size
     chunks = [paths[i : i + chunk] for i in range(0, len(paths), chunk)]
     os.environ.update({k: "1" for k in THREAD_VARS})
     with concurrent.futures.ProcessPoolExecutor(jobs, multiprocessing.get_context("spawn")) as pool:
@@ -261,7 +263,7 @@ def fit_alone(report, jobs: int, chunk: int = 64) -> dict:
         done = [f.result() for f in futures]
         wall = time.perf_counter() - t0
     identical = sum(f.bit_equal(by_path[p].probe) for m, (_, _, fits) in zip(chunks, done) for f, p in zip(fits, m))
-    return {"probes": len(paths), "jobs": jobs, "wall_s": wall, "load_cpu_s": sum(d[0] for d in done),
+    return {"probes": len(paths), "jobs": jobs, "chunk": chunk, "wall_s": wall, "load_cpu_s": sum(d[0] for d in done),
             "fit_cpu_s": sum(d[1] for d in done), "probes_per_s": len(paths) / wall, "bit_identical_to_bake": identical}
 
 
@@ -356,7 +358,7 @@ def main(argv=None) -> int:
     print(f"capture: {result['capture_probes_per_s']:.1f} probes/s over {args.jobs} workers")
     print("fit error (full bake): " + ", ".join(f"{k} {v:.5g}" for k, v in result["fit_error"].items()))
     if f is not None:
-        print(f"fit alone ({f['jobs']} processes, 64-probe chunks, captures re-loaded): {f['wall_s']:.1f} s wall "
+        print(f"fit alone ({f['jobs']} processes, {f['chunk']}-probe chunks, captures re-loaded): {f['wall_s']:.1f} s wall "
               f"({f['probes_per_s']:.0f} probes/s; {f['fit_cpu_s']:.1f} s fit + {f['load_cpu_s']:.1f} s EXR loading "
               f"CPU), {f['bit_identical_to_bake']}/{f['probes']} bit-identical to the bake")
     lay = result["layer"]
