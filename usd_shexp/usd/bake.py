@@ -279,6 +279,7 @@ def _bake(stage, stage_path, output, report, options, progress, t_start) -> Bake
                 done += 1
                 if progress:
                     progress(result, done, total)
+        del previous  # the earlier bake's records: those re-used live on in the report, the rest go before the chunks run
     else:
         left = journal.chunk_count()
         if left:  # kept: an --incremental rerun can still use them
