@@ -9,14 +9,14 @@ the same run, the raw first-hit throughput of Embree: embreex's ``run``
 (one ray at a time, on a BVH of the same triangles built by embreex;
 ``output=1``: primID, t, u, v, what the capture reads), trimesh's
 ``RayMeshIntersector.intersects_first`` on the same triangles, and the
-capture's own query, coherent packets of 8 (:mod:`usd_shexp.embree_packets`).
+capture's own query, coherent packets of 8 (:mod:`usd_shexp.capture.embree_packets`).
 ``capture_vs_raw`` = capture rays/s / embreex's raw rays/s (shading, lights
 and the cube average included), ``packets_vs_raw`` the packets' speed-up
 over embreex, ``capture_vs_packets`` the capture against its own first
 hits; medians over the probes.  Also the
 bake worker's cost per probe after the capture: writing the half-float
 EXR (``write_ms``) and the fit's view of it without reading it back
-(``stored_ms``, :func:`usd_shexp.usd.bake_worker.stored`).
+(``stored_ms``, :func:`usd_shexp.usd.bake.worker.stored`).
 
     python benchmarks/bench_capture.py [--probes 32] [--face-size 64] [--supersample 2] [--bounces 1] [--json]
 """
@@ -32,11 +32,11 @@ import time
 import numpy as np
 import trimesh
 
-from usd_shexp.environment import Environment
-from usd_shexp.raycast import CaptureRenderer
-from usd_shexp.scene import DistantLight, DomeLight, Material, Mesh, Scene, SphereLight
-from usd_shexp.tracer import Tracer
-from usd_shexp.usd.bake_worker import stored, write_capture
+from usd_shexp.envmap.environment import Environment
+from usd_shexp.capture.raycast import CaptureRenderer
+from usd_shexp.capture.scene import DistantLight, DomeLight, Material, Mesh, Scene, SphereLight
+from usd_shexp.capture.tracer import Tracer
+from usd_shexp.usd.bake.worker import stored, write_capture
 
 
 def bench_scene(seed: int = 0) -> Scene:

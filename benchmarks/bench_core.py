@@ -4,7 +4,7 @@ Usage:  python benchmarks/bench_core.py [--hdri DIR] [--presets default,talk] [-
                                         [--cache DIR] [--resolution 32] [--repeats 5] [--json OUT]
 
 For every HDRI in DIR (default ../shared/hdri) the face-64 cube capture a bake
-writes is fitted with each fit preset (:meth:`usd_shexp.fit.FitSettings.preset`:
+writes is fitted with each fit preset (:meth:`usd_shexp.fitting.fit.FitSettings.preset`:
 ``default`` is the measured model, ``talk`` the talk's) and compared by the
 sphere-render protocol (14 views, ``resolution`` pixels, 6 alphas, dielectric
 and gold, exact quadrature at 256 x 128) with three split-sum chains, side by side:
@@ -26,9 +26,9 @@ fair table: split-sum prefiltered from the same residual plus the same point
 lights, against the reference of the full capture.
 
 ``--separate`` adds the bake's light separation (``bake --separate-lights
-dome-peak``: :mod:`usd_shexp.light_separation`, threshold 20 x mean
+dome-peak``: :mod:`usd_shexp.fitting.light_separation`, threshold 20 x mean
 luminance, radius 12 degrees, drawn as a uniform disc,
-:mod:`usd_shexp.disc_light`) of each capture's strongest peak, judged
+:mod:`usd_shexp.model.disc_light`) of each capture's strongest peak, judged
 against the reference of the FULL capture, side by side with the plain
 table: (a) SHE(residual) + disc vs split-sum + disc, split-sum getting every
 light SHE has (the fair comparison); (b) end to end, SHE(residual) + disc vs
@@ -55,10 +55,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from usd_shexp import Environment, SplitSum, qa  # noqa: E402
-from usd_shexp.fit import FitSettings, get_fitter  # noqa: E402
-from usd_shexp.disc_light import light_terms  # noqa: E402
-from usd_shexp.light_separation import extract_lights, separate_peak  # noqa: E402
+from usd_shexp import Environment, SplitSum  # noqa: E402
+from usd_shexp.qa import protocol as qa
+from usd_shexp.fitting.fit import FitSettings, get_fitter  # noqa: E402
+from usd_shexp.model.disc_light import light_terms  # noqa: E402
+from usd_shexp.fitting.light_separation import extract_lights, separate_peak  # noqa: E402
 
 TALK = (0.469, 0.295, 0.257, 0.249, 0.26, 0.293)
 CAPTURE_FACE = 64
@@ -91,7 +92,7 @@ def rounded_chain(chain: SplitSum, dtype) -> SplitSum:
 def case_mse(model, views, terms, lighting=None) -> dict[str, np.ndarray]:
     """MSE per material and alpha of ``model`` against the reference ``terms``.
 
-    ``lighting``: a separated light's :func:`usd_shexp.disc_light.light_terms` on ``views``, added to the estimate.
+    ``lighting``: a separated light's :func:`usd_shexp.model.disc_light.light_terms` on ``views``, added to the estimate.
     """
     out = {}
     for mat, f0 in qa.MATERIALS.items():

@@ -25,8 +25,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 warnings.simplefilter("ignore")
-from usd_shexp import Environment, SplitSum, qa  # noqa: E402
-from usd_shexp.fit import FitSettings, get_fitter  # noqa: E402
+from usd_shexp import Environment, SplitSum  # noqa: E402
+from usd_shexp.qa import protocol as qa
+from usd_shexp.fitting.fit import FitSettings, get_fitter  # noqa: E402
 import bench_core as bc  # noqa: E402
 
 BANDS = [(0.0, 0.25), (0.25, 0.5), (0.5, 0.75), (0.75, 1.01)]

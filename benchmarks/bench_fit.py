@@ -6,7 +6,7 @@ Usage:  python benchmarks/bench_fit.py [--hdri FILE] [--presets default,talk] [-
 
 The capture (a face-64 cube of FILE, default the first HDRI in
 ../shared/hdri) is in memory before the clock starts; the probe-independent
-tables (:class:`usd_shexp.fit.Fitter`) are built once per preset and not
+tables (:class:`usd_shexp.fitting.fit.Fitter`) are built once per preset and not
 timed.  Every preset is timed in the same run, interleaved per repeat, so
 the ratios between them hold on a busy machine even where the absolute times
 do not.  Batch 1 is the lone fit; batch B fits B copies of the capture in one
@@ -51,7 +51,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from usd_shexp import Environment, SplitSum  # noqa: E402
-from usd_shexp.fit import FitSettings, get_fitter, one_blas_thread  # noqa: E402
+from usd_shexp.fitting.fit import FitSettings, get_fitter, one_blas_thread  # noqa: E402
 
 SPIN = "while True: pass"
 PREFILTER_SAMPLES = 1024

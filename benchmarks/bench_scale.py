@@ -50,7 +50,7 @@ register_plugins()
 
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade  # noqa: E402
 
-from usd_shexp.environment import Environment  # noqa: E402
+from usd_shexp.envmap.environment import Environment  # noqa: E402
 from usd_shexp.usd.bake import BakeOptions, bake_stage  # noqa: E402
 from usd_shexp.usd.probe_io import P, P_ALPHA, Q, Q_ALPHA, T  # noqa: E402
 from usd_shexp.usd.probes import grid_points  # noqa: E402
@@ -88,7 +88,7 @@ def make_city(folder: str, probes: int, seed: int = 0) -> tuple[str, list[str]]:
     if os.path.isfile(HDRI):
         sky = os.path.abspath(HDRI)
     else:
-        from usd_shexp import latlong
+        from usd_shexp.envmap import latlong
 
         d = latlong.texel_directions(128, 256)
         Environment.from_latlong((0.4 + 0.6 * np.clip(d[..., 1:2], 0, 1)) * np.array([0.6, 0.8, 1.2], np.float32)).save(
@@ -223,14 +223,14 @@ def move_probes(stage_path: str, report, count: int = 10) -> list[str]:
 
 
 def _warm(settings) -> None:
-    from usd_shexp.fit import get_fitter
+    from usd_shexp.fitting.fit import get_fitter
 
     get_fitter(settings)
 
 
 def _fit_chunk(settings, files: list[str]):
     """Worker: load captures and fit them as one batch; returns (load_s, fit_s, probes)."""
-    from usd_shexp.fit import get_fitter
+    from usd_shexp.fitting.fit import get_fitter
 
     fitter = get_fitter(settings)
     t0 = time.perf_counter()
@@ -242,11 +242,11 @@ def _fit_chunk(settings, files: list[str]):
 
 def fit_alone(report, jobs: int) -> dict:
     """Re-load every written capture and fit them in the bake's chunks (``--chunk-size`` probes in prim-path
-    order, :func:`usd_shexp.usd.bake_plan.make_chunks`) on ``jobs`` processes: bit-identical to the bake."""
+    order, :func:`usd_shexp.usd.bake.plan.make_chunks`) on ``jobs`` processes: bit-identical to the bake."""
     import concurrent.futures
     import multiprocessing
 
-    from usd_shexp.usd.bake_executors import THREAD_VARS
+    from usd_shexp.usd.bake.executors import THREAD_VARS
 
     folder = os.path.dirname(report.output)
     paths = sorted(p.path for p in report.baked)

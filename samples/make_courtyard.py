@@ -28,8 +28,8 @@ register_plugins()
 import OpenImageIO as oiio  # noqa: E402
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt  # noqa: E402
 
-from usd_shexp import latlong  # noqa: E402
-from usd_shexp.environment import Environment  # noqa: E402
+from usd_shexp.envmap import latlong  # noqa: E402
+from usd_shexp.envmap.environment import Environment  # noqa: E402
 
 SUN_DIRECTION = np.array([0.45, 0.6, 0.66])  # toward the sun, Y up
 

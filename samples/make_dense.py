@@ -33,11 +33,11 @@ import numpy as np  # noqa: E402
 import trimesh  # noqa: E402
 from pxr import Gf, Usd, UsdGeom, UsdLux, UsdShade, Vt  # noqa: E402
 
-from usd_shexp import latlong  # noqa: E402
+from usd_shexp.envmap import latlong  # noqa: E402
 
 sys.path.insert(0, HERE)
 from make_courtyard import preview_material  # noqa: E402
-from usd_shexp.environment import Environment  # noqa: E402
+from usd_shexp.envmap.environment import Environment  # noqa: E402
 
 
 def _mesh(stage, path: str, vertices, faces) -> UsdGeom.Mesh:

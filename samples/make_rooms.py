@@ -12,7 +12,7 @@ box standing on the floor:
 Each has five authored probes (three in the open air, ``InBox`` inside the
 solid box, ``InWall`` 2 cm behind a wall) and a 5 x 5 x 5 probe volume that
 fills the room.  Ray-crossing parity would call every point of these rooms
-"inside"; the back-face rule (:mod:`usd_shexp.placement`) keeps the open air.
+"inside"; the back-face rule (:mod:`usd_shexp.capture.placement`) keeps the open air.
 
     python samples/make_rooms.py [OUT_DIR]
 """

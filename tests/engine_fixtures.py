@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from pxr import Gf, Usd, UsdGeom
 
-from usd_shexp.probe import ShExpProbe
+from usd_shexp.model.probe import ShExpProbe
 from usd_shexp.usd.probe_io import write_probe
 
 #: The volume of :func:`probe_stage`: centre, size, spacing -> a 3 x 2 x 2 grid.

@@ -5,7 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from usd_shexp import Environment, cubemap
+from usd_shexp import Environment
+from usd_shexp.envmap import cubemap
 
 HDRI = Path(__file__).resolve().parents[1].parent / "shared" / "hdri"
 

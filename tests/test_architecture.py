@@ -132,7 +132,7 @@ def test_the_checker_finds_a_cycle():
 
 
 def test_relative_imports_resolve_to_modules():
-    top, _ = _imports("usd_shexp.usd.bake_layer")
+    top, _ = _imports("usd_shexp.usd.bake.layer")
     assert "usd_shexp.usd.probe_io" in top
     assert _targets("usd_shexp.cli", ast.parse("from .commands import bake").body[0]) == [
         "usd_shexp.commands", "usd_shexp.commands.bake"

@@ -21,10 +21,11 @@ register_plugins()
 import OpenImageIO as oiio  # noqa: E402
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux  # noqa: E402
 
-from usd_shexp import cubemap, latlong  # noqa: E402
+from usd_shexp.envmap import cubemap  # noqa: E402
+from usd_shexp.envmap import latlong
 from usd_shexp.cli import main  # noqa: E402
-from usd_shexp.environment import Environment  # noqa: E402
-from usd_shexp.fit import Fitter, FitSettings  # noqa: E402
+from usd_shexp.envmap.environment import Environment  # noqa: E402
+from usd_shexp.fitting.fit import Fitter, FitSettings  # noqa: E402
 from usd_shexp.usd.bake import BakeInputError, BakeOptions, bake_stage, probe_seed  # noqa: E402
 from usd_shexp.usd.probe_io import read_probe  # noqa: E402
 from usd_shexp.usd.probes import find_probes, grid_counts, grid_points  # noqa: E402
@@ -122,8 +123,8 @@ def test_grid_is_centred_and_counted():
 
 @pytest.mark.slow
 def test_volume_drops_points_inside_or_near_geometry(tmp_path):
-    from usd_shexp.raycast import CaptureRenderer
-    from usd_shexp.usd.scene_reader import read_scene
+    from usd_shexp.capture.raycast import CaptureRenderer
+    from usd_shexp.usd.scene.scene_reader import read_scene
 
     stage = new_stage(str(tmp_path / "v.usda"))
     add_box(stage, "/World/Box", (0, 0, 0), 1.0)
@@ -518,8 +519,8 @@ def read_bytes(path) -> bytes:
 
 
 def test_sdf_writer_authors_what_write_probe_authors(tmp_path):
-    from usd_shexp.probe import ShExpProbe
-    from usd_shexp.usd.bake_layer import write_layer
+    from usd_shexp.model.probe import ShExpProbe
+    from usd_shexp.usd.bake.layer import write_layer
     from usd_shexp.usd.probe_io import write_probe
 
     stage = new_stage(str(tmp_path / "s.usda"))
@@ -567,7 +568,7 @@ def test_sdf_writer_authors_what_write_probe_authors(tmp_path):
 def test_incremental_rebakes_and_interruptions_match_a_full_bake(tmp_path):
     """Ctrl-C mid-bake writes nothing; --incremental finishes it, re-uses unchanged chunks, and
     every result is byte-identical to a full bake of the same stage."""
-    from usd_shexp.usd.bake_journal import journal_dir
+    from usd_shexp.usd.bake.journal import journal_dir
 
     src = box_scene(tmp_path)
     clean = bake_stage(src, str(tmp_path / "a" / "p.usda"), BakeOptions(**FAST))

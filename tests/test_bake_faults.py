@@ -20,7 +20,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom
 
 from test_bake import SMALL, add_probe, add_volume, box_scene, new_stage
 from usd_shexp.usd.bake import BakeInputError, BakeOptions, bake_stage
-from usd_shexp.usd.bake_journal import Baked, Journal
+from usd_shexp.usd.bake.journal import Baked, Journal
 from usd_shexp.usd.probes import GRID_LIMIT, find_probes
 
 PY = sys.executable

@@ -20,10 +20,10 @@ register_plugins()
 
 from pxr import Gf, Sdf, UsdLux  # noqa: E402
 
-from usd_shexp import latlong  # noqa: E402
+from usd_shexp.envmap import latlong  # noqa: E402
 from usd_shexp.cli import main  # noqa: E402
-from usd_shexp.environment import Environment  # noqa: E402
-from usd_shexp.light_separation import LUMINANCE  # noqa: E402
+from usd_shexp.envmap.environment import Environment  # noqa: E402
+from usd_shexp.fitting.light_separation import LUMINANCE  # noqa: E402
 from usd_shexp.usd.bake import BakeOptions, bake_stage  # noqa: E402
 
 from test_bake import SMALL, add_box, add_dome, add_probe, new_stage  # noqa: E402
@@ -173,9 +173,9 @@ def test_bad_separate_lights_value_is_a_usage_error(tmp_path, capsys):
 def test_validate_reads_the_separation_record(tmp_path):
     from pxr import Usd
 
-    from usd_shexp.usd.bake_separation import read_separated
-    from usd_shexp.usd.validate import validate_stage
-    from usd_shexp.usd.validate_report import format_summary
+    from usd_shexp.usd.bake.separate import read_separated
+    from usd_shexp.usd.validate.run import validate_stage
+    from usd_shexp.usd.validate.report import format_summary
 
     src = _dome_stage(tmp_path)
     out = str(tmp_path / "o" / "p.usda")

@@ -1,7 +1,7 @@
 """The bake worker's fast paths: the stored capture without a read-back, and the capture kernels.
 
 Real components: captures written and read through OpenImageIO (half-float
-OpenEXR), an Embree-backed :class:`usd_shexp.raycast.CaptureRenderer`.
+OpenEXR), an Embree-backed :class:`usd_shexp.capture.raycast.CaptureRenderer`.
 """
 
 from __future__ import annotations
@@ -11,11 +11,11 @@ import warnings
 import numpy as np
 import pytest
 
-from usd_shexp.environment import Environment, EnvironmentInputError
-from usd_shexp.hit_shading import texel_means
-from usd_shexp.raycast import CaptureRenderer
-from usd_shexp.scene import DomeLight, Material, Mesh, Scene
-from usd_shexp.usd.bake_worker import read_capture_bytes, stored, write_capture
+from usd_shexp.envmap.environment import Environment, EnvironmentInputError
+from usd_shexp.capture.hit_shading import texel_means
+from usd_shexp.capture.raycast import CaptureRenderer
+from usd_shexp.capture.scene import DomeLight, Material, Mesh, Scene
+from usd_shexp.usd.bake.worker import read_capture_bytes, stored, write_capture
 
 
 def _cube_with_edge_values(face: int = 8) -> np.ndarray:

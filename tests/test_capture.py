@@ -9,11 +9,11 @@ import OpenImageIO as oiio
 import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt
 
-from usd_shexp import cubemap
-from usd_shexp.raycast import CaptureRenderer
-from usd_shexp.scene import SceneInputError
-from usd_shexp.usd.dome import dome_environment
-from usd_shexp.usd.scene_reader import SceneWarning, read_scene
+from usd_shexp.envmap import cubemap
+from usd_shexp.capture.raycast import CaptureRenderer
+from usd_shexp.capture.scene import SceneInputError
+from usd_shexp.usd.scene.dome import dome_environment
+from usd_shexp.usd.scene.scene_reader import SceneWarning, read_scene
 
 
 # -- helpers -------------------------------------------------------------------------
@@ -411,7 +411,7 @@ def test_irradiance_samples_are_bounded_by_space_not_vertex_count():
     The dense plane's samples are (cell, normal) clusters of pitch spacing / 2:
     at most (1 / (spacing / 2) + 1)^2 of them, however many vertices it has.
     """
-    from usd_shexp.scene import DistantLight, Mesh, Scene
+    from usd_shexp.capture.scene import DistantLight, Mesh, Scene
 
     def plane(n):
         x = np.linspace(-0.5, 0.5, n + 1)

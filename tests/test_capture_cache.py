@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from usd_shexp.capture_cache import ArrayCache, content_hash, default_dir
-from usd_shexp.environment import Environment
+from usd_shexp.envmap.capture_cache import ArrayCache, content_hash, default_dir
+from usd_shexp.envmap.environment import Environment
 
 
 def _env(value: float) -> Environment:

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from usd_shexp.environment import LATLONG, Environment
-from usd_shexp.cube_kernels import cube_to_latlong
+from usd_shexp.envmap.environment import LATLONG, Environment
+from usd_shexp.envmap.cube_kernels import cube_to_latlong
 
 
 def test_constant_cube_gives_the_constant_and_integrates_to_4pi():
@@ -44,7 +44,7 @@ def test_a_linear_radiance_is_reproduced_to_the_sub_texel_quadrature():
 
 
 def test_the_compiled_lookup_is_environment_lookup_value_for_value():
-    from usd_shexp.cube_kernels import cube_lookup
+    from usd_shexp.envmap.cube_kernels import cube_lookup
 
     rng = np.random.default_rng(11)
     env = Environment.from_cube(rng.gamma(0.5, 2.0, (6, 16, 16, 3)))

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
 
-from usd_shexp.environment import Environment
+from usd_shexp.envmap.environment import Environment
 from usd_shexp.usd.diagnostics import classify, summarise
 
 

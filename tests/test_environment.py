@@ -7,8 +7,10 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 
-from usd_shexp import Environment, cubemap, latlong
-from usd_shexp.environment import EnvironmentInputError
+from usd_shexp import Environment
+from usd_shexp.envmap import cubemap
+from usd_shexp.envmap import latlong
+from usd_shexp.envmap.environment import EnvironmentInputError
 
 DATA = Path(__file__).parent / "data"
 
@@ -259,7 +261,7 @@ def test_a_square_latlong_is_mapped_by_uv_with_one_warning(tmp_path):
     bilinear resampling onto the 32 x 16 grid is exact there: a texel at
     (u, v) of the result holds what the source holds at (u, v).
     """
-    from usd_shexp.latlong import stretch_latlong
+    from usd_shexp.envmap.latlong import stretch_latlong
 
     h = w = 16
     u = (np.arange(w) + 0.5) / w
@@ -285,7 +287,7 @@ def test_mcusd_dome_texture_is_stretched_not_refused():
     register_plugins()
     from pxr import Usd
 
-    from usd_shexp.usd.dome import dome_lights
+    from usd_shexp.usd.scene.dome import dome_lights
 
     path = Path(__file__).resolve().parents[2] / "shared" / "assets" / "McUsd" / "McUsd.usda"
     assert path.is_file(), f"{path}: the shared McUsd asset is missing"

@@ -23,11 +23,18 @@ import OpenImageIO as oiio  # noqa: E402
 from pxr import Gf, Usd, UsdGeom  # noqa: E402
 
 from engine_fixtures import AUTHORED, EMPTY_CELL, probe_stage, random_probe, read_buffer, volume_grid  # noqa: E402
-from usd_shexp.brdf import dfg_table  # noqa: E402
+from usd_shexp.model.brdf import dfg_table  # noqa: E402
 from usd_shexp.cli import main  # noqa: E402
 from usd_shexp.export import SHADER_PATH  # noqa: E402
-from usd_shexp.export.probe_buffer import (  # noqa: E402
-    BufferLayout, layout_of, light_rows, pack_probes, pack_records, probe_coefficients, unpack_records)
+from usd_shexp.export.probe_buffer import (
+    BufferLayout,
+    layout_of,
+    light_rows,
+    pack_probes,
+    pack_records,
+    probe_coefficients,
+    unpack_records,
+)
 from usd_shexp.usd.export_stage import ExportError, export_stage  # noqa: E402
 from usd_shexp.usd.probe_io import read_probe, write_probe  # noqa: E402
 

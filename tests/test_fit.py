@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 
 from envs import sun_and_sky
-from usd_shexp import Environment, fit, qa, reflectance
-from usd_shexp.fit import DARK_E0, TALK, Fitter, FitSettings, get_fitter
-from usd_shexp.reference import reflectance_terms
-from usd_shexp.splitsum import SplitSum
+from usd_shexp import Environment, fit, reflectance
+from usd_shexp.qa import protocol as qa
+from usd_shexp.fitting.fit import DARK_E0, TALK, Fitter, FitSettings, get_fitter
+from usd_shexp.baselines.reference import reflectance_terms
+from usd_shexp.baselines.splitsum import SplitSum
 
 
 @pytest.fixture(scope="module")
@@ -148,7 +149,7 @@ def test_she_beats_split_sum_at_every_roughness_on_a_real_hdri(fitter):
 
 def test_alpha_emphasis_closed_form():
     """max(1, (alpha / knee)^-e), or (alpha / alpha_lo)^-e without a knee (the form layers before the knee had)."""
-    from usd_shexp.fit import FitSettings
+    from usd_shexp.fitting.fit import FitSettings
 
     alpha = np.array([0.18, 0.25, 0.49, 0.64, 0.81, 1.0])
     s = FitSettings()
@@ -166,8 +167,8 @@ def test_fit_settings_round_trip_through_a_layer(tmp_path):
 
     from pxr import Sdf
 
-    from usd_shexp.fit import PRESETS, FitSettings
-    from usd_shexp.usd.bake_report import vt
+    from usd_shexp.fitting.fit import PRESETS, FitSettings
+    from usd_shexp.usd.bake.report import vt
 
     path = str(tmp_path / "record.usda")
     layer = Sdf.Layer.CreateNew(path)
@@ -181,7 +182,7 @@ def test_fit_settings_round_trip_through_a_layer(tmp_path):
 
 def test_a_record_from_before_the_tail_and_attenuation_reads_as_the_model_it_was():
     """Layers baked before issue 10 record no t_degree / attenuation: they were the talk's model."""
-    from usd_shexp.fit import TALK, FitSettings
+    from usd_shexp.fitting.fit import TALK, FitSettings
 
     old = {"p_degree": 4, "q_degree": 2, "alpha_range": [0.25, 1.0], "samples": 2048, "seed": 3, "target_face": 32,
            "refine_steps": 5, "reweight": 2, "reweight_power": 0.5, "alpha_bins": 6}
@@ -204,8 +205,8 @@ def test_a_record_from_before_the_tail_and_attenuation_reads_as_the_model_it_was
 
 
 def test_grouped_target_tables_equal_the_dense_products():
-    from usd_shexp.fit_samples import fit_samples, target_weights
-    from usd_shexp.target_tables import TargetTables
+    from usd_shexp.fitting.fit_samples import fit_samples, target_weights
+    from usd_shexp.fitting.target_tables import TargetTables
 
     n, v, alpha = fit_samples(512, (0.25, 1.0), seed=3)
     w0, w1 = target_weights(n, v, alpha, 8)
@@ -225,7 +226,7 @@ def test_grouped_target_tables_equal_the_dense_products():
 
 
 def test_factored_and_tabulated_normal_matrices_agree_with_the_dense_sum():
-    from usd_shexp.refine import TABLE_MIN_PROBLEMS, Refiner
+    from usd_shexp.fitting.refine import TABLE_MIN_PROBLEMS, Refiner
 
     rng = np.random.default_rng(1)
     a, b = rng.normal(size=(300, 6)), rng.normal(size=(300, 3))

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from usd_shexp.hit_shading import WRAP_CODES, hit_st, shade_rays, texture_bilinear
-from usd_shexp.tracer import sample_texture
+from usd_shexp.capture.hit_shading import WRAP_CODES, hit_st, shade_rays, texture_bilinear
+from usd_shexp.capture.tracer import sample_texture
 
 
 @pytest.mark.parametrize("tex_dtype", [np.float32, np.float64])

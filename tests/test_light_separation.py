@@ -9,11 +9,12 @@ written out here from method.md), and exact texel quadrature
 import numpy as np
 import pytest
 
-from usd_shexp import Environment, latlong, reflectance
-from usd_shexp.reference import reflectance_terms_multi
-from usd_shexp.disc_light import light_reflectance, light_terms
-from usd_shexp.light_separation import SeparatedLight, from_distant_light, peak_excess, separate_peak
-from usd_shexp.scene import DistantLight, distant_light_illuminance
+from usd_shexp import Environment, reflectance
+from usd_shexp.envmap import latlong
+from usd_shexp.baselines.reference import reflectance_terms_multi
+from usd_shexp.model.disc_light import light_reflectance, light_terms
+from usd_shexp.fitting.light_separation import SeparatedLight, from_distant_light, peak_excess, separate_peak
+from usd_shexp.capture.scene import DistantLight, distant_light_illuminance
 
 from envs import sun_and_sky
 
@@ -166,7 +167,7 @@ class _Exact:
     """Exact quadrature of an environment as a QA method (what a perfect probe would give)."""
 
     def __init__(self, env):
-        from usd_shexp.qa import reference_environment
+        from usd_shexp.qa.protocol import reference_environment
 
         self.env = reference_environment(env)
         self.terms = {}
@@ -179,7 +180,7 @@ class _Exact:
 
 
 def test_qa_adds_the_same_light_to_the_separated_methods_and_judges_them_on_the_full_capture():
-    from usd_shexp import qa
+    from usd_shexp.qa import protocol as qa
 
     env = sun_and_sky(16)
     residual, light = separate_peak(env)
@@ -202,8 +203,8 @@ def test_qa_adds_the_same_light_to_the_separated_methods_and_judges_them_on_the_
 
 
 def test_a_probe_point_light_is_the_delta_disc():
-    """qa.point_light_terms (usd_shexp.probe_lights, brdf's D and V) against a delta disc through the reference's kernel."""
-    from usd_shexp import qa
+    """qa.point_light_terms (usd_shexp.model.probe_lights, brdf's D and V) against a delta disc through the reference's kernel."""
+    from usd_shexp.qa import protocol as qa
 
     views = qa.sphere_views(6)
     power = np.array([2.0, 1.0, 0.5])

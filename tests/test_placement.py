@@ -16,8 +16,8 @@ import os
 import numpy as np
 import pytest
 
-from usd_shexp.placement import INSIDE, RAYS, THRESHOLD, Placement
-from usd_shexp.scene import Mesh, Scene
+from usd_shexp.capture.placement import INSIDE, RAYS, THRESHOLD, Placement
+from usd_shexp.capture.scene import Mesh, Scene
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ROOMS = os.path.join(REPO, "samples", "rooms")
@@ -99,10 +99,10 @@ def test_committed_room_samples_match_their_generator(tmp_path):
 def test_room_keeps_open_air_probes_and_the_volume(name):
     from pxr import Usd
 
-    from usd_shexp.usd.bake_plan import plan
+    from usd_shexp.usd.bake.plan import plan
     from usd_shexp.usd.probes import find_probes
-    from usd_shexp.usd.scene_reader import read_scene
-    from usd_shexp.raycast import CaptureRenderer
+    from usd_shexp.usd.scene.scene_reader import read_scene
+    from usd_shexp.capture.raycast import CaptureRenderer
 
     rooms = _generator()
     stage = Usd.Stage.Open(os.path.join(ROOMS, f"{name}.usda"))

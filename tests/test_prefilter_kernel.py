@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from usd_shexp.environment import Environment
-from usd_shexp.prefilter_kernel import prefilter_level
-from usd_shexp.splitsum import SplitSum
-from usd_shexp.splitsum import prefilter_level as numpy_level
+from usd_shexp.envmap.environment import Environment
+from usd_shexp.baselines.prefilter_kernel import prefilter_level
+from usd_shexp.baselines.splitsum import SplitSum
+from usd_shexp.baselines.splitsum import prefilter_level as numpy_level
 
 
 @pytest.mark.parametrize("face, alpha", [(8, 0.25), (4, 0.5), (1, 1.0)])

@@ -23,12 +23,12 @@ import OpenImageIO as oiio
 import pytest
 from pxr import Sdf, Usd, UsdGeom, Vt
 
-from usd_shexp import preview
+from usd_shexp.qa import preview
 from usd_shexp.cli import main
-from usd_shexp.environment import Environment
-from usd_shexp.probe import ShExpProbe
-from usd_shexp.qa import MATERIALS, reference_environment
-from usd_shexp.reference import reflectance
+from usd_shexp.envmap.environment import Environment
+from usd_shexp.model.probe import ShExpProbe
+from usd_shexp.qa.protocol import MATERIALS, reference_environment
+from usd_shexp.baselines.reference import reflectance
 from usd_shexp.usd import inspect
 from usd_shexp.usd.probe_io import P, write_probe
 
@@ -56,7 +56,7 @@ def sky(height: int = 8) -> Environment:
 
 
 def front_view(res: int):
-    """Sphere normals of the documented ``+z`` view, derived here independently of qa.py."""
+    """Sphere normals of the documented ``+z`` view, derived here independently of qa/protocol.py."""
     c = (np.arange(res) + 0.5) / res * 2.0 - 1.0
     row, col = np.meshgrid(np.arange(res), np.arange(res), indexing="ij")
     x, y = c[col], -c[row]
@@ -162,9 +162,9 @@ def test_reference_rows_and_error_numbers():
 
 def test_splitsum_rows_and_ratio():
     try:
-        from usd_shexp.splitsum import SplitSum
+        from usd_shexp.baselines.splitsum import SplitSum
     except ModuleNotFoundError:
-        pytest.skip("usd_shexp.splitsum is not built yet")
+        pytest.skip("usd_shexp.baselines.splitsum is not built yet")
     env = sky()
     baseline = SplitSum.from_environment(env, face_size=8, samples=32)
     render = preview.render_probe(make_probe(5), "/p", env, alphas=(0.5,), resolution=RES, splitsum=baseline)
@@ -269,7 +269,7 @@ def test_cli_preview_writes_png_and_legend(probe_stage, tmp_path, capsys, monkey
 
     # One prim, with its capture: reference and split-sum rows, error numbers against an independent
     # computation on the documented +z view (reference quadrature, split-sum chain, SHE).
-    from usd_shexp.splitsum import SplitSum
+    from usd_shexp.baselines.splitsum import SplitSum
 
     argv = ["preview", str(probe_stage), "--prim", "/World/Probes/a", "-o", str(out), "--resolution", "12",
             "--alpha", "0.5", "--material", "gold", "--splitsum-face", "8", "--splitsum-samples", "16", "--json"]
@@ -412,7 +412,7 @@ for t in Plug.Registry.GetAllDerivedTypes(standin.PluginContainerTfType):
     found.append((t.typeName, plugin.name, plugin.isPythonModule, t.pythonClass is not None))
     container = t.pythonClass()
 api = Api(Usd.Stage.Open(sys.argv[1]))
-heavy = sorted(m for m in ("OpenImageIO", "PyOpenColorIO", "scipy", "trimesh", "usd_shexp.preview",
+heavy = sorted(m for m in ("OpenImageIO", "PyOpenColorIO", "scipy", "trimesh", "usd_shexp.qa.preview",
                            "usd_shexp.usd.inspect", "usd_shexp.usd.validators") if m in sys.modules)
 registry, ui = Registry(api), UIBuilder()
 container.registerPlugins(registry, api)
@@ -455,8 +455,8 @@ def _spots(count: int):
 
 
 def _precompute_then_render(envs, jobs):
-    from usd_shexp.capture_cache import ArrayCache
-    from usd_shexp.preview_captures import precompute
+    from usd_shexp.envmap.capture_cache import ArrayCache
+    from usd_shexp.qa.preview_captures import precompute
 
     cache = ArrayCache(None)
     opts = dict(alphas=(0.5,), resolution=12, splitsum_face=8, splitsum_samples=16)

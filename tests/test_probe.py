@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from usd_shexp import ShExpProbe
-from usd_shexp.brdf import dfg_table
+from usd_shexp.model.brdf import dfg_table
 
 
 def random_probe(seed=0, p_degree=4, q_degree=2):
@@ -84,7 +84,7 @@ def test_alpha_outside_range_is_clamped_with_a_warning():
 
 
 def test_default_fit_budget_and_the_talks_size():
-    from usd_shexp.fit import TALK, FitSettings
+    from usd_shexp.fitting.fit import TALK, FitSettings
 
     def size(s):
         n = (s.p_degree + 1) ** 2 + (s.q_degree + 1) ** 2 - 1 + ((s.t_degree + 1) ** 2 if s.t_degree >= 0 else 0)

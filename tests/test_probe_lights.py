@@ -3,16 +3,23 @@
 import numpy as np
 import pytest
 
-from usd_shexp import Environment, qa
-from usd_shexp.fit import FitSettings, Fitter
-from usd_shexp.disc_light import light_terms as exact_disc_terms
-from usd_shexp.environment import CUBE, LATLONG
-from usd_shexp.light_separation import LUMINANCE, SeparatedLight, _grid_neighbours, _PeakSearch, extract_lights
-from usd_shexp.probe import ShExpProbe
-from usd_shexp.probe_lights import disc_directions, light_terms
-from usd_shexp.quadrature_kernel import texel_terms
-from usd_shexp.reference import reflectance_terms
-from usd_shexp.sampling import tangent_frames
+from usd_shexp import Environment
+from usd_shexp.qa import protocol as qa
+from usd_shexp.fitting.fit import FitSettings, Fitter
+from usd_shexp.model.disc_light import light_terms as exact_disc_terms
+from usd_shexp.envmap.environment import CUBE, LATLONG
+from usd_shexp.fitting.light_separation import (
+    LUMINANCE,
+    SeparatedLight,
+    _grid_neighbours,
+    _PeakSearch,
+    extract_lights,
+)
+from usd_shexp.model.probe import ShExpProbe
+from usd_shexp.model.probe_lights import disc_directions, light_terms
+from usd_shexp.baselines.quadrature_kernel import texel_terms
+from usd_shexp.baselines.reference import reflectance_terms
+from usd_shexp.model.sampling import tangent_frames
 
 SUN = np.array([0.48, 0.6, 0.64]) / np.linalg.norm([0.48, 0.6, 0.64])
 

@@ -1,11 +1,11 @@
-"""The compiled texel quadrature against the BRDF written out with brdf.py's own functions."""
+"""The compiled texel quadrature against the BRDF written out with model/brdf.py's own functions."""
 
 import numba
 import numpy as np
 import pytest
 
-from usd_shexp.brdf import ggx_d, schlick_weight, smith_v
-from usd_shexp.quadrature_kernel import texel_terms
+from usd_shexp.model.brdf import ggx_d, schlick_weight, smith_v
+from usd_shexp.baselines.quadrature_kernel import texel_terms
 
 
 def _unit(rng, n):
@@ -63,7 +63,7 @@ def test_result_does_not_depend_on_the_thread_count():
 
 
 def _multi(n, v, a2, dirs, lws, dtype):
-    from usd_shexp.quadrature_kernel import texel_terms_multi
+    from usd_shexp.baselines.quadrature_kernel import texel_terms_multi
 
     lw = np.ascontiguousarray(np.stack([l.T for l in lws]), dtype=dtype)
     e0 = np.empty((len(lws),) + a2.shape + (3,))

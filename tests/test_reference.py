@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from usd_shexp import Environment, reflectance
-from usd_shexp.brdf import dfg_table
-from usd_shexp.reference import reflectance_terms, reflectance_terms_multi
+from usd_shexp.model.brdf import dfg_table
+from usd_shexp.baselines.reference import reflectance_terms, reflectance_terms_multi
 
 # method.md: (n.v, perceptual roughness, A, B), computed two independent ways.
 TABLE = [
@@ -51,7 +51,7 @@ def test_texel_and_half_vector_quadratures_agree_on_a_real_pattern():
     rng = np.random.default_rng(0)
     env = Environment.from_cube(rng.random((6, 4, 4, 3)))
     n, v = _frame(0.7, 3)
-    from usd_shexp import reference
+    from usd_shexp.baselines import reference
 
     quad = reference._terms(env, n, v, [0.3], 0.3)
     sampled = reference._sampled_terms(env, n, v, np.array([0.3]), nodes=400)
@@ -65,7 +65,7 @@ def test_layout_independence_and_linearity_in_f0():
     v = np.tile([[0.0, 0.0, 1.0]], (64, 1))
     n[:, 2] = np.abs(n[:, 2])
     n /= np.linalg.norm(n, axis=1, keepdims=True)
-    from usd_shexp import cubemap
+    from usd_shexp.envmap import cubemap
 
     cube = Environment.from_cube(0.2 + np.maximum(cubemap.texel_directions(32), 0))
     ll = cube.to_latlong(128)
@@ -92,8 +92,8 @@ def test_vectorised_alpha_and_multi_alpha_agree():
 @pytest.mark.slow
 def test_the_shipped_dfg_table_is_the_computed_one_bit_for_bit():
     """usd_shexp/dfg_table.npz saves every process seconds; it must equal a fresh computation exactly
-    (regenerate with usd_shexp.brdf.write_shipped_table() after changing the quadrature)."""
-    from usd_shexp import brdf
+    (regenerate with usd_shexp.model.brdf.write_shipped_table() after changing the quadrature)."""
+    from usd_shexp.model import brdf
 
     assert brdf.SHIPPED_TABLE.is_file(), f"{brdf.SHIPPED_TABLE} is missing from the package"
     shipped, fresh = brdf.dfg_table(), brdf.DFGTable()
@@ -103,9 +103,9 @@ def test_the_shipped_dfg_table_is_the_computed_one_bit_for_bit():
 def test_a_batch_gives_each_environment_its_own_values_bit_for_bit():
     # The shared-weight quadrature of many environments (the preview's captures) against one at a time,
     # and against the one-environment kernel summing every texel in its natural order.
-    from usd_shexp import reference
-    from usd_shexp.quadrature_kernel import texel_terms
-    from usd_shexp.reference import reflectance_terms_batch
+    from usd_shexp.baselines import reference
+    from usd_shexp.baselines.quadrature_kernel import texel_terms
+    from usd_shexp.baselines.reference import reflectance_terms_batch
 
     rng = np.random.default_rng(7)
     envs = [Environment.from_latlong(rng.gamma(0.5, 2.0, (32, 64, 3))) for _ in range(3)]

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from usd_shexp.refine_kernels import (
+from usd_shexp.fitting.refine_kernels import (
     KEPT,
     NO_TAIL,
     TAIL,

@@ -1,8 +1,8 @@
-"""usd_shexp.sampling: Hammersley points and tangent frames, against closed forms."""
+"""usd_shexp.model.sampling: Hammersley points and tangent frames, against closed forms."""
 
 import numpy as np
 
-from usd_shexp.sampling import hammersley, radical_inverse_2, tangent_frames
+from usd_shexp.model.sampling import hammersley, radical_inverse_2, tangent_frames
 
 
 def test_radical_inverse_mirrors_the_bits():

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.special import sph_harm_y
 
-from usd_shexp.sh import num_coefficients, real_sh, vmf_attenuation
-from usd_shexp import cubemap
+from usd_shexp.model.sh import num_coefficients, real_sh, vmf_attenuation
+from usd_shexp.envmap import cubemap
 
 
 def _random_dirs(count, seed=0):

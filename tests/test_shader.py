@@ -32,12 +32,18 @@ register_plugins()
 from engine_fixtures import AUTHORED, probe_stage, random_lights, random_probe, read_buffer  # noqa: E402
 from usd_shexp.export import SHADER_PATH  # noqa: E402
 from usd_shexp.export.dfg_files import dfg_texels  # noqa: E402
-from usd_shexp.export.probe_buffer import BufferLayout, layout_of, light_rows, pack_probes, pack_records  # noqa: E402
+from usd_shexp.export.probe_buffer import (  # noqa: E402
+    BufferLayout,
+    layout_of,
+    light_rows,
+    pack_probes,
+    pack_records,
+)
 from usd_shexp.export.probe_buffer import probe_coefficients  # noqa: E402
-from usd_shexp.probe import ShExpProbe  # noqa: E402
-from usd_shexp.probe_lights import light_terms  # noqa: E402
-from usd_shexp.qa import MATERIALS  # noqa: E402
-from usd_shexp.sampling import tangent_frames  # noqa: E402
+from usd_shexp.model.probe import ShExpProbe  # noqa: E402
+from usd_shexp.model.probe_lights import light_terms  # noqa: E402
+from usd_shexp.qa.protocol import MATERIALS  # noqa: E402
+from usd_shexp.model.sampling import tangent_frames  # noqa: E402
 from usd_shexp.usd.export_stage import export_stage  # noqa: E402
 from usd_shexp.usd.probe_io import read_probe  # noqa: E402
 

@@ -5,9 +5,10 @@ import OpenImageIO as oiio
 import pytest
 
 from envs import sun_and_sky
-from usd_shexp import SplitSum, qa
-from usd_shexp.splitsum import IdealSplitSum, exact_prefiltered_radiance, hammersley
-from usd_shexp.reference import reflectance_terms_multi
+from usd_shexp import SplitSum
+from usd_shexp.qa import protocol as qa
+from usd_shexp.baselines.splitsum import IdealSplitSum, exact_prefiltered_radiance, hammersley
+from usd_shexp.baselines.reference import reflectance_terms_multi
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +45,7 @@ def test_prefiltered_levels_match_exact_prefiltering(env_and_chain):
     k = 3
     a = (k / (chain.level_count - 1)) ** 2
     face = chain.levels[k]
-    from usd_shexp import cubemap
+    from usd_shexp.envmap import cubemap
 
     dirs = cubemap.texel_directions(face.shape[1]).reshape(-1, 3)
     exact = exact_prefiltered_radiance(env, dirs, a)

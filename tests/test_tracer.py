@@ -1,11 +1,11 @@
-"""Embree ray queries: the packet path (usd_shexp.embree_packets) against closed forms and embreex's own ``run``."""
+"""Embree ray queries: the packet path (usd_shexp.capture.embree_packets) against closed forms and embreex's own ``run``."""
 
 import numpy as np
 import pytest
 import trimesh
 
-from usd_shexp import embree_packets
-from usd_shexp.tracer import Tracer, fibonacci_sphere
+from usd_shexp.capture import embree_packets
+from usd_shexp.capture.tracer import Tracer, fibonacci_sphere
 
 pytestmark = pytest.mark.skipif(embree_packets.load() is None, reason="embreex's wheel bundles no libembree4 here")
 

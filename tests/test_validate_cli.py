@@ -21,14 +21,22 @@ import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
 
 from test_validators import good_probe
-from usd_shexp import latlong, qa
+from usd_shexp.envmap import latlong
+from usd_shexp.qa import protocol as qa
 from usd_shexp.cli import main
-from usd_shexp.environment import Environment
-from usd_shexp.fit import fit
-from usd_shexp.probe import ShExpProbe
-from usd_shexp.splitsum import SplitSum
+from usd_shexp.envmap.environment import Environment
+from usd_shexp.fitting.fit import fit
+from usd_shexp.model.probe import ShExpProbe
+from usd_shexp.baselines.splitsum import SplitSum
 from usd_shexp.usd.probe_io import CAPTURE, LEGACY_SPLIT_SUM, P, read_probe, write_probe
-from usd_shexp.usd.validate import DEFAULT_QA_SAMPLE, NO_LIGHTS, NOT_BAKED, capture_face, sample_probes, validate_stage
+from usd_shexp.usd.validate.run import (
+    DEFAULT_QA_SAMPLE,
+    NO_LIGHTS,
+    NOT_BAKED,
+    capture_face,
+    sample_probes,
+    validate_stage,
+)
 
 REPO = Path(__file__).resolve().parent.parent
 

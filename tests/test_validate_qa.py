@@ -22,15 +22,15 @@ from test_bake import SMALL, add_dome, add_probe, new_stage
 from test_bake_separation import write_sunny_sky
 from test_validate_cli import add_probe as add_baked_probe
 from test_validate_cli import new_stage as api_stage
-from usd_shexp import qa
+from usd_shexp.qa import protocol as qa
 from usd_shexp.cli import main
-from usd_shexp.environment import Environment
-from usd_shexp.fit import FitSettings
-from usd_shexp.light_separation import extract_lights
-from usd_shexp.splitsum import SplitSum
+from usd_shexp.envmap.environment import Environment
+from usd_shexp.fitting.fit import FitSettings
+from usd_shexp.fitting.light_separation import extract_lights
+from usd_shexp.baselines.splitsum import SplitSum
 from usd_shexp.usd.bake import BakeOptions, bake_stage
 from usd_shexp.usd.probe_io import read_probe
-from usd_shexp.usd.validate_report import NO_LIGHTS
+from usd_shexp.usd.validate.report import NO_LIGHTS
 
 QA_ARGS = ["--qa-resolution", "8", "--splitsum-face", "16", "--splitsum-samples", "64", "--jobs", "0"]
 SAME = "splitsum_same_lights"

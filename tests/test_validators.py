@@ -16,11 +16,21 @@ import numpy as np
 import pytest
 from pxr import Gf, Plug, Sdf, Usd, UsdGeom, UsdValidation, Vt
 
-from usd_shexp.probe import ShExpProbe
+from usd_shexp.model.probe import ShExpProbe
 from usd_shexp.usd import validators as v
 from usd_shexp.usd.probe_io import (
-    ALPHA_RANGE, CAPTURE, LEGACY_SPLIT_SUM, LIGHT_ANGLES, LIGHT_DIRECTIONS, LIGHT_POWERS, P, P_DEGREE, Q, VOLUME_SPACING,
-    names, write_probe,
+    ALPHA_RANGE,
+    CAPTURE,
+    LEGACY_SPLIT_SUM,
+    LIGHT_ANGLES,
+    LIGHT_DIRECTIONS,
+    LIGHT_POWERS,
+    P,
+    P_DEGREE,
+    Q,
+    VOLUME_SPACING,
+    names,
+    write_probe,
 )
 
 REPO = Path(__file__).resolve().parent.parent
@@ -302,7 +312,7 @@ def _break_position(stage):
 
 
 def _truncated_exr(path: Path, width: int, height: int) -> str:
-    from usd_shexp.environment import Environment
+    from usd_shexp.envmap.environment import Environment
 
     data = np.full((height, width, 3), 0.5, np.float32)
     data += np.linspace(0, 1, width, dtype=np.float32)[None, :, None]  # not constant: compresses less
@@ -401,7 +411,7 @@ def test_log_radiance_extent_of_a_constant_probe_is_its_closed_form():
     y00 = 1.0 / (2.0 * math.sqrt(math.pi))  # g_0(alpha) = 1 for every alpha
     assert lo == pytest.approx(-3.0 * y00, rel=1e-6) and hi == pytest.approx(5.0 * y00, rel=1e-6)
     probe = good_probe(3)
-    views = __import__("usd_shexp.qa", fromlist=["qa"]).sphere_views(v.RANGE_RESOLUTION)
+    views = __import__("usd_shexp.qa.protocol", fromlist=["qa"]).sphere_views(v.RANGE_RESOLUTION)
     direct = np.concatenate([probe.log_radiance(views.n, views.v, np.full(len(views.n), a)) for a in np.linspace(0.25, 1.0, 4)])
     assert v.log_radiance_extent(probe) == pytest.approx((direct.min(), direct.max()), rel=1e-12)
     assert v.LOG_RANGE["float16"] == pytest.approx((math.log(2.0**-14), math.log(65504.0)))

@@ -70,7 +70,7 @@ def test_wheel_carries_the_plugins(wheel):
 
 def test_wheel_carries_the_reference_shader(wheel):
     """``usd-shexp export`` copies usd_shexp/shaders/shexp.glsl from the installed package."""
-    for rel in ("usd_shexp/shaders/shexp.glsl", "usd_shexp/dfg_table.npz"):  # the shader; the shipped DFG table
+    for rel in ("usd_shexp/shaders/shexp.glsl", "usd_shexp/model/dfg_table.npz"):  # the shader; the shipped DFG table
         assert zipfile.ZipFile(wheel).read(rel) == (REPO / rel).read_bytes(), rel
 
 

@@ -2,6 +2,6 @@
 
 import sys
 
-from .cli import main
+from usd_shexp.cli import main
 
 sys.exit(main())

@@ -4,7 +4,7 @@ Every output of usd-shexp (layers, captures, split-sum chains, journals,
 reports, caches, previews) is written this way, so a reader never sees half
 a file and an interrupted run leaves the old file, plus at most a temporary
 ``.<name>.<pid>.tmp<ext>`` beside it (the extension is kept, since USD and
-OpenImageIO choose the format from it; :func:`usd_shexp.usd.bake_guard.remove_temporaries`
+OpenImageIO choose the format from it; :func:`usd_shexp.usd.bake.guard.remove_temporaries`
 recognises the name).  ``os.replace`` is atomic on one file system, which the
 temporary shares with the target.
 """

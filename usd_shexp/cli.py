@@ -15,9 +15,11 @@ import argparse
 import importlib
 import sys
 
-from . import __version__
-from .commands import UsageError  # noqa: F401  (re-exported: ``usd_shexp.cli.UsageError`` still works)
-from .plugins import register_plugins
+from usd_shexp import __version__
+from usd_shexp.commands import (  # noqa: F401  (re-exported: ``usd_shexp.cli.UsageError`` still works)
+    UsageError,
+)
+from usd_shexp.plugins import register_plugins
 
 COMMANDS = ("bake", "validate", "preview", "export")
 

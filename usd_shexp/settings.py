@@ -5,8 +5,8 @@ class's fields that are command-line options (those with help text), which
 the ``usd-shexp`` commands turn into ``argparse`` options
 (:func:`usd_shexp.commands.add_settings`), and :func:`problems` checks a
 settings object against the bounds, naming each option as the user typed
-it.  Used by :class:`usd_shexp.usd.bake_report.BakeOptions` and
-:class:`usd_shexp.usd.validate_settings.QASettings`.
+it.  Used by :class:`usd_shexp.usd.bake.report.BakeOptions` and
+:class:`usd_shexp.usd.validate.settings.QASettings`.
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ import OpenImageIO as oiio
 
 here = Path(__file__).resolve().parent
 sys.path.insert(0, str(here.parents[1]))
-from usd_shexp import latlong  # noqa: E402
+from usd_shexp.envmap import latlong  # noqa: E402
 
 d = latlong.texel_directions(128, 256).astype(np.float32)
 spec = oiio.ImageSpec(256, 128, 3, oiio.FLOAT)

@@ -9,7 +9,7 @@ class, :mod:`usd_shexp.settings`).
 
 from __future__ import annotations
 
-from ..settings import cli_settings
+from usd_shexp.settings import cli_settings
 
 
 class UsageError(Exception):

@@ -7,10 +7,10 @@ import argparse
 import json
 import sys
 
-from ..fit import PRESETS, FitSettings
-from ..usd.bake_report import BakeOptions
-from ..usd.diagnostics import classify
-from . import UsageError, add_settings
+from usd_shexp.fitting.fit import PRESETS, FitSettings
+from usd_shexp.usd.bake.report import BakeOptions
+from usd_shexp.usd.diagnostics import classify
+from usd_shexp.commands import UsageError, add_settings
 
 _D = FitSettings()  # the default preset, for --help
 
@@ -40,7 +40,7 @@ def register(subparsers) -> None:
     p.add_argument("-o", "--output", required=True, help="output layer (.usda/.usdc); captures go to <stem>_captures/")
     add_settings(p, BakeOptions)  # stated once, in BakeOptions' fields
     fit = p.add_argument_group(
-        "fit", "the fit's settings (usd_shexp.fit.FitSettings): a preset, and overrides of its fields")
+        "fit", "the fit's settings (usd_shexp.fitting.fit.FitSettings): a preset, and overrides of its fields")
     fit.add_argument("--fit-preset", choices=sorted(PRESETS), default="default",
                      help="'default': the measured model and fit; 'talk': the HPG 2025 talk's model (Lp 4, Lq 2, "
                           "g_l = exp(-l(l+1) alpha/2), no tail factor)")
@@ -65,7 +65,7 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from ..usd.bake import BakeInputError, bake_stage  # pxr: not for --help
+    from usd_shexp.usd.bake import BakeInputError, bake_stage  # pxr: not for --help
 
     for name in ("p_degree", "q_degree", "t_degree", "alpha_range", "fit_samples", "target_face", "probe_lights"):
         setattr(args, name, getattr(args, name, None))  # None: the preset's value

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import json
 
-from . import UsageError
+from usd_shexp.commands import UsageError
 
 EPILOG = """Writes DIR/probes.shexp (the probe buffer), DIR/probes.json (the manifest),
 DIR/dfg.f32 and DIR/dfg.exr (the DFG table) and DIR/shexp.glsl (the reference decoder),
@@ -33,7 +33,7 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from ..usd.export_stage import ExportError, export_stage
+    from usd_shexp.usd.export_stage import ExportError, export_stage
 
     try:
         summary = export_stage(args.stage, args.output, dtype=args.dtype)

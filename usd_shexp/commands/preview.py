@@ -1,6 +1,6 @@
 """``usd-shexp preview STAGE [--prim PATH ...] -o preview.png``: the sphere strips of
-:mod:`usd_shexp.preview` for a stage's probes, without usdview.  The work is
-:func:`usd_shexp.usd.inspect.render_prims` and :func:`usd_shexp.preview.compose`."""
+:mod:`usd_shexp.qa.preview` for a stage's probes, without usdview.  The work is
+:func:`usd_shexp.usd.inspect.render_prims` and :func:`usd_shexp.qa.preview.compose`."""
 
 from __future__ import annotations
 
@@ -8,12 +8,12 @@ import json
 import os
 import sys
 
-from ..capture_cache import ArrayCache, default_dir
-from ..preview import VIEWS, compose, format_error_table, legend_path, view_samples, write_png
-from ..preview_captures import precompute
-from ..task_pool import default_jobs
-from ..qa import MATERIALS, QA_ALPHAS
-from . import UsageError
+from usd_shexp.envmap.capture_cache import ArrayCache, default_dir
+from usd_shexp.qa.preview import VIEWS, compose, format_error_table, legend_path, view_samples, write_png
+from usd_shexp.qa.preview_captures import precompute
+from usd_shexp.task_pool import default_jobs
+from usd_shexp.qa.protocol import MATERIALS, QA_ALPHAS
+from usd_shexp.commands import UsageError
 
 EPILOG = """Writes the PNG and, beside it, a JSON legend (<stem>.json: tile positions,
 exposures, error numbers).  Exit codes: 0 every requested probe previewed; 1 some
@@ -94,7 +94,7 @@ def _probe_prims(stage, args, inspect) -> list:
 def run(args) -> int:
     from pxr import Usd
 
-    from ..usd import inspect  # pxr: not for --help
+    from usd_shexp.usd import inspect  # pxr: not for --help
 
     alphas = tuple(args.alpha) if args.alpha else QA_ALPHAS
     if any(not 0.0 < a <= 1.0 for a in alphas):

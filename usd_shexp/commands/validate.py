@@ -8,10 +8,10 @@ import json
 import os
 import sys
 
-from ..report_html import write_report
-from ..thresholds import DEFAULT_MAX_MSE_RATIO, DEFAULT_MIN_WIN_RATE, Thresholds
-from ..usd.validate_settings import QASettings
-from . import UsageError, add_settings
+from usd_shexp.qa.report_html import write_report
+from usd_shexp.qa.thresholds import DEFAULT_MAX_MSE_RATIO, DEFAULT_MIN_WIN_RATE, Thresholds
+from usd_shexp.usd.validate.settings import QASettings
+from usd_shexp.commands import UsageError, add_settings
 
 #: QA cost defaults, stated once in QASettings (a module without pxr, which ``--help`` should not wait for).
 DEFAULT_QA_SAMPLE = QASettings().sample
@@ -85,7 +85,11 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from ..usd.validate import ValidateInputError, format_summary, validate_stage  # pxr: not for --help
+    from usd_shexp.usd.validate.run import (  # pxr: not for --help
+        ValidateInputError,
+        format_summary,
+        validate_stage,
+    )
 
     if args.fix != bool(args.output):
         raise UsageError("--fix needs -o/--output (the layer that receives the fixes), and -o is only for --fix")

@@ -1,6 +1,6 @@
 """The DFG table an engine needs, as files: ``dfg.exr`` and ``dfg.f32``.
 
-Exactly the table the reconstruction samples (:func:`usd_shexp.brdf.dfg_table`),
+Exactly the table the reconstruction samples (:func:`usd_shexp.model.brdf.dfg_table`),
 as Karis's split-sum pair ``(A, B) = (S - B, B)``, rounded to float32:
 
 * ``N x N`` texels (``N = DFG_SIZE``, 64); texel ``(i, j)`` (column i, row j)
@@ -22,7 +22,7 @@ import os
 
 import numpy as np
 
-from ..brdf import dfg_table
+from usd_shexp.model.brdf import dfg_table
 
 RAW_NAME = "dfg.f32"
 EXR_NAME = "dfg.exr"

@@ -46,10 +46,10 @@ constants of ``g_l(alpha; c) = exp(-l (l+1) c alpha)``; a reader seeing it
 clear uses ``c = 0.5`` for all three (the talk's model).  This writer always
 sets it.  Flag bit 1 (``FLAG_TAIL``): the records carry the tail block and
 bytes 60-63 its degree; clear means ``T = 1``.  Flag bit 2 (``FLAG_LIGHTS``):
-the records carry disc probe lights (:mod:`usd_shexp.probe_lights`).  Flag
+the records carry disc probe lights (:mod:`usd_shexp.model.probe_lights`).  Flag
 bit 3 (``FLAG_ALPHA_TERMS``): the records carry alpha terms (at most two P
 orders), bytes 72-83 their degrees.  Flag bit 4 (``FLAG_P_LOBE``): P and its
-alpha terms are evaluated at P's lobe (:mod:`usd_shexp.p_lobe`), bytes 84-91
+alpha terms are evaluated at P's lobe (:mod:`usd_shexp.model.p_lobe`), bytes 84-91
 its float16 ``(kappa, e, beta, f)``; clear: ``d = r``, ``alpha_p = alpha``.
 A buffer whose probes have no lights, no alpha terms and no P lobe is
 version 1, the 64-byte-header layout byte for
@@ -72,9 +72,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..p_lobe import NO_LOBE
-from ..probe import ShExpProbe, alpha_term_counts
-from ..probe_lights import LIGHT_FLOATS, as_rows
+from usd_shexp.model.p_lobe import NO_LOBE
+from usd_shexp.model.probe import ShExpProbe, alpha_term_counts
+from usd_shexp.model.probe_lights import LIGHT_FLOATS, as_rows
 
 MAGIC = b"SHEXPRB\x00"
 VERSION = 2  # the newest; a buffer without lights and alpha terms is written as version 1

@@ -2,11 +2,20 @@
 
 Call :func:`usd_shexp.plugins.register_plugins` before the first use of
 ``pxr.Usd`` so that the ``ShExpLightProbeAPI`` / ``ShExpProbeVolumeAPI``
-schemas are known.  The stages of the pipeline, by module name
-(docs/api.md, "Package layout"): ``stage_io`` opens a stage, ``probes``
-finds its probes (the one finder), ``scene_reader`` reads its scene,
-``probe_io`` is the one codec of probe data on prims (it alone names the
-schema's attributes, ``probe_io.names``), ``bake*`` bake, ``validators`` /
-``scene_checks`` check, ``validate*`` run ``usd-shexp validate``,
-``inspect`` / ``usdview_plugin`` / ``export_stage`` look at baked probes.
+schemas are known.
+
+==================  ==========================================================
+``stage_io``        opening a user's stage the way every command does
+``probes``          finding a stage's probes: authored prims and probe-volume grids
+``probe_io``        the one codec of probe data on prims (it alone names the attributes)
+``scene/``          the stage as the capture side sees it: meshes, materials, domes
+``bake/``           ``usd-shexp bake``: plan, capture, separate, fit, write
+``validate/``       ``usd-shexp validate``: checks, reflection QA, report, fixes
+``validators``      the checks as OpenUSD's validator plugin loads them (the plugin's module)
+``export_stage``    ``usd-shexp export``: a stage's probes as an engine bundle
+``inspect``         looking at a stage's probes: statistics, previews
+``usdview_plugin``  the usdview "SHE Probes" menu (the plugin's module)
+``sublayer``        a new layer over a stage (the bake's layer, ``--fix``'s layer)
+``diagnostics``     a command's warnings grouped by cause, one line each
+==================  ==========================================================
 """

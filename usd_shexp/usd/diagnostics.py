@@ -1,7 +1,7 @@
 """Quiet output: a command's warnings grouped by cause, one line each, the details kept for ``--json``.
 
 A bake collects its messages as strings: Python warnings (the scene
-reader's :class:`~usd_shexp.usd.scene_reader.SceneWarning`, the
+reader's :class:`~usd_shexp.usd.scene.scene_reader.SceneWarning`, the
 environment loader's) and OpenUSD's own diagnostics, trapped with
 ``Tf.DiagnosticTrap`` while the stage is opened and read (:func:`trap_usd`)
 instead of printed by usd-core's default handler.  :func:`summarise` groups

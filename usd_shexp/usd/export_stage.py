@@ -40,14 +40,27 @@ from dataclasses import dataclass, field
 import numpy as np
 from pxr import Usd, UsdGeom
 
-from ..export import SHADER_PATH
-from ..export.dfg_files import write_dfg
-from ..export.influence import AUTHORED, default_radii
-from ..export.probe_buffer import SCALAR_TYPES, layout_of, light_rows, pack_records, probe_coefficients
-from ..export.staged_folder import staged_folder
-from .probe_io import INFLUENCE_RADIUS, VOLUME_SPACING, ProbeDataError, read_probe
-from .probes import VOLUME_MAX_SHIFT, grid_counts, grid_points, probe_prims, volume_prims, world_bounds
-from .stage_io import open_stage
+from usd_shexp.export import SHADER_PATH
+from usd_shexp.export.dfg_files import write_dfg
+from usd_shexp.export.influence import AUTHORED, default_radii
+from usd_shexp.export.probe_buffer import (
+    SCALAR_TYPES,
+    layout_of,
+    light_rows,
+    pack_records,
+    probe_coefficients,
+)
+from usd_shexp.export.staged_folder import staged_folder
+from usd_shexp.usd.probe_io import INFLUENCE_RADIUS, VOLUME_SPACING, ProbeDataError, read_probe
+from usd_shexp.usd.probes import (
+    VOLUME_MAX_SHIFT,
+    grid_counts,
+    grid_points,
+    probe_prims,
+    volume_prims,
+    world_bounds,
+)
+from usd_shexp.usd.stage_io import open_stage
 
 BINARY_NAME, MANIFEST_NAME, SHADER_NAME = "probes.shexp", "probes.json", "shexp.glsl"
 #: the bake's name of a volume's grid probe, ``probe_<i>_<j>_<k>`` (zero-padded indices)

@@ -23,12 +23,22 @@ from dataclasses import dataclass, replace
 from pxr import Usd
 from tqdm import tqdm
 
-from ..environment import Environment
-from ..preview import compose, format_error_table, render_probe  # noqa: F401  (the first two: for usdview)
-from .probe_io import CAPTURE, LIGHT_PROBE_API, VOLUME_API, ProbeDataError, read_probe
-from .probes import applied, authored_capture, is_probe  # noqa: F401  (is_probe: part of this interface)
-from .probes import probe_prims as find_probe_prims  # the one probe finder, under the name the previews know
-from .validators import CHECKS
+from usd_shexp.envmap.environment import Environment
+from usd_shexp.qa.preview import (  # noqa: F401  (the first two: for usdview)
+    compose,
+    format_error_table,
+    render_probe,
+)
+from usd_shexp.usd.probe_io import CAPTURE, LIGHT_PROBE_API, VOLUME_API, ProbeDataError, read_probe
+from usd_shexp.usd.probes import (  # noqa: F401  (is_probe: part of this interface)
+    applied,
+    authored_capture,
+    is_probe,
+)
+from usd_shexp.usd.probes import (  # the one probe finder, under the name the previews know
+    probe_prims as find_probe_prims,
+)
+from usd_shexp.usd.validators import CHECKS
 
 
 @dataclass(frozen=True)
@@ -92,7 +102,7 @@ def read_probes(prims, time=Usd.TimeCode.Default()) -> tuple[list[tuple[Usd.Prim
 
 
 def load_capture(prim, time=Usd.TimeCode.Default()):
-    """The probe's capture as an :class:`~usd_shexp.environment.Environment`, or None.
+    """The probe's capture as an :class:`~usd_shexp.envmap.environment.Environment`, or None.
 
     None when no ``shexp:capture`` is authored.  Raises ``ValueError`` naming
     the prim when it is authored but does not resolve or cannot be read.
@@ -114,7 +124,7 @@ def render_prims(prims, *, reference: bool = True, progress: bool = False, time=
     ``reference``: add reference and split-sum rows (and error numbers) for
     probes with a capture.  ``progress``: a tqdm bar over the probes (on a
     terminal).  ``options`` go to
-    :func:`usd_shexp.preview.render_probe` (``alphas``, ``materials``,
+    :func:`usd_shexp.qa.preview.render_probe` (``alphas``, ``materials``,
     ``resolution``, ``view``, ``splitsum``, ``splitsum_face``, ...).
     A capture that cannot be loaded makes that probe's preview SHE-only and
     is reported as an :class:`Unreadable` too, as is a probe whose render

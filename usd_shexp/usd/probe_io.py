@@ -46,11 +46,11 @@ from types import SimpleNamespace
 import numpy as np
 from pxr import Gf, Sdf, Usd, Vt
 
-from ..plugins import register_plugins
-from ..p_lobe import NO_LOBE, lobe_problem, rounded
-from ..probe import WORKING_SPACE, ShExpProbe, alpha_term_counts
-from ..probe_lights import as_rows, join_lights
-from ..sh import num_coefficients
+from usd_shexp.plugins import register_plugins
+from usd_shexp.model.p_lobe import NO_LOBE, lobe_problem, rounded
+from usd_shexp.model.probe import WORKING_SPACE, ShExpProbe, alpha_term_counts
+from usd_shexp.model.probe_lights import as_rows, join_lights
+from usd_shexp.model.sh import num_coefficients
 
 # -- schema tokens (shared with the bake and the validator) ------------------
 LIGHT_PROBE_API = "ShExpLightProbeAPI"
@@ -353,7 +353,7 @@ def _alpha_terms(prim, time) -> tuple[tuple[int, ...], np.ndarray, int, np.ndarr
 
 def model_constants(prim) -> tuple[tuple[float, float, float], tuple, list[tuple[str, str, str]]]:
     """``((c_p, c_q, c_t), p_lobe, problems)`` (fallbacks 0.5 each, no lobe); ``problems`` as :func:`light_problems`'
-    (kind ``"constant"``): a constant not finite and >= 0, an unsound ``p_lobe`` (:func:`usd_shexp.p_lobe.lobe_problem`)."""
+    (kind ``"constant"``): a constant not finite and >= 0, an unsound ``p_lobe`` (:func:`usd_shexp.model.p_lobe.lobe_problem`)."""
     names = (P_ATTENUATION, Q_ATTENUATION, T_ATTENUATION)
     values = tuple(float(_model_value(prim, name, Sdf.ValueTypeNames.Float)) for name in names)
     problems = [("constant", name, f"band attenuation constant must be finite and >= 0, got {c}")

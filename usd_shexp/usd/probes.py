@@ -8,7 +8,7 @@ Two sources of probe sites, both at a bake time code:
   prim's world-space axis-aligned bounds (see :func:`grid_points`).  A point
   inside geometry or closer than ``shexp:volume:clearance`` to it is moved
   to the nearest free position within a quarter of the spacing
-  (:meth:`usd_shexp.placement.Placement.relocate`: the back-face rule, so
+  (:meth:`usd_shexp.capture.placement.Placement.relocate`: the back-face rule, so
   the open air of a closed room is free), else dropped; the drops are
   counted by reason (``stats`` of :func:`find_probes`).  Generated probes
   are named ``probe_<i>_<j>_<k>`` after their grid indices (zero-padded), so
@@ -33,7 +33,14 @@ from typing import Protocol
 import numpy as np
 from pxr import Gf, Usd, UsdGeom
 
-from .probe_io import LIGHT_PROBE_API, VOLUME_API, CAPTURE, VOLUME_SPACING, VOLUME_CLEARANCE, VOLUME_MAX_PROBES
+from usd_shexp.usd.probe_io import (
+    LIGHT_PROBE_API,
+    VOLUME_API,
+    CAPTURE,
+    VOLUME_SPACING,
+    VOLUME_CLEARANCE,
+    VOLUME_MAX_PROBES,
+)
 
 #: no volume grid may hold more points than this, whatever its shexp:volume:maxProbes
 GRID_LIMIT = 100_000
@@ -78,7 +85,7 @@ class Failure:
 
 
 class Geometry(Protocol):
-    """What volume filling needs from the scene: :class:`usd_shexp.placement.Placement`'s relocation."""
+    """What volume filling needs from the scene: :class:`usd_shexp.capture.placement.Placement`'s relocation."""
 
     def relocate(self, points: np.ndarray, clearance: float, max_shift: float): ...  # -> placement.Relocation
 
@@ -279,7 +286,7 @@ def find_probes(
 ) -> tuple[list[ProbeSite], list[Failure]]:
     """All probe sites of ``stage`` at ``time``, and the prims that cannot be baked.
 
-    ``geometry`` (a :class:`usd_shexp.placement.Placement`, or anything with
+    ``geometry`` (a :class:`usd_shexp.capture.placement.Placement`, or anything with
     a ``placement`` of one, such as a CaptureRenderer) places the volumes'
     grid points; None keeps every grid point (a stage without geometry).
     ``stats``, when given, receives per volume path ``{"grid", "kept",

@@ -11,7 +11,7 @@ the command callbacks, on first use.
 Menu items (command names in parentheses):
 
 * Preview selected probes (``ShExpProbes.preview``): a window with the
-  sphere strips of :mod:`usd_shexp.preview` for every probe the selection
+  sphere strips of :mod:`usd_shexp.qa.preview` for every probe the selection
   stands for (see :func:`usd_shexp.usd.inspect.probes_in_selection`), and
   the per-alpha error table for probes with a capture.
 * Validate selected probes (``ShExpProbes.validate``): the ShExp validators'
@@ -51,7 +51,7 @@ _open_windows: list = []  # keeps non-modal windows alive until closed
 # -- reports (no Qt) -------------------------------------------------------------
 def _library():
     """:mod:`usd_shexp.usd.inspect`, imported on first use (numpy maths, OpenImageIO, the validators)."""
-    from . import inspect
+    from usd_shexp.usd import inspect
 
     return inspect
 

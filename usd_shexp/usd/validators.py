@@ -1,8 +1,8 @@
 """usd-shexp's checks of a stage, as plain functions and as OpenUSD validators.
 
 The checks of positions, files, volumes and domes live in
-:mod:`usd_shexp.usd.scene_checks`, registration in
-:mod:`usd_shexp.usd.validator_registration`.  Every check is a plain function ``check(prim) -> list[Finding]`` (or
+:mod:`usd_shexp.usd.validate.scene_checks`, registration in
+:mod:`usd_shexp.usd.validate.registration`.  Every check is a plain function ``check(prim) -> list[Finding]`` (or
 ``check(stage, prims) -> list[Finding]`` for stage-wide ones), usable
 directly (:func:`check_stage`, what ``usd-shexp validate`` falls back to) and
 registered with ``UsdValidation`` as a Python validator plugin
@@ -47,9 +47,9 @@ error name                              severity  fires when
 ======================================  ========  =================================================
 
 Shader range: ``exp(log PQ)`` (and the tail factor) must not over- or
-underflow a shader's floats, :mod:`usd_shexp.usd.shader_range` (the numbers;
+underflow a shader's floats, :mod:`usd_shexp.usd.validate.shader_range` (the numbers;
 probe lights are not exponentiated and do not count).  The light checks are
-in :mod:`usd_shexp.usd.light_checks`.
+in :mod:`usd_shexp.usd.validate.light_checks`.
 """
 
 from __future__ import annotations
@@ -61,11 +61,19 @@ from typing import Callable
 import numpy as np
 from pxr import Sdf, Usd, Vt
 
-from ..colorspace import is_known
-from ..probe import WORKING_SPACE, ShExpProbe
-from .findings import SEVERITIES, Finding, applied, finding  # noqa: F401  (part of this module's interface)
-from .probes import _traverse, probe_prims  # noqa: F401  (probe_prims: part of this module's interface)
-from .scene_checks import (  # noqa: F401
+from usd_shexp.envmap.colorspace import is_known
+from usd_shexp.model.probe import WORKING_SPACE, ShExpProbe
+from usd_shexp.usd.validate.findings import (  # noqa: F401  (part of this module's interface)
+    SEVERITIES,
+    Finding,
+    applied,
+    finding,
+)
+from usd_shexp.usd.probes import (  # noqa: F401  (probe_prims: part of this module's interface)
+    _traverse,
+    probe_prims,
+)
+from usd_shexp.usd.validate.scene_checks import (
     _int_value,
     check_api_target,
     check_assets,
@@ -75,10 +83,14 @@ from .scene_checks import (  # noqa: F401
     check_volume_grid,
     check_volume_target,
 )
-from .light_checks import ERRORS as LIGHT_ERRORS, check_lights
-from .shader_range import LOG_RANGE, RANGE_RESOLUTION, log_radiance_extent  # noqa: F401  (RANGE_RESOLUTION: re-exported)
-from .validator_registration import register_checks
-from .probe_io import (
+from usd_shexp.usd.validate.light_checks import ERRORS as LIGHT_ERRORS, check_lights
+from usd_shexp.usd.validate.shader_range import (  # noqa: F401  (RANGE_RESOLUTION: re-exported)
+    LOG_RANGE,
+    RANGE_RESOLUTION,
+    log_radiance_extent,
+)
+from usd_shexp.usd.validate.registration import register_checks
+from usd_shexp.usd.probe_io import (
     ALPHA_RANGE,
     CAPTURE,
     LIGHT_POWERS,
@@ -88,8 +100,8 @@ from .probe_io import (
     Q,
     Q_DEGREE,
     VOLUME_API,
-    VOLUME_MAX_PROBES,  # noqa: F401  (re-exported)
-    VOLUME_SPACING,  # noqa: F401
+    VOLUME_MAX_PROBES,
+    VOLUME_SPACING,
     ProbeDataError,
     model_constants,
     read_probe,
@@ -405,7 +417,7 @@ def apply_fixes(stage: Usd.Stage, findings: list[Finding]) -> list[Finding]:
 
 
 def register_with_usd() -> list[str]:
-    """Register :data:`CHECKS` with ``UsdValidation`` (:func:`usd_shexp.usd.validator_registration.register_checks`)."""
+    """Register :data:`CHECKS` with ``UsdValidation`` (:func:`usd_shexp.usd.validate.registration.register_checks`)."""
     return register_checks(CHECKS)
 
 

@@ -1,0 +1,13 @@
+"""Quality assurance and inspection: the protocol, its thresholds and its pictures (pxr-free).
+
+====================  ========================================================
+``protocol``          method.md's QA protocol: sphere renders against exact quadrature
+``thresholds``        when a stage's reflection QA counts as failed
+``preview``           sphere strips of probes across roughness, as one PNG
+``preview_captures``  a preview's per-capture work (reference terms, split-sum), cached
+``report_html``       the HTML report of ``usd-shexp validate --report``
+====================  ========================================================
+
+Reading probes off a stage for these is :mod:`usd_shexp.usd.inspect` and
+:mod:`usd_shexp.usd.validate`.
+"""
