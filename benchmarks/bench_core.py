@@ -3,7 +3,7 @@
 Usage:  python benchmarks/bench_core.py [--hdri DIR] [--presets default,talk] [--quick] [--separate]
                                         [--cache DIR] [--resolution 32] [--repeats 5] [--json OUT]
 
-For every HDRI in DIR (default ../shared/hdri) the face-64 cube capture a bake
+For every HDRI in DIR (default samples/hdri) the face-64 cube capture a bake
 writes is fitted with each fit preset (:meth:`usd_shexp.fitting.fit.FitSettings.preset`:
 ``default`` is the measured model, ``talk`` the talk's) and compared by the
 sphere-render protocol (14 views, ``resolution`` pixels, 6 alphas, dielectric
@@ -297,7 +297,7 @@ def print_section(rows, presets, key, base_key, summary, tag, title) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--hdri", default=str(ROOT.parent / "shared" / "hdri"))
+    ap.add_argument("--hdri", default=str(ROOT / "samples" / "hdri"))
     ap.add_argument("--presets", default="default,talk", help="comma-separated FitSettings presets to compare")
     ap.add_argument("--resolution", type=int, default=32, help="sphere render size (protocol: 32)")
     ap.add_argument("--repeats", type=int, default=5, help="fit timing repeats (median)")

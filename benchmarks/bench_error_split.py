@@ -2,7 +2,7 @@
 
 Usage:  python benchmarks/bench_error_split.py [--hdri DIR] [--alphas 0.25,0.36]
 
-For each HDRI of DIR (default ../shared/hdri) as a face-64 cube, the default fit
+For each HDRI of DIR (default samples/hdri) as a face-64 cube, the default fit
 (with its probe lights) and a face-128 split-sum chain of the residual it saw
 plus the same lights, on the QA protocol's sphere samples (14 views x 32 px):
 the MSE ratio, the share of each method's squared error in each quarter of
@@ -35,7 +35,7 @@ BANDS = [(0.0, 0.25), (0.25, 0.5), (0.5, 0.75), (0.75, 1.01)]
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--hdri", default=str(ROOT.parent / "shared" / "hdri"))
+    ap.add_argument("--hdri", default=str(ROOT / "samples" / "hdri"))
     ap.add_argument("--alphas", default="0.25,0.36")
     args = ap.parse_args(argv)
     alphas = tuple(float(a) for a in args.alphas.split(","))

@@ -5,7 +5,7 @@ Usage:  python benchmarks/bench_fit.py [--hdri FILE] [--presets default,talk] [-
                                        [--prefilter-face 32] [--json OUT]
 
 The capture (a face-64 cube of FILE, default the first HDRI in
-../shared/hdri) is in memory before the clock starts; the probe-independent
+samples/hdri) is in memory before the clock starts; the probe-independent
 tables (:class:`usd_shexp.fitting.fit.Fitter`) are built once per preset and not
 timed.  Every preset is timed in the same run, interleaved per repeat, so
 the ratios between them hold on a busy machine even where the absolute times
@@ -164,7 +164,7 @@ def report(label: str, result: dict, batches: list[int]) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--hdri", help="environment file (default: the first .exr in ../shared/hdri)")
+    ap.add_argument("--hdri", help="environment file (default: the first .exr in samples/hdri)")
     ap.add_argument("--presets", default="default,talk")
     ap.add_argument("--batches", default="1,64,256")
     ap.add_argument("--repeats", type=int, default=5)
@@ -176,7 +176,7 @@ def main(argv=None) -> int:
     if args.hdri:
         path = Path(args.hdri)
     else:
-        found = sorted((ROOT.parent / "shared" / "hdri").glob("*.exr"))
+        found = sorted((ROOT / "samples" / "hdri").glob("*.exr"))
         if not found:
             print(f"no .exr files in {ROOT.parent / 'shared' / 'hdri'}; pass --hdri FILE", file=sys.stderr)
             return 2

@@ -55,7 +55,7 @@ from usd_shexp.usd.bake import BakeOptions, bake_stage  # noqa: E402
 from usd_shexp.usd.probe_io import P, P_ALPHA, Q, Q_ALPHA, T  # noqa: E402
 from usd_shexp.usd.probes import grid_points  # noqa: E402
 
-HDRI = os.path.join(os.path.dirname(HERE), "..", "shared", "hdri", "courtyard.exr")
+HDRI = os.path.join(os.path.dirname(HERE), "samples", "hdri", "courtyard.exr")
 STREET = 4.0  # grid spacing along x and z (m)
 STOREY = 1.5  # grid spacing along y (m)
 CLEAR = 0.6  # building faces keep this far from the grid lines

@@ -8,7 +8,8 @@ import pytest
 from usd_shexp import Environment
 from usd_shexp.envmap import cubemap
 
-HDRI = Path(__file__).resolve().parents[1].parent / "shared" / "hdri"
+#: The project's real HDRIs (CC0, shipped in the repository: samples/hdri/README.md).
+HDRI = Path(__file__).resolve().parents[1] / "samples" / "hdri"
 
 
 def sun_and_sky(face: int = 32) -> Environment:
@@ -24,8 +25,7 @@ def sun_and_sky(face: int = 32) -> Environment:
 
 def hdri(name: str) -> Environment:
     path = HDRI / f"{name}.exr"
-    if not path.exists():
-        pytest.skip(f"real HDRI {path} is not available (a fresh clone has no ../shared/hdri)")
+    assert path.is_file(), f"{path} is missing: the HDRIs ship with the repository (samples/hdri)"
     with pytest.warns(UserWarning) if name == "courtyard" else _nothing():
         return Environment.load(path)
 

@@ -1,4 +1,6 @@
-"""The package's shape (issue 14): no import cycles, few function-local imports, small files, one probe codec.
+"""The package's shape (issues 14, 22): subpackages that follow the pipeline, no import cycles
+(function-local imports included), function-local imports only where they buy something,
+small files and packages, pxr only on the USD side, one probe codec.
 
 Parses every module of ``usd_shexp`` with :mod:`ast` (nothing is imported),
 so these hold for the source as written, whatever is installed.
@@ -15,6 +17,10 @@ PACKAGE = Path(__file__).resolve().parents[1] / "usd_shexp"
 #: cost about a second at import, so they load on first use; usdview and plain commands never pay it)
 MAX_LOCAL_IMPORTS = 8
 MAX_LINES = 450
+#: modules a subpackage may hold besides its ``__init__`` (issue 22: "no subpackage over about 12")
+MAX_PACKAGE_MODULES = 12
+#: where ``pxr`` may be imported: the USD side, the commands, and the plugin registration
+PXR_ALLOWED = ("usd_shexp.usd", "usd_shexp.commands", "usd_shexp.plugins")
 #: the module that names the probe attributes on a prim (the codec's token table)
 CODEC = "usd_shexp.usd.probe_io"
 
@@ -89,8 +95,13 @@ def _is_type_checking(test: ast.AST) -> bool:
     )
 
 
-def _graph() -> dict[str, set[str]]:
-    graph = {m: _imports(m)[0] for m in MODULES}
+def _graph(local: bool = True) -> dict[str, set[str]]:
+    """Module -> project modules it imports; with ``local``, function-local imports count too
+    (they run on first call, and a cycle through them is still a cycle)."""
+    graph = {}
+    for m in MODULES:
+        top, inner = _imports(m)
+        graph[m] = top | ({t for _, t in inner} if local else set())
     # importing a submodule runs its package's __init__ first
     for m in MODULES:
         parent = m.rpartition(".")[0]
@@ -144,23 +155,95 @@ def test_no_import_cycles():
     assert cycle is None, "import cycle among the package's modules: " + " -> ".join(cycle)
 
 
-def test_maths_core_imports_no_usd_module():
-    core = [m for m in MODULES if m.count(".") == 1 and not _is_package(m)]
-    for module in core:
+def _imports_pxr(module: str) -> list[int]:
+    """Lines of ``module`` that import ``pxr`` (at any depth)."""
+    tree = ast.parse(MODULES[module].read_text())
+    lines = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import) and any(a.name.split(".")[0] == "pxr" for a in node.names):
+            lines.append(node.lineno)
+        elif isinstance(node, ast.ImportFrom) and not node.level and (node.module or "").split(".")[0] == "pxr":
+            lines.append(node.lineno)
+    return lines
+
+
+def _on_usd_side(module: str) -> bool:
+    return any(module == p or module.startswith(p + ".") for p in PXR_ALLOWED)
+
+
+def test_pxr_only_on_the_usd_side():
+    """The maths core (model, envmap, capture, fitting, baselines, qa, export) imports neither pxr nor usd_shexp.usd."""
+    for module in MODULES:
+        if _on_usd_side(module) or module in ("usd_shexp.cli", "usd_shexp.__main__"):
+            continue
         top, local = _imports(module)
         usd = sorted({t for t in top | {t for _, t in local} if t.startswith("usd_shexp.usd")})
-        if module in ("usd_shexp.cli", "usd_shexp.__main__"):
-            continue
         assert not usd, f"{module} (maths core) imports {usd}"
+        assert not _imports_pxr(module), f"{module} (maths core) imports pxr on lines {_imports_pxr(module)}"
+
+
+def test_the_pxr_rule_sees_an_import():
+    assert _imports_pxr("usd_shexp.usd.probe_io"), "probe_io imports pxr: the rule's parser must see it"
+    assert not _imports_pxr("usd_shexp.model.sh")
+
+
+def test_local_import_cycles_count():
+    """A cycle closed only through a function-local import is found (prefilter_kernel <-> splitsum was one)."""
+    assert _cycle({"a": {"b"}, "b": set()}) is None
+    graph = _graph(local=True)
+    assert set(graph["usd_shexp.baselines.splitsum"]) >= {"usd_shexp.baselines.prefilter_kernel"}
+
+
+def _packages() -> dict[str, list[str]]:
+    out: dict[str, list[str]] = {}
+    for m in MODULES:
+        if not _is_package(m):
+            out.setdefault(m.rpartition(".")[0], []).append(m)
+    return out
+
+
+def test_no_package_over_the_module_limit():
+    big = {pkg: len(mods) for pkg, mods in _packages().items() if len(mods) > MAX_PACKAGE_MODULES}
+    assert not big, f"packages over {MAX_PACKAGE_MODULES} modules: {big}"
+
+
+def test_every_package_init_maps_its_modules():
+    """Each subpackage's ``__init__`` docstring is its map: it names every module and subpackage in it."""
+    for pkg, mods in _packages().items():
+        doc = ast.get_docstring(ast.parse(MODULES[pkg].read_text())) or ""
+        children = [m.rpartition(".")[2] for m in mods if m.rpartition(".")[2] not in ("__main__",)]
+        children += [m.rpartition(".")[2] for m in MODULES if _is_package(m) and m.rpartition(".")[0] == pkg]
+        missing = [c for c in children if f"``{c}" not in doc and f":mod:`.{c}`" not in doc]
+        assert not missing, f"{MODULES[pkg]}: its docstring map does not name {missing}"
+
+
+def _local_import_sites() -> list[tuple[str, int, str]]:
+    return [(m, line, t) for m in MODULES for line, t in _imports(m)[1]]
+
+
+def _says_why(module: str, line: int) -> bool:
+    lines = MODULES[module].read_text().splitlines()
+    return "#" in lines[line - 1] or lines[line - 2].strip().startswith("#")
+
+
+def _is_kernel(target: str) -> bool:
+    return target.rsplit(".", 1)[-1].endswith(("_kernel", "_kernels")) or target.endswith(".embree_packets")
+
+
+def test_function_local_imports_of_project_modules_say_why():
+    """Only where they buy something (a compiled kernel's numba import, a command's pxr for --help,
+    usdview's start-up), and each with its reason in a comment on the line or the line above."""
+    silent = sorted({f"{MODULES[m].relative_to(PACKAGE.parent)}:{line} imports {t}"
+                     for m, line, t in _local_import_sites() if not _says_why(m, line)})
+    assert not silent, "function-local imports without a reason:\n  " + "\n  ".join(silent)
 
 
 def test_few_function_local_imports_of_project_modules():
-    local = [(MODULES[m].relative_to(PACKAGE.parent), line, t) for m in MODULES for line, t in _imports(m)[1]]
-    kernel_lines = {(p, line) for p, line, t in local if t.rsplit(".", 1)[-1].endswith(("_kernel", "_kernels"))}
-    local = [(p, line, t) for p, line, t in local if (p, line) not in kernel_lines]
-    listing = "\n".join(f"  {path}:{line} imports {t}" for path, line, t in local)
-    assert len({(p, line) for p, line, _ in local}) <= MAX_LOCAL_IMPORTS, (
-        f"{len(local)} function-local imports of project modules (at most {MAX_LOCAL_IMPORTS}):\n{listing}"
+    sites = {(m, line) for m, line, t in _local_import_sites() if not _is_kernel(t)}
+    listing = "\n".join(f"  {MODULES[m].relative_to(PACKAGE.parent)}:{line}" for m, line in sorted(sites))
+    assert len(sites) <= MAX_LOCAL_IMPORTS, (
+        f"{len(sites)} function-local imports of project modules besides compiled kernels "
+        f"(at most {MAX_LOCAL_IMPORTS}):\n{listing}"
     )
 
 

@@ -7,6 +7,7 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 
+from conftest import SHARED_ASSETS
 from usd_shexp import Environment
 from usd_shexp.envmap import cubemap
 from usd_shexp.envmap import latlong
@@ -289,8 +290,9 @@ def test_mcusd_dome_texture_is_stretched_not_refused():
 
     from usd_shexp.usd.scene.dome import dome_lights
 
-    path = Path(__file__).resolve().parents[2] / "shared" / "assets" / "McUsd" / "McUsd.usda"
-    assert path.is_file(), f"{path}: the shared McUsd asset is missing"
+    path = SHARED_ASSETS / "McUsd" / "McUsd.usda"
+    if not path.is_file():
+        pytest.skip(f"{path}: the public USD assets are not beside this checkout (CI has them; a clone does not)")
     with pytest.warns(UserWarning, match="128 x 128 is not twice as wide as tall") as caught:
         (dome,) = dome_lights(Usd.Stage.Open(str(path)))
     assert len([w for w in caught if "twice as wide" in str(w.message)]) == 1

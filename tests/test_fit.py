@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from envs import sun_and_sky
+from envs import HDRI, sun_and_sky
 from usd_shexp import Environment, fit, reflectance
 from usd_shexp.qa import protocol as qa
 from usd_shexp.fitting.fit import DARK_E0, TALK, Fitter, FitSettings, get_fitter
@@ -127,13 +127,11 @@ def test_fit_function_shares_tables_between_calls():
     assert get_fitter(FitSettings(samples=512, target_face=16)) is get_fitter(FitSettings(samples=512, target_face=16))
 
 
-#: The project's real HDRIs, found from this file: <checkout>/../shared/hdri.
-HDRI = Path(__file__).resolve().parents[2] / "shared" / "hdri"
 
 
 def test_she_beats_split_sum_at_every_roughness_on_a_real_hdri(fitter):
     path = HDRI / "night.exr"
-    assert path.is_file(), f"{path} is missing: the QA HDRIs live in ../shared/hdri beside the checkout"
+    assert path.is_file(), f"{path} is missing: the QA HDRIs ship with the repository (samples/hdri)"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # negative texels clamped
         env = Environment.load(path)

@@ -523,3 +523,25 @@ def test_a_probe_without_light_attributes_passes(tmp_path):
     stage.Save()
     assert len(prim.GetAttribute(LIGHT_POWERS).Get()) == 0
     assert direct_findings(stage) == [] and registry_findings(stage) == []
+
+
+def test_a_tail_factor_past_float16_alone_is_a_float16_warning(tmp_path):
+    """A half-float shader takes exp(log T) too: a tail whose exponent passes log(65504) = 11.09 while
+    log PQ stays near log 0.5 is a float16 warning (and no float32 error: 25.4 < 88.7)."""
+    y00 = 1.0 / (2.0 * math.sqrt(math.pi))
+    base = good_probe()
+    t = np.zeros((4, 3))
+    t[0] = 12.0 / y00  # log T = 12 (g_0 = 1), PQ T: 12 + log 0.5
+    probe = ShExpProbe(p=base.p, q=base.q, t=t, t_degree=1, attenuation=(0.25, 0.1, 0.0), samples=512,
+                       lights=GOOD_LIGHTS)
+    lo, hi = v.log_radiance_extent(probe)
+    assert hi == pytest.approx(12.0, rel=1e-6) and lo < 0.0
+    stage = good_stage(tmp_path)
+    write_probe(probe, stage.GetPrimAtPath("/World/Probe"))
+    stage.Save()
+    assert direct_findings(stage) == [("ShExpFloat16Range", "/World/Probe", P, "warning")]
+    t[0] = 9.0 / y00  # log T = 9: inside float16 as well
+    write_probe(ShExpProbe(p=base.p, q=base.q, t=t, t_degree=1, attenuation=(0.25, 0.1, 0.0), samples=512,
+                           lights=GOOD_LIGHTS), stage.GetPrimAtPath("/World/Probe"))
+    stage.Save()
+    assert direct_findings(stage) == []

@@ -1,10 +1,10 @@
-"""One split-sum prefiltered level, compiled: :func:`usd_shexp.baselines.splitsum.prefilter_level` in one pass.
+"""One split-sum prefiltered level, compiled: :func:`usd_shexp.baselines.prefilter.prefilter_level` in one pass.
 
 For every texel direction ``N`` of the level (frame ``t, b`` of
 :func:`usd_shexp.model.sampling.tangent_frames`) and every GGX sample ``j`` of
-:func:`usd_shexp.baselines.splitsum.level_samples` (local direction ``l_j``, weight
+:func:`usd_shexp.baselines.prefilter.level_samples` (local direction ``l_j``, weight
 ``n.l_j``, source lod split into a base level ``k_j`` and a fraction
-``f_j``; :func:`usd_shexp.baselines.splitsum.level_setup`)::
+``f_j``; :func:`usd_shexp.baselines.prefilter.level_setup`)::
 
     d_j  = l_jx t + l_jy b + l_jz N
     C(N) = sum_j n.l_j ((1 - f_j) L_k_j(d_j) + f_j L_k_j+1(d_j)) / sum_j n.l_j
@@ -22,6 +22,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from usd_shexp.baselines.prefilter import level_setup
 from usd_shexp.envmap.cube_kernels import cube_bilinear, padded_levels
 
 
@@ -65,9 +66,7 @@ def _prefilter(flat, bases, sizes, normals, tang, bitan, local, w_lo, w_hi, leve
 
 def prefilter_level(source, face: int, alpha: float, samples: int) -> np.ndarray:
     """One prefiltered level ``(6, face, face, 3)`` float32 from a cube ``source``: the values of
-    :func:`usd_shexp.baselines.splitsum.prefilter_level` up to float64 rounding."""
-    from usd_shexp.baselines.splitsum import level_setup
-
+    :func:`usd_shexp.baselines.prefilter.prefilter_level` up to float64 rounding."""
     local, weight, normals, t, b, base, frac = level_setup(source, face, alpha, samples)
     w_hi = np.where(base < source.max_lod, weight * frac, 0.0)
     flat, bases, sizes = padded_levels(source)

@@ -141,7 +141,7 @@ def texel_order(layout: str, shape: tuple[int, ...]) -> np.ndarray:
     :data:`usd_shexp.baselines.quadrature_kernel.BLOCK` consecutive texels a compact patch
     (``TILE`` rows x ``BLOCK / TILE`` columns of a lat-long or of one cube face), so
     that a block below a sample's horizon can be skipped whole."""
-    from usd_shexp.baselines.quadrature_kernel import BLOCK
+    from usd_shexp.baselines.quadrature_kernel import BLOCK  # numba: loaded with the first quadrature
 
     grid = (1,) + tuple(shape) if layout != CUBE else tuple(shape)
     face, row, col = np.meshgrid(*(np.arange(s) for s in grid), indexing="ij")

@@ -27,44 +27,19 @@ the DFG LUT (:mod:`usd_shexp.model.brdf`).
 from __future__ import annotations
 
 import os
-from functools import lru_cache
 
 import numpy as np
 
 from usd_shexp.envmap import cubemap
 from usd_shexp.atomic_write import atomic_path
-from usd_shexp.model.brdf import dfg_table, ggx_d, ggx_sample_half_vectors
+from usd_shexp.model.brdf import dfg_table, ggx_d
 from usd_shexp.envmap.environment import CUBE, Environment
 from usd_shexp.model.probe import broadcast_inputs, reflect_frame
-from usd_shexp.model.sampling import (  # noqa: F401  (hammersley: part of this module's interface)
-    hammersley,
-    tangent_frames,
-)
+from usd_shexp.model.sampling import hammersley  # noqa: F401  (part of this module's interface)
+from usd_shexp.baselines.prefilter import level_samples, prefilter_level  # noqa: F401  (part of this module's interface)
 
 #: Bytes per texel of the supported encodings.
 BYTES_PER_TEXEL = {"rgba16f": 8, "rgb16f": 6, "bc6h": 1}
-#: Texels per prefiltering batch (bounds the working set).
-BATCH_SAMPLES = 1 << 21
-
-
-@lru_cache(maxsize=64)
-def level_samples(alpha: float, samples: int, source_face: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Local-frame sample directions ``(S', 3)``, weights ``n.l`` and source lods.
-
-    ``N = +Z``; samples with ``n.l <= 0`` are dropped.  Shared by every texel
-    of a level.
-    """
-    u = hammersley(samples)
-    h = ggx_sample_half_vectors(u[:, 0], u[:, 1], max(alpha, 1e-6))
-    nh = h[:, 2]
-    l = 2.0 * nh[:, None] * h - np.array([0.0, 0.0, 1.0])
-    nl = l[:, 2]
-    keep = nl > 0
-    pdf = ggx_d(nh, max(alpha, 1e-6)) / 4.0
-    omega_s = 1.0 / (samples * pdf)
-    omega_p = 4.0 * np.pi / (6.0 * source_face * source_face)
-    lod = np.maximum(0.0, 0.5 * np.log2(omega_s / omega_p) + 1.0)
-    return l[keep], nl[keep], lod[keep]
 
 
 def capture_face(env: Environment, largest: int = 128) -> int:
@@ -80,45 +55,6 @@ def chain_levels(face_size: int) -> int:
     if face_size < 1 or face_size & (face_size - 1):
         raise ValueError(f"split-sum face size must be a power of two, got {face_size}")
     return int(np.log2(face_size)) + 1
-
-
-def level_setup(source: Environment, face: int, alpha: float, samples: int):
-    """What prefiltering one level reads besides the source's pixels: ``local, weight`` of
-    :func:`level_samples`, the level's texel ``normals (T, 3)`` and frames ``t, b``, and per
-    sample its source ``base`` level and ``frac`` toward the next (also :mod:`usd_shexp.baselines.prefilter_kernel`'s)."""
-    local, weight, lod = level_samples(float(alpha), samples, source.shape[1])
-    normals = cubemap.texel_directions(face).reshape(-1, 3)
-    t, b = tangent_frames(normals)
-    lod = np.minimum(lod, source.max_lod)
-    base = np.minimum(np.floor(lod).astype(np.int64), max(source.max_lod - 1, 0))
-    frac = np.clip(lod - base, 0.0, 1.0)
-    return local, weight, normals, t, b, base, frac
-
-
-def prefilter_level(source: Environment, face: int, alpha: float, samples: int) -> np.ndarray:
-    """One prefiltered level ``(6, face, face, 3)`` float32 from a cube ``source``."""
-    local, weight, normals, t, b, base, frac = level_setup(source, face, alpha, samples)
-    groups = [(lv, np.flatnonzero(base == lv)) for lv in np.unique(base)]
-    out = np.zeros((normals.shape[0], 3))
-    batch = max(1, BATCH_SAMPLES // max(local.shape[0], 1))
-    for start in range(0, normals.shape[0], batch):
-        sl = slice(start, start + batch)
-        for lv, idx in groups:
-            loc = local[idx]
-            dirs = (
-                loc[None, :, 0:1] * t[sl, None, :]
-                + loc[None, :, 1:2] * b[sl, None, :]
-                + loc[None, :, 2:3] * normals[sl, None, :]
-            ).reshape(-1, 3)
-            coords = cubemap.direction_to_face(dirs)
-            w_lo = np.tile(weight[idx] * (1.0 - frac[idx]), dirs.shape[0] // idx.size)
-            rad = source.cube_bilinear(int(lv), *coords) * w_lo[:, None]
-            if lv < source.max_lod:
-                w_hi = np.tile(weight[idx] * frac[idx], dirs.shape[0] // idx.size)
-                rad += source.cube_bilinear(int(lv) + 1, *coords) * w_hi[:, None]
-            out[sl] += rad.reshape(-1, idx.size, 3).sum(axis=1)
-    out /= weight.sum()
-    return out.reshape(6, face, face, 3).astype(np.float32)
 
 
 class SplitSum:

@@ -1,4 +1,6 @@
-"""The ``usd-shexp`` sub-commands, one module each (``register(subparsers)``).
+"""The ``usd-shexp`` sub-commands, one module each (``register(subparsers)``):
+``bake``, ``validate``, ``preview``, ``export``; options, progress and summaries
+only, over the library calls that do the work.
 
 Shared by every command: :class:`UsageError` (bad input a user can fix,
 reported on stderr with exit code 2; it lives here, not in

@@ -33,7 +33,7 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from usd_shexp.usd.export_stage import ExportError, export_stage
+    from usd_shexp.usd.export_stage import ExportError, export_stage  # pxr: not for --help
 
     try:
         summary = export_stage(args.stage, args.output, dtype=args.dtype)

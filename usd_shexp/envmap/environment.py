@@ -19,9 +19,7 @@ from functools import cached_property, lru_cache
 
 import numpy as np
 
-from usd_shexp.envmap import colorspace
-from usd_shexp.envmap import cubemap
-from usd_shexp.envmap import latlong
+from usd_shexp.envmap import colorspace, cubemap, latlong
 from usd_shexp.envmap.latlong import stretch_latlong
 from usd_shexp.atomic_write import atomic_path
 
@@ -425,7 +423,7 @@ class Environment:
                 if m.shape[0] == height:
                     return Environment(m, LATLONG, self.source)
         else:  # a cube: the same resampling, compiled (usd_shexp.envmap.cube_kernels)
-            from usd_shexp.envmap.cube_kernels import cube_to_latlong
+            from usd_shexp.envmap.cube_kernels import cube_to_latlong  # numba: compiled on first use
 
             return Environment(cube_to_latlong(self, height, supersample), LATLONG, self.source)
         return Environment(self._resample(LATLONG, (height, 2 * height), supersample), LATLONG, self.source)

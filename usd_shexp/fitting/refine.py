@@ -48,7 +48,7 @@ TABLE_MIN_PROBLEMS = 48
 def kernels():
     """:mod:`usd_shexp.fitting.refine_kernels`, imported on first use (numba, and the scipy it loads, cost a
     second at import: usdview and the commands that never fit do not pay it)."""
-    from usd_shexp.fitting import refine_kernels
+    from usd_shexp.fitting import refine_kernels  # numba: see the docstring
 
     return refine_kernels
 

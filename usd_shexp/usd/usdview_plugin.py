@@ -51,7 +51,7 @@ _open_windows: list = []  # keeps non-modal windows alive until closed
 # -- reports (no Qt) -------------------------------------------------------------
 def _library():
     """:mod:`usd_shexp.usd.inspect`, imported on first use (numpy maths, OpenImageIO, the validators)."""
-    from usd_shexp.usd import inspect
+    from usd_shexp.usd import inspect  # not at usdview's start-up: see the docstring
 
     return inspect
 
