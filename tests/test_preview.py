@@ -316,7 +316,7 @@ def test_cli_usage_errors(probe_stage, tmp_path, capsys, extra, message):
 
 def test_cli_missing_stage(tmp_path, capsys):
     assert main(["preview", str(tmp_path / "missing.usda"), "-o", str(tmp_path / "x.png")]) == 2
-    assert "does not exist" in capsys.readouterr().err
+    assert "no such stage file" in capsys.readouterr().err
 
 
 # -- usdview plugin --------------------------------------------------------------------

@@ -32,6 +32,7 @@ from functools import lru_cache
 import numpy as np
 
 from usd_shexp.envmap import cubemap
+from usd_shexp.envmap.image_file import ImageFileError, open_image
 from usd_shexp.atomic_write import atomic_path
 from usd_shexp.model.brdf import dfg_table, ggx_d, ggx_sample_half_vectors
 from usd_shexp.envmap.environment import CUBE, Environment
@@ -307,28 +308,27 @@ class SplitSum:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "SplitSum":
-        """Read a chain written by :meth:`save` (or any mipmapped cube EXR)."""
+        """Read a chain written by :meth:`save` (or any mipmapped cube EXR); ``path``: a file or an asset name
+        (:mod:`usd_shexp.envmap.image_file`)."""
         import OpenImageIO as oiio
 
         path = os.fspath(path)
-        inp = oiio.ImageInput.open(path)
-        if inp is None:
-            raise ValueError(f"{path}: cannot read split-sum texture: {oiio.geterror()}")
         levels = []
         try:
-            count = inp.spec().get_int_attribute("shexp:splitsum:levels", 0)
-            k = 0
-            while inp.seek_subimage(0, k):
-                spec = inp.spec()
-                if spec.height != 6 * spec.width or (count and k >= count):
-                    break
-                px = inp.read_image(0, k, 0, 3, oiio.FLOAT)
-                if px is None:
-                    raise ValueError(f"{path}: damaged MIP level {k}: {inp.geterror()}")
-                levels.append(cubemap.from_image(np.asarray(px, dtype=np.float32).reshape(spec.height, spec.width, 3)))
-                k += 1
-        finally:
-            inp.close()
+            with open_image(path) as inp:
+                count = inp.spec().get_int_attribute("shexp:splitsum:levels", 0)
+                k = 0
+                while inp.seek_subimage(0, k):
+                    spec = inp.spec()
+                    if spec.height != 6 * spec.width or (count and k >= count):
+                        break
+                    px = inp.read_image(0, k, 0, 3, oiio.FLOAT)
+                    if px is None:
+                        raise ValueError(f"{path}: damaged MIP level {k}: {inp.geterror()}")
+                    levels.append(cubemap.from_image(np.asarray(px, dtype=np.float32).reshape(spec.height, spec.width, 3)))
+                    k += 1
+        except ImageFileError as exc:
+            raise ValueError(f"split-sum texture {exc}") from None
         if not levels:
             raise ValueError(f"{path}: not a cube map (expected F x 6F faces)")
         return cls(levels)

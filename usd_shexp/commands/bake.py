@@ -10,13 +10,15 @@ import sys
 from usd_shexp.fitting.fit import PRESETS, FitSettings
 from usd_shexp.usd.bake.report import BakeOptions
 from usd_shexp.usd.diagnostics import classify
-from usd_shexp.commands import UsageError, add_settings
+from usd_shexp.commands import UsageError, add_overwrite_option, add_settings
 
 _D = FitSettings()  # the default preset, for --help
 
 EPILOG = """exit codes: 0 every probe baked; 1 some probes failed (the others are written,
 unless --strict) or a worker was lost (nothing written); 2 usage, input or I/O error
-(stage does not open, no probes, output not writable or locked by another bake,
+(stage does not open, no probes, output not writable or locked by another bake, the
+output layer, its captures folder or journal would replace a file the stage uses
+(--overwrite-stage-files allows that, except over one of the stage's layers),
 scheduler unreachable, disk full mid-bake: temporary files are removed);
 130 interrupted (nothing written).  An interrupted bake keeps its finished chunks
 in .OUT.journal/: rerun with --incremental to continue.
@@ -61,6 +63,7 @@ def register(subparsers) -> None:
                      help="cube face the capture is resampled to (area-averaged) before the fit's target "
                           f"integrals (default: the preset's: {_D.target_face})")
     p.add_argument("--json", action="store_true", help="print a machine-readable summary on stdout")
+    add_overwrite_option(p)
     p.set_defaults(func=run)
 
 
@@ -110,7 +113,8 @@ def run(args) -> int:
         bar.update(1)
 
     try:
-        report = bake_stage(args.stage, args.output, options, progress=progress)
+        report = bake_stage(args.stage, args.output, options, progress=progress,
+                            overwrite_stage_files=args.overwrite_stage_files)
     except BakeInputError as exc:
         raise UsageError(str(exc)) from None
     except ValueError as exc:  # invalid fit settings (degrees, sample count)

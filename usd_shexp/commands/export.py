@@ -7,12 +7,13 @@ from __future__ import annotations
 
 import json
 
-from usd_shexp.commands import UsageError
+from usd_shexp.commands import UsageError, add_overwrite_option
 
 EPILOG = """Writes DIR/probes.shexp (the probe buffer), DIR/probes.json (the manifest),
 DIR/dfg.f32 and DIR/dfg.exr (the DFG table) and DIR/shexp.glsl (the reference decoder),
 all at once: on any error nothing is written.  Exit codes: 0 written; 2 usage or input
-error (stage does not open, no baked probes, unbaked probes, output not writable)."""
+error (stage does not open, no baked probes, unbaked probes, output not writable, a
+bundle file would replace a file the stage uses; --overwrite-stage-files allows that)."""
 
 
 def register(subparsers) -> None:
@@ -29,6 +30,7 @@ def register(subparsers) -> None:
     p.add_argument("--dtype", choices=("float16", "float32"), default="float16",
                    help="scalar type of the coefficients (default: float16)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    add_overwrite_option(p)
     p.set_defaults(func=run)
 
 
@@ -36,7 +38,8 @@ def run(args) -> int:
     from usd_shexp.usd.export_stage import ExportError, export_stage
 
     try:
-        summary = export_stage(args.stage, args.output, dtype=args.dtype)
+        summary = export_stage(args.stage, args.output, dtype=args.dtype,
+                               overwrite_stage_files=args.overwrite_stage_files)
     except ExportError as exc:
         raise UsageError(str(exc)) from None
     if args.json:

@@ -5,7 +5,6 @@
 from __future__ import annotations
 
 import json
-import os
 import sys
 
 from usd_shexp.envmap.capture_cache import ArrayCache, default_dir
@@ -13,13 +12,16 @@ from usd_shexp.qa.preview import VIEWS, compose, format_error_table, legend_path
 from usd_shexp.qa.preview_captures import precompute
 from usd_shexp.task_pool import default_jobs
 from usd_shexp.qa.protocol import MATERIALS, QA_ALPHAS
-from usd_shexp.commands import UsageError
+from usd_shexp.usd.stage_files import check_outputs
+from usd_shexp.usd.stage_io import open_stage
+from usd_shexp.commands import UsageError, add_overwrite_option
 
 EPILOG = """Writes the PNG and, beside it, a JSON legend (<stem>.json: tile positions,
 exposures, error numbers).  Exit codes: 0 every requested probe previewed; 1 some
 probes could not be read (the others are in the preview) or a capture could not be
 loaded; 2 usage or input error (stage does not open, a --prim is not a probe, no
-probes, output not writable)."""
+probes, output not writable, the PNG or its legend is a file the stage uses: a
+texture, a layer, a capture; --overwrite-stage-files allows that)."""
 
 
 def register(subparsers) -> None:
@@ -57,21 +59,8 @@ def register(subparsers) -> None:
                         "(default: one per CPU)")
     p.add_argument("--time", type=float, default=None, help="time code (default: the default time)")
     p.add_argument("--json", action="store_true", help="print the legend (layout, exposures, errors) on stdout")
+    add_overwrite_option(p)
     p.set_defaults(func=run)
-
-
-def _open_stage(path: str):
-    from pxr import Tf, Usd
-
-    if not os.path.isfile(path):
-        raise UsageError(f"{path}: stage file does not exist")
-    try:
-        stage = Usd.Stage.Open(path)
-    except Tf.ErrorException as exc:
-        raise UsageError(f"{path}: cannot open stage: {str(exc).strip()}") from None
-    if stage is None:
-        raise UsageError(f"{path}: cannot open stage")
-    return stage
 
 
 def _probe_prims(stage, args, inspect) -> list:
@@ -106,7 +95,9 @@ def run(args) -> int:
     if not args.output.lower().endswith(".png"):
         raise UsageError(f"-o {args.output}: the preview is a PNG; name a .png file")
     materials = {m: MATERIALS[m] for m in dict.fromkeys(args.material or MATERIALS)}
-    stage = _open_stage(args.stage)
+    stage = open_stage(args.stage, UsageError)
+    check_outputs(stage, [args.output, str(legend_path(args.output))], overwrite=args.overwrite_stage_files,
+                  error=UsageError)  # before the renders: nothing is written over a file the stage uses
     prims = _probe_prims(stage, args, inspect)
     time = Usd.TimeCode.Default() if args.time is None else Usd.TimeCode(args.time)
     cache = ArrayCache(None if args.no_cache else default_dir())

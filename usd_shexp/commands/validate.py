@@ -11,7 +11,7 @@ import sys
 from usd_shexp.qa.report_html import write_report
 from usd_shexp.qa.thresholds import DEFAULT_MAX_MSE_RATIO, DEFAULT_MIN_WIN_RATE, Thresholds
 from usd_shexp.usd.validate.settings import QASettings
-from usd_shexp.commands import UsageError, add_settings
+from usd_shexp.commands import UsageError, add_overwrite_option, add_settings
 
 #: QA cost defaults, stated once in QASettings (a module without pxr, which ``--help`` should not wait for).
 DEFAULT_QA_SAMPLE = QASettings().sample
@@ -20,7 +20,9 @@ DEFAULT_QA_RESOLUTION = QASettings().resolution
 EPILOG = """exit codes:
   0  all good (warnings alone, e.g. ShExpNotBaked on a stage not baked yet, pass unless --strict)
   1  a validation error, a warning with --strict, or a failed QA threshold
-  2  usage or I/O error: the stage does not open, --fix without -o, an output not writable
+  2  usage or I/O error: the stage does not open, --fix without -o, an output not writable,
+     an output (-o, --report's files) that would replace a file the stage uses (a layer,
+     texture, capture, MaterialX document; --overwrite-stage-files allows it, except over a layer for -o)
 
 QA thresholds (on the aggregate over every probe QA'd):
   --max-mse-ratio R  at every alpha the geometric-mean MSE ratio SHE / split-sum must be <= R
@@ -81,6 +83,7 @@ def register(subparsers) -> None:
     p.add_argument("--report", metavar="DIR", help="write an HTML report with PNG images into DIR")
     p.add_argument("--report-probes", type=int, default=8, metavar="N", help="how many probes get images in the report")
     p.add_argument("--json", action="store_true", help="print the machine-readable report on stdout")
+    add_overwrite_option(p)
     p.set_defaults(func=run)
 
 
@@ -123,6 +126,8 @@ def run(args) -> int:
             jobs=args.jobs,
             renders=args.report_probes if args.report else 0,
             progress=True,
+            report_dir=args.report,
+            overwrite_stage_files=args.overwrite_stage_files,
         )
         if args.report:
             index = write_report(report.to_dict(), [p.render for p in report.qa if p.render is not None], args.report)

@@ -2,6 +2,7 @@
 
 ==================  ==========================================================
 ``environment``     :class:`Environment`: a lat-long or cube map, loaded through OpenImageIO
+``image_file``      image files by name: a plain file or an asset whose bytes the usd side's reader gives
 ``cubemap``         cube-map geometry in the OpenEXR ``envmap=cube`` convention
 ``latlong``         lat-long geometry in the OpenEXR / UsdLux DomeLight convention
 ``colorspace``      colour conversion through OpenColorIO's built-in config

@@ -24,6 +24,7 @@ from usd_shexp.envmap import cubemap
 from usd_shexp.envmap import latlong
 from usd_shexp.envmap.latlong import stretch_latlong
 from usd_shexp.atomic_write import atomic_path
+from usd_shexp.envmap.image_file import ImageFileError, read_image
 
 LATLONG, CUBE = "latlong", "cube"
 
@@ -152,13 +153,16 @@ class Environment:
         working_space: str = colorspace.WORKING_SPACE,
         stretch: bool = False,
     ) -> "Environment":
-        """Read an environment image through OpenImageIO.
+        """Read an environment image through OpenImageIO (:func:`usd_shexp.envmap.image_file.read_image`).
 
+        ``path``: a file, or an asset name the installed asset reader opens
+        (``shot.usdz[sky.exr]``; :mod:`usd_shexp.envmap.image_file`).
         ``layout``: ``'latlong'`` or ``'cube'``; detected when None from the
         file's ``envmap`` attribute (OIIO ``textureformat``) or its shape
         (height 6 x width is a cube, width 2 x height a lat-long).
-        ``color_space``: the file's colour space (USD token or OCIO name);
-        None means the file is already in ``working_space``
+        ``color_space``: the file's colour space (USD token or OCIO name;
+        ``'auto'``: float data linear, integer data sRGB, as USD's
+        ``sourceColorSpace`` "auto"); None means the file is already in ``working_space``
         (``lin_rec709_scene`` unless told otherwise).  ``nonfinite``: ``'error'`` (default)
         or ``'zero'`` to replace NaN/Inf by 0 with a warning.  Negative
         radiance is clamped to 0 with a warning that counts the pixels.
@@ -166,37 +170,20 @@ class Environment:
         its texture coordinates, as renderers map a DomeLight's texture
         (:func:`usd_shexp.envmap.latlong.stretch_latlong`), with a warning; otherwise it is an error.
         """
-        import OpenImageIO as oiio
-
         path = os.fspath(path)
-        if not os.path.isfile(path):
-            raise EnvironmentInputError(f"{path}: environment file does not exist")
-        inp = oiio.ImageInput.open(path)
-        if inp is None:
-            raise EnvironmentInputError(f"{path}: cannot read environment image: {oiio.geterror()}")
         try:
-            spec = inp.spec()
-            if spec.nchannels < 3:
-                raise EnvironmentInputError(f"{path}: environment needs RGB; the file has {spec.nchannels} channel(s)")
-            pixels = inp.read_image(0, 0, 0, 3, oiio.FLOAT)
-            err = inp.geterror()
-            texfmt = spec.get_string_attribute("textureformat", "")
-        finally:
-            inp.close()
-        if pixels is None or err:
-            raise EnvironmentInputError(f"{path}: damaged or truncated image: {err or oiio.geterror()}")
-        pixels = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, 3)
+            image = read_image(path, channels=3, rgb=True)
+        except ImageFileError as exc:
+            raise EnvironmentInputError(str(exc)) from None
+        pixels, height, width = image.pixels, image.pixels.shape[0], image.pixels.shape[1]
+        if color_space == "auto":
+            color_space = image.data_color_space
         if layout is None:
-            if "cube" in texfmt.lower() or spec.height == 6 * spec.width:
-                layout = CUBE
-            else:
-                layout = LATLONG
-        if layout == CUBE and spec.height != 6 * spec.width:
-            raise EnvironmentInputError(f"{path}: a cube map is F wide and 6F tall; got {spec.width} x {spec.height}")
-        if layout == LATLONG and spec.width != 2 * spec.height and not stretch:
-            raise EnvironmentInputError(
-                f"{path}: a lat-long environment is twice as wide as tall; got {spec.width} x {spec.height}"
-            )
+            layout = CUBE if "cube" in image.textureformat.lower() or height == 6 * width else LATLONG
+        if layout == CUBE and height != 6 * width:
+            raise EnvironmentInputError(f"{path}: a cube map is F wide and 6F tall; got {width} x {height}")
+        if layout == LATLONG and width != 2 * height and not stretch:
+            raise EnvironmentInputError(f"{path}: a lat-long environment is twice as wide as tall; got {width} x {height}")
         bad = ~np.isfinite(pixels)
         if bad.any():
             count = int(bad.any(axis=-1).sum())
@@ -219,7 +206,7 @@ class Environment:
             return cls(cubemap.from_image(pixels), CUBE, path)
         if pixels.shape[1] != 2 * pixels.shape[0]:
             pixels = stretch_latlong(pixels)
-            warnings.warn(f"{path}: a lat-long texture of {spec.width} x {spec.height} is not twice as wide as "
+            warnings.warn(f"{path}: a lat-long texture of {width} x {height} is not twice as wide as "
                           f"tall; mapped by its (u, v) as renderers do (resampled to {pixels.shape[1]} x "
                           f"{pixels.shape[0]})", stacklevel=2)
         return cls(pixels, LATLONG, path)

@@ -260,6 +260,10 @@ def _aggregate_section(report: dict) -> str:
     return "".join(parts)
 
 
+#: what :func:`write_report` writes into its folder: these files, and PNGs in the folder ``IMAGES``
+REPORT_FILES, IMAGES = ("index.html", "report.json"), "images"
+
+
 def write_report(report: dict, renders: list, folder: str | os.PathLike) -> Path:
     """Write ``folder/index.html``, ``folder/report.json`` and ``folder/images/*.png``; return index.html.
 
@@ -268,7 +272,7 @@ def write_report(report: dict, renders: list, folder: str | os.PathLike) -> Path
     ``name`` is a probe path (those probes get images).
     """
     folder = Path(folder)
-    images = folder / "images"
+    images = folder / IMAGES
     images.mkdir(parents=True, exist_ok=True)
     by_name = {r.name: r for r in renders}
     verdict = '<span class="ok">passed</span>' if report["exit_code"] == 0 else '<span class="error">FAILED</span>'
@@ -294,10 +298,10 @@ def write_report(report: dict, renders: list, folder: str | os.PathLike) -> Path
     if report["qa"]:
         parts.append("<h2>Probes</h2>")
         for item in report["qa"]:
-            parts.append(_probe_section(item, by_name.get(item["path"]), images, "images"))
+            parts.append(_probe_section(item, by_name.get(item["path"]), images, IMAGES))
     parts.append("</body></html>")
-    write_text(folder / "report.json", json.dumps(report, indent=1))
-    index = folder / "index.html"
+    write_text(folder / REPORT_FILES[1], json.dumps(report, indent=1))
+    index = folder / REPORT_FILES[0]
     write_text(index, "\n".join(parts))
     return index
 

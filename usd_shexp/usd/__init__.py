@@ -2,10 +2,14 @@
 
 Call :func:`usd_shexp.plugins.register_plugins` before the first use of
 ``pxr.Usd`` so that the ``ShExpLightProbeAPI`` / ``ShExpProbeVolumeAPI``
-schemas are known.
+schemas are known.  Importing this package makes OpenUSD's asset resolution
+the way :mod:`usd_shexp.envmap.image_file` opens names that are not plain
+files (:mod:`usd_shexp.usd.assets`).
 
 ==================  ==========================================================
 ``stage_io``        opening a user's stage the way every command does
+``assets``          reading a stage's images through ``Ar`` (USDZ packages, studio resolvers)
+``stage_files``     the files a stage uses, which no command writes over unless told to
 ``probes``          finding a stage's probes: authored prims and probe-volume grids
 ``probe_io``        the one codec of probe data on prims (it alone names the attributes)
 ``scene/``          the stage as the capture side sees it: meshes, materials, domes
@@ -19,3 +23,7 @@ schemas are known.
 ``diagnostics``     a command's warnings grouped by cause, one line each
 ==================  ==========================================================
 """
+
+from usd_shexp.usd import assets as _assets
+
+_assets.install()

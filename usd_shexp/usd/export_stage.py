@@ -41,7 +41,7 @@ import numpy as np
 from pxr import Usd, UsdGeom
 
 from usd_shexp.export import SHADER_PATH
-from usd_shexp.export.dfg_files import write_dfg
+from usd_shexp.export.dfg_files import EXR_NAME, RAW_NAME, write_dfg
 from usd_shexp.export.influence import AUTHORED, default_radii
 from usd_shexp.export.probe_buffer import (
     SCALAR_TYPES,
@@ -60,9 +60,12 @@ from usd_shexp.usd.probes import (
     volume_prims,
     world_bounds,
 )
+from usd_shexp.usd.stage_files import check_outputs
 from usd_shexp.usd.stage_io import open_stage
 
 BINARY_NAME, MANIFEST_NAME, SHADER_NAME = "probes.shexp", "probes.json", "shexp.glsl"
+#: every file :func:`export_stage` writes into its folder
+BUNDLE_FILES = (BINARY_NAME, MANIFEST_NAME, RAW_NAME, EXR_NAME, SHADER_NAME)
 #: the bake's name of a volume's grid probe, ``probe_<i>_<j>_<k>`` (zero-padded indices)
 _GRID_NAME = re.compile(r"probe_(\d+)_(\d+)_(\d+)")
 #: how far (a fraction of the smallest spacing) the bake's placement may move a grid probe
@@ -303,16 +306,21 @@ def manifest(stage, stage_path: str, records: list[Record], volumes: list[Volume
     }
 
 
-def export_stage(stage_path: str, output: str, dtype: str = "float16", time=Usd.TimeCode.Default()) -> ExportSummary:
+def export_stage(stage_path: str, output: str, dtype: str = "float16", time=Usd.TimeCode.Default(),
+                 overwrite_stage_files: bool = False) -> ExportSummary:
     """Export the baked probes of the stage at ``stage_path`` into the folder ``output``.
 
     ``dtype``: ``float16`` or ``float32`` coefficients.  Raises
-    :class:`ExportError` for bad input (nothing is written then) and for an
-    output folder that cannot be written.
+    :class:`ExportError` for bad input (nothing is written then), for an
+    output folder that cannot be written, and for a bundle file that would
+    replace a file the stage uses (unless ``overwrite_stage_files``:
+    :mod:`usd_shexp.usd.stage_files`).
     """
     if dtype not in SCALAR_TYPES:
         raise ExportError(f"--dtype must be one of {sorted(SCALAR_TYPES)}, got {dtype!r}")
     stage = open_stage(stage_path, ExportError)
+    check_outputs(stage, [os.path.join(output, n) for n in BUNDLE_FILES], overwrite=overwrite_stage_files,
+                  error=ExportError)
     records, volumes = collect_probes(stage, stage_path, time)
     lights = light_rows([r.probe for r in records])  # (K, L, 7) float32, L = the most any probe has
     layout = layout_of(records[0].probe, dtype, lights=lights.shape[1])

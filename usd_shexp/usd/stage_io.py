@@ -9,9 +9,12 @@ def open_stage(path: str, error: type[Exception] = ValueError):
     """Open ``path`` with every payload loaded, or raise ``error`` naming the file.
 
     ``error`` is the caller's input-error type (its commands map it to exit 2).
+    ``path`` may be a USDZ package (``.usdz``); a folder is refused as one.
     """
     from pxr import Tf, Usd
 
+    if os.path.isdir(path):
+        raise error(f"{path}: is a folder, not a stage file (name its .usd, .usda, .usdc or .usdz layer)")
     if not os.path.isfile(path):
         raise error(f"{path}: no such stage file")
     try:

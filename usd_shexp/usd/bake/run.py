@@ -98,6 +98,7 @@ from usd_shexp.usd.diagnostics import trap_usd
 from usd_shexp.usd.scene.dome import dome_environment
 from usd_shexp.usd.probes import find_probes, has_volumes
 from usd_shexp.usd.scene.scene_reader import read_scene
+from usd_shexp.usd.stage_files import check_outputs
 from usd_shexp.usd.stage_io import open_stage
 from usd_shexp.usd.sublayer import relative
 
@@ -161,13 +162,15 @@ def bake_stage(
     output_path: str,
     options: BakeOptions | None = None,
     progress: Callable[[ProbeResult, int, int], None] | None = None,
+    overwrite_stage_files: bool = False,
 ) -> BakeReport:
     """Bake every probe of ``stage_path`` into a new layer ``output_path``.
 
     ``progress(result, done, total)`` is called after each probe (as its
     chunk comes back).  Raises :class:`BakeInputError` when the bake cannot
     start (the stage does not open, it has no probes, the output cannot be
-    written or another bake holds its lock, the scheduler cannot be
+    written, would replace a file the stage uses (unless
+    ``overwrite_stage_files``) or another bake holds its lock, the scheduler cannot be
     reached) and :class:`BakeIOError` when reading or writing fails midway
     (temporary files removed).  Failed probes are listed in the report
     (``exit_code`` 1); the others are still written, unless
@@ -197,6 +200,8 @@ def bake_stage(
     stage = _open_stage(stage_path, opening)
     output = _check_output(output_path, stage)
     captures_dir = os.path.splitext(output)[0] + "_captures"
+    check_outputs(stage, [output, OutputLock(output).path], [captures_dir, Journal(output).folder],  # stage_files
+                  overwrite=overwrite_stage_files, error=BakeInputError)
     report = BakeReport(os.path.abspath(stage_path), None, captures_dir, options)
     report.warnings += opening
     lock = OutputLock(output)

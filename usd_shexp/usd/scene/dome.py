@@ -20,7 +20,9 @@ domes (UsdLux).  A dome with no texture is a constant environment of that
 emission.  Several domes add.  Texture colour space: the ``colorSpace``
 metadata of ``inputs:texture:file`` if authored, else an authored
 ``inputs:texture:sourceColorSpace`` (``sRGB``/``raw``), else by file type:
-float data (EXR, HDR) is linear, 8/16-bit integer data is sRGB.  A lat-long
+float data (EXR, HDR) is linear, 8/16-bit integer data is sRGB.  The texture
+is read through OpenUSD's asset resolution (:mod:`usd_shexp.usd.assets`), so
+a texture inside a USDZ package or behind a studio resolver reads as a file does.  A lat-long
 texture that is not twice as wide as tall (McUsd's 128 x 128 PNG) is mapped
 by its ``(u, v)`` as renderers do, with one warning
 (:func:`usd_shexp.envmap.latlong.stretch_latlong`).
@@ -49,20 +51,6 @@ def prim_emission(prim: Usd.Prim, time) -> np.ndarray:
     return light_emission(
         light.GetIntensityAttr().Get(time), light.GetExposureAttr().Get(time), tuple(color) if color else (1, 1, 1), tint
     )
-
-
-def auto_color_space(path: str) -> str:
-    """``'lin_rec709_scene'`` for float image data, ``'sRGB'`` for integer data (read with OpenImageIO)."""
-    import OpenImageIO as oiio
-
-    inp = oiio.ImageInput.open(path)
-    if inp is None:
-        raise SceneInputError(f"{path}: cannot read image: {oiio.geterror()}")
-    try:
-        base = inp.spec().format.basetype
-    finally:
-        inp.close()
-    return "lin_rec709_scene" if base in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE) else "sRGB"
 
 
 def _pole_rotation(prim: Usd.Prim, stage: Usd.Stage) -> np.ndarray:
@@ -95,9 +83,9 @@ def _texture(prim: Usd.Prim, time) -> Environment | None:
         src = prim.GetAttribute("inputs:texture:sourceColorSpace")
         token = src.Get(time) if src and src.HasAuthoredValue() else None
         space = token if token in ("sRGB", "raw") else None
-    try:
-        space = space or auto_color_space(path)
-        return Environment.load(path, color_space=space, layout="latlong" if fmt == "latlong" else None, stretch=True)
+    try:  # a file, or an asset behind the resolver (a USDZ package's): usd_shexp.usd.assets
+        return Environment.load(path, color_space=space or "auto", layout="latlong" if fmt == "latlong" else None,
+                                stretch=True)
     except (EnvironmentInputError, SceneInputError, ValueError) as exc:
         raise SceneInputError(f"{where}: {exc}") from None
 
@@ -161,4 +149,4 @@ def dome_environment(stage: Usd.Stage, time=Usd.TimeCode.Default(), height: int 
     return Environment.from_latlong((wv / ws[..., None]).astype(np.float32), source=", ".join(d.path for d in domes))
 
 
-__all__ = ["dome_environment", "dome_lights", "prim_emission", "auto_color_space", "POLE_Z"]
+__all__ = ["dome_environment", "dome_lights", "prim_emission", "POLE_Z"]

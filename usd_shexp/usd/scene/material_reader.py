@@ -5,21 +5,20 @@ read): ``diffuseColor`` (a constant or a UsdUVTexture read through
 OpenImageIO and converted with OpenColorIO), ``emissiveColor`` (a texture
 contributes its mean), ``scale``/``bias``/``wrapS``/``wrapT``, and the
 ``st`` primvar a ``UsdPrimvarReader_float2`` names.  Each texture file is
-read once; every problem is a :class:`~usd_shexp.usd.scene.scene_reader.SceneWarning`
+read once, through OpenUSD's asset resolution (:mod:`usd_shexp.usd.assets`); every problem is a :class:`~usd_shexp.usd.scene.scene_reader.SceneWarning`
 naming the shader and file.
 """
 
 from __future__ import annotations
 
-import os
 import warnings
 
 import numpy as np
 from pxr import UsdShade
 
 from usd_shexp.envmap import colorspace
+from usd_shexp.envmap.image_file import ImageFileError, read_image
 from usd_shexp.capture.scene import Material, SceneWarning
-from usd_shexp.usd.scene.dome import auto_color_space
 
 _WRAPS = {"repeat", "clamp", "mirror", "black"}
 
@@ -145,37 +144,33 @@ class MaterialTable:
         }
 
     def _image(self, tex, asset, space_token: str, meta: str) -> np.ndarray | None:
-        """RGBA-or-fewer float image in the working space, or None (with a warning) when unreadable."""
-        import OpenImageIO as oiio
+        """RGBA-or-fewer float image in the working space, or None (with a warning) when unreadable.
 
+        The file is the asset's resolved path, read through OpenUSD's asset resolution
+        (:mod:`usd_shexp.usd.assets`: a USDZ package's file reads as a plain one)."""
         where = f"{tex.GetPath()}: inputs:file @{asset.path}@"
         path = asset.resolvedPath
         key = (path or f"unresolved:{tex.GetPath()}:{asset.path}", space_token, meta)  # each missing file warns
         if key in self._textures:
             return self._textures[key]
         img = None
-        if not path or not os.path.isfile(path):
-            _warn(f"{where}: texture file not found; using the texture's fallback")
+        try:
+            if not path:
+                raise ImageFileError(f"{asset.path}: does not exist")
+            image = read_image(path)
+        except ImageFileError as exc:
+            found = "texture file not found" if str(exc).endswith("does not exist") else str(exc)
+            _warn(f"{where}: {found}; using the texture's fallback")
         else:
-            buf = oiio.ImageBuf(path)
-            if buf.has_error:
-                _warn(f"{where}: cannot read {path}: {buf.geterror()}; using the texture's fallback")
-            else:
-                px = np.asarray(buf.get_pixels(oiio.FLOAT), np.float32)
-                px = px.reshape(buf.spec().height, buf.spec().width, -1)
-                if px.shape[2] < 3:
-                    px = np.concatenate([np.repeat(px[..., :1], 3, -1), px[..., 1:]], -1)
-                if space_token == "raw":
-                    space = "raw"
-                elif space_token == "sRGB":
-                    space = "sRGB"
-                else:
-                    space = meta or auto_color_space(path)
-                try:
-                    px[..., :3] = colorspace.convert(px[..., :3], space)
-                except colorspace.ColorSpaceError as exc:
-                    _warn(f"{where}: {exc}; reading it as linear")
-                img = px
+            px = image.pixels
+            if px.shape[2] < 3:
+                px = np.concatenate([np.repeat(px[..., :1], 3, -1), px[..., 1:]], -1)
+            space = space_token if space_token in ("raw", "sRGB") else (meta or image.data_color_space)
+            try:
+                px[..., :3] = colorspace.convert(px[..., :3], space)
+            except colorspace.ColorSpaceError as exc:
+                _warn(f"{where}: {exc}; reading it as linear")
+            img = px
         self._textures[key] = img
         return img
 

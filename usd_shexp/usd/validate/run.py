@@ -48,6 +48,7 @@ CLI's exit 2.
 from __future__ import annotations
 
 import hashlib
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -67,9 +68,11 @@ register_plugins()  # before pxr: the schemas and validators must be known when 
 from pxr import Usd  # noqa: E402
 
 from usd_shexp.envmap.colorspace import WORKING_SPACE, convert  # noqa: E402
+from usd_shexp.qa.report_html import IMAGES, REPORT_FILES  # noqa: E402
 from usd_shexp.qa.thresholds import Thresholds, threshold_failures  # noqa: E402
 from usd_shexp.usd import validators as shexp  # noqa: E402
 from usd_shexp.usd import stage_io  # noqa: E402
+from usd_shexp.usd.stage_files import check_outputs  # noqa: E402
 from usd_shexp.usd.bake.separate import read_separated  # noqa: E402
 from usd_shexp.usd.validate.check_runner import (
     PROBE_CORE_VALIDATORS,
@@ -337,6 +340,8 @@ def validate_stage(
     jobs: int | None = None,
     renders: int = 0,
     progress: bool = False,
+    report_dir: str | None = None,
+    overwrite_stage_files: bool = False,
 ) -> ValidationReport:
     """Validate ``stage_path``; see the module doc.  Never modifies the stage's layers.
 
@@ -347,9 +352,16 @@ def validate_stage(
     processes for the per-capture work (None: one per CPU; 0 or 1: this
     process); ``renders``: how many probes get images for the HTML report;
     ``every``: run every registered validator, not only the probes' (module doc).
+    ``report_dir``: where the caller will write the HTML report; it and
+    ``fix_output`` may not replace a file the stage uses, unless
+    ``overwrite_stage_files`` (:mod:`usd_shexp.usd.stage_files`; checked before any work).
     """
     t0 = time.perf_counter()
     stage = open_stage(stage_path)
+    files = [fix_output, fix_output + ".usda"] if fix_output and not os.path.splitext(fix_output)[1] else [fix_output]
+    files += [os.path.join(report_dir, name) for name in REPORT_FILES] if report_dir else []
+    check_outputs(stage, [f for f in files if f], [os.path.join(report_dir, IMAGES)] if report_dir else [],
+                  overwrite=overwrite_stage_files, error=ValidateInputError)
     report = ValidationReport(stage=stage_path, thresholds=thresholds)
     findings, report.route, report.core_validators = run_checks(stage, stage_path, geometry, core, every)
     fix_tmp = None

@@ -8,7 +8,8 @@ Plain functions ``check(prim) -> list[Finding]`` (stage-wide ones
   whose world-space position is finite;
 * :func:`check_assets`: ``shexp:capture`` / ``shexp:legacySplitSum``
   resolve, and an authored capture reads as an image (header and every
-  pixel, through OpenImageIO);
+  pixel, through OpenImageIO and OpenUSD's asset resolution: a file in a
+  USDZ package is read as any other, :mod:`usd_shexp.usd.assets`);
 * :func:`check_volume_target`, :func:`check_volume_grid`: a volume is
   Boundable, has bounds, a positive spacing and a grid within its
   ``maxProbes`` and :data:`usd_shexp.usd.probes.GRID_LIMIT` (counted in
@@ -28,6 +29,7 @@ import numpy as np
 from pxr import Usd, UsdGeom
 
 from usd_shexp.capture.placement import RAYS, THRESHOLD, Placement
+from usd_shexp.envmap.image_file import Image, ImageFileError, read_image
 from usd_shexp.usd.validate.findings import Finding, finding
 from usd_shexp.usd.probe_io import (
     CAPTURE,
@@ -70,22 +72,20 @@ def check_position(prim: Usd.Prim) -> list[Finding]:
                      "ancestor's); fix the xformOps")]
 
 
+def _read(path: str) -> tuple[Image | None, str | None]:
+    """``(image, None)``, or ``(None, why)`` when OpenImageIO cannot read every pixel of ``path``.
+
+    ``path``: a file or an asset behind the resolver (:mod:`usd_shexp.usd.assets`)."""
+    try:
+        return read_image(path, channels=3), None
+    except ImageFileError as exc:
+        text = str(exc)
+        return None, text[len(path) + 2:] if text.startswith(f"{path}: ") else text
+
+
 def _image_problem(path: str) -> str | None:
     """Why OpenImageIO cannot read every pixel of ``path``, or None."""
-    import OpenImageIO as oiio
-
-    inp = oiio.ImageInput.open(path)
-    if inp is None:
-        return f"cannot read it as an image: {oiio.geterror() or 'unknown format'}"
-    try:
-        spec = inp.spec()
-        pixels = inp.read_image(0, 0, 0, min(spec.nchannels, 3), oiio.FLOAT)
-        err = inp.geterror()
-    finally:
-        inp.close()
-    if pixels is None or err:
-        return f"the image is damaged or truncated: {err or oiio.geterror() or 'no pixels'}"
-    return None
+    return _read(path)[1]
 
 
 def _asset_finding(prim, attr_name: str, name: str, what: str, damaged: str | None = None) -> list[Finding]:
@@ -189,18 +189,14 @@ def check_domes(stage: Usd.Stage, prims: list[Usd.Prim] | None = None) -> list[F
             found.append(_finding("ShExpDomeTextureUnreadable", "error", prim, name,
                                   f"dome texture @{value.path}@ does not resolve to a file"))
             continue
-        problem = _image_problem(value.resolvedPath)
+        image, problem = _read(value.resolvedPath)
         if problem:
             found.append(_finding("ShExpDomeTextureUnreadable", "error", prim, name,
                                   f"dome texture @{value.path}@ ({value.resolvedPath}): {problem}"))
             continue
         fmt = prim.GetAttribute("inputs:texture:format").Get() or "automatic"
         if fmt in ("latlong", "automatic"):
-            import OpenImageIO as oiio
-
-            inp = oiio.ImageInput.open(value.resolvedPath)
-            w, h = inp.spec().width, inp.spec().height
-            inp.close()
+            h, w = image.pixels.shape[:2]
             if w != 2 * h and not (fmt == "automatic" and h == 6 * w):
                 found.append(_finding("ShExpDomeNotLatLong", "warning", prim, name,
                                       f"dome texture @{value.path}@ is {w} x {h}, not a 2:1 lat-long; the bake maps it "
