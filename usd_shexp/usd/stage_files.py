@@ -46,16 +46,20 @@ class UsedFiles:
 
     root: str
     paths: set[str] = field(default_factory=set)
+    #: the real paths of the stage's layers (a subset of ``paths``)
+    layers: set[str] = field(default_factory=set)
     #: ``(st_dev, st_ino) -> real path`` of the files that exist
     inodes: dict[tuple[int, int], str] = field(default_factory=dict)
     #: ``(layer, asset path as authored)`` of every dependency, to say who uses a file
     named: list = field(default_factory=list)
 
-    def add(self, path: str) -> None:
+    def add(self, path: str, layer: bool = False) -> None:
         if not path:
             return
         real = _file_of(path)
         self.paths.add(real)
+        if layer:
+            self.layers.add(real)
         try:
             st = os.stat(real)
         except OSError:
@@ -108,7 +112,7 @@ def used_files(stage) -> UsedFiles:
     root = stage.GetRootLayer()
     found = UsedFiles(root.realPath or root.identifier)
     for layer in stage.GetUsedLayers():
-        found.add(layer.realPath)
+        found.add(layer.realPath, layer=True)
 
     def note(layer, info):
         found.named.append((layer, info.assetPath))
@@ -122,23 +126,32 @@ def used_files(stage) -> UsedFiles:
             pass  # a layer USD cannot read: the stage's own layers above still count
         trap.Clear()  # unresolvable paths are the checks' and the bake's to report, not the guard's
     for layer in layers:
-        found.add(layer.realPath)
+        found.add(layer.realPath, layer=True)
     for path in list(assets) + list(unresolved):
         found.add(path)
     return found
 
 
 def check_outputs(stage, files: Iterable[str] = (), folders: Iterable[str] = (), *, overwrite: bool = False,
-                  error: type[Exception] = StageFileConflict, used: UsedFiles | None = None) -> None:
+                  error: type[Exception] = StageFileConflict, new_layers: Iterable[str] = ()) -> None:
     """Raise ``error`` when a path in ``files`` is a file ``stage`` uses, or a folder in ``folders`` holds one.
 
-    Nothing when ``overwrite`` (the user passed :data:`OVERWRITE_FLAG`).
+    Nothing when ``overwrite`` (the user passed :data:`OVERWRITE_FLAG`), except
+    for ``new_layers``: layers the command creates over the stage (the bake's
+    layer, ``--fix``'s), which may never replace one of the stage's layers.
     ``error``: the caller's input-error type (its command maps it to exit 2).
     """
+    new_layers = list(new_layers)
+    if overwrite and not new_layers:
+        return
+    used = used_files(stage)
+    for path in new_layers:
+        if used.holds(path) in used.layers:
+            raise error(f"{path}: is a layer of the stage ({describe_use(used, used.holds(path))}); a new layer "
+                        "never writes over a layer of the stage (it sublayers them): choose another output")
     if overwrite:
         return
-    used = used or used_files(stage)
-    for path in files:
+    for path in new_layers + list(files):
         hit = used.holds(path)
         if hit:
             raise error(f"{path}: the stage uses this file ({describe_use(used, hit)}); nothing was written "

@@ -200,8 +200,8 @@ def bake_stage(
     stage = _open_stage(stage_path, opening)
     output = _check_output(output_path, stage)
     captures_dir = os.path.splitext(output)[0] + "_captures"
-    check_outputs(stage, [output, OutputLock(output).path], [captures_dir, Journal(output).folder],  # stage_files
-                  overwrite=overwrite_stage_files, error=BakeInputError)
+    check_outputs(stage, [OutputLock(output).path], [captures_dir, Journal(output).folder],  # stage_files
+                  overwrite=overwrite_stage_files, error=BakeInputError, new_layers=[output])
     report = BakeReport(os.path.abspath(stage_path), None, captures_dir, options)
     report.warnings += opening
     lock = OutputLock(output)

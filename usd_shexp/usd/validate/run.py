@@ -358,10 +358,10 @@ def validate_stage(
     """
     t0 = time.perf_counter()
     stage = open_stage(stage_path)
-    files = [fix_output, fix_output + ".usda"] if fix_output and not os.path.splitext(fix_output)[1] else [fix_output]
-    files += [os.path.join(report_dir, name) for name in REPORT_FILES] if report_dir else []
-    check_outputs(stage, [f for f in files if f], [os.path.join(report_dir, IMAGES)] if report_dir else [],
-                  overwrite=overwrite_stage_files, error=ValidateInputError)
+    layers = [fix_output, fix_output + ".usda"] if fix_output and not os.path.splitext(fix_output)[1] else [fix_output]
+    check_outputs(stage, [os.path.join(report_dir, name) for name in REPORT_FILES] if report_dir else [],
+                  [os.path.join(report_dir, IMAGES)] if report_dir else [], overwrite=overwrite_stage_files,
+                  error=ValidateInputError, new_layers=[f for f in layers if f])
     report = ValidationReport(stage=stage_path, thresholds=thresholds)
     findings, report.route, report.core_validators = run_checks(stage, stage_path, geometry, core, every)
     fix_tmp = None
