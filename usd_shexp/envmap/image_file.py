@@ -45,17 +45,6 @@ def install_reader(reader: Reader | None) -> Reader | None:
     return previous
 
 
-def exists(name: str) -> bool:
-    """Whether ``name`` is a plain file or an asset the installed reader opens."""
-    if os.path.isfile(name):
-        return True
-    try:
-        with local_file(name):
-            return True
-    except ImageFileError:
-        return False
-
-
 @contextmanager
 def local_file(name: str | os.PathLike) -> Iterator[str]:
     """A path OpenImageIO can open holding ``name``'s bytes, for the ``with`` block (module doc).
@@ -139,4 +128,4 @@ def read_image(name: str | os.PathLike, channels: int | None = None, rgb: bool =
     return Image(pixels, *info)
 
 
-__all__ = ["ImageFileError", "Image", "install_reader", "exists", "local_file", "open_image", "read_image"]
+__all__ = ["ImageFileError", "Image", "install_reader", "local_file", "open_image", "read_image"]

@@ -33,16 +33,9 @@ def read_asset(resolved: str) -> tuple[bytes, str] | None:
     return asset.GetBuffer(), resolver.GetExtension(resolved)
 
 
-def resolved_path(asset) -> str | None:
-    """The resolved path of an ``Sdf.AssetPath`` value (None when it does not resolve or is not authored)."""
-    if asset is None or not asset.path:
-        return None
-    return asset.resolvedPath or None
-
-
 def install() -> None:
     """Make :func:`read_asset` the reader of :mod:`usd_shexp.envmap.image_file` (idempotent)."""
     image_file.install_reader(read_asset)
 
 
-__all__ = ["read_asset", "resolved_path", "install"]
+__all__ = ["read_asset", "install"]
