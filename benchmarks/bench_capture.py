@@ -16,7 +16,7 @@ over embreex, ``capture_vs_packets`` the capture against its own first
 hits; medians over the probes.  Also the
 bake worker's cost per probe after the capture: writing the half-float
 EXR (``write_ms``) and the fit's view of it without reading it back
-(``stored_ms``, :func:`usd_shexp.usd.bake.worker.stored`).
+(``stored_ms``, :func:`usd_shexp.usd.bake.capture.stored`).
 
     python benchmarks/bench_capture.py [--probes 32] [--face-size 64] [--supersample 2] [--bounces 1] [--json]
 """
@@ -36,7 +36,7 @@ from usd_shexp.envmap.environment import Environment
 from usd_shexp.capture.raycast import CaptureRenderer
 from usd_shexp.capture.scene import DistantLight, DomeLight, Material, Mesh, Scene, SphereLight
 from usd_shexp.capture.tracer import Tracer
-from usd_shexp.usd.bake.worker import stored, write_capture
+from usd_shexp.usd.bake.capture import stored, write_capture
 
 
 def bench_scene(seed: int = 0) -> Scene:

@@ -520,6 +520,7 @@ def read_bytes(path) -> bytes:
 
 def test_sdf_writer_authors_what_write_probe_authors(tmp_path):
     from usd_shexp.model.probe import ShExpProbe
+    from usd_shexp.usd.bake.journal import Baked
     from usd_shexp.usd.bake.layer import write_layer
     from usd_shexp.usd.probe_io import write_probe
 
@@ -532,9 +533,8 @@ def test_sdf_writer_authors_what_write_probe_authors(tmp_path):
     out = str(tmp_path / "o" / "p.usda")
     os.makedirs(tmp_path / "o")
     write_layer(str(tmp_path / "s.usda"), out, {"version": "x"}, [
-        {"path": "/World/P", "probe": probe, "capture": "./c/P.exr", "fingerprint": "f", "chunk": "c"},
-        {"path": "/World/P/Gen", "probe": probe, "capture": "./c/G.exr", "fingerprint": "g", "chunk": "c",
-         "local_position": (0.5, 0.0, -1.0)},
+        Baked("/World/P", "f", "c", probe, "./c/P.exr"),
+        Baked("/World/P/Gen", "g", "c", probe, "./c/G.exr", local_position=(0.5, 0.0, -1.0)),
     ])
     root = Sdf.Layer.CreateAnonymous()
     root.subLayerPaths.append(str(tmp_path / "s.usda"))

@@ -15,7 +15,7 @@ from usd_shexp.envmap.environment import Environment, EnvironmentInputError
 from usd_shexp.capture.hit_shading import texel_means
 from usd_shexp.capture.raycast import CaptureRenderer
 from usd_shexp.capture.scene import DomeLight, Material, Mesh, Scene
-from usd_shexp.usd.bake.worker import read_capture_bytes, stored, write_capture
+from usd_shexp.usd.bake.capture import read_capture_bytes, stored, write_capture
 
 
 def _cube_with_edge_values(face: int = 8) -> np.ndarray:

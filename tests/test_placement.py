@@ -128,17 +128,17 @@ def test_room_keeps_open_air_probes_and_the_volume(name):
     assert not inside_box.any()
     # authored probes: the open-air ones bake where they are, the one in the box does not
     tasks, _, failed = plan(sites, "auto", scene, None, renderer, "/nowhere", 0)
-    by_path = {t["path"]: t for t in tasks}
+    by_path = {t.path: t for t in tasks}
     for probe in rooms.OPEN_AIR:
         task = by_path[f"/World/Probes/{probe}"]
-        assert task["moved_from"] is None and task["position"] == rooms.PROBES[probe]
+        assert task.moved_from is None and task.position == rooms.PROBES[probe]
     assert [f.path for f in failed] == ["/World/Probes/InBox"]
     assert failed[0].reason.startswith("probe is inside geometry")
     wall = by_path["/World/Probes/InWall"]
     if name == "room_single":  # behind a one-sided wall: moved into the room
-        assert wall["moved_from"] == rooms.PROBES["InWall"] and wall["position"][0] < rooms.HALF
+        assert wall.moved_from == rooms.PROBES["InWall"] and wall.position[0] < rooms.HALF
     else:  # behind a double-sided wall it is in the open air outside the room
-        assert wall["moved_from"] is None
+        assert wall.moved_from is None
 
 
 @pytest.mark.slow

@@ -24,7 +24,7 @@ from pxr import Gf, Plug, Sdf, Usd, UsdGeom, Vt  # conftest.py registered the pl
 from usd_shexp import ShExpProbe
 from usd_shexp.plugins import PluginRegistrationError, plugin_paths, register_plugins
 from usd_shexp.usd.probe_io import MODEL_FALLBACKS, ProbeDataError, names, read_probe, write_probe
-from usd_shexp.usd.bake.probe_specs import author_spec, read_spec
+from usd_shexp.usd.bake.layer import author_spec, read_spec
 
 REPO = Path(__file__).resolve().parent.parent
 RESOURCES = REPO / "plugins" / "usdShExp" / "resources"

@@ -8,7 +8,7 @@ import pytest
 from usd_shexp.commands import bake as bake_command
 from usd_shexp.commands import validate as validate_command
 from usd_shexp.settings import cli_settings
-from usd_shexp.usd.bake.report import BakeOptions
+from usd_shexp.usd.bake.options import BakeOptions
 from usd_shexp.usd.validate.settings import QASettings
 
 

@@ -5,7 +5,7 @@ class's fields that are command-line options (those with help text), which
 the ``usd-shexp`` commands turn into ``argparse`` options
 (:func:`usd_shexp.commands.add_settings`), and :func:`problems` checks a
 settings object against the bounds, naming each option as the user typed
-it.  Used by :class:`usd_shexp.usd.bake.report.BakeOptions` and
+it.  Used by :class:`usd_shexp.usd.bake.options.BakeOptions` and
 :class:`usd_shexp.usd.validate.settings.QASettings`.
 """
 

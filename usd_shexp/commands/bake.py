@@ -8,7 +8,7 @@ import json
 import sys
 
 from usd_shexp.fitting.fit import PRESETS, FitSettings
-from usd_shexp.usd.bake.report import BakeOptions
+from usd_shexp.usd.bake.options import BakeOptions
 from usd_shexp.usd.diagnostics import classify
 from usd_shexp.commands import UsageError, add_settings
 

@@ -1,9 +1,10 @@
 """Where a bake's chunks run: this process, a local process pool, or a Dask cluster.
 
 Each executor is a context manager with ``run(chunks)``, an iterator over
-finished chunks (:func:`usd_shexp.usd.bake.worker.run_chunk` results) in
-completion order, and ``cancel()``.  Order does not matter: a chunk's result
-depends only on its members.
+finished chunks (:class:`usd_shexp.usd.bake.fit.ChunkResult` of
+:func:`usd_shexp.usd.bake.fit.run_chunk`) in completion order, and
+``cancel()``.  Order does not matter: a chunk's result depends only on its
+members.  :func:`executor` picks one from the options.
 
 * :class:`InProcess` (``--jobs 0``): debugging; uses the client's renderer.
 * :class:`LocalPool` (``--jobs N``): ``N`` spawned processes (neither pxr
@@ -11,6 +12,9 @@ depends only on its members.
   bit-identical for any ``N``, SIGINT ignored in workers (Ctrl-C is the
   client's: it cancels pending chunks).  A killed worker breaks the pool:
   :class:`WorkerLost` is raised, and the finished chunks stay journaled.
+  A worker whose parent dies (the bake killed with SIGKILL, or by the
+  kernel for memory) exits too (:func:`exit_with_parent`: ``PR_SET_PDEATHSIG``
+  on Linux, and a thread that watches ``os.getppid()`` everywhere).
 * :class:`DaskCluster` (``--scheduler ADDRESS``): one task per chunk on a
   ``distributed`` cluster; the bake's shared state is scattered to every
   worker once and cached per worker process.  Workers need only
@@ -23,8 +27,14 @@ from __future__ import annotations
 import concurrent.futures
 import multiprocessing
 import os
+import signal
+import sys
+import threading
+import time as _time
+from dataclasses import replace
 
-from usd_shexp.usd.bake import worker as bake_worker
+from usd_shexp.usd.bake import fit as bake_fit
+from usd_shexp.usd.bake.guard import BakeInputError
 
 #: Environment variables that pin BLAS/OpenMP to one thread in workers.
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")
@@ -34,15 +44,65 @@ class WorkerLost(RuntimeError):
     """A worker process died (killed, out of memory): the bake stops; finished chunks are journaled."""
 
 
+def exit_with_parent(poll_s: float = 1.0) -> None:
+    """End this process when its parent dies (module doc).  Call once, in a spawned worker."""
+    parent = os.getppid()
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # the parent died before the signal was armed
+        os._exit(1)
+
+    def watch():
+        while True:
+            _time.sleep(poll_s)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="usd-shexp-parent-watch", daemon=True).start()
+
+
+def _pool_worker(shared: bake_fit.WorkerSetup) -> None:
+    """A pool process's initialiser: Ctrl-C is the client's, exit with the client, one thread; then set up."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the client handles Ctrl-C (it cancels the pool)
+    exit_with_parent()
+    import OpenImageIO as oiio
+
+    # one thread per worker, as for BLAS: the pool already fills the cores, and OpenEXR's
+    # compression threads cost a worker ~20 % more CPU per capture (same bytes either way)
+    oiio.attribute("threads", 1)
+    oiio.attribute("exr_threads", 1)
+    bake_fit.setup(shared)
+
+
+def executor(options, shared: bake_fit.WorkerSetup, renderer, chunks: int):
+    """Where ``chunks`` chunks run: ``options.scheduler``'s Dask cluster, else ``options.jobs`` processes (at most
+    one per chunk), or this process (``jobs`` 0, with the client's ``renderer``)."""
+    if options.scheduler:
+        try:
+            return DaskCluster(shared, options.scheduler)
+        except (ConnectionError, ValueError) as exc:
+            raise BakeInputError(f"--scheduler {options.scheduler}: {exc}") from None
+    jobs = min(options.jobs, chunks)
+    if jobs <= 0:
+        return InProcess(shared, renderer)
+    return LocalPool(shared, jobs)
+
+
 class InProcess:
     remote = False
 
-    def __init__(self, shared: dict, renderer=None):
-        bake_worker.setup(shared, renderer)
+    def __init__(self, shared: bake_fit.WorkerSetup, renderer=None):
+        bake_fit.setup(shared, renderer)
 
     def run(self, chunks):
         for chunk in chunks:
-            yield bake_worker.run_chunk(chunk)
+            yield bake_fit.run_chunk(chunk)
 
     def cancel(self):
         pass
@@ -57,7 +117,7 @@ class InProcess:
 class LocalPool:
     remote = False
 
-    def __init__(self, shared: dict, jobs: int):
+    def __init__(self, shared: bake_fit.WorkerSetup, jobs: int):
         self.shared, self.jobs, self.pool = shared, jobs, None
 
     def __enter__(self):
@@ -68,9 +128,9 @@ class LocalPool:
         os.environ.update({k: "1" for k in THREAD_VARS})
         try:  # workers are spawned on the first submit, with the pinned environment
             self.pool = concurrent.futures.ProcessPoolExecutor(
-                self.jobs, multiprocessing.get_context("spawn"), bake_worker.setup, (self.shared, None, True)
+                self.jobs, multiprocessing.get_context("spawn"), _pool_worker, (self.shared,)
             )
-            futures = [self.pool.submit(bake_worker.run_chunk, c) for c in chunks]
+            futures = [self.pool.submit(bake_fit.run_chunk, c) for c in chunks]
         finally:
             for k, v in saved.items():
                 if v is None:
@@ -95,10 +155,10 @@ class LocalPool:
 class DaskCluster:
     remote = True
 
-    def __init__(self, shared: dict, address: str):
+    def __init__(self, shared: bake_fit.WorkerSetup, address: str):
         from distributed import Client
 
-        self.shared = {k: v for k, v in shared.items() if k != "fitter"}  # workers build their own tables
+        self.shared = replace(shared, fitter=None)  # workers build their own tables
         try:
             self.client = Client(address, set_as_default=False, timeout="30s")
         except (OSError, TimeoutError) as exc:
@@ -112,7 +172,7 @@ class DaskCluster:
         from distributed import as_completed
 
         shared = self.client.scatter([self.shared], broadcast=True)[0]
-        key = self.shared["key"][:12]
+        key = self.shared.key[:12]
         window = max(4, 2 * sum(self.client.nthreads().values()))  # chunks in flight: bounded memory
         pending = iter(chunks)
         done = as_completed(loop=self.client.loop)
@@ -120,8 +180,8 @@ class DaskCluster:
         def submit_next() -> None:
             chunk = next(pending, None)
             if chunk is not None:
-                future = self.client.submit(bake_worker.run_chunk_with, shared, chunk,
-                                            key=f"usd-shexp-{key}-chunk-{chunk['index']}", pure=False)
+                future = self.client.submit(bake_fit.run_chunk_with, shared, chunk,
+                                            key=f"usd-shexp-{key}-chunk-{chunk.index}", pure=False)
                 self.futures.append(future)
                 done.add(future)
 
@@ -148,4 +208,4 @@ class DaskCluster:
         return False
 
 
-__all__ = ["InProcess", "LocalPool", "DaskCluster", "WorkerLost", "THREAD_VARS"]
+__all__ = ["executor", "InProcess", "LocalPool", "DaskCluster", "WorkerLost", "exit_with_parent", "THREAD_VARS"]

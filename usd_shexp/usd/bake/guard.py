@@ -1,5 +1,11 @@
-"""What keeps a bake from leaving a mess: a lock on the output, and temporary files removed on failure.
+"""What a bake refuses and what keeps it from leaving a mess: the output's checks, its lock, temporaries removed.
 
+* :class:`BakeInputError` (CLI exit 2): the bake cannot start (unreadable
+  stage, no probes, unwritable or locked output, bad options);
+  :class:`BakeIOError`, a subclass: reading or writing failed mid-bake
+  (:func:`io_message` words the ``OSError``).
+* :func:`check_output`: the output is a ``.usda``/``.usdc``/``.usd`` file in a
+  writable folder, not a directory and not a layer of the input stage.
 * :class:`OutputLock`: ``.<output name>.lock`` next to the output layer,
   created exclusively (``O_CREAT | O_EXCL``) and holding the owner's pid,
   host and start time as JSON.  A second bake of the same output fails with
@@ -19,7 +25,45 @@ import re
 import socket
 import time
 
+#: File extensions of an output layer.
+LAYER_EXTENSIONS = (".usda", ".usdc", ".usd")
 _TEMPORARY = re.compile(r"\.tmp\d+|\.\d+\.tmp($|\.)")
+
+
+class BakeInputError(Exception):
+    """The bake cannot start: unreadable stage, no probes, unwritable output (CLI exit 2)."""
+
+
+class BakeIOError(BakeInputError):
+    """Reading or writing failed mid-bake (disk full, read-only folder): one line, exit 2, temporaries removed."""
+
+
+def check_output(output_path: str, stage) -> str:
+    """The absolute output path, or :class:`BakeInputError` (module doc); ``stage``: the opened input."""
+    output = os.path.abspath(output_path)
+    if os.path.splitext(output)[1].lower() not in LAYER_EXTENSIONS:
+        raise BakeInputError(f"{output_path}: the output layer must end in {', '.join(LAYER_EXTENSIONS)}")
+    used = {os.path.realpath(layer.realPath) for layer in stage.GetUsedLayers() if layer.realPath}
+    if os.path.realpath(output) in used:
+        raise BakeInputError(f"{output_path}: is a layer of the input stage; source layers are never modified")
+    folder = os.path.dirname(output)
+    try:
+        os.makedirs(folder, exist_ok=True)
+        probe_file = os.path.join(folder, f".usd-shexp-write-test.{os.getpid()}")
+        with open(probe_file, "w"):
+            pass
+        os.unlink(probe_file)
+    except OSError as exc:
+        raise BakeInputError(f"{output_path}: cannot write the output layer there ({exc.strerror or exc})") from None
+    if os.path.isdir(output):
+        raise BakeInputError(f"{output_path}: is a directory")
+    return output
+
+
+def io_message(exc: OSError) -> str:
+    """One line for an I/O failure: what failed on which file."""
+    where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
+    return f"{exc.strerror or exc}{where}"
 
 
 class LockHeld(RuntimeError):
@@ -120,4 +164,5 @@ def remove_temporaries(*folders: str) -> list[str]:
     return removed
 
 
-__all__ = ["OutputLock", "LockHeld", "remove_temporaries"]
+__all__ = ["BakeInputError", "BakeIOError", "check_output", "io_message", "OutputLock", "LockHeld",
+           "remove_temporaries", "LAYER_EXTENSIONS"]

@@ -51,13 +51,21 @@ def file_digest(path: str) -> str:
 
 @dataclass
 class Baked:
-    """A probe baked earlier: its fingerprints, coefficients and capture (relative to the layer)."""
+    """A baked probe, as the journal and the layer hold it: its fingerprints, coefficients and capture.
+
+    ``fingerprint`` / ``chunk``: the probe's and its chunk's input
+    fingerprints; ``capture``: the capture file relative to the layer;
+    ``local_position``: for a generated probe of a volume, the
+    ``xformOp:translate`` of its new ``def Xform`` (None otherwise; the
+    journal does not keep it).
+    """
 
     path: str
     fingerprint: str
     chunk: str
     probe: ShExpProbe
     capture: str | None
+    local_position: tuple | None = None
 
 
 def journal_dir(output: str) -> str:

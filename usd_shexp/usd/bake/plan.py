@@ -1,5 +1,11 @@
 """Planning a bake: which probes are captured how, where their captures go, and the chunks.
 
+The plan's records travel from here through the executors to the workers,
+the journal and the layer (picklable: spawned pools and Dask send them):
+
+* :class:`ProbeTask`: one probe to capture and fit;
+* :class:`Chunk`: consecutive tasks captured and fitted together.
+
 * :func:`plan` decides each probe's capture mode (``--capture``; ``auto``:
   the authored capture, else a ray-cast render when the stage has geometry,
   else the dome) and, for ray-cast probes, places them
@@ -21,7 +27,7 @@ from __future__ import annotations
 
 import hashlib
 import os
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -29,6 +35,7 @@ from usd_shexp import __version__
 from usd_shexp.capture.placement import TOO_CLOSE
 from usd_shexp.usd.bake.journal import chunk_fingerprint, file_digest, fingerprint
 from usd_shexp.usd.bake.report import ProbeResult
+from usd_shexp.usd.sublayer import relative
 
 #: an authored probe may be moved this fraction of the scene's size (bounding-box diagonal) off geometry
 AUTHORED_MAX_SHIFT = 0.02
@@ -36,6 +43,60 @@ AUTHORED_MAX_SHIFT = 0.02
 AUTHORED_CLEARANCE = 0.001
 #: longest file name (bytes) a capture gets before it is shortened; leaves room for temporary suffixes
 MAX_NAME_BYTES = 200
+
+
+@dataclass(frozen=True)
+class ProbeTask:
+    """One probe to capture and fit.
+
+    ``mode``: how the worker gets its capture: ``raycast`` (render at
+    ``position`` with ``seed``), ``file`` (resample ``source`` in
+    ``color_space``) or ``written`` (the file at ``capture_out`` as it is: a
+    re-used or already converted capture, or the dome's); ``planned_mode``:
+    the mode planning chose (``raycast``, ``file`` or ``dome``: what the report
+    says).  ``position``: world position of the capture (stage units);
+    ``moved_from``: the authored position when placement moved a ray-cast
+    probe.  ``capture_out``: the capture file (absolute); ``capture_rel``: the
+    same, relative to the output layer (what the layer authors).
+    ``fingerprint``: the probe's input fingerprint, ``chunk``: its chunk's
+    (:mod:`usd_shexp.usd.bake.journal`).  ``reused``: ``"capture"`` when an
+    earlier bake's capture is refitted.  ``capture_data``: the capture's bytes,
+    for a farm worker that cannot read ``capture_out``.
+    """
+
+    path: str
+    mode: str
+    planned_mode: str
+    position: tuple | None
+    capture_out: str
+    capture_rel: str
+    seed: int = 0
+    generated: bool = False
+    moved_from: tuple | None = None
+    source: str | None = None
+    color_space: str | None = None
+    fingerprint: str = ""
+    chunk: str = ""
+    reused: str | None = None
+    capture_data: bytes | None = None
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """Tasks captured and fitted in one batch (the batch fixes the fit's bits).
+
+    ``index``: the chunk's number (chunks are consecutive in prim-path order;
+    the dome's, when there is one, comes last); ``fingerprint``: of its
+    members' fingerprints, in order; ``dome``: the one shared dome capture,
+    whose fit goes to every dome probe; ``remote``: sent to a farm worker
+    (re-used captures travel as ``capture_data``).
+    """
+
+    index: int
+    tasks: tuple[ProbeTask, ...]
+    fingerprint: str
+    dome: bool = False
+    remote: bool = False
 
 
 def probe_seed(seed: int, path: str) -> int:
@@ -57,7 +118,11 @@ def capture_file(captures_dir: str, path: str) -> str:
 
 
 def plan(sites, mode, scene, dome_env, renderer, captures_dir, seed):
-    """Capture mode and placement per site -> ``(tasks, dome_sites, failures)`` (module doc)."""
+    """Capture mode and placement per site -> ``(tasks, dome_sites, failures)`` (module doc).
+
+    ``tasks``: :class:`ProbeTask` s without fingerprints (:func:`fingerprinted`);
+    ``captures_dir``: ``<output stem>_captures``, beside the output layer.
+    """
     has_geometry = scene is not None and scene.triangle_count > 0
     tasks, dome_sites, failed = [], [], []
     placed = {}
@@ -94,19 +159,19 @@ def plan(sites, mode, scene, dome_env, renderer, captures_dir, seed):
             dome_sites.append(site)
         else:
             out = capture_file(captures_dir, site.path)
-            tasks.append(
-                {
-                    "path": site.path,
-                    "mode": m,
-                    "position": position,
-                    "moved_from": moved_from if m == "raycast" else None,
-                    "source": site.capture,
-                    "color_space": site.capture_color_space,
-                    "capture_out": out,
-                    "seed": probe_seed(seed, site.path),
-                    "generated": site.generated,
-                }
-            )
+            tasks.append(ProbeTask(
+                path=site.path,
+                mode=m,
+                planned_mode=m,
+                position=position,
+                capture_out=out,
+                capture_rel=relative(out, os.path.dirname(captures_dir)),
+                seed=probe_seed(seed, site.path),
+                generated=site.generated,
+                moved_from=moved_from if m == "raycast" else None,
+                source=site.capture,
+                color_space=site.capture_color_space,
+            ))
     return tasks, dome_sites, failed
 
 
@@ -120,67 +185,68 @@ def fingerprint_base(options) -> dict:
     return base
 
 
-def task_fingerprint(task: dict, base: dict, scene_hash: str | None) -> str:
+def task_fingerprint(task: ProbeTask, base: dict, scene_hash: str | None) -> str:
     """The probe's input fingerprint (see :mod:`usd_shexp.usd.bake.journal`)."""
-    record = {**base, "path": task["path"], "mode": task["mode"], "position": list(task["position"])}
-    if task["mode"] == "raycast":
+    record = {**base, "path": task.path, "mode": task.mode, "position": list(task.position)}
+    if task.mode == "raycast":
         record["scene"] = scene_hash
-    elif task["mode"] == "file":
+    elif task.mode == "file":
         try:
-            record["source"] = file_digest(task["source"])
+            record["source"] = file_digest(task.source)
         except OSError:
             return ""  # never matches: the capture fails and is reported
-        record["color_space"] = task["color_space"]
+        record["color_space"] = task.color_space
     return fingerprint(record)
 
 
-def make_chunks(tasks: list[dict], size: int) -> list[dict]:
+def fingerprinted(tasks: list[ProbeTask], base: dict, scene_hash: str | None) -> list[ProbeTask]:
+    """``tasks`` with their input fingerprints (``base``: :func:`fingerprint_base`)."""
+    return [replace(t, fingerprint=task_fingerprint(t, base, scene_hash)) for t in tasks]
+
+
+def make_chunks(tasks: list[ProbeTask], size: int) -> list[Chunk]:
     """Tasks sorted by prim path, cut into consecutive chunks of ``size`` (the last may be shorter)."""
-    ordered = sorted(tasks, key=lambda t: t["path"])
+    ordered = sorted(tasks, key=lambda t: t.path)
     chunks = []
     for index, start in enumerate(range(0, len(ordered), size)):
         members = ordered[start : start + size]
-        fp = chunk_fingerprint([t["fingerprint"] for t in members])
-        for t in members:
-            t["chunk"] = fp
-        chunks.append({"index": index, "probes": members, "fingerprint": fp})
+        fp = chunk_fingerprint([t.fingerprint for t in members])
+        chunks.append(Chunk(index, tuple(replace(t, chunk=fp) for t in members), fp))
     return chunks
 
 
-def reuse(chunk: dict, previous: dict, folder: str) -> bool:
-    """Mark the chunk's probes whose earlier bake still holds; True when the whole chunk is re-usable.
+def reuse(chunk: Chunk, previous: dict, folder: str) -> Chunk | None:
+    """What of ``chunk`` an earlier bake still holds: None when the whole chunk is re-usable, else the chunk to run.
 
     A probe holds when its fingerprint matches and its capture file exists;
     such probes become ``written`` (refit from the capture) unless every
     member holds with the same chunk fingerprint: then the coefficients
-    themselves are re-used.
+    themselves are re-used (None).  ``previous``: :class:`usd_shexp.usd.bake.journal.Baked`
+    by prim path; ``folder``: the output layer's.
     """
     holds = []
-    for t in chunk["probes"]:
-        b = previous.get(t["path"])
-        ok = (b is not None and b.fingerprint == t["fingerprint"] and b.capture == t["capture_rel"]
+    for t in chunk.tasks:
+        b = previous.get(t.path)
+        ok = (b is not None and b.fingerprint == t.fingerprint and b.capture == t.capture_rel
               and os.path.isfile(os.path.join(folder, b.capture)))
         holds.append(ok)
-    if all(holds) and all(previous[t["path"]].chunk == chunk["fingerprint"] for t in chunk["probes"]):
-        return True
-    for t, ok in zip(chunk["probes"], holds):
-        if ok:
-            t["reused"] = "capture"
-            t["mode"] = "written"
-    return False
+    if all(holds) and all(previous[t.path].chunk == chunk.fingerprint for t in chunk.tasks):
+        return None
+    tasks = tuple(replace(t, reused="capture", mode="written") if ok else t for t, ok in zip(chunk.tasks, holds))
+    return replace(chunk, tasks=tasks)
 
 
-def remote_chunk(chunk: dict) -> dict:
+def remote_chunk(chunk: Chunk) -> Chunk:
     """The chunk as a farm worker needs it: re-used captures travel as bytes."""
-    probes = []
-    for t in chunk["probes"]:
-        t = dict(t)
-        if t["mode"] == "written":
-            with open(t["capture_out"], "rb") as fh:
-                t["capture_data"] = fh.read()
-        probes.append(t)
-    return {**chunk, "probes": probes, "remote": True}
+    tasks = []
+    for t in chunk.tasks:
+        if t.mode == "written":
+            with open(t.capture_out, "rb") as fh:
+                t = replace(t, capture_data=fh.read())
+        tasks.append(t)
+    return replace(chunk, tasks=tuple(tasks), remote=True)
 
 
-__all__ = ["plan", "probe_seed", "capture_file", "file_name", "fingerprint_base", "task_fingerprint", "make_chunks",
+__all__ = ["ProbeTask", "Chunk", "plan", "probe_seed", "capture_file", "file_name", "fingerprint_base",
+           "task_fingerprint", "fingerprinted", "make_chunks",
            "reuse", "remote_chunk", "AUTHORED_MAX_SHIFT", "AUTHORED_CLEARANCE", "MAX_NAME_BYTES"]

@@ -1,4 +1,4 @@
-"""What a bake is asked to do and what it did: :class:`BakeOptions`, :class:`ProbeResult`, :class:`BakeReport`.
+"""What a bake did: :class:`ProbeResult`, :class:`BakeReport`, and the layer's record of it.
 
 The report's :meth:`BakeReport.to_dict` is ``usd-shexp bake --json``: per
 probe outcome, per volume the grid points kept, moved and dropped by reason
@@ -9,84 +9,13 @@ also grouped by cause (``diagnostics``).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 
 from usd_shexp import __version__
-from usd_shexp.fitting.fit import FitSettings
 from usd_shexp.model.probe import ShExpProbe
-from usd_shexp.settings import problems, setting
-from usd_shexp.usd.bake.separate import SEPARATE_MODES, layer_value
+from usd_shexp.usd.bake.options import RUN_OPTIONS, BakeOptions
+from usd_shexp.usd.bake.separate import layer_value
 from usd_shexp.usd.diagnostics import summarise
-
-#: Options that change where or how a bake runs, never its result (left out of the layer's record).
-RUN_OPTIONS = ("jobs", "strict", "incremental", "scheduler")
-
-
-#: Environment sources of a bake (``--capture``).
-CAPTURE_MODES = ("auto", "file", "dome", "raycast")
-
-
-@dataclass(frozen=True)
-class BakeOptions:
-    """Settings of one bake (the CLI flags of ``usd-shexp bake``, built from these fields' metadata).
-
-    ``time``: bake time code (None: the default time); ``capture_size``: face
-    of ray-cast and resampled captures.  The fit's settings are stated once,
-    in :class:`FitSettings`: ``fit_preset`` names one of its presets
-    (``"default"``, the measured one, or ``"talk"``), and ``p_degree``,
-    ``q_degree``, ``t_degree``, ``alpha_range``, ``fit_samples`` (its
-    ``samples``), ``target_face`` and ``probe_lights`` (its ``lights``)
-    override the preset where they are not None; ``seed`` is the bake's base seed, also the fit's;
-    ``chunk_size``: probes per chunk (captured and fitted together);
-    ``incremental``: re-use unchanged probes of an earlier bake of this
-    output; ``scheduler``: a Dask scheduler address (``tcp://host:8786``) to
-    run the chunks on instead of ``jobs`` local processes;
-    ``separate_lights``: what is kept out of the probes as lights
-    (:mod:`usd_shexp.usd.bake.separate`).  Each field with
-    a ``help`` in its metadata is a CLI option, with
-    its ``minimum`` checked by :meth:`problems` (:mod:`usd_shexp.settings`).
-    """
-
-    capture: str = setting("auto", "environment source: the authored capture file, the DomeLight, or a ray-cast "
-                            "render", choices=CAPTURE_MODES)
-    capture_size: int = setting(64, "cube-map face size of written captures", 1)
-    bounces: int = setting(1, "diffuse bounces of ray-cast captures", 0)
-    supersample: int = setting(2, "rays per texel edge of ray-cast captures", 1)
-    p_degree: int | None = None
-    q_degree: int | None = None
-    alpha_range: tuple[float, float] | None = None
-    seed: int = setting(0, "base seed (per-probe seeds derive from it and the prim path)")
-    fit_samples: int | None = None
-    target_face: int | None = None
-    chunk_size: int = setting(32, "probes captured and fitted together (fixes the result; independent of --jobs)", 1)
-    jobs: int = setting(1, "worker processes (0: run in this process)", 0, flags=("-j", "--jobs"))
-    strict: bool = setting(False, "stop at the first failed probe and write nothing")
-    time: float | None = setting(None, "bake time code (default: the default time)")
-    incremental: bool = setting(False, "re-use every probe of an earlier (or interrupted) bake of OUT whose inputs "
-                                 "are unchanged")
-    scheduler: str | None = setting(None, "run the chunks on a Dask distributed cluster (e.g. tcp://host:8786) "
-                                     "instead of --jobs", metavar="ADDRESS")
-    t_degree: int | None = None
-    fit_preset: str = "default"
-    probe_lights: int | None = None
-    separate_lights: str = setting("none", "keep lights out of the probes for the renderer to draw as lights: the "
-                                   "stage's DistantLights, the strongest peak of the dome or image capture, or both "
-                                   "(recorded in the layer's customLayerData usdShExp:separatedLights)",
-                                   choices=SEPARATE_MODES)
-
-    def problems(self) -> list[str]:
-        """One message per setting below its ``minimum`` (:func:`usd_shexp.settings.problems`)."""
-        return problems(self)
-
-    def fit_settings(self) -> FitSettings:
-        """The preset with this bake's overrides (``ValueError`` for an unknown preset)."""
-        overrides = {"p_degree": self.p_degree, "q_degree": self.q_degree, "t_degree": self.t_degree,
-                     "samples": self.fit_samples, "target_face": self.target_face, "lights": self.probe_lights}
-        overrides = {k: int(v) for k, v in overrides.items() if v is not None}
-        if self.alpha_range is not None:
-            overrides["alpha_range"] = (float(self.alpha_range[0]), float(self.alpha_range[1]))
-        return replace(FitSettings.preset(self.fit_preset), seed=self.seed, **overrides)
-
 
 @dataclass
 class ProbeResult:
@@ -230,4 +159,4 @@ def layer_record(report: BakeReport) -> dict:
     return record
 
 
-__all__ = ["BakeOptions", "ProbeResult", "BakeReport", "layer_record", "CAPTURE_MODES", "RUN_OPTIONS"]
+__all__ = ["ProbeResult", "BakeReport", "layer_record"]

@@ -1,8 +1,15 @@
 """Baking a stage: find probes, capture the environment at each, fit, write a probe layer.
 
-Data flows one way (``bake_stage``)::
+:func:`bake_stage` is one sequence, each step a function of the module named for it::
 
-    stage --find_probes--> sites --chunks--> [capture -> EXR -> fit_many] --> journal --> layer
+    open/check (options, guard) -> plan (plan) -> capture and separate in this process
+    (capture, separate) -> the chunks, captured and fitted in the workers (executors -> fit,
+    capture) and journaled (journal) -> write (layer) -> report (report)
+
+Records travel between the steps: :class:`usd_shexp.usd.bake.plan.ProbeTask`
+and :class:`~usd_shexp.usd.bake.plan.Chunk` (planned), :class:`usd_shexp.usd.bake.fit.ChunkResult`
+(fitted), :class:`usd_shexp.usd.bake.journal.Baked` (journaled, written),
+:class:`usd_shexp.usd.bake.report.ProbeResult` (reported).
 
 * Probes: :func:`usd_shexp.usd.probes.find_probes` (volumes placed with
   :mod:`usd_shexp.capture.placement`; their drops are counted by reason in
@@ -22,7 +29,7 @@ Data flows one way (``bake_stage``)::
   mirroring it in folders), and the fit reads that very file back.
 * Chunks: the probes, sorted by prim path, are cut into consecutive chunks of
   ``chunk_size``; a chunk is captured and fitted by one worker in one batch
-  (:mod:`usd_shexp.usd.bake.worker`).  A fit's bits depend on its batch, so
+  (:mod:`usd_shexp.usd.bake.fit`).  A fit's bits depend on its batch, so
   the chunks (not ``--jobs`` or the scheduler) fix the result: local, pooled
   and Dask bakes are bit-identical, and refitting a chunk's written captures
   with ``Fitter.fit_many`` reproduces its coefficients bit for bit.  Memory
@@ -59,100 +66,94 @@ import contextlib
 import os
 import time as _time
 import warnings
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from typing import Callable
 
 from pxr import Tf, Usd
 
-from usd_shexp.atomic_write import write_bytes
-from usd_shexp.envmap.environment import EnvironmentInputError
-from usd_shexp.plugins import register_plugins
 from usd_shexp.capture.raycast import CaptureRenderer
 from usd_shexp.capture.scene import SceneInputError
-from usd_shexp.usd.bake import executors as bake_executors
-from usd_shexp.usd.bake.guard import LockHeld, OutputLock, remove_temporaries
-from usd_shexp.usd.bake.journal import Baked, Journal, chunk_fingerprint, file_digest, fingerprint
+from usd_shexp.envmap.environment import EnvironmentInputError
+from usd_shexp.atomic_write import write_bytes
+from usd_shexp.plugins import register_plugins
+from usd_shexp.usd.bake.capture import CaptureSettings, capture_dome, check_capture_bytes, write_capture
+from usd_shexp.usd.bake.executors import WorkerLost, executor
+from usd_shexp.usd.bake.fit import ChunkResult, WorkerSetup
+from usd_shexp.usd.bake.guard import (
+    BakeInputError,
+    BakeIOError,
+    LockHeld,
+    OutputLock,
+    check_output,
+    io_message,
+    remove_temporaries,
+)
+from usd_shexp.usd.bake.journal import Baked, Journal, fingerprint
 from usd_shexp.usd.bake.layer import read_baked, write_layer
-from usd_shexp.usd.bake.plan import (  # noqa: F401  (public here since the first release)
+from usd_shexp.usd.bake.options import BakeOptions, check
+from usd_shexp.usd.bake.plan import (  # noqa: F401  (probe_seed, capture_file: public here since the first release)
+    Chunk,
+    ProbeTask,
     capture_file,
+    fingerprint_base,
+    fingerprinted,
+    make_chunks,
+    plan,
     probe_seed,
+    remote_chunk,
+    reuse,
 )
-from usd_shexp.usd.bake.plan import fingerprint_base, make_chunks, plan, remote_chunk, reuse, task_fingerprint
-from usd_shexp.usd.bake.report import (  # noqa: F401
-    CAPTURE_MODES,
-    RUN_OPTIONS,
-    BakeOptions,
-    BakeReport,
-    ProbeResult,
-    layer_record,
-)
-from usd_shexp.usd.bake.separate import (
-    SEPARATE_MODES,
-    records_of,
-    separate_environment,
-    separate_file_captures,
-    separate_scene,
-)
-from usd_shexp.usd.bake.worker import check_capture_bytes, write_capture
+from usd_shexp.usd.bake.report import BakeReport, ProbeResult, layer_record
+from usd_shexp.usd.bake.separate import records_of, separate_dome, separate_file_captures, separate_scene
 from usd_shexp.usd.diagnostics import trap_usd
-from usd_shexp.usd.scene.dome import dome_environment
 from usd_shexp.usd.probes import find_probes, has_volumes
+from usd_shexp.usd.scene.dome import dome_environment
 from usd_shexp.usd.scene.scene_reader import read_scene
 from usd_shexp.usd.stage_io import open_stage
-from usd_shexp.usd.sublayer import relative
-
-LAYER_EXTENSIONS = (".usda", ".usdc", ".usd")
-#: Name of the shared dome capture in the captures folder ('-' never occurs in a prim name).
-DOME_CAPTURE = "dome-environment.exr"
 
 
-class BakeInputError(Exception):
-    """The bake cannot start: unreadable stage, no probes, unwritable output (CLI exit 2)."""
+@dataclass
+class _Bake:
+    """One bake in progress: what it reads and writes, what it is asked, its report and progress."""
+
+    stage: Usd.Stage
+    stage_path: str
+    output: str
+    options: BakeOptions
+    report: BakeReport
+    progress: Callable[[ProbeResult, int, int], None] | None
+    t_start: float
+    total: int = 0
+    done: int = 0
+
+    @property
+    def folder(self) -> str:
+        return os.path.dirname(self.output)
+
+    def add(self, result: ProbeResult) -> None:
+        """Report one finished probe (and tell ``progress``)."""
+        self.report.probes.append(result)
+        self.done += 1
+        if self.progress:
+            self.progress(result, self.done, self.total)
+
+    def lap(self, name: str, since: float) -> float:
+        """``timings[name]`` = seconds since ``since``; returns now."""
+        now = _time.perf_counter()
+        self.report.timings[name] = now - since
+        return now
 
 
-class BakeIOError(BakeInputError):
-    """Reading or writing failed mid-bake (disk full, read-only folder): one line, exit 2, temporaries removed."""
+@dataclass
+class _Planned:
+    """The plan step's outcome: the probes found (``sites``), the tasks, the dome probes, the scene."""
 
-
-# -- main side (pxr) -----------------------------------------------------------------
-def _check_output(output_path: str, stage) -> str:
-    output = os.path.abspath(output_path)
-    if os.path.splitext(output)[1].lower() not in LAYER_EXTENSIONS:
-        raise BakeInputError(f"{output_path}: the output layer must end in {', '.join(LAYER_EXTENSIONS)}")
-    used = {os.path.realpath(layer.realPath) for layer in stage.GetUsedLayers() if layer.realPath}
-    if os.path.realpath(output) in used:
-        raise BakeInputError(f"{output_path}: is a layer of the input stage; source layers are never modified")
-    folder = os.path.dirname(output)
-    try:
-        os.makedirs(folder, exist_ok=True)
-        probe_file = os.path.join(folder, f".usd-shexp-write-test.{os.getpid()}")
-        with open(probe_file, "w"):
-            pass
-        os.unlink(probe_file)
-    except OSError as exc:
-        raise BakeInputError(f"{output_path}: cannot write the output layer there ({exc.strerror or exc})") from None
-    if os.path.isdir(output):
-        raise BakeInputError(f"{output_path}: is a directory")
-    return output
-
-
-def _open_stage(stage_path: str, sink: list):
-    with trap_usd(sink):
-        return open_stage(stage_path, BakeInputError)
-
-
-@contextlib.contextmanager
-def _input_errors(stage_path: str):
-    """Scene and dome input errors (missing texture, bad geometry) stop the bake with exit 2."""
-    try:
-        yield
-    except (SceneInputError, EnvironmentInputError) as exc:
-        raise BakeInputError(f"{stage_path}: {exc}") from None
-
-
-def _write_bytes(path: str, data: bytes) -> None:
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    write_bytes(path, data)
+    sites: list
+    tasks: list[ProbeTask]
+    dome_sites: list
+    dome_env: object | None
+    scene: object | None
+    renderer: CaptureRenderer | None
 
 
 # -- the bake ----------------------------------------------------------------------------
@@ -178,26 +179,13 @@ def bake_stage(
     """
     register_plugins()
     options = options or BakeOptions()
-    if options.capture not in CAPTURE_MODES:
-        raise BakeInputError(f"--capture must be one of {', '.join(CAPTURE_MODES)}, got {options.capture!r}")
-    try:
-        fit_settings = options.fit_settings()
-    except ValueError as exc:  # an unknown preset
-        raise BakeInputError(str(exc)) from None
-    lo, hi = fit_settings.alpha_range
-    if not (0.0 < lo < hi <= 1.0):
-        raise BakeInputError(f"--alpha-range must satisfy 0 < lo < hi <= 1, got {lo} {hi}")
-    if options.chunk_size < 1:
-        raise BakeInputError(f"--chunk-size must be >= 1, got {options.chunk_size}")
-    if options.separate_lights not in SEPARATE_MODES:
-        raise BakeInputError(f"--separate-lights must be one of {', '.join(SEPARATE_MODES)}, "
-                             f"got {options.separate_lights!r}")
+    check(options)
     t_start = _time.perf_counter()
     opening: list[str] = []
-    stage = _open_stage(stage_path, opening)
-    output = _check_output(output_path, stage)
-    captures_dir = os.path.splitext(output)[0] + "_captures"
-    report = BakeReport(os.path.abspath(stage_path), None, captures_dir, options)
+    with trap_usd(opening):
+        stage = open_stage(stage_path, BakeInputError)
+    output = check_output(output_path, stage)
+    report = BakeReport(os.path.abspath(stage_path), None, os.path.splitext(output)[0] + "_captures", options)
     report.warnings += opening
     lock = OutputLock(output)
     try:
@@ -207,135 +195,81 @@ def bake_stage(
     usd_messages = []
     try:
         with trap_usd(usd_messages):
-            _bake(stage, stage_path, output, report, options, progress, t_start)
+            _bake(_Bake(stage, stage_path, output, options, report, progress, t_start))
         return report
     except OSError as exc:
-        remove_temporaries(captures_dir, Journal(output).folder)
-        raise BakeIOError(f"{output_path}: the bake stopped: {_io_message(exc)}; nothing was written "
+        remove_temporaries(report.captures_dir, Journal(output).folder)
+        raise BakeIOError(f"{output_path}: the bake stopped: {io_message(exc)}; nothing was written "
                           "(finished chunks are journaled: rerun with --incremental)") from None
     finally:
         report.warnings[:0] = usd_messages
         lock.release()
 
 
-def _io_message(exc: OSError) -> str:
-    """One line for an I/O failure: what failed on which file."""
-    where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
-    return f"{exc.strerror or exc}{where}"
+def _bake(job: _Bake) -> None:
+    """The sequence (module doc), once the stage is open and the output checked and locked."""
+    report = job.report
+    planned = _plan(job)
+    if report.failed and job.options.strict:
+        report.aborted = True
+        return
+    t_plan = _time.perf_counter()
+    chunks = _chunks(job, planned)
+    pending = _earlier_bake(job, chunks) if job.options.incremental else _fresh(job, chunks)
+    separated, pending = separate_file_captures(chunks, pending, job.options.separate_lights,
+                                                job.options.capture_size, write_capture)
+    report.separated.update(separated)
+    t_bake = job.lap("plan_s", t_plan)
+    if pending:
+        _run_chunks(job, planned, pending)
+    job.lap("bake_s", t_bake)
+    report.timings["capture_cpu_s"] = sum(p.capture_s for p in report.probes)
+    report.timings["fit_cpu_s"] = sum(p.fit_s for p in report.probes)
+    order = {s.path: i for i, s in enumerate(planned.sites)}
+    report.probes.sort(key=lambda p: order.get(p.path, -1))
+    if not report.aborted and report.baked:
+        _write(job, planned.sites)
+    job.lap("total_s", job.t_start)
 
 
-def _bake(stage, stage_path, output, report, options, progress, t_start) -> BakeReport:
-    folder = os.path.dirname(output)
-    captures_dir = report.captures_dir
+# -- plan ------------------------------------------------------------------------------------
+def _plan(job: _Bake) -> _Planned:
+    """The scene (its separated lights recorded), the probes, and how each is captured (:func:`plan`)."""
+    options, report = job.options, job.report
     when = Usd.TimeCode.Default() if options.time is None else Usd.TimeCode(options.time)
-    with warnings.catch_warnings(record=True) as caught, _input_errors(stage_path):
+    with warnings.catch_warnings(record=True) as caught, _input_errors(job.stage_path):
         warnings.simplefilter("always")
-        need_scene = options.capture in ("auto", "raycast") or has_volumes(stage)
-        scene = read_scene(stage, when) if need_scene else None
-        if scene is not None:  # --separate-lights: what probes do not see directly (bake_separation)
+        need_scene = options.capture in ("auto", "raycast") or has_volumes(job.stage)
+        scene = read_scene(job.stage, when) if need_scene else None
+        if scene is not None:  # --separate-lights: what probes do not see directly
             report.separated.update(records_of(separate_scene(scene, options.separate_lights)))
         renderer = None
         if scene is not None and scene.triangle_count > 0:
             renderer = CaptureRenderer(scene, seed=options.seed)
         report.scene_hash = scene.content_hash() if scene is not None else None
-        report.timings["scene_s"] = _time.perf_counter() - t_start
-        sites, discovery_failures = find_probes(stage, when, renderer, report.volumes)
+        t_scene = job.lap("scene_s", job.t_start)
+        sites, discovery_failures = find_probes(job.stage, when, renderer, report.volumes)
         if not sites and not discovery_failures:
-            raise BakeInputError(f"{stage_path}: no probes found: " + (_volumes_left_nothing(report.volumes) or (
+            raise BakeInputError(f"{job.stage_path}: no probes found: " + (_volumes_left_nothing(report.volumes) or (
                 "apply ShExpLightProbeAPI to an Xformable prim or ShExpProbeVolumeAPI to a boundable prim")))
-        dome_env = dome_environment(stage, when) if options.capture in ("auto", "dome") else None
-        tasks, dome_sites, plan_failed = plan(
-            sites, options.capture, scene, dome_env, renderer, captures_dir, options.seed
-        )
+        dome_env = dome_environment(job.stage, when) if options.capture in ("auto", "dome") else None
+        tasks, dome_sites, plan_failed = plan(sites, options.capture, scene, dome_env, renderer,
+                                              report.captures_dir, options.seed)
     report.warnings += [str(w.message) for w in caught]
     report.probes += [ProbeResult(f.path, reason=f.reason) for f in discovery_failures] + plan_failed
-    report.timings["discover_s"] = _time.perf_counter() - t_start - report.timings["scene_s"]
-    total = len(sites) + len(discovery_failures)
-    if report.failed and options.strict:
-        report.aborted = True
-        return report
+    job.lap("discover_s", t_scene)
+    job.total = len(sites) + len(discovery_failures)
+    job.done = len(report.probes)
+    return _Planned(sites, tasks, dome_sites, dome_env, scene, renderer)
 
-    # Fingerprints, chunks, and what an earlier bake of this output still holds.
-    t_plan = _time.perf_counter()
-    base = fingerprint_base(options)
-    for t in tasks:
-        t["fingerprint"] = task_fingerprint(t, base, report.scene_hash)
-        t["capture_rel"] = relative(t["capture_out"], folder)
-        t["planned_mode"] = t["mode"]
-    chunks = make_chunks(tasks, options.chunk_size)
-    if dome_sites:  # one shared capture, fitted alone
-        dome_out = os.path.join(captures_dir, DOME_CAPTURE)
-        dome_env, dome_light = separate_environment(dome_env, options.separate_lights, dome_env.source)
-        if dome_light is not None:
-            report.separated.update(records_of([dome_light]))
-        write_capture(dome_env.to_cube(options.capture_size), dome_out)
-        fp = fingerprint({**base, "mode": "dome", "dome": file_digest(dome_out)})
-        chunks.append({"index": len(chunks), "fingerprint": chunk_fingerprint([fp]), "dome": True, "probes": [
-            {"path": dome_sites[0].path, "mode": "written", "planned_mode": "dome", "capture_out": dome_out,
-             "capture_rel": relative(dome_out, folder), "fingerprint": fp, "generated": dome_sites[0].generated}
-        ]})
-    report.chunks = len(chunks)
-    journal = Journal(output)
-    done = len(report.probes)
-    if options.incremental:
-        previous = read_baked(output)
-        previous.update(journal.load())
-        pending = []
-        for chunk in chunks:
-            if chunk.get("dome") or not reuse(chunk, previous, folder):
-                pending.append(chunk)
-                continue
-            for t in chunk["probes"]:
-                b = previous[t["path"]]
-                result = ProbeResult(t["path"], t["planned_mode"], t["generated"], True, None, b.capture,
-                                     fit_error=b.probe.fit_error, probe=b.probe, reused="coefficients",
-                                     fingerprint=b.fingerprint, chunk=b.chunk, moved_from=t.get("moved_from"),
-                                     position=tuple(t["position"]) if t.get("position") is not None else None)
-                report.probes.append(result)
-                done += 1
-                if progress:
-                    progress(result, done, total)
-        del previous  # the earlier bake's records: those re-used live on in the report, the rest go before the chunks run
-    else:
-        left = journal.chunk_count()
-        if left:  # kept: an --incremental rerun can still use them
-            report.warnings.append(
-                f"{journal.folder}: {left} finished chunk(s) of an interrupted bake are journaled; this bake starts "
-                "over (rerun with --incremental to re-use them)")
-        pending = chunks
-    convert = {t["path"] for c in pending for t in c["probes"]}
-    report.separated.update(separate_file_captures([t for c in chunks for t in c["probes"]], convert,
-                                                   options.separate_lights, options.capture_size, write_capture))
-    report.timings["plan_s"] = _time.perf_counter() - t_plan
 
-    t_bake = _time.perf_counter()
-    if pending:
-        done = _run_chunks(pending, report, options, scene, renderer, dome_sites, journal, folder, progress, done, total)
-    report.timings["bake_s"] = _time.perf_counter() - t_bake
-    report.timings["capture_cpu_s"] = sum(p.capture_s for p in report.probes)
-    report.timings["fit_cpu_s"] = sum(p.fit_s for p in report.probes)
-    order = {s.path: i for i, s in enumerate(sites)}
-    report.probes.sort(key=lambda p: order.get(p.path, -1))
-    if report.aborted or not report.baked:
-        report.timings["total_s"] = _time.perf_counter() - t_start
-        return report
-    t_write = _time.perf_counter()
-    by_path = {s.path: s for s in sites}
-    items = []
-    for r in report.baked:
-        r.probe.extra["capture"] = r.capture
-        site = by_path[r.path]
-        items.append({"path": r.path, "probe": r.probe, "capture": r.capture, "fingerprint": r.fingerprint or "",
-                      "chunk": r.chunk or "", "local_position": site.local_position if site.generated else None})
+@contextlib.contextmanager
+def _input_errors(stage_path: str):
+    """Scene and dome input errors (missing texture, bad geometry) stop the bake with exit 2."""
     try:
-        write_layer(stage_path, output, layer_record(report), items)
-    except Tf.ErrorException as exc:
-        raise OSError(f"USD could not save the layer: {str(exc).strip().splitlines()[-1]}") from None
-    journal.clear()
-    report.output = output
-    report.timings["write_s"] = _time.perf_counter() - t_write
-    report.timings["total_s"] = _time.perf_counter() - t_start
-    return report
+        yield
+    except (SceneInputError, EnvironmentInputError) as exc:
+        raise BakeInputError(f"{stage_path}: {exc}") from None
 
 
 def _volumes_left_nothing(volumes: dict) -> str:
@@ -346,97 +280,135 @@ def _volumes_left_nothing(volumes: dict) -> str:
         "shexp:volume:spacing and shexp:volume:clearance against the scene's units)" for path, r in volumes.items())
 
 
-def _shared_state(options: BakeOptions, scene, renderer, pending: list[dict]) -> dict:
+def _chunks(job: _Bake, planned: _Planned) -> list[Chunk]:
+    """The tasks fingerprinted and chunked; the dome's capture (its peak separated) written, in a chunk of its own."""
+    base = fingerprint_base(job.options)
+    chunks = make_chunks(fingerprinted(planned.tasks, base, job.report.scene_hash), job.options.chunk_size)
+    if planned.dome_sites:  # one shared capture, fitted alone
+        dome_env, separated = separate_dome(planned.dome_env, job.options.separate_lights)
+        job.report.separated.update(separated)
+        chunks.append(capture_dome(dome_env, planned.dome_sites, base, job.report.captures_dir,
+                                   job.options.capture_size, len(chunks)))
+    job.report.chunks = len(chunks)
+    return chunks
+
+
+def _earlier_bake(job: _Bake, chunks: list[Chunk]) -> list[Chunk]:
+    """``--incremental``: report what an earlier bake (layer or journal) still holds; the chunks left to run."""
+    previous = read_baked(job.output)
+    previous.update(Journal(job.output).load())
+    pending = []
+    for chunk in chunks:
+        left = chunk if chunk.dome else reuse(chunk, previous, job.folder)
+        if left is not None:
+            pending.append(left)
+            continue
+        for t in chunk.tasks:
+            b = previous[t.path]
+            job.add(ProbeResult(t.path, t.planned_mode, t.generated, True, None, b.capture,
+                                fit_error=b.probe.fit_error, probe=b.probe, reused="coefficients",
+                                fingerprint=b.fingerprint, chunk=b.chunk, moved_from=t.moved_from,
+                                position=tuple(t.position) if t.position is not None else None))
+    return pending  # the earlier bake's records: those re-used live on in the report, the rest go now
+
+
+def _fresh(job: _Bake, chunks: list[Chunk]) -> list[Chunk]:
+    """A full bake runs every chunk; a journal of an interrupted one is kept (``--incremental`` can still use it)."""
+    journal = Journal(job.output)
+    left = journal.chunk_count()
+    if left:
+        job.report.warnings.append(
+            f"{journal.folder}: {left} finished chunk(s) of an interrupted bake are journaled; this bake starts "
+            "over (rerun with --incremental to re-use them)")
+    return chunks
+
+
+# -- capture and fit: the chunks in the workers ------------------------------------------
+def _worker_setup(options: BakeOptions, planned: _Planned, pending: list[Chunk]) -> WorkerSetup:
     """What every worker needs once: the scene and its lighting solve (when ray casting), fit settings."""
-    raycast = any(t["mode"] == "raycast" for c in pending for t in c["probes"])
-    capture_args = {"face_size": options.capture_size, "bounces": options.bounces, "supersample": options.supersample}
+    raycast = any(t.mode == "raycast" for c in pending for t in c.tasks)
+    capture = CaptureSettings(options.capture_size, options.bounces, options.supersample)
+    renderer = planned.renderer
     irradiance = {options.bounces: renderer.irradiance(options.bounces)} if raycast and renderer else {}
-    key = fingerprint({"scene": scene.content_hash() if raycast else None, "seed": options.seed,
-                       "capture": capture_args, "fit": asdict(options.fit_settings())})
-    return {
-        "key": key,
-        "scene": scene if raycast else None,
-        "render_seed": options.seed,
-        "irradiance": irradiance,
-        "fit_settings": options.fit_settings(),
-        "capture_args": capture_args,
-    }
+    key = fingerprint({"scene": planned.scene.content_hash() if raycast else None, "seed": options.seed,
+                       "capture": asdict(capture), "fit": asdict(options.fit_settings())})
+    return WorkerSetup(key, planned.scene if raycast else None, options.seed, irradiance, options.fit_settings(),
+                       capture)
 
 
-def _executor(options: BakeOptions, shared: dict, renderer, pending: list[dict]):
-    if options.scheduler:
-        try:
-            return bake_executors.DaskCluster(shared, options.scheduler)
-        except (ConnectionError, ValueError) as exc:
-            raise BakeInputError(f"--scheduler {options.scheduler}: {exc}") from None
-    jobs = min(options.jobs, len(pending))
-    if jobs <= 0:
-        return bake_executors.InProcess(shared, renderer)
-    return bake_executors.LocalPool(shared, jobs)
-
-
-def _run_chunks(pending, report, options, scene, renderer, dome_sites, journal, folder, progress, done, total) -> int:
-    """Run the pending chunks; journal each as it comes back; fill ``report``.  Returns ``done``."""
+def _run_chunks(job: _Bake, planned: _Planned, pending: list[Chunk]) -> None:
+    """Run the pending chunks; journal each as it comes back; report its probes."""
+    report, options = job.report, job.options
     t0 = _time.perf_counter()
-    shared = _shared_state(options, scene, renderer, pending)
-    report.timings["shared_s"] = _time.perf_counter() - t0
-    by_index = {c["index"]: c for c in pending}
-    with _executor(options, shared, renderer, pending) as executor:
-        jobs = map(remote_chunk, pending) if executor.remote else pending
+    shared = _worker_setup(options, planned, pending)
+    job.lap("shared_s", t0)
+    by_index = {c.index: c for c in pending}
+    journal = Journal(job.output)
+    with executor(options, shared, planned.renderer, len(pending)) as chunks_run:
+        jobs = map(remote_chunk, pending) if chunks_run.remote else pending
         try:
-            for raw in executor.run(jobs):
-                chunk = by_index[raw["index"]]
-                failed_io = next((r["io_error"] for r in raw["probes"] if r.get("io_error")), None)
-                if failed_io:
-                    raise OSError(failed_io)
+            for done in chunks_run.run(jobs):
+                chunk = by_index[done.index]
+                results = _finished(chunk, done, planned.dome_sites)
                 report.chunks_run += 1
-                results = []
-                for task, r in zip(chunk["probes"], raw["probes"]):
-                    if r["ok"] and r.get("capture_data") is not None:
-                        _write_bytes(task["capture_out"], check_capture_bytes(r["capture_data"], task["capture_out"]))
-                    results += _results(task, r, chunk, dome_sites)
-                if not chunk.get("dome"):
-                    journal.write(chunk["index"], chunk["fingerprint"], [
+                if not chunk.dome:
+                    journal.write(chunk.index, chunk.fingerprint, [
                         Baked(p.path, p.fingerprint, p.chunk, p.probe, p.capture) for p in results if p.ok
                     ])
-                report.warnings += raw["warnings"]
+                report.warnings += done.warnings
                 for result in results:
-                    report.probes.append(result)
-                    done += 1
-                    if progress:
-                        progress(result, done, total)
+                    job.add(result)
                 if options.strict and any(not p.ok for p in results):
-                    executor.cancel()
+                    chunks_run.cancel()
                     report.aborted = True
                     break
-        except bake_executors.WorkerLost as exc:
+        except WorkerLost as exc:
             report.aborted = True
             report.interrupted = f"{exc}; {report.chunks_run} finished chunks are journaled: rerun with --incremental"
             report.warnings.append(report.interrupted)
-    return done
 
 
-def _results(task: dict, raw: dict, chunk: dict, dome_sites) -> list[ProbeResult]:
-    """One worker result as ProbeResults (the dome chunk fans out to every dome probe)."""
-    probe = raw["probe"]
-    targets = [(s.path, s.generated) for s in dome_sites] if chunk.get("dome") else [(task["path"], task["generated"])]
-    return [
-        ProbeResult(
-            path,
-            task["planned_mode"],
-            generated,
-            raw["ok"],
-            raw["reason"],
-            task["capture_rel"] if raw["ok"] else None,
-            raw["capture_s"],
-            raw["fit_s"],
-            probe.fit_error if probe is not None else None,
-            probe,
-            task.get("reused"),
-            task["fingerprint"],
-            chunk["fingerprint"],
-            task.get("moved_from"),
-            tuple(task["position"]) if task.get("position") is not None else None,
-        )
-        for path, generated in targets
-    ]
+def _finished(chunk: Chunk, done: ChunkResult, dome_sites: list) -> list[ProbeResult]:
+    """A chunk back from a worker: a farm's captures written, its probes as ProbeResults (the dome chunk's fit
+    goes to every dome probe).  An I/O failure in the worker stops the bake (``OSError``)."""
+    failed_io = next((r.io_error for r in done.probes if r.io_error), None)
+    if failed_io:
+        raise OSError(failed_io)
+    results = []
+    for task, fit in zip(chunk.tasks, done.probes):
+        if fit.ok and fit.capture_data is not None:
+            os.makedirs(os.path.dirname(task.capture_out), exist_ok=True)
+            write_bytes(task.capture_out, check_capture_bytes(fit.capture_data, task.capture_out))
+        targets = [(s.path, s.generated) for s in dome_sites] if chunk.dome else [(task.path, task.generated)]
+        results += [
+            ProbeResult(path, task.planned_mode, generated, fit.ok, fit.reason, task.capture_rel if fit.ok else None,
+                        fit.capture_s, fit.fit_s, fit.probe.fit_error if fit.probe is not None else None, fit.probe,
+                        task.reused, task.fingerprint, chunk.fingerprint, task.moved_from,
+                        tuple(task.position) if task.position is not None else None)
+            for path, generated in targets
+        ]
+    return results
+
+
+# -- write ---------------------------------------------------------------------------------
+def _write(job: _Bake, sites: list) -> None:
+    """The layer of every baked probe, its record (:func:`layer_record`); the journal is no longer needed."""
+    t_write = _time.perf_counter()
+    report = job.report
+    by_path = {s.path: s for s in sites}
+    probes = []
+    for r in report.baked:
+        r.probe.extra["capture"] = r.capture
+        site = by_path[r.path]
+        probes.append(Baked(r.path, r.fingerprint or "", r.chunk or "", r.probe, r.capture,
+                            site.local_position if site.generated else None))
+    try:
+        write_layer(job.stage_path, job.output, layer_record(report), probes)
+    except Tf.ErrorException as exc:
+        raise OSError(f"USD could not save the layer: {str(exc).strip().splitlines()[-1]}") from None
+    Journal(job.output).clear()
+    report.output = job.output
+    job.lap("write_s", t_write)
+
+
+__all__ = ["bake_stage", "probe_seed", "capture_file", "BakeInputError", "BakeIOError"]

@@ -28,6 +28,8 @@ image captures ``probes`` (the probe prims that use the file).
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from usd_shexp.envmap.environment import Environment
@@ -79,35 +81,52 @@ def separate_environment(env: Environment, mode: str, source: str) -> tuple[Envi
     return separate_peak(env, source=source)
 
 
-def separate_file_captures(tasks: list[dict], convert: set, mode: str, face_size: int, write_capture) -> dict[str, dict]:
+def separate_file_captures(chunks: list, pending: list, mode: str, face_size: int,
+                           write_capture) -> tuple[dict[str, dict], list]:
     """Separate the peak of every ``file`` task's authored capture, here, before the fit.
 
-    Each such capture is read and its peak separated; for the tasks whose
-    path is in ``convert`` (still to be captured), the residual is written
+    ``chunks``: every :class:`usd_shexp.usd.bake.plan.Chunk` of the bake;
+    ``pending``: those still to run (a re-used chunk is in ``chunks`` only).
+    Each ``file`` capture is read and its peak separated; for the tasks of
+    ``pending`` still to be captured, the residual is written
     (``write_capture(env, path)``) to ``capture_out`` as the ``face_size``
     cube the worker would have written, and the task becomes ``written``
     (the worker fits that file as it is).  A capture that cannot be read is
     left to the worker, which reports it.  Returns the records by source
-    file, each with ``probes``.
+    file, each with ``probes``, and ``pending`` with those tasks converted.
     """
     records: dict[str, dict] = {}
     if not separates(mode, "dome-peak"):
-        return records
-    for task in tasks:
-        if task.get("planned_mode", task["mode"]) != "file":
-            continue
-        try:
-            env = Environment.load(task["source"], color_space=task["color_space"])
-        except (OSError, ValueError):
-            continue
-        residual, light = separate_peak(env, source=task["source"])
-        if task["mode"] == "file" and task["path"] in convert:
-            write_capture(residual.to_cube(face_size), task["capture_out"])
-            task["mode"] = "written"
-        if light is not None:
-            rec = records.setdefault(task["source"], light.to_record())
-            rec.setdefault("probes", []).append(task["path"])
-    return records
+        return records, pending
+    run = {c.index: c for c in pending}
+    converted = {}
+    for chunk in chunks:
+        current = run.get(chunk.index)  # None: re-used as is
+        tasks = []
+        for task in (current or chunk).tasks:
+            tasks.append(task)
+            if task.planned_mode != "file":
+                continue
+            try:
+                env = Environment.load(task.source, color_space=task.color_space)
+            except (OSError, ValueError):
+                continue
+            residual, light = separate_peak(env, source=task.source)
+            if task.mode == "file" and current is not None:
+                write_capture(residual.to_cube(face_size), task.capture_out)
+                tasks[-1] = replace(task, mode="written")
+            if light is not None:
+                rec = records.setdefault(task.source, light.to_record())
+                rec.setdefault("probes", []).append(task.path)
+        if current is not None:
+            converted[chunk.index] = replace(current, tasks=tuple(tasks))
+    return records, [converted[c.index] for c in pending]
+
+
+def separate_dome(env: Environment, mode: str) -> tuple[Environment, dict[str, dict]]:
+    """The dome capture's environment as probes see it, and the record of its separated peak ({} when none)."""
+    env, light = separate_environment(env, mode, env.source)
+    return env, (records_of([light]) if light is not None else {})
 
 
 def records_of(lights: list[SeparatedLight]) -> dict[str, dict]:
@@ -141,5 +160,6 @@ def read_separated(stage) -> dict[str, dict]:
     return {}
 
 
-__all__ = ["read_separated", "SEPARATE_MODES", "separates", "separate_scene", "separate_environment", "separate_file_captures",
+__all__ = ["read_separated", "SEPARATE_MODES", "separates", "separate_scene", "separate_environment", "separate_dome",
+           "separate_file_captures",
            "records_of", "layer_value"]
