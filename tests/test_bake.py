@@ -613,6 +613,8 @@ def test_a_killed_worker_stops_the_bake_and_incremental_resumes(tmp_path):
     import multiprocessing
     import signal
 
+    from usd_shexp.commands.bake import summary
+
     src = box_scene(tmp_path)
     out = str(tmp_path / "k" / "p.usda")
 
@@ -624,6 +626,9 @@ def test_a_killed_worker_stops_the_bake_and_incremental_resumes(tmp_path):
     report = bake_stage(src, out, BakeOptions(**{**FAST, "jobs": 1}), progress=kill_workers)
     assert report.aborted and report.exit_code == 1 and "worker process died" in report.interrupted
     assert not os.path.exists(out)
+    line = summary(report, incremental=False)  # the CLI's last line: why nothing was written
+    assert "--strict" not in line and line.endswith("nothing written (a worker was lost; finished chunks are "
+                                                    "journaled: rerun with --incremental)"), line
     resumed = bake_stage(src, out, BakeOptions(**{**FAST, "jobs": 1, "incremental": True}))
     assert resumed.exit_code == 0 and sum(p.reused == "coefficients" for p in resumed.probes) >= 2
     clean = bake_stage(src, str(tmp_path / "a" / "p.usda"), BakeOptions(**FAST))

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom
 
-from test_bake import SMALL, add_probe, add_volume, box_scene, new_stage
+from test_bake import SMALL, add_probe, add_volume, box_scene, new_stage, run_cli
 from usd_shexp.usd.bake import BakeInputError, BakeOptions, bake_stage
 from usd_shexp.usd.bake.journal import Baked, Journal
 from usd_shexp.usd.probes import GRID_LIMIT, find_probes
@@ -54,6 +54,28 @@ def test_nan_probe_position_is_a_failure_naming_the_prim(tmp_path):
     sites, failures = find_probes(stage)
     assert [s.path for s in sites] == ["/World/Good"]
     assert failures[0].path == "/World/Bad" and "not finite" in failures[0].reason
+
+
+def test_a_directory_given_as_the_stage_is_named_a_directory(tmp_path, capsys):
+    folder = tmp_path / "scene.usda"  # a folder, even with a layer's name
+    folder.mkdir()
+    code, _, err = run_cli(capsys, folder, "-o", tmp_path / "o" / "p.usda")
+    assert code == 2 and err.count("\n") == 1, err
+    assert f"{folder}: is a directory, not a stage file" in err and "no such stage file" not in err
+    code, _, err = run_cli(capsys, tmp_path / "none.usda", "-o", tmp_path / "o" / "p.usda")
+    assert code == 2 and "none.usda: no such stage file" in err
+
+
+def test_the_summary_says_strict_only_when_strict_stopped_the_bake(tmp_path, capsys):
+    stage = new_stage(str(tmp_path / "s.usda"))
+    add_probe(stage, "/World/Bad", (float("nan"), 1.0, 0.0))  # fails before any capture: a fast bake
+    stage.GetRootLayer().Save()
+    out = tmp_path / "o" / "p.usda"
+    code, summary, err = run_cli(capsys, tmp_path / "s.usda", "-o", out)
+    assert code == 1 and "/World/Bad" in err and not out.exists()
+    assert summary.startswith("baked 0/1 probes in ") and summary.strip().endswith(" s -> nothing written"), summary
+    code, summary, _ = run_cli(capsys, tmp_path / "s.usda", "-o", out, "--strict")
+    assert code == 1 and summary.strip().endswith("-> nothing written (--strict)") and not out.exists()
 
 
 @pytest.mark.slow
@@ -121,6 +143,7 @@ def test_an_io_failure_is_one_line_exit_2_and_leaves_no_temporary_files(tmp_path
     assert proc.returncode == 2, proc.stderr
     lines = [line for line in proc.stderr.splitlines() if line.strip() and not line.startswith("bake:")]
     assert len(lines) == 1 and "the bake stopped" in lines[0] and "Traceback" not in proc.stderr, proc.stderr
+    assert lines[0].count("nothing was written") == 1, lines[0]
     assert not out.exists()
     assert _leftovers(tmp_path / "o") == []
     assert not (out.parent / ".p.usda.lock").exists()

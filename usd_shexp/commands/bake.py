@@ -133,12 +133,24 @@ def run(args) -> int:
         json.dump(report.to_dict(), sys.stdout, indent=2)
         print()
     else:
-        t = report.timings
-        where = report.output or "nothing written" + (" (--strict)" if report.aborted else "")
-        reused = sum(p.reused == "coefficients" for p in report.probes)
-        note = f" ({reused} re-used)" if args.incremental else ""
-        print(f"baked {len(report.baked)}/{len(report.probes)} probes{note} in {t.get('total_s', 0.0):.1f} s -> {where}")
+        print(summary(report, args.incremental))
     return report.exit_code
+
+
+def summary(report, incremental: bool) -> str:
+    """The last line: probes baked, time, and the layer written or why nothing was."""
+    if report.output:
+        where = report.output
+    elif report.interrupted:  # a worker was lost (report.aborted is set too)
+        where = "nothing written (a worker was lost; finished chunks are journaled: rerun with --incremental)"
+    elif report.aborted:
+        where = "nothing written (--strict)"
+    else:
+        where = "nothing written"
+    reused = sum(p.reused == "coefficients" for p in report.probes)
+    note = f" ({reused} re-used)" if incremental else ""
+    total_s = report.timings.get("total_s", 0.0)
+    return f"baked {len(report.baked)}/{len(report.probes)} probes{note} in {total_s:.1f} s -> {where}"
 
 
 def _failure_lines(failed) -> list[str]:

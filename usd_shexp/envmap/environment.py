@@ -248,7 +248,7 @@ class Environment:
             ok = out.close() and ok
             del out  # OIIO 3.2 writes a cube/lat-long EXR when the writer dies, not at close(): before the rename
             if not ok or os.path.getsize(tmp) == 0:
-                raise OSError(f"{path}: failed writing image: {oiio.geterror() or 'nothing was written'}")
+                raise OSError(f"{path}: failed writing image: {oiio.geterror() or 'the file is empty'}")
 
     # -- geometry -----------------------------------------------------------
     @property

@@ -12,6 +12,8 @@ def open_stage(path: str, error: type[Exception] = ValueError):
     """
     from pxr import Tf, Usd
 
+    if os.path.isdir(path):
+        raise error(f"{path}: is a directory, not a stage file")
     if not os.path.isfile(path):
         raise error(f"{path}: no such stage file")
     try:
