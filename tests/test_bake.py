@@ -520,6 +520,7 @@ def read_bytes(path) -> bytes:
 
 def test_sdf_writer_authors_what_write_probe_authors(tmp_path):
     from usd_shexp.model.probe import ShExpProbe
+    from usd_shexp.usd.bake.journal import Baked
     from usd_shexp.usd.bake.layer import write_layer
     from usd_shexp.usd.probe_io import write_probe
 
@@ -532,9 +533,8 @@ def test_sdf_writer_authors_what_write_probe_authors(tmp_path):
     out = str(tmp_path / "o" / "p.usda")
     os.makedirs(tmp_path / "o")
     write_layer(str(tmp_path / "s.usda"), out, {"version": "x"}, [
-        {"path": "/World/P", "probe": probe, "capture": "./c/P.exr", "fingerprint": "f", "chunk": "c"},
-        {"path": "/World/P/Gen", "probe": probe, "capture": "./c/G.exr", "fingerprint": "g", "chunk": "c",
-         "local_position": (0.5, 0.0, -1.0)},
+        Baked("/World/P", "f", "c", probe, "./c/P.exr"),
+        Baked("/World/P/Gen", "g", "c", probe, "./c/G.exr", local_position=(0.5, 0.0, -1.0)),
     ])
     root = Sdf.Layer.CreateAnonymous()
     root.subLayerPaths.append(str(tmp_path / "s.usda"))
@@ -613,6 +613,8 @@ def test_a_killed_worker_stops_the_bake_and_incremental_resumes(tmp_path):
     import multiprocessing
     import signal
 
+    from usd_shexp.commands.bake import summary
+
     src = box_scene(tmp_path)
     out = str(tmp_path / "k" / "p.usda")
 
@@ -624,6 +626,9 @@ def test_a_killed_worker_stops_the_bake_and_incremental_resumes(tmp_path):
     report = bake_stage(src, out, BakeOptions(**{**FAST, "jobs": 1}), progress=kill_workers)
     assert report.aborted and report.exit_code == 1 and "worker process died" in report.interrupted
     assert not os.path.exists(out)
+    line = summary(report, incremental=False)  # the CLI's last line: why nothing was written
+    assert "--strict" not in line and line.endswith("nothing written (a worker was lost; finished chunks are "
+                                                    "journaled: rerun with --incremental)"), line
     resumed = bake_stage(src, out, BakeOptions(**{**FAST, "jobs": 1, "incremental": True}))
     assert resumed.exit_code == 0 and sum(p.reused == "coefficients" for p in resumed.probes) >= 2
     clean = bake_stage(src, str(tmp_path / "a" / "p.usda"), BakeOptions(**FAST))
