@@ -192,7 +192,9 @@ def test_a_record_from_before_the_tail_and_attenuation_reads_as_the_model_it_was
     assert settings == FitSettings(**{**old, "alpha_range": (0.25, 1.0)}, t_degree=TALK.t_degree,
                                    p_attenuation=0.5, q_attenuation=0.5, t_attenuation=0.5, alpha_emphasis=0.0,
                                    lights=0, p_alpha_degrees=(), q_alpha_degree=-1, p_lobe=(0.0, 1.0, 0.0, 1.0),
-                                   alpha_emphasis_knee=0.0)
+                                   alpha_emphasis_knee=0.0, work_face=0)
+    # a layer from before the working cube was fitted at its capture's resolution (its captures: face-64 cubes)
+    assert FitSettings.from_record(old).working_face() == 0 and FitSettings().working_face() == 64
     # a layer from before the probe lights (tail and attenuation recorded) was fitted without lights
     tail_era = {**old, "t_degree": 2, "p_attenuation": 0.25, "q_attenuation": 0.1, "t_attenuation": 0.0}
     assert FitSettings.from_record(tail_era).lights == 0

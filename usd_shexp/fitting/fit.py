@@ -25,7 +25,10 @@ is an independent problem solved side by side):
 
 0. probe lights: up to ``lights`` peaks of each capture are split off as
    disc lights (:mod:`usd_shexp.model.probe_lights`); the steps below fit the
-   residual capture;
+   residual capture.  A capture finer than the working cube (a lat-long, say;
+   :meth:`FitSettings.working_face`, face 64) is reduced to it once and both the
+   search and the targets run there, the lights from the fine texels' sums
+   (:mod:`usd_shexp.fitting.working_capture`);
 1. log fit: ``c = argmin |A c - log(max(E0, floor) / S)|^2`` with ``S`` the
    directional albedo (the model is ``E0_hat = S PQ``, see
    :mod:`usd_shexp.model.probe`) and ``floor = FLOOR_FRACTION * mean radiance`` so
@@ -58,8 +61,7 @@ from threadpoolctl import ThreadpoolController
 
 from usd_shexp.model.brdf import dfg_table
 from usd_shexp.fitting.fit_samples import fit_samples
-from usd_shexp.envmap.environment import CUBE, Environment
-from usd_shexp.fitting.light_separation import extract_lights
+from usd_shexp.envmap.environment import CUBE, LATLONG, Environment
 from usd_shexp.fitting.fit_settings import (  # noqa: F401
     MAX_ALPHA_ORDERS,
     MIN_SAMPLES_PER_COEFFICIENT,
@@ -71,6 +73,7 @@ from usd_shexp.model.p_lobe import rounded
 from usd_shexp.model.probe import ShExpProbe, alpha_term_counts, design_matrix, reflect_frame, tail_matrix
 from usd_shexp.fitting.refine import Refiner, kernels
 from usd_shexp.fitting.target_tables import TargetTables
+from usd_shexp.fitting.working_capture import reduced, split_lights
 from usd_shexp.model.sh import num_coefficients
 
 #: Target floor as a fraction of the capture's mean radiance (max over channels).
@@ -141,9 +144,12 @@ class Fitter:
         """The capture's texel radiance on the target grid, ``(6F^2, 3)``, ``F = target_face``.
 
         Area-averaged resampling (:meth:`Environment.to_cube`), an exact box mip
-        when the capture is a cube of face ``target_face * 2^k``.
+        when the capture is a cube of face ``target_face * 2^k``; a lat-long is first
+        reduced to the working cube (:func:`usd_shexp.fitting.working_capture.reduced`).
         """
         face = self.settings.target_face
+        if env.layout == LATLONG:
+            env = reduced(env, self.settings.working_face())
         if env.layout == CUBE and env.shape[1] == face:
             return env.radiance()
         return env.to_cube(face).radiance()
@@ -169,9 +175,11 @@ class Fitter:
         ``return_exceptions`` comes back as the exception so the others are kept.
         """
         s = self.settings
-        if s.lights:  # the brightest peaks become the probes' disc lights; SHE fits the rest
+        if s.lights:  # the brightest peaks become the probes' disc lights; SHE fits the rest (on the working cube)
+            face = s.working_face()
             with one_blas_thread():  # small products: a BLAS thread pool costs more than the work
-                split = [extract_lights(e, s.lights, s.light_threshold, s.light_radius, s.light_min_share) for e in envs]
+                split = [split_lights(e, face, s.lights, s.light_threshold, s.light_radius, s.light_min_share)
+                         for e in envs]
             envs, lights = [r for r, _ in split], [ls for _, ls in split]
         rad = np.stack([self.capture_radiance(e) for e in envs], axis=-1)  # (T, 3, B)
         t, c, b = rad.shape

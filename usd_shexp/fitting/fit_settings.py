@@ -44,6 +44,10 @@ class FitSettings:
     capture as disc lights before the fit, and SHE fits the rest.
 
     ``p_lobe = (kappa, e, beta, f)``: P's view-dependent lobe (:mod:`usd_shexp.model.p_lobe`).
+    ``work_face``: a capture finer than a cube of face :meth:`working_face` (a lat-long, or a cube
+    of face ``working_face * 2^k``) is reduced to that cube once, and the light search and the
+    targets run there, the lights from its fine texels' sums (:mod:`usd_shexp.fitting.working_capture`);
+    0: both at the capture's own resolution (the fit before the field existed).
 
     ``FitSettings()`` is the measured default (benchmarks/bench_core.py, issue
     10's log): Lp 4, Lq 3, Lt 2, the alpha terms ``p_alpha_degrees = (2, 1)``,
@@ -55,11 +59,12 @@ class FitSettings:
     weigh most; the rough ones alike), and
     up to 6 probe disc lights (threshold 1.5, radius 8 degrees, at least
     0.5 % of the capture's power each; 28 bytes each as float32, 20 in a
-    float16 buffer: at most 948 bytes a probe, 510 in a float16 buffer).
+    float16 buffer: at most 948 bytes a probe, 510 in a float16 buffer); a finer capture is
+    reduced to a face-64 cube (the bake's captures) before both.
     ``FitSettings.preset("talk")`` (:data:`TALK`) is the talk's model with
     the fit as it was before (the numbers of issue 10's first row): ``Lp = 4``,
     ``Lq = 2``, ``c = 1/2`` for all bands, no tail, range (0.25, 1), 2,048 samples, face-32
-    targets, 3 x 5 steps, power 1/2, no emphasis, no probe lights, no P lobe.  (The steps reuse
+    targets, 3 x 5 steps, power 1/2, no emphasis, no probe lights, no P lobe, no working cube.  (The steps reuse
     one normal matrix per round, :meth:`usd_shexp.fitting.refine.Refiner.run`.)  The first six fields
     keep their positions (callers pass them positionally).
     """
@@ -87,6 +92,11 @@ class FitSettings:
     q_alpha_degree: int = 1
     p_lobe: tuple[float, float, float, float] = (0.5, 2.0, 0.4, 1.0)
     alpha_emphasis_knee: float = 0.64
+    work_face: int = 64
+
+    def working_face(self) -> int:
+        """The face of the cube finer captures are reduced to: ``max(work_face, target_face)``, 0 for none."""
+        return max(self.work_face, self.target_face) if self.work_face > 0 else 0
 
     def emphasis(self, alpha: np.ndarray) -> np.ndarray:
         """The per-sample weight on the sharp lobes at ``alpha`` (class docstring)."""
@@ -104,8 +114,8 @@ class FitSettings:
             raise ValueError(f"t_degree must be -1 (no tail) or a degree >= 0, got {self.t_degree}")
         if not all(np.isfinite(c) and c >= 0.0 for c in self.attenuation):
             raise ValueError(f"attenuation constants must be finite and >= 0, got {self.attenuation}")
-        if self.target_face < 1:
-            raise ValueError(f"target_face must be >= 1, got {self.target_face}")
+        if self.target_face < 1 or self.work_face < 0:
+            raise ValueError(f"target_face must be >= 1 and work_face >= 0, got {self.target_face}, {self.work_face}")
         if self.lights < 0 or not (self.light_threshold > 0 and 0 < self.light_radius <= 180
                                        and 0 <= self.light_min_share < 1):
             raise ValueError(f"lights must be >= 0, light_threshold > 0, light_radius in (0, 180] degrees and "
@@ -161,7 +171,8 @@ class FitSettings:
 TALK = FitSettings(
     p_degree=4, q_degree=2, alpha_range=(0.25, 1.0), samples=2048, target_face=32, refine_steps=5, reweight_power=0.5,
     t_degree=-1, p_attenuation=TALK_ATTENUATION, q_attenuation=TALK_ATTENUATION, t_attenuation=TALK_ATTENUATION,
-    alpha_emphasis=0.0, lights=0, p_alpha_degrees=(), q_alpha_degree=-1, p_lobe=NO_LOBE, alpha_emphasis_knee=0.0)
+    alpha_emphasis=0.0, lights=0, p_alpha_degrees=(), q_alpha_degree=-1, p_lobe=NO_LOBE, alpha_emphasis_knee=0.0,
+    work_face=0)
 PRESETS = {"default": FitSettings(), "talk": TALK}
 
 

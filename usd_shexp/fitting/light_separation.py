@@ -362,12 +362,18 @@ def _disc_shape(u: np.ndarray, dirs: np.ndarray, omega: np.ndarray) -> tuple[np.
     mean_dir = u @ dirs
     d = mean_dir / np.linalg.norm(mean_dir)
     mean_cos = float(u @ ((dirs @ d) * (1.0 - omega / (4.0 * np.pi))) / u.sum())
+    return d, disc_angle(mean_cos)
+
+
+def disc_angle(mean_cos: float) -> float:
+    """The angular diameter (degrees) of the uniform disc whose mean cosine about its axis is ``mean_cos``:
+    ``cos theta = 2 <cos> - 1`` (module doc)."""
     half = float(np.arccos(np.clip(2.0 * mean_cos - 1.0, -1.0, 1.0)))
-    return d, float(np.degrees(2.0 * half))
+    return float(np.degrees(2.0 * half))
 
 
-__all__ = ["SeparatedLight", "separate_peak", "peak_excess", "disc_of", "from_distant_light", "extract_lights",
-           "LUMINANCE", "THRESHOLD", "RADIUS"]
+__all__ = ["SeparatedLight", "separate_peak", "peak_excess", "disc_of", "disc_angle", "from_distant_light",
+           "extract_lights", "LUMINANCE", "THRESHOLD", "RADIUS"]
 
 
 def extract_lights(env: Environment, count: int, threshold: float, radius: float,
