@@ -3,6 +3,8 @@
 Usage:  python benchmarks/bench_fit.py [--hdri FILE] [--presets default,talk] [--batches 1,64,256]
                                        [--repeats 5] [--no-busy] [--baseline CHECKOUT]
                                        [--prefilter-face 32] [--json OUT]
+        python benchmarks/bench_fit.py --latlong [--latlong-heights 512,1024] [--repeats 5]
+                                       [--before-repeats 3] [--json OUT]
 
 The capture (a face-64 cube of FILE, default the first HDRI in
 ../shared/hdri) is in memory before the clock starts; the probe-independent
@@ -30,6 +32,19 @@ this core).
 The split-sum prefilter of the same capture (face ``--prefilter-face``,
 1,024 samples, the chain of :class:`usd_shexp.SplitSum`) is timed once for
 the fit / prefilter ratio.
+
+``--latlong`` times instead the lone fit (default preset) of every HDRI in
+../shared/hdri (or ``--hdri``) as a lat-long file, at each of
+``--latlong-heights`` (the file's 1024 x 512, and OpenImageIO's resize of it
+to other sizes), side by side with the fit of the face-64 cube of the same
+environment (the bake's capture) and with the fit as it was before the
+working cube (``work_face = 0``: light search and targets at the file's
+resolution; ``--before-repeats`` times, it is slow), interleaved per repeat,
+medians of wall and CPU time, and the ratios lat-long / cube and before /
+lat-long.  Each fit gets a fresh :class:`Environment` of the same pixels
+(nothing the previous fit derived from them is kept); what depends on the
+grid only (the fitter's tables, the splat's sub-texel map, the working
+cube's neighbour table) is built in a warm-up and shared, as in a bake.
 """
 
 from __future__ import annotations
@@ -162,6 +177,56 @@ def report(label: str, result: dict, batches: list[int]) -> None:
                 for b in batches))
 
 
+def latlong_timings(paths: list[Path], heights: list[int], repeats: int, before_repeats: int) -> dict:
+    """``{file: {height: {variant: (wall, cpu) median seconds}}}`` for the variants ``latlong``,
+    ``before`` (``work_face = 0``) and ``cube`` (the face-64 cube of the same lat-long), default preset."""
+    import OpenImageIO as oiio
+
+    from usd_shexp.envmap.environment import CUBE, LATLONG
+
+    fitters = {"latlong": get_fitter(FitSettings()), "before": get_fitter(FitSettings(work_face=0))}
+    fitters["cube"] = fitters["latlong"]
+    out = {}
+    for path in paths:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # negative texels clamped
+            env = Environment.load(path)
+        out[path.name] = {}
+        for height in heights:
+            data = env.data
+            if height != env.shape[0]:
+                roi = oiio.ROI(0, 2 * height, 0, height, 0, 1, 0, 3)
+                data = np.maximum(oiio.ImageBufAlgo.resize(oiio.ImageBuf(env.data), roi=roi).get_pixels(oiio.FLOAT), 0)
+            cube = Environment(data, LATLONG).to_cube(64).data
+            sources = {"latlong": (data, LATLONG), "before": (data, LATLONG), "cube": (cube, CUBE)}
+            times = {name: [] for name in sources}
+            for rep in range(max(repeats, before_repeats) + 1):  # the first: warm-up
+                for name, (pixels, layout) in sources.items():
+                    if name == "before" and rep > before_repeats or name != "before" and rep > repeats:
+                        continue
+                    capture = Environment(pixels, layout, path.name)
+                    wall, cpu = time.perf_counter(), time.process_time()
+                    fitters[name].fit(capture)
+                    if rep:
+                        times[name].append((time.perf_counter() - wall, time.process_time() - cpu))
+            out[path.name][height] = {name: tuple(statistics.median(x[i] for x in v) for i in (0, 1))
+                                      for name, v in times.items()}
+    return out
+
+
+def latlong_report(results: dict, repeats: int, before_repeats: int) -> None:
+    print(f"lone fit (default preset) of a lat-long against the face-64 cube of the same environment, ms wall / CPU, "
+          f"medians of {repeats} ({before_repeats} for 'before': work_face = 0, the fit at the file's resolution)")
+    print(f"  {'file':15s} {'size':>11s} {'lat-long':>15s} {'face-64 cube':>15s} {'before':>17s} "
+          f"{'lat-long / cube':>16s} {'before / lat-long':>18s}")
+    for name, sizes in results.items():
+        for height, t in sizes.items():
+            ll, cube, before = t["latlong"], t["cube"], t["before"]
+            print(f"  {name:15s} {2 * height:>5d} x {height:<4d} {ll[0] * 1e3:7.1f} /{ll[1] * 1e3:6.1f} "
+                  f"{cube[0] * 1e3:7.1f} /{cube[1] * 1e3:6.1f} {before[0] * 1e3:8.1f} /{before[1] * 1e3:7.1f} "
+                  f"{ll[0] / cube[0]:7.2f}, {ll[1] / cube[1]:5.2f}  {before[0] / ll[0]:8.1f}, {before[1] / ll[1]:5.1f}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hdri", help="environment file (default: the first .exr in ../shared/hdri)")
@@ -172,7 +237,22 @@ def main(argv=None) -> int:
     ap.add_argument("--baseline", help="another checkout whose usd_shexp is timed side by side")
     ap.add_argument("--prefilter-face", type=int, default=32, help="split-sum chain face for the ratio (0: skip)")
     ap.add_argument("--json", help="write the numbers here")
+    ap.add_argument("--latlong", action="store_true",
+                    help="time lat-long fits against the face-64 cube of the same environment (only that)")
+    ap.add_argument("--latlong-heights", default="512,1024", help="lat-long heights for --latlong")
+    ap.add_argument("--before-repeats", type=int, default=3, help="repeats of the slow 'before' fit for --latlong")
     args = ap.parse_args(argv)
+    if args.latlong:
+        paths = [Path(args.hdri)] if args.hdri else sorted((ROOT.parent / "shared" / "hdri").glob("*.exr"))
+        if not paths:
+            print(f"no .exr files in {ROOT.parent / 'shared' / 'hdri'}; pass --hdri FILE", file=sys.stderr)
+            return 2
+        heights = [int(h) for h in args.latlong_heights.split(",")]
+        results = latlong_timings(paths, heights, args.repeats, args.before_repeats)
+        latlong_report(results, args.repeats, args.before_repeats)
+        if args.json:
+            Path(args.json).write_text(json.dumps(results, indent=2))
+        return 0
     if args.hdri:
         path = Path(args.hdri)
     else:

@@ -5,7 +5,7 @@
 ``cubemap``         cube-map geometry in the OpenEXR ``envmap=cube`` convention
 ``latlong``         lat-long geometry in the OpenEXR / UsdLux DomeLight convention
 ``colorspace``      colour conversion through OpenColorIO's built-in config
-``cube_kernels``    compiled cube reads: seamless bilinear, trilinear, lat-long resampling
+``cube_kernels``    compiled cube reads: seamless bilinear, trilinear, lat-long resampling both ways
 ``capture_cache``   on-disk cache of arrays derived from a capture's pixels
 ==================  ==========================================================
 """

@@ -1,4 +1,4 @@
-"""Compiled reads of cube maps: the seamless bilinear read, trilinear lookups, lat-long resampling.
+"""Compiled reads of cube maps: the seamless bilinear read, trilinear lookups, lat-long resampling both ways.
 
 :func:`cube_bilinear` is :meth:`usd_shexp.envmap.environment.Environment.cube_bilinear`
 (with :func:`usd_shexp.envmap.cubemap.direction_to_face`) written out for one
@@ -19,8 +19,11 @@ with ``d_ab`` the sub-texel centre direction (:func:`usd_shexp.envmap.latlong.te
 of the ``kH x kW`` grid), ``omega_a`` its exact solid angle (a function of the
 sub-row only, :func:`usd_shexp.envmap.latlong.texel_solid_angles`) and ``L(d)`` the
 source's trilinear lookup at ``lod = max(0, 1/2 log2(T_source / T_sub))``.
+:func:`latlong_splat` goes the other way, a lat-long onto a cube by the
+area-weighted box filter of its sub-texels (each to the cube texel holding
+its centre), as sums, for a whole image or a few texels alike.
 Float64 throughout, float32 out; the work is spread over numba's threads
-(by target row or by direction), each value computed in a fixed order
+(by target row or by direction; the splat's sums on one thread), each value computed in a fixed order
 (independent of the thread count).  Compiled by numba on first use and
 cached on disk.
 """
