@@ -58,10 +58,13 @@ def test_splat_of_some_texels_is_their_share_of_the_image():
     np.testing.assert_allclose(parts[0][1] + parts[1][1], weights, rtol=1e-12)
 
 
-def test_which_captures_are_reduced():
+def test_a_latlong_is_reduced_and_a_cube_is_not():
     ll, cube = Environment(np.ones((8, 16, 3), np.float32), "latlong"), Environment.constant(1.0, 128)
-    assert finer(ll, 64) and finer(cube, 64) and finer(cube, 32)
-    assert not finer(cube, 128) and not finer(Environment.constant(1.0, 96), 64) and not finer(ll, 0)
+    assert finer(ll, 64) and not finer(ll, 0) and not finer(cube, 64)
+    reduced_ll, lights = split_lights(ll, 16, *SPLIT)
+    assert reduced_ll.shape == (6, 16, 16) and lights.shape == (0, 7)
+    np.testing.assert_allclose(reduced_ll.radiance(), 1.0, rtol=1e-6)  # a constant stays that constant
+    assert split_lights(cube, 64, *SPLIT)[0] is cube  # no peak: the capture itself, as extract_lights gives it
 
 
 def _sun(lights: np.ndarray) -> np.ndarray:
@@ -102,9 +105,9 @@ def _qa_mse(env: Environment, probes: dict) -> dict:
 
 @pytest.mark.slow
 def test_a_latlong_fits_as_the_same_environment_given_as_a_cube():
-    """The synthetic sun and sky as a 1024 x 512 lat-long and as a face-256 cube (both reduced to the face-64
-    working cube; the cube by its box mip): the same light and the same QA error; and the lat-long as the
-    fit before saw it (the fine search and targets, ``work_face = 0``)."""
+    """The synthetic sun and sky as a 1024 x 512 lat-long (on the face-64 working cube) and as a face-256
+    cube (on its own texels, 0.2 to 0.45 degrees, like the lat-long's 0.35): the same light and the same QA
+    error; and the lat-long as the fit before saw it (the fine search and targets, ``work_face = 0``)."""
     ll, cube = sky_and_small_sun("latlong", 512), sky_and_small_sun("cube", 256)
     fitter, before = get_fitter(DEFAULT), get_fitter(replace(DEFAULT, work_face=0))
     probes = {"latlong": fitter.fit(ll), "cube": fitter.fit(cube), "before": before.fit(ll)}

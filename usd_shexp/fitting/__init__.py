@@ -8,7 +8,7 @@
 ``refine``            batched Levenberg-Marquardt on the linear-space error
 ``refine_kernels``    refine's element-wise passes and small solves (compiled)
 ``light_separation``  splitting a capture's peaks off as analytic lights before the fit
-``working_capture``   a finer capture (a lat-long) reduced once to the fit's cube, its peaks from the fine texels
+``working_capture``   a lat-long reduced once to the fit's cube, its peaks from the lat-long's texels
 ====================  ========================================================
 
 What does not depend on the probe (samples, design matrices, target tables)

@@ -25,9 +25,9 @@ is an independent problem solved side by side):
 
 0. probe lights: up to ``lights`` peaks of each capture are split off as
    disc lights (:mod:`usd_shexp.model.probe_lights`); the steps below fit the
-   residual capture.  A capture finer than the working cube (a lat-long, say;
-   :meth:`FitSettings.working_face`, face 64) is reduced to it once and both the
-   search and the targets run there, the lights from the fine texels' sums
+   residual capture.  A lat-long capture is reduced once to the working cube
+   (:meth:`FitSettings.working_face`, face 64) and both the search and the
+   targets run there, the lights from the lat-long texels' sums
    (:mod:`usd_shexp.fitting.working_capture`);
 1. log fit: ``c = argmin |A c - log(max(E0, floor) / S)|^2`` with ``S`` the
    directional albedo (the model is ``E0_hat = S PQ``, see

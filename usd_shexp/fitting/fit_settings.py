@@ -44,10 +44,10 @@ class FitSettings:
     capture as disc lights before the fit, and SHE fits the rest.
 
     ``p_lobe = (kappa, e, beta, f)``: P's view-dependent lobe (:mod:`usd_shexp.model.p_lobe`).
-    ``work_face``: a capture finer than a cube of face :meth:`working_face` (a lat-long, or a cube
-    of face ``working_face * 2^k``) is reduced to that cube once, and the light search and the
-    targets run there, the lights from its fine texels' sums (:mod:`usd_shexp.fitting.working_capture`);
-    0: both at the capture's own resolution (the fit before the field existed).
+    ``work_face``: a lat-long capture is reduced once to a cube of face :meth:`working_face`, and
+    the light search and the targets run there, the lights from the lat-long texels' sums
+    (:mod:`usd_shexp.fitting.working_capture`; a cube capture is fitted on its own texels);
+    0: both at the lat-long's own resolution (the fit before the field existed).
 
     ``FitSettings()`` is the measured default (benchmarks/bench_core.py, issue
     10's log): Lp 4, Lq 3, Lt 2, the alpha terms ``p_alpha_degrees = (2, 1)``,
@@ -59,8 +59,8 @@ class FitSettings:
     weigh most; the rough ones alike), and
     up to 6 probe disc lights (threshold 1.5, radius 8 degrees, at least
     0.5 % of the capture's power each; 28 bytes each as float32, 20 in a
-    float16 buffer: at most 948 bytes a probe, 510 in a float16 buffer); a finer capture is
-    reduced to a face-64 cube (the bake's captures) before both.
+    float16 buffer: at most 948 bytes a probe, 510 in a float16 buffer); a lat-long is
+    reduced to a face-64 cube (as the bake's captures are) before both.
     ``FitSettings.preset("talk")`` (:data:`TALK`) is the talk's model with
     the fit as it was before (the numbers of issue 10's first row): ``Lp = 4``,
     ``Lq = 2``, ``c = 1/2`` for all bands, no tail, range (0.25, 1), 2,048 samples, face-32
@@ -95,7 +95,7 @@ class FitSettings:
     work_face: int = 64
 
     def working_face(self) -> int:
-        """The face of the cube finer captures are reduced to: ``max(work_face, target_face)``, 0 for none."""
+        """The face of the cube a lat-long is reduced to: ``max(work_face, target_face)``, 0 for none."""
         return max(self.work_face, self.target_face) if self.work_face > 0 else 0
 
     def emphasis(self, alpha: np.ndarray) -> np.ndarray:
