@@ -136,14 +136,26 @@ def test_a_real_hdri_fits_as_at_its_own_resolution(name):
     lights are pieces of a bright sky 9 to 14 degrees wide that the coarser search cuts elsewhere: 1.4 degrees
     of 13.2 and 6.3 %; night 0.02 degrees and 0.15 %; studio 0 and 0.05 %); and the QA error (MSE against the
     full capture's reference, each alpha and material) within 0.7 to 1.05 of the fine fit's (measured 0.77
-    to 1.02; the face-64 cube's own search, the bake's capture, is 1.08 to 1.76 x on night)."""
+    to 1.02).  Against the face-64 cube of the same environment (the bake's capture, searched on its own
+    texels): the same strongest light to a third of a working texel (measured 0 to 0.23 degrees) and 10 % of
+    its power (measured 0.1 to 6.7 %), no wider (the cube's is 0 to 0.65 degrees wider), the lights' power to
+    5 % (measured 0.2 to 4 %), and a QA error at most 1.05 x the cube's (measured 0.56 to 1.003)."""
     env = hdri(name)
-    probes = {"new": get_fitter(DEFAULT).fit(env), "before": get_fitter(replace(DEFAULT, work_face=0)).fit(env)}
+    cube = env.to_cube(64)
+    probes = {"new": get_fitter(DEFAULT).fit(env), "before": get_fitter(replace(DEFAULT, work_face=0)).fit(env),
+              "cube": get_fitter(DEFAULT).fit(cube)}
     new, old = probes["new"].lights, probes["before"].lights
     assert len(new) == len(old)
     np.testing.assert_allclose(new[:, 3:6].sum(axis=0), old[:, 3:6].sum(axis=0), rtol=0.025)
     strongest = [lights[int(np.argmax(lights[:, 3:6] @ LUMINANCE))] for lights in (new, old)]
     assert _angle(strongest[0][:3], strongest[1][:3]) < 0.11 * strongest[1][6]
     np.testing.assert_allclose(strongest[0][3:6] @ LUMINANCE, strongest[1][3:6] @ LUMINANCE, rtol=0.08)
-    ratio = (lambda m: m["new"] / m["before"])(_qa_mse(env, probes))
+    mse = _qa_mse(env, probes)
+    ratio = mse["new"] / mse["before"]
     assert np.all((0.7 < ratio) & (ratio < 1.05)), ratio
+    coarse = probes["cube"].lights
+    np.testing.assert_allclose(new[:, 3:6].sum(axis=0), coarse[:, 3:6].sum(axis=0), rtol=0.05)
+    cube_strongest = coarse[int(np.argmax(coarse[:, 3:6] @ LUMINANCE))]
+    assert _angle(strongest[0][:3], cube_strongest[:3]) < 0.5 and strongest[0][6] < cube_strongest[6] + 0.05
+    np.testing.assert_allclose(strongest[0][3:6] @ LUMINANCE, cube_strongest[3:6] @ LUMINANCE, rtol=0.1)
+    assert np.all(mse["new"] < 1.05 * mse["cube"]), mse["new"] / mse["cube"]

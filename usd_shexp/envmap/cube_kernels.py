@@ -23,8 +23,8 @@ source's trilinear lookup at ``lod = max(0, 1/2 log2(T_source / T_sub))``.
 area-weighted box filter of its sub-texels (each to the cube texel holding
 its centre), as sums, for a whole image or a few texels alike.
 Float64 throughout, float32 out; the work is spread over numba's threads
-(by target row or by direction; the splat's sums on one thread), each value computed in a fixed order
-(independent of the thread count).  Compiled by numba on first use and
+(by target row or by direction; the splat's sums on one thread), each value
+computed in a fixed order (independent of the thread count).  Compiled by numba on first use and
 cached on disk.
 """
 
@@ -204,6 +204,7 @@ def _splat_texels_kernel(index, values, width, sub, omega, texel_map, sums, weig
                 weights[k] += omega[r]
                 for c in range(values.shape[1]):
                     sums[k, c] += values[n, c] * omega[r]
+
 
 def padded_levels(env) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A cube's padded mip levels (:meth:`Environment.cube_bilinear`'s) flattened one after the
