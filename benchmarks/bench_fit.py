@@ -34,7 +34,7 @@ The split-sum prefilter of the same capture (face ``--prefilter-face``,
 the fit / prefilter ratio.
 
 ``--latlong`` times instead the lone fit (default preset) of every HDRI in
-../shared/hdri (or ``--hdri``) as a lat-long file, at each of
+samples/hdri (or ``--hdri``) as a lat-long file, at each of
 ``--latlong-heights`` (the file's 1024 x 512, and OpenImageIO's resize of it
 to other sizes), side by side with the fit of the face-64 cube of the same
 environment (the bake's capture) and with the fit as it was before the
@@ -243,7 +243,7 @@ def main(argv=None) -> int:
     ap.add_argument("--before-repeats", type=int, default=3, help="repeats of the slow 'before' fit for --latlong")
     args = ap.parse_args(argv)
     if args.latlong:
-        paths = [Path(args.hdri)] if args.hdri else sorted((ROOT.parent / "shared" / "hdri").glob("*.exr"))
+        paths = [Path(args.hdri)] if args.hdri else sorted((ROOT / "samples" / "hdri").glob("*.exr"))
         if not paths:
             print(f"no .exr files in {ROOT.parent / 'shared' / 'hdri'}; pass --hdri FILE", file=sys.stderr)
             return 2
