@@ -10,7 +10,10 @@ its own process at its defaults, exactly as a user would:
   cache: every capture's reference terms and split-sum levels computed);
 * ``preview warm``: the same with a cache folder (``$USD_SHEXP_CACHE_DIR``)
   that a first, untimed run filled;
-* ``validate``: ``usd-shexp validate STAGE`` (QA on its default sample).
+* ``validate``: ``usd-shexp validate STAGE`` (QA on its default sample);
+* ``validate --report``: the same writing the HTML report (its pictures: the
+  probes QA'd, each one view at the report's sphere size with its own
+  reference quadrature).
 
 ``--tree DIR`` (repeatable) runs the cases with another copy of the source
 tree first on ``PYTHONPATH`` (e.g. ``git archive HEAD~3 | tar -x -C /tmp/before``)
@@ -65,6 +68,7 @@ def bench(stage: str, runs: int, tmp: str, trees: list[str]) -> dict:
         cases[f"preview cold (--no-cache){tag}"] = (tree, cache_env, ("preview", stage, "-o", png, "--no-cache"))
         cases[f"preview warm (cache filled){tag}"] = (tree, cache_env, ("preview", stage, "-o", png))
         cases[f"validate (QA, defaults){tag}"] = (tree, cache_env, ("validate", stage))
+        cases[f"validate --report{tag}"] = (tree, cache_env, ("validate", stage, "--report", os.path.join(tmp, f"rep{k}")))
     times = {name: [] for name in cases}
     for _ in range(runs):  # interleaved, so load changes hit every case alike
         for name, (tree, cache_env, args) in cases.items():

@@ -24,6 +24,7 @@ import pytest
 from pxr import Sdf, Usd, UsdGeom, Vt
 
 from usd_shexp.qa import preview
+from usd_shexp.qa.canvas import overlaps
 from usd_shexp.cli import main
 from usd_shexp.envmap.environment import Environment
 from usd_shexp.model.probe import ShExpProbe
@@ -83,6 +84,16 @@ def tile(image, t):
     return image[t["y"] : t["y"] + t["size"], t["x"] : t["x"] + t["size"]]
 
 
+def assert_readable(legend: dict) -> None:
+    """Every label and tile inside the image, and no two of them overlapping (boxes x0, y0, x1, y1)."""
+    boxes = [label["box"] for label in legend["labels"]]
+    boxes += [[t["x"], t["y"], t["x"] + t["size"], t["y"] + t["size"]] for t in legend["tiles"]]
+    assert boxes and all(0 <= b[0] < b[2] <= legend["width"] and 0 <= b[1] < b[3] <= legend["height"] for b in boxes)
+    clashes = overlaps(boxes)
+    names = [label["text"] for label in legend["labels"]] + ["tile"] * len(legend["tiles"])
+    assert clashes == [], [(names[i], boxes[i], names[j], boxes[j]) for i, j in clashes[:5]]
+
+
 # -- pxr-free library ----------------------------------------------------------------
 def test_tonemap_is_exposure_clamp_and_the_srgb_formula():
     x = np.linspace(0.0, 2.0, 401)[:, None].repeat(3, axis=1)
@@ -100,20 +111,16 @@ def test_png_layout_and_pixels_match_evaluate(tmp_path):
     image = read_png(out)
     legend = json.loads(preview.legend_path(out).read_text())
 
-    # Layout: the documented block structure, one SHE row per material, no reference without a capture.
-    block = preview.TITLE_H + preview.HEADER_H + len(MATERIALS) * (RES + preview.GAP)
-    assert image.shape == (
-        2 * preview.MARGIN + 2 * block + preview.BLOCK_GAP,
-        2 * preview.MARGIN + preview.LABEL_W + len(ALPHAS) * (RES + preview.GAP) - preview.GAP,
-        3,
-    )
+    # Layout: one SHE row per material, no reference without a capture; labels that never overlap.
     assert (legend["height"], legend["width"]) == image.shape[:2]
     assert len(legend["tiles"]) == 2 * len(MATERIALS) * len(ALPHAS)
     assert {t["method"] for t in legend["tiles"]} == {"she"}
     assert legend["text_rendered"] is True
+    assert_readable(legend)
+    assert {"0.25", "0.64", "1.00", "dielectric", "gold", "SHE"} <= {label["text"] for label in legend["labels"]}
     # Labels are drawn in the label column (not only canvas colour there).
     canvas = preview.quantize(np.array(preview.CANVAS))  # the canvas colour is a display value
-    label_column = image[:, : preview.MARGIN + preview.LABEL_W - 4]
+    label_column = image[:, : min(t["x"] for t in legend["tiles"]) - 4]
     assert np.any(np.abs(label_column.astype(int) - canvas.astype(int)).sum(-1) > 100)
 
     inside, n, v = front_view(RES)

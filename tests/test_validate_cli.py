@@ -104,7 +104,7 @@ def qa_run(qa_stage, tmp_path_factory):
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         code = main(["validate", str(qa_stage / "probes.usda"), *QA_ARGS, *LOOSE, "--jobs", "2", "--json", "--report",
-                     str(report_dir)])
+                     str(report_dir), "--report-size", "12"])
     return code, json.loads(out.getvalue()), err.getvalue(), report_dir
 
 
@@ -132,7 +132,8 @@ def test_good_stage_passes_and_reports_every_number(qa_run):
         assert item["mse"]["mse"]["splitsum_same_lights"] == item["mse"]["mse"]["splitsum"]
     assert by_path["/World/Sky"]["capture_key"] == by_path["/World/SkyAuthored"]["capture_key"]  # one sky.exr
     settings = data["qa_settings"]
-    assert (settings["captures"], settings["tasks"], settings["sampled"], settings["resolution"]) == (2, 4, 3, 8)
+    # per capture a reference and a chain, and the reference of the report's view (its probes are drawn)
+    assert (settings["captures"], settings["tasks"], settings["sampled"], settings["resolution"]) == (2, 6, 3, 8)
     assert settings["jobs"] == 2 and data["baked"] == 3 and data["volumes"] == 0
     assert set(data["timings"]) == {"checks_s", "qa_s", "qa_shared_s", "total_s"} and data["version"]
     assert 0 < data["timings"]["qa_shared_s"] < data["timings"]["qa_s"] < data["timings"]["total_s"]
@@ -216,7 +217,8 @@ def test_failed_threshold_exits_1_and_qa_sample_bounds_the_work(tmp_path, qa_sta
     code, data, err = run(capsys, tmp_path / "bad_fit.usda", *QA_ARGS, "--qa-sample", "1", "--json")
     assert code == 1
     assert data["counts"]["error"] == 0 and len([p for p in data["qa"] if p["mse"]]) == 1
-    assert data["threshold_failures"] and any("exceeds --max-mse-ratio 4" in m for m in data["threshold_failures"])
+    assert data["threshold_failures"] and all("MSE ratio SHE / split-sum with the same lights" in m
+                                              for m in data["threshold_failures"][:6])
     assert "QA threshold failed" in err
 
 
@@ -395,4 +397,4 @@ def test_usage_and_io_errors_exit_2(tmp_path, capsys):
         main(["validate", "--help"])
     text = capsys.readouterr().out
     assert exc.value.code == 0 and "  0  all good" in text and "  2  usage or I/O error" in text
-    assert "--max-mse-ratio R  at every alpha" in text and "--qa-sample 0 --qa-resolution 32 --splitsum-face 128" in text
+    assert "--max-mse-ratio R  for every probe QA'd and every alpha" in text and "0.25:2 0.36:1.2" in text and "--qa-sample 0 --qa-resolution 32 --splitsum-face 128" in text

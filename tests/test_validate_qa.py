@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pxr import Sdf, Usd, UsdGeom
+from pxr import Sdf, Usd, UsdGeom, Vt
 
 from test_bake import SMALL, add_dome, add_probe, new_stage
 from test_bake_separation import write_sunny_sky
@@ -29,7 +29,8 @@ from usd_shexp.fitting.fit import FitSettings
 from usd_shexp.fitting.light_separation import extract_lights
 from usd_shexp.baselines.splitsum import SplitSum
 from usd_shexp.usd.bake import BakeOptions, bake_stage
-from usd_shexp.usd.probe_io import read_probe
+from usd_shexp.qa.thresholds import DEFAULT_MAX_MSE_RATIOS
+from usd_shexp.usd.probe_io import P, read_probe
 from usd_shexp.usd.validate.report import NO_LIGHTS
 
 QA_ARGS = ["--qa-resolution", "8", "--splitsum-face", "16", "--splitsum-samples", "64", "--jobs", "0"]
@@ -66,7 +67,7 @@ def baked(tmp_path_factory) -> dict[str, Path]:
 @pytest.fixture(scope="module")
 def lit_run(baked, tmp_path_factory):
     report = tmp_path_factory.mktemp("lit_report")
-    return (*validate(baked["lit"], "--report", report), report)
+    return (*validate(baked["lit"], "--report", report, "--report-size", "12"), report)
 
 
 def test_with_lights_both_comparisons_are_reported_and_same_lights_is_near_1(lit_run):
@@ -86,7 +87,7 @@ def test_with_lights_both_comparisons_are_reported_and_same_lights_is_near_1(lit
     mse = item["mse"]["mse"]
     assert mse["splitsum"]["gold"][0] > 50 * mse[SAME]["gold"][0]
     assert "same lights (split-sum of the capture with the same peaks split off" in err
-    assert "end to end (split-sum of the full capture; the thresholds read this)" in err
+    assert "end to end (split-sum of the full capture)" in err and "the gate reads this" in err
 
 
 def test_same_lights_numbers_are_the_protocols(baked, lit_run):
@@ -109,11 +110,64 @@ def test_same_lights_numbers_are_the_protocols(baked, lit_run):
         np.testing.assert_allclose(item["mse"]["mse"]["splitsum"][mat], want.mse["plain"][mat], rtol=1e-10)
 
 
-def test_thresholds_read_the_end_to_end_comparison(baked):
-    """--max-mse-ratio 0.5: the same-lights ratio at alpha 0.25 (0.92) is above it, the end-to-end one is not."""
+def damaged(source: Path, out: Path, sigma: float = 0.3, seed: int = 1) -> Path:
+    """A layer over ``source`` whose probes' ``shexp:p`` carry Gaussian noise of ``sigma`` on every band above
+    the DC term: finite, in range, lights untouched (every check passes), a badly fitted SHE part."""
+    src = Sdf.Layer.FindOrOpen(str(source))
+    layer = Sdf.Layer.CreateNew(str(out))
+    layer.subLayerPaths.append(str(source))
+    layer.defaultPrim = src.defaultPrim
+    layer.pseudoRoot.SetInfo("upAxis", src.pseudoRoot.GetInfo("upAxis"))
+    layer.pseudoRoot.SetInfo("metersPerUnit", src.pseudoRoot.GetInfo("metersPerUnit"))
+    layer.Save()
+    stage = Usd.Stage.Open(str(out))
+    rng = np.random.default_rng(seed)
+    for prim in stage.Traverse():
+        if prim.GetAttribute(P) and prim.GetAttribute(P).Get():
+            p = read_probe(prim).p.copy()
+            p[1:] += sigma * rng.standard_normal(p[1:].shape)
+            prim.GetAttribute(P).Set(Vt.Vec3fArray.FromNumpy(p))
+    stage.Save()
+    return out
+
+
+@pytest.mark.slow
+def test_gate_reads_the_same_lights_ratio_and_fails_a_damaged_fit(baked, tmp_path):
+    """At the default QA settings (those the ceilings were measured at): the bake passes; its coefficients with
+    noise of 0.3 on the bands above DC fail at alpha 0.25 ... 0.81, while their end-to-end ratio stays under
+    0.002 -- the old gate (end to end, 4) passed them.  Measured: same lights 1.01 0.56 0.30 0.16 0.11 0.099
+    good, 5.1 3.9 2.3 1.3 0.76 0.49 damaged."""
+    def run(path):
+        out, err = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code = main(["validate", str(path), "--jobs", "0", "--json"])
+        return code, json.loads(out.getvalue()), err.getvalue()
+
+    code, good, err = run(baked["lit"])
+    assert (code, good["threshold_failures"]) == (0, []), err
+    ceilings = good["thresholds"]["ceilings"]["lights"]
+    assert ceilings == [DEFAULT_MAX_MSE_RATIOS[a] for a in qa.QA_ALPHAS] and good["thresholds"]["max_mse_ratio"] is None
+    assert np.all(np.array(good["aggregate_same_lights"]["ratio"]) < np.array(ceilings))
+    assert "QA gate: each probe's same-lights MSE ratio at most 0.25:2" in err
+
+    code, bad, err = run(damaged(baked["lit"], tmp_path / "damaged.usda"))
+    assert code == 1 and bad["counts"]["error"] == 0  # nothing but the gate says so
+    same, e2e = np.array(bad["aggregate_same_lights"]["ratio"]), np.array(bad["aggregate"]["ratio"])
+    assert np.all(e2e < 0.01) and same[0] > 2 * ceilings[0], (same, e2e)  # end to end it still wins by 100x
+    failed = [m for m in bad["threshold_failures"] if m.startswith("alpha ")]
+    assert len(failed) >= 3 and failed[0].startswith("alpha 0.25: </World/P0>: MSE ratio SHE / split-sum with the "
+                                                      "same lights")
+    assert "QA threshold failed: alpha 0.25: </World/P0>" in err
+
+
+def test_one_ceiling_for_every_alpha_when_given(baked):
+    """--max-mse-ratio R: one ceiling, per probe, on the same-lights ratio (0.92 at alpha 0.25 here): 0.5 fails
+    it where the end-to-end ratio (0.0003) would have passed."""
     code, data, err = validate(baked["lit"], "--max-mse-ratio", "0.5")
     assert data["aggregate_same_lights"]["ratio"][0] > 0.5 > data["aggregate"]["ratio"][0]
-    assert (code, data["threshold_failures"]) == (0, []), err
+    assert code == 1 and data["thresholds"]["ceilings"]["lights"] == [0.5] * 6
+    assert data["threshold_failures"][0].startswith("alpha 0.25: </World/P0>: MSE ratio SHE / split-sum with the "
+                                                    "same lights") and "exceeds 0.5" in data["threshold_failures"][0]
 
 
 def test_without_lights_the_two_comparisons_are_one(baked):

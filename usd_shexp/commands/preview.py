@@ -39,7 +39,7 @@ def register(subparsers) -> None:
                    help="GGX alpha of a column; repeatable (default: the QA alphas 0.25 ... 1.0)")
     p.add_argument("--material", action="append", choices=("dielectric", "gold"), default=None,
                    help="material rows; repeatable (default: both)")
-    p.add_argument("--resolution", type=int, default=64, help="sphere size in pixels (default: 64)")
+    p.add_argument("--resolution", type=int, default=96, help="sphere size in pixels (default: 96)")
     p.add_argument("--view", choices=tuple(VIEWS), default="+z", help="camera side of the orthographic view (default: +z)")
     p.add_argument("--exposure", type=float, default=None,
                    help="exposure in stops for every tile (default: automatic per probe and material)")

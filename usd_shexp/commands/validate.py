@@ -9,8 +9,8 @@ import os
 import sys
 
 from usd_shexp.qa.report_html import write_report
-from usd_shexp.qa.thresholds import DEFAULT_MAX_MSE_RATIO, DEFAULT_MIN_WIN_RATE, Thresholds
-from usd_shexp.usd.validate.settings import QASettings
+from usd_shexp.qa.thresholds import DEFAULT_MIN_WIN_RATE, Thresholds
+from usd_shexp.usd.validate.settings import REPORT_RESOLUTION, QASettings
 from usd_shexp.commands import UsageError, add_settings
 
 #: QA cost defaults, stated once in QASettings (a module without pxr, which ``--help`` should not wait for).
@@ -22,8 +22,11 @@ EPILOG = """exit codes:
   1  a validation error, a warning with --strict, or a failed QA threshold
   2  usage or I/O error: the stage does not open, --fix without -o, an output not writable
 
-QA thresholds (on the aggregate over every probe QA'd):
-  --max-mse-ratio R  at every alpha the geometric-mean MSE ratio SHE / split-sum must be <= R
+QA thresholds (on the same-lights comparison: split-sum given the probe's own disc lights):
+  --max-mse-ratio R  for every probe QA'd and every alpha, its MSE ratio SHE / split-sum (geometric
+                     mean over materials) must be <= R; default: per alpha, from distributions
+                     measured on baked stages (docs/validation.md):
+                     {ceilings}
   --min-win-rate W   SHE must have the lower MSE in at least a share W of the cases
 
 QA cost (defaults sized for CI; the full protocol of method.md is
@@ -57,14 +60,15 @@ def register(subparsers) -> None:
         help="check probe data with OpenUSD's validators and compare reflections with split-sum (for CI)",
         description="Validate a stage's SHE probes: UsdValidation checks (usd-core's and usd-shexp's) and "
         "reflection QA against the exact reference and the split-sum baseline.",
-        epilog=EPILOG,
+        epilog=EPILOG.format(ceilings=Thresholds().describe()),
         formatter_class=_Formatter,
     )
     p.add_argument("stage", help="stage to validate (never modified)")
     p.add_argument("--no-qa", action="store_true", help="run the checks only, no reflection QA")
     add_settings(p, QASettings)  # --qa-sample, --seed, --qa-resolution, --splitsum-*, --jobs
-    p.add_argument("--max-mse-ratio", type=float, default=DEFAULT_MAX_MSE_RATIO, metavar="R",
-                   help="fail when SHE / split-sum MSE ratio exceeds this at any alpha")
+    p.add_argument("--max-mse-ratio", type=float, default=None, metavar="R",
+                   help="fail when a probe's SHE / split-sum MSE ratio (same lights) exceeds this at any alpha "
+                        "(default: the per-alpha ceilings below)")
     p.add_argument("--min-win-rate", type=_fraction, default=DEFAULT_MIN_WIN_RATE, metavar="W",
                    help="fail when SHE wins fewer than this share of the QA cases")
     p.add_argument("--strict", action="store_true", help="count warnings as errors")
@@ -80,6 +84,8 @@ def register(subparsers) -> None:
     p.add_argument("-o", "--output", help="with --fix: the new layer (it sublayers STAGE) that holds the fixes")
     p.add_argument("--report", metavar="DIR", help="write an HTML report with PNG images into DIR")
     p.add_argument("--report-probes", type=int, default=8, metavar="N", help="how many probes get images in the report")
+    p.add_argument("--report-size", type=int, default=REPORT_RESOLUTION, metavar="PX",
+                   help="sphere size of the report's images (one view a probe, with its own reference)")
     p.add_argument("--json", action="store_true", help="print the machine-readable report on stdout")
     p.set_defaults(func=run)
 
@@ -96,12 +102,13 @@ def run(args) -> int:
     settings = QASettings(args.qa_sample, args.seed, args.qa_resolution, args.splitsum_face, args.splitsum_samples,
                           args.jobs)
     problems = settings.problems() + (["--report-probes must be >= 0"] if args.report_probes < 0 else [])
+    problems += [f"--report-size must be in [8, 1024], got {args.report_size}"] if not 8 <= args.report_size <= 1024 else []
     if problems:
         raise UsageError("; ".join(problems))
     face = args.splitsum_face
     if face is not None and face & (face - 1):
         raise UsageError(f"--splitsum-face must be a power of two, got {face}")
-    if args.max_mse_ratio <= 0:
+    if args.max_mse_ratio is not None and args.max_mse_ratio <= 0:
         raise UsageError("--max-mse-ratio must be > 0")
     if args.report and os.path.exists(args.report) and not os.path.isdir(args.report):
         raise UsageError(f"--report {args.report}: exists and is not a folder")
@@ -123,6 +130,7 @@ def run(args) -> int:
             jobs=args.jobs,
             renders=args.report_probes if args.report else 0,
             progress=True,
+            render_resolution=args.report_size,
         )
         if args.report:
             index = write_report(report.to_dict(), [p.render for p in report.qa if p.render is not None], args.report)

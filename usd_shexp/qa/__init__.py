@@ -5,6 +5,7 @@
 ``thresholds``        when a stage's reflection QA counts as failed
 ``preview``           sphere strips of probes across roughness, as one PNG
 ``preview_captures``  a preview's per-capture work (reference terms, split-sum), cached
+``canvas``            the pictures' drawing surface: tiles, measured labels that never overlap
 ``report_html``       the HTML report of ``usd-shexp validate --report``
 ====================  ========================================================
 

@@ -16,21 +16,25 @@ the preview's own pixels, not the 14-view QA protocol numbers.
 
 Layout (``R`` = resolution; every tile is ``R x R``)::
 
-    +-------------------------------------------------------------+
-    | title: probe path, degrees, bytes               (TITLE_H)   |
-    | alpha        0.25   0.36   ...                  (HEADER_H)  |
-    | dielectric SHE     [tile] [tile] ...            (R + GAP)   |
-    |   EV +2.10                                                  |
-    | dielectric ref     [tile] [tile] ...   (with a capture)     |
-    | dielectric split   [tile] [tile] ...   (with a capture)     |
-    | SHE/split MSE      0.47   0.30   ...   (ERROR_H, capture)   |
-    | gold ...                                                    |
-    +-------------------------------------------------------------+
+    +------------------------------------------------------------------+
+    | title: probe path, degrees, bytes                    (TITLE_H)   |
+    | alpha         0.25     0.36     ...                  (HEADER_H)  |
+    | dielectric    [tile]   [tile]   ...     (max(R, 3 lines) + GAP)  |
+    | SHE                                                              |
+    | EV +2.10                                                         |
+    | dielectric / reference / EV ...         (with a capture)         |
+    | dielectric / split-sum / EV ...         (with a capture)         |
+    | MSE SHE / split-sum  0.47  0.30  ...    (LINE_H, with a capture) |
+    | gold ...                                                         |
+    +------------------------------------------------------------------+
 
-one block per probe, stacked top to bottom.  Tile ``x, y`` (top-left
-pixel) of every tile are listed in :attr:`Preview.tiles` and in the JSON
-legend written beside the PNG.  Outside the sphere a tile shows the canvas
-colour.
+one block per probe, stacked top to bottom.  The label column is as wide as
+its widest label and each alpha column as wide as the larger of the tile
+and its widest figure (measured text, :class:`usd_shexp.qa.canvas.Grid`),
+so no label runs into another or into a tile at any ``R``.  Tile ``x, y``
+(top-left pixel) of every tile are listed in :attr:`Preview.tiles`, every
+label's box in :attr:`Preview.labels`, both in the JSON legend written
+beside the PNG.  Outside the sphere a tile shows the canvas colour.
 
 Tone mapping (per probe and material, shared by that material's rows so
 SHE, reference and split-sum compare directly; per material because a
@@ -52,7 +56,6 @@ from __future__ import annotations
 
 import json
 import os
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -62,12 +65,33 @@ from usd_shexp.envmap import capture_cache
 from usd_shexp.qa import preview_captures
 from usd_shexp.qa import protocol as qa
 from usd_shexp.atomic_write import atomic_path
+from usd_shexp.qa.canvas import (
+    BLOCK_GAP,
+    CANVAS,
+    DIM_TEXT,
+    FONT_SIZE,
+    GAP,
+    HEADER_H,
+    LINE_H,
+    MARGIN,
+    TEXT,
+    TITLE_FONT_SIZE,
+    TITLE_H,
+    Canvas,
+    Grid,
+    text_width,
+)
 from usd_shexp.envmap.colorspace import WORKING_SPACE, convert
 
 #: Camera name -> index into :func:`usd_shexp.qa.protocol.camera_directions`.
 VIEWS = {"+x": 0, "-x": 1, "+y": 2, "-y": 3, "+z": 4, "-z": 5}
-METHODS = ("she", "reference", "splitsum")
-METHOD_LABELS = {"she": "SHE", "reference": "reference", "splitsum": "split-sum"}
+#: Rows in this order; ``splitsum_same_lights``: split-sum of the capture with the probe's peaks split off plus
+#: its disc lights (the QA's same-lights baseline, :mod:`usd_shexp.usd.validate.lights`), drawn by the report.
+METHODS = ("she", "reference", "splitsum_same_lights", "splitsum")
+METHOD_LABELS = {"she": "SHE", "reference": "reference", "splitsum_same_lights": "split-sum + lights",
+                 "splitsum": "split-sum"}
+#: The baselines SHE's error is compared with under the tiles, in this order.
+BASELINES = ("splitsum_same_lights", "splitsum")
 DISPLAY_SPACE = "srgb_rec709_scene"
 #: Mean SHE luminance maps to this display-linear value under auto exposure.
 AUTO_KEY = 0.18
@@ -76,16 +100,9 @@ LUMA = np.array([0.2126, 0.7152, 0.0722])
 #: zlib level of the PNG (3: half the time of the default 6 for ~10 % more bytes).
 PNG_COMPRESSION = 3
 
-# Layout, pixels.
-MARGIN, GAP, LABEL_W = 8, 4, 128
-TITLE_H, HEADER_H, ERROR_H, BLOCK_GAP = 22, 16, 16, 12
-FONT_SIZE, TITLE_FONT_SIZE = 11, 13
-CANVAS = (0.12, 0.12, 0.12)
-TEXT = (0.92, 0.92, 0.92)
-DIM_TEXT = (0.65, 0.65, 0.65)
 
 
-def view_samples(resolution: int = 64, view: str = "+z") -> qa.SphereViews:
+def view_samples(resolution: int = 96, view: str = "+z") -> qa.SphereViews:
     """The samples of one QA sphere view: ``n, v (N, 3)``, ``pixel (N, 2)``."""
     if view not in VIEWS:
         raise ValueError(f"view must be one of {', '.join(VIEWS)}; got {view!r}")
@@ -137,7 +154,7 @@ def render_probe(
     *,
     alphas=qa.QA_ALPHAS,
     materials=None,
-    resolution: int = 64,
+    resolution: int = 96,
     view: str = "+z",
     splitsum=True,
     splitsum_face: int | None = None,
@@ -172,10 +189,25 @@ def render_probe(
             splitsum = preview_captures.splitsum(env, splitsum_face, splitsum_samples, alphas, cache, content)
         if splitsum is not False and splitsum is not None:
             methods["splitsum"] = splitsum
+    return render_from_terms(probe, name, methods, views, terms, alphas, materials)
+
+
+def render_from_terms(probe, name: str, methods: dict, views: qa.SphereViews, terms, alphas=qa.QA_ALPHAS,
+                      materials=None) -> ProbeRender:
+    """A :class:`ProbeRender` of ``methods`` (name -> object with ``evaluate(n, v, alpha, f0)``; ``"she"``
+    first) on one view's samples ``views``, with the reference from ``terms`` (per alpha ``(E0, E1)`` on those
+    samples, :func:`usd_shexp.qa.protocol.reference_terms`; None: no reference, no errors).  ``probe``: the
+    :class:`ShExpProbe` the title describes; its ``terms`` are used for ``"she"`` when it is that method.
+    """
+    materials = dict(qa.MATERIALS if materials is None else materials)
+    alphas = tuple(float(a) for a in alphas)
+    index = int(views.view[0]) if len(views.view) else VIEWS["+z"]
+    view = next((k for k, i in VIEWS.items() if i == index), "+z")
     images = {}
     errors = None if terms is None else qa.QAResult(alphas, {name: {} for name in methods})
     # SHE's (E0_hat, E1_hat) once per alpha for every material: its evaluate is F0 E0_hat + (1 - F0) E1_hat
-    she_terms = [probe.terms(views.n, views.v, a) for a in alphas] if hasattr(probe, "terms") else None
+    own = hasattr(probe, "terms") and methods.get("she") is probe
+    she_terms = [probe.terms(views.n, views.v, a) for a in alphas] if own else None
     for mat, f0 in materials.items():
         f0 = np.asarray(f0, dtype=np.float64)
         truths = None if terms is None else [f0 * e0 + (1.0 - f0) * e1 for e0, e1 in terms]
@@ -265,6 +297,7 @@ class Preview:
     tiles: list[dict]
     probes: list[dict]
     text_rendered: bool
+    labels: list = field(default_factory=list)  # {"text", "box": [x0, y0, x1, y1]} of every label drawn
 
     def legend(self) -> dict:
         """JSON-safe description of the layout, exposures and error numbers."""
@@ -276,95 +309,94 @@ class Preview:
             "text_rendered": self.text_rendered,
             "probes": self.probes,
             "tiles": self.tiles,
+            "labels": self.labels,
         }
 
 
-def _block_height(render: ProbeRender, resolution: int) -> int:
-    rows = len(render.materials) * len(render.methods)
-    errs = len(render.materials) if render.errors is not None else 0
-    return TITLE_H + HEADER_H + rows * (resolution + GAP) + errs * ERROR_H
+def _baselines(render: ProbeRender) -> list[str]:
+    """The split-sum methods with error figures under the tiles (same lights first)."""
+    mse = render.errors.mse if render.errors is not None else {}
+    return [m for m in BASELINES if m in mse]
 
 
-class _Canvas:
-    """An OpenImageIO float buffer in display values, with text drawing."""
+def _error_figures(render: ProbeRender, material: str) -> list[tuple[str, list[str]]]:
+    """``[(row label, figure per alpha)]``: MSE ratio SHE / each baseline, or SHE's MSE without one."""
+    if render.errors is None:
+        return []
+    mse = render.errors.mse
+    rows = [(f"MSE SHE / {METHOD_LABELS[b]}", [f"{r:.2g}" for r in mse["she"][material] / np.maximum(mse[b][material],
+                                                                                                        1e-300)])
+            for b in _baselines(render)]
+    return rows or [("MSE SHE", [f"{x:.2g}" for x in mse["she"][material]])]
 
-    def __init__(self, width: int, height: int):
-        import OpenImageIO as oiio
 
-        self._oiio = oiio
-        self.buf = oiio.ImageBuf(oiio.ImageSpec(width, height, 3, oiio.FLOAT))
-        oiio.ImageBufAlgo.fill(self.buf, CANVAS)
-        self.text_ok = True
-
-    def paste(self, x: int, y: int, display: np.ndarray) -> None:
-        h, w = display.shape[:2]
-        roi = self._oiio.ROI(x, x + w, y, y + h, 0, 1, 0, 3)
-        self.buf.set_pixels(roi, np.ascontiguousarray(display, dtype=np.float32))
-
-    def text(self, x: int, y: int, text: str, size: int = FONT_SIZE, color=TEXT, align: str = "left") -> None:
-        """Draw ``text`` with its baseline at ``y``; records failure instead of raising."""
-        if not self.text_ok:
-            return
-        ok = self._oiio.ImageBufAlgo.render_text(self.buf, int(x), int(y), text, size, "", color, alignx=align)
-        if not ok:
-            self.text_ok = False
-            warnings.warn(f"OpenImageIO could not draw text ({self.buf.geterror()}); the PNG has no labels, "
-                          "see its JSON legend", stacklevel=3)
-
-    def pixels(self) -> np.ndarray:
-        return self.buf.get_pixels(self._oiio.FLOAT)
+def _title(r: ProbeRender) -> str:
+    info = r.info
+    tail = f"/T{info['t_degree']}" if info.get("t_degree", -1) >= 0 else ""
+    lights = f" + {len(info['lights'])} light{'s' if len(info['lights']) != 1 else ''}" if info.get("lights") else ""
+    return f"{r.name}   P{info['p_degree']}/Q{info['q_degree']}{tail}{lights}, {info['bytes']} B"
 
 
 def compose(renders: list[ProbeRender], exposure: float | None = None) -> Preview:
-    """Lay out ``renders`` (same alphas and resolution) as one image; see the module doc."""
+    """Lay out ``renders`` (same alphas and resolution) as one image; see the module doc.
+
+    Columns and rows are sized from the labels' measured text
+    (:class:`usd_shexp.qa.canvas.Grid`), so no label overlaps another or a
+    tile; every label's box is in :attr:`Preview.labels`.
+    """
     if not renders:
         raise ValueError("nothing to compose: no probe renders")
     alphas, res = renders[0].alphas, renders[0].views.resolution
     if any(r.alphas != alphas or r.views.resolution != res for r in renders):
         raise ValueError("every probe render of one preview must share alphas and resolution")
-    width = 2 * MARGIN + LABEL_W + len(alphas) * (res + GAP) - GAP
-    height = 2 * MARGIN + sum(_block_height(r, res) for r in renders) + BLOCK_GAP * (len(renders) - 1)
-    canvas = _Canvas(width, height)
-    col_x = [MARGIN + LABEL_W + i * (res + GAP) for i in range(len(alphas))]
+    evs = [{m: auto_exposure(r, m) if exposure is None else float(exposure) for m in r.materials} for r in renders]
+    figures = {(i, m): _error_figures(r, m) for i, r in enumerate(renders) for m in r.materials}
+    labels = ["alpha"] + [t for i, r in enumerate(renders) for m in r.materials
+                          for t in [m, *(METHOD_LABELS[x] for x in r.methods), f"EV {evs[i][m]:+.2f}"]
+                          + [label for label, _ in figures[(i, m)]]]
+    grid = Grid.fit(res, len(alphas), labels, [f"{a:.2f}" for a in alphas]
+                    + [t for rows in figures.values() for _, row in rows for t in row])
+    row_h = grid.row_height(3)  # material, method, exposure
+    width = max([grid.width] + [2 * MARGIN + text_width(_title(r), TITLE_FONT_SIZE) for r in renders])
+    height = 2 * MARGIN + BLOCK_GAP * (len(renders) - 1) + sum(
+        TITLE_H + HEADER_H + sum(len(r.methods) * (row_h + GAP) + len(figures[(i, m)]) * LINE_H + GAP
+                                 for m in r.materials)
+        for i, r in enumerate(renders))
+    canvas = Canvas(width, height)
     tiles, probes = [], []
     y = MARGIN
     for index, r in enumerate(renders):
-        evs = {m: auto_exposure(r, m) if exposure is None else float(exposure) for m in r.materials}
-        info = r.info
-        tail = f"/T{info['t_degree']}" if info.get("t_degree", -1) >= 0 else ""
-        lights = f" + {len(info['lights'])} light{'s' if len(info['lights']) != 1 else ''}" if info.get("lights") else ""
-        title = f"{r.name}   P{info['p_degree']}/Q{info['q_degree']}{tail}{lights}, {info['bytes']} B"
-        canvas.text(MARGIN, y + TITLE_H - 7, title, TITLE_FONT_SIZE)
+        canvas.text(MARGIN, y + TITLE_H - 9, _title(r), TITLE_FONT_SIZE)
         y += TITLE_H
-        canvas.text(MARGIN, y + HEADER_H - 4, "alpha", FONT_SIZE, DIM_TEXT)
-        for x, a in zip(col_x, alphas):
-            canvas.text(x + res // 2, y + HEADER_H - 4, f"{a:.2f}", FONT_SIZE, DIM_TEXT, align="center")
+        canvas.text(MARGIN, y + HEADER_H - 7, "alpha", FONT_SIZE, DIM_TEXT)
+        for i, a in enumerate(alphas):
+            canvas.text(grid.centre(i), y + HEADER_H - 7, f"{a:.2f}", FONT_SIZE, DIM_TEXT, align="center")
         y += HEADER_H
         mask = np.zeros((res, res), dtype=bool)
         mask[r.views.pixel[:, 0], r.views.pixel[:, 1]] = True
         for mat in r.materials:
+            ev = evs[index][mat]
             for method in r.methods:
-                canvas.text(MARGIN, y + res // 2, f"{mat} {METHOD_LABELS[method]}")
-                canvas.text(MARGIN, y + res // 2 + 13, f"EV {evs[mat]:+.2f}", FONT_SIZE - 1, DIM_TEXT)
-                displays = np.where(mask[None, ..., None], tonemap(r.images[(method, mat)], evs[mat]), CANVAS)
-                for i, (x, a) in enumerate(zip(col_x, alphas)):
+                for k, (line, color) in enumerate(((mat, TEXT), (METHOD_LABELS[method], TEXT), (f"EV {ev:+.2f}", DIM_TEXT))):
+                    canvas.text(MARGIN, y + FONT_SIZE + k * LINE_H, line, FONT_SIZE, color)
+                displays = np.where(mask[None, ..., None], tonemap(r.images[(method, mat)], ev), CANVAS)
+                for i, a in enumerate(alphas):
+                    x = grid.col_x(i)
                     canvas.paste(x, y, displays[i])
                     tiles.append({"probe": index, "method": method, "material": mat, "alpha": a,
                                   "x": x, "y": y, "size": res})
-                y += res + GAP
-            if r.errors is not None:
-                rows = [row for row in error_rows(r) if row["material"] == mat]
-                label = "SHE/split MSE" if "splitsum" in r.errors.mse else "SHE MSE"
-                canvas.text(MARGIN, y + ERROR_H - 5, label, FONT_SIZE, DIM_TEXT)
-                for x, row in zip(col_x, rows):
-                    value = row["ratio"] if row["ratio"] is not None else row["mse_she"]
-                    canvas.text(x + res // 2, y + ERROR_H - 5, f"{value:.2g}", FONT_SIZE, DIM_TEXT, align="center")
-                y += ERROR_H
-        probes.append({"name": r.name, "exposure": evs, "view": r.view, "methods": r.methods,
+                y += row_h + GAP
+            for label, row in figures[(index, mat)]:
+                canvas.text(MARGIN, y + LINE_H - 5, label, FONT_SIZE, DIM_TEXT)
+                for i, text in enumerate(row):
+                    canvas.text(grid.centre(i), y + LINE_H - 5, text, FONT_SIZE, DIM_TEXT, align="center")
+                y += LINE_H
+            y += GAP  # the next material's rows apart from these figures
+        probes.append({"name": r.name, "exposure": evs[index], "view": r.view, "methods": r.methods,
                        "materials": {k: list(v) for k, v in r.materials.items()}, "alphas": list(alphas),
-                       **info, "errors": error_rows(r)})
+                       **r.info, "errors": error_rows(r)})
         y += BLOCK_GAP
-    return Preview(quantize(canvas.pixels()), tiles, probes, canvas.text_ok)
+    return Preview(quantize(canvas.pixels()), tiles, probes, canvas.text_ok, canvas.labels)
 
 
 # -- output -------------------------------------------------------------------
@@ -408,18 +440,6 @@ def write_png(preview: Preview, path: str | os.PathLike, legend: bool = True) ->
     return path
 
 
-__all__ = [
-    "VIEWS",
-    "ProbeRender",
-    "Preview",
-    "view_samples",
-    "render_probe",
-    "error_rows",
-    "format_error_table",
-    "auto_exposure",
-    "tonemap",
-    "quantize",
-    "compose",
-    "write_png",
-    "legend_path",
-]
+__all__ = ["VIEWS", "METHODS", "BASELINES", "ProbeRender", "Preview", "view_samples", "render_probe",
+           "render_from_terms", "error_rows", "format_error_table", "auto_exposure", "tonemap", "quantize", "compose",
+           "write_png", "legend_path"]

@@ -2,24 +2,32 @@
 
 ``DIR/index.html`` shows, for people:
 
-* the verdict, the findings table and the failed thresholds;
+* the verdict, any extra pictures (:class:`ReportImage`, a section
+  headed :data:`EXTRA_TITLE`: rendered frames of the stage's cameras, say),
+  the findings table, the findings set apart (not counted) and the failed
+  thresholds;
 * the aggregate QA numbers per alpha (MSE ratio SHE / split-sum, share of
-  cases SHE wins) as a table and an inline SVG plot, and bytes per probe;
-  both comparisons where probes have point lights: "same lights" (split-sum
-  of the capture with the same peaks split off plus the same lights) and
-  "end to end" (split-sum of the full capture, what the thresholds read);
-* for each rendered probe (``validate --report-probes``): a sphere strip
-  across alpha of SHE | reference | split-sum (``images/<probe>_strip.png``,
+  cases SHE wins) as a table and an inline SVG plot with the gate's
+  ceilings, and bytes per probe; both comparisons where probes have point
+  lights: "same lights" (split-sum of the capture with the same peaks split
+  off plus the same lights, what the gate reads) and "end to end" (split-sum
+  of the full capture);
+* for each rendered probe (``validate --report-probes``, spheres of
+  ``--report-size`` pixels): a sphere strip across alpha of SHE |
+  reference | split-sum + lights | split-sum (``images/<probe>_strip.png``,
   drawn by :func:`usd_shexp.qa.preview.compose`), error heat maps
-  ``|method - reference|`` (``images/<probe>_error.png``) and a plot of MSE
-  against alpha (inline SVG, log scale).
+  ``|method - reference|`` (``images/<probe>_error.png``) with the colour
+  ramp's legend in the image and in the page, and a plot of MSE against
+  alpha (inline SVG, log scale).
 
 Heat maps: per pixel the Rec.709 luminance of ``|estimate - reference|``
 (linear RGB), divided by one scale per probe and material -- the 99th
-percentile over both methods and all alphas, so SHE and split-sum compare
+percentile over the methods and all alphas, so SHE and split-sum compare
 directly -- and mapped through a black-red-yellow-white ramp (1 = the scale
-or more).  ``DIR/report.json`` holds the same numbers as ``--json``.  Every
-file is written to a temporary name and renamed.
+or more).  Labels in the images are laid out from their measured size
+(:mod:`usd_shexp.qa.canvas`) and never overlap.  ``DIR/report.json`` holds
+the same numbers as ``--json``.  Every file is written to a temporary name
+and renamed.
 """
 
 from __future__ import annotations
@@ -28,16 +36,21 @@ import html
 import json
 import os
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from usd_shexp.qa import preview
-from usd_shexp.atomic_write import write_text
+from usd_shexp.qa import canvas, preview
+from usd_shexp.atomic_write import write_bytes, write_text
 
 #: Heat-map ramp: (position, display RGB) control points.
 RAMP = ((0.0, (0.0, 0.0, 0.0)), (0.35, (0.6, 0.0, 0.05)), (0.7, (1.0, 0.55, 0.0)), (1.0, (1.0, 1.0, 0.85)))
 HEAT_PERCENTILE = 99.0
+#: The heat-map legend: ramp height (pixels), tick positions (fractions of the scale), its label.
+RAMP_H = 12
+RAMP_TICKS = (0.0, 0.25, 0.5, 0.75, 1.0)
+LEGEND_TITLE = "|error| / scale:"
 METHOD_COLORS = {"she": "#1f77b4", "splitsum": "#d62728", "splitsum_same_lights": "#2ca02c"}
 #: The same-lights baseline's name in a QA result (usd_shexp.usd.validate.lights.SAME_LIGHTS).
 SAME_LIGHTS = "splitsum_same_lights"
@@ -63,45 +76,73 @@ def error_luminance(render: preview.ProbeRender, method: str, material: str) -> 
     return diff @ preview.LUMA
 
 
-def heat_map_image(render: preview.ProbeRender) -> tuple[np.ndarray, dict]:
-    """``(image (H, W, 3) uint8, scales per material)``: rows material x {SHE, split-sum}, columns alpha.
-
-    Laid out like :func:`usd_shexp.qa.preview.compose` (same margins, label
-    column and tile positions) so it lines up with the sphere strip; a ramp
-    bar at the bottom shows 0 .. scale.
-    """
-    res, gap, margin, label_w = render.views.resolution, preview.GAP, preview.MARGIN, preview.LABEL_W
+def heat_methods(render: preview.ProbeRender) -> list[str]:
+    """The methods with a heat-map row: SHE and each split-sum baseline the render has."""
     first = next(iter(render.materials))
-    methods = [m for m in ("she", "splitsum") if (m, first) in render.images]
+    return [m for m in ("she", *preview.BASELINES) if (m, first) in render.images]
+
+
+def heat_map_image(render: preview.ProbeRender) -> tuple[np.ndarray, dict, list]:
+    """``(image (H, W, 3) uint8, scales per material, labels)``: rows material x methods (:func:`heat_methods`),
+    columns alpha, and below them the colour ramp with its ticks (the legend of the error scale); ``labels``:
+    every label drawn, ``{"text", "box": [x0, y0, x1, y1]}``, and each tile as ``{"text": "tile", ...}``.
+
+    Laid out on the preview's grid (:class:`usd_shexp.qa.canvas.Grid`: columns
+    and label column sized from the measured labels) so it lines up with the
+    sphere strip of the same tile size.
+    """
+    res = render.views.resolution
+    methods = heat_methods(render)
     rows = [(mat, m) for mat in render.materials for m in methods]
-    col_x = [margin + label_w + i * (res + gap) for i in range(len(render.alphas))]
-    width = col_x[-1] + res + margin
-    height = 2 * margin + preview.TITLE_H + preview.HEADER_H + len(rows) * (res + gap) + preview.ERROR_H + 10
-    canvas = preview._Canvas(width, height)  # the preview's OpenImageIO canvas (tiles + text)
     mask = np.zeros((res, res), dtype=bool)
     mask[render.views.pixel[:, 0], render.views.pixel[:, 1]] = True
     scales = {}
     for mat in render.materials:
         errs = np.concatenate([error_luminance(render, m, mat)[:, mask].ravel() for m in methods])
         scales[mat] = float(np.percentile(errs, HEAT_PERCENTILE)) if errs.size else 0.0
-    y = margin
-    canvas.text(margin, y + preview.TITLE_H - 7, f"{render.name}   |error| luminance", preview.TITLE_FONT_SIZE)
-    y += preview.TITLE_H
-    canvas.text(margin, y + preview.HEADER_H - 4, "alpha", preview.FONT_SIZE, preview.DIM_TEXT)
-    for x, a in zip(col_x, render.alphas):
-        canvas.text(x + res // 2, y + preview.HEADER_H - 4, f"{a:.2f}", preview.FONT_SIZE, preview.DIM_TEXT, align="center")
-    y += preview.HEADER_H
+    white = {mat: f"white = {scales[mat]:.3g}" for mat in render.materials}
+    ticks = [(f, "0" if f == 0 else ("scale" if f == 1 else f"{f:g} x scale")) for f in RAMP_TICKS]
+    labels = ["alpha", LEGEND_TITLE, *render.materials, *white.values(),
+              *(preview.METHOD_LABELS[m] for m in methods)]
+    grid = canvas.Grid.fit(res, len(render.alphas), labels, [f"{a:.2f}" for a in render.alphas])
+    row_h = grid.row_height(3)  # material, method, "white = scale"
+    # the ramp spans the tiles, or more where its tick labels need the room (a tick apart: the widest + PAD)
+    tick_w = max(canvas.text_width(text) for _, text in ticks) + canvas.PAD
+    bar_x0 = grid.col_x(0)
+    bar_x1 = max(grid.col_x(len(render.alphas) - 1) + res, bar_x0 + (len(ticks) - 1) * tick_w + 1)
+    title = f"{render.name}   |error| luminance"
+    width = max(grid.width, 2 * canvas.MARGIN + canvas.text_width(title, canvas.TITLE_FONT_SIZE),
+                bar_x1 + canvas.text_width(ticks[-1][1]) // 2 + canvas.MARGIN)
+    legend_h = 2 * canvas.LINE_H + RAMP_H + 6
+    height = 2 * canvas.MARGIN + canvas.TITLE_H + canvas.HEADER_H + len(rows) * (row_h + canvas.GAP) + legend_h
+    out = canvas.Canvas(width, height)
+    tiles = [{"text": "ramp", "box": [bar_x0, 0, bar_x1, 0]}]  # the ramp's box, set below
+    y = canvas.MARGIN
+    out.text(canvas.MARGIN, y + canvas.TITLE_H - 9, title, canvas.TITLE_FONT_SIZE)
+    y += canvas.TITLE_H
+    out.text(canvas.MARGIN, y + canvas.HEADER_H - 7, "alpha", canvas.FONT_SIZE, canvas.DIM_TEXT)
+    for i, a in enumerate(render.alphas):
+        out.text(grid.centre(i), y + canvas.HEADER_H - 7, f"{a:.2f}", canvas.FONT_SIZE, canvas.DIM_TEXT, align="center")
+    y += canvas.HEADER_H
     for mat, method in rows:
         lum = error_luminance(render, method, mat) / max(scales[mat], 1e-30)
-        canvas.text(margin, y + res // 2, f"{mat} {preview.METHOD_LABELS[method]}")
-        canvas.text(margin, y + res // 2 + 13, f"white = {scales[mat]:.3g}", preview.FONT_SIZE - 1, preview.DIM_TEXT)
-        for x, tile in zip(col_x, lum):
-            canvas.paste(x, y, np.where(mask[..., None], heat_ramp(tile), preview.CANVAS))
-        y += res + gap
-    bar = np.broadcast_to(heat_ramp(np.linspace(0.0, 1.0, col_x[-1] + res - col_x[0]))[None], (8, col_x[-1] + res - col_x[0], 3))
-    canvas.paste(col_x[0], y + 4, bar)
-    canvas.text(margin, y + 12, "0 .. scale", preview.FONT_SIZE, preview.DIM_TEXT)
-    return preview.quantize(canvas.pixels()), scales
+        lines = ((mat, canvas.TEXT), (preview.METHOD_LABELS[method], canvas.TEXT), (white[mat], canvas.DIM_TEXT))
+        for k, (line, color) in enumerate(lines):
+            out.text(canvas.MARGIN, y + canvas.FONT_SIZE + k * canvas.LINE_H, line, canvas.FONT_SIZE, color)
+        for i, tile in enumerate(lum):
+            out.paste(grid.col_x(i), y, np.where(mask[..., None], heat_ramp(tile), canvas.CANVAS))
+            tiles.append({"text": "tile", "box": [grid.col_x(i), y, grid.col_x(i) + res, y + res]})
+        y += row_h + canvas.GAP
+    # the legend: the ramp from 0 to the scale (per material: "white = ..." at the rows), ticks and their values
+    out.text(canvas.MARGIN, y + canvas.FONT_SIZE, LEGEND_TITLE, canvas.FONT_SIZE, canvas.DIM_TEXT)
+    bar = heat_ramp(np.linspace(0.0, 1.0, bar_x1 - bar_x0))
+    tiles[0]["box"] = [bar_x0, y + 4, bar_x1, y + 4 + RAMP_H + 4]  # with its tick marks
+    out.paste(bar_x0, y + 4, np.ascontiguousarray(np.broadcast_to(bar[None], (RAMP_H, bar_x1 - bar_x0, 3))))
+    for f, text in ticks:
+        x = bar_x0 + int(round(f * (bar_x1 - bar_x0 - 1)))
+        out.paste(x, y + 4 + RAMP_H, np.full((4, 1, 3), canvas.TEXT))
+        out.text(x, y + RAMP_H + 8 + canvas.FONT_SIZE, text, canvas.FONT_SIZE, canvas.DIM_TEXT, align="center")
+    return preview.quantize(out.pixels()), scales, out.labels + tiles
 
 
 def _write_png(image: np.ndarray, path: Path) -> None:
@@ -110,13 +151,13 @@ def _write_png(image: np.ndarray, path: Path) -> None:
 
 # -- plots -----------------------------------------------------------------------
 def svg_plot(series: list[dict], alphas, ylabel: str, log: bool = True, hline: float | None = None,
-             width: int = 420, height: int = 240) -> str:
+             width: int = 520, height: int = 240) -> str:
     """An inline SVG line plot against alpha.
 
     ``series``: ``{"label", "values" (per alpha), "color", "dash"}``; y on a
     log10 axis when ``log``; ``hline``: a dashed reference line (e.g. ratio 1).
     """
-    left, right, top, bottom = 58, 120, 12, 36
+    left, right, top, bottom = 58, 220, 12, 36
     vals = np.array([v for s in series for v in s["values"] if v is not None and np.isfinite(v) and (v > 0 or not log)])
     if hline is not None:
         vals = np.append(vals, hline)
@@ -177,7 +218,18 @@ _CSS = """body{font-family:sans-serif;margin:24px;color:#222;max-width:1100px}
 table{border-collapse:collapse;margin:8px 0}td,th{border:1px solid #ccc;padding:3px 8px;font-size:13px}
 th{background:#f2f2f2}.error{color:#b00}.warning{color:#a60}.ok{color:#080}
 img{image-rendering:pixelated;border:1px solid #ddd}.probe{margin:28px 0;border-top:1px solid #ddd}
-.imgs{display:flex;gap:16px;align-items:flex-start;flex-wrap:wrap}code{font-size:12px}"""
+.imgs{display:flex;gap:16px;align-items:flex-start;flex-wrap:wrap}code{font-size:12px}
+figure{margin:0}figcaption{font-size:13px;max-width:640px}.ramp{width:240px;height:12px;border:1px solid #888}
+table.legend td{border:none;padding:2px 6px}.frames img{max-width:100%}"""
+
+
+def ramp_legend(scales: dict) -> str:
+    """The heat maps' error scale as an HTML legend: per material, the colour ramp from 0 to its scale."""
+    stops = ", ".join(f"rgb({r * 255:.0f},{g * 255:.0f},{b * 255:.0f}) {p:.0%}" for p, (r, g, b) in RAMP)
+    rows = "".join(
+        f'<tr><td>{html.escape(m)}</td><td>0</td><td><div class="ramp" style="background:linear-gradient(to right, '
+        f'{stops})"></div></td><td>{scale:.3g} (and above)</td></tr>' for m, scale in scales.items())
+    return f'<table class="legend"><tr><th colspan="4">error scale: |error| luminance, linear</th></tr>{rows}</table>'
 
 
 def _table(header: list[str], rows: list[list]) -> str:
@@ -190,7 +242,7 @@ def _fmt(x) -> str:
     return "-" if x is None else f"{x:.4g}"
 
 
-def _probe_section(item: dict, render, images: Path, rel: str) -> str:
+def _probe_section(item: dict, render, images: Path, rel: str, ceilings: dict) -> str:
     parts = [f'<div class="probe"><h3><code>{html.escape(item["path"])}</code></h3>']
     if item.get("skipped"):
         return parts[0] + f"<p>QA skipped: {html.escape(item['skipped'])}</p></div>"
@@ -201,71 +253,111 @@ def _probe_section(item: dict, render, images: Path, rel: str) -> str:
         slug = _slug(item["path"])
         strip, heat = images / f"{slug}_strip.png", images / f"{slug}_error.png"
         preview.write_png(preview.compose([render]), strip, legend=False)
-        heat_img, scales = heat_map_image(render)
+        heat_img, scales, _ = heat_map_image(render)
         _write_png(heat_img, heat)
-        scale_txt = ", ".join(f"{m}: {s:.3g}" for m, s in scales.items())
+        rows = ", ".join(preview.METHOD_LABELS[m] for m in render.methods)
         parts.append(
             '<div class="imgs">'
-            f'<figure><img src="{rel}/{strip.name}" alt="sphere strip"><figcaption>SHE | reference | split-sum per '
-            "material across alpha (view +z, tone-mapped per material)</figcaption></figure>"
-            f'<figure><img src="{rel}/{heat.name}" alt="error heat maps"><figcaption>|error| luminance, rows per '
-            f"material: SHE, split-sum; columns alpha; white = scale ({html.escape(scale_txt)})</figcaption></figure>"
-            "</div>"
+            f'<figure><img src="{rel}/{strip.name}" alt="sphere strip"><figcaption>Rows per material: '
+            f"{html.escape(rows)}; columns alpha; view +z, {render.views.resolution} px spheres, tone-mapped per "
+            "material (EV at the row). Under the rows: this view's MSE ratio SHE / each split-sum.</figcaption></figure>"
+            f'<figure><img src="{rel}/{heat.name}" alt="error heat maps"><figcaption>|method - reference| luminance '
+            "per pixel, divided by one scale per material (the 99th percentile over the methods and alphas, so they "
+            "compare directly).</figcaption>" + ramp_legend(scales) + "</figure></div>"
         )
     lit = bool(item.get("lights")) and item.get("summary_same_lights")
     parts.append(svg_plot(mse_series(mse["mse"], () if lit else (SAME_LIGHTS,)), mse["alphas"], "MSE (linear RGB)"))
     if not lit:
-        rows = [[f"{a:g}", _fmt(r)] for a, r in zip(summary["alphas"], summary["ratio"])]
-        parts.append(_table(["alpha", "MSE ratio SHE / split-sum"], rows))
+        rows = [[f"{a:g}", _fmt(r), f"{c:g}"] for a, r, c in zip(summary["alphas"], summary["ratio"], ceilings["no_lights"])]
+        parts.append(_table(["alpha", "MSE ratio SHE / split-sum", "ceiling"], rows))
         parts.append(f"<p>SHE wins {summary['win_share']:.0%} of this probe's {summary['cases']} cases "
                      "(no probe lights: same lights = end to end).</p></div>")
         return "".join(parts)
     same = item["summary_same_lights"]
     parts.append(f"<p>{item['lights']} point light(s); same lights: {html.escape(str(item.get('same_lights')))}.</p>")
-    rows = [[f"{a:g}", _fmt(r), _fmt(e)] for a, r, e in zip(summary["alphas"], same["ratio"], summary["ratio"])]
-    parts.append(_table(["alpha", "MSE ratio SHE / split-sum, same lights", "end to end"], rows))
+    rows = [[f"{a:g}", _fmt(r), f"{c:g}", _fmt(e)]
+            for a, r, c, e in zip(summary["alphas"], same["ratio"], ceilings["lights"], summary["ratio"])]
+    parts.append(_table(["alpha", "MSE ratio SHE / split-sum, same lights", "ceiling", "end to end"], rows))
     parts.append(f"<p>SHE wins {same['win_share']:.0%} (same lights), {summary['win_share']:.0%} (end to end) of "
                  f"this probe's {summary['cases']} cases.</p></div>")
     return "".join(parts)
 
 
 def _aggregate_section(report: dict) -> str:
-    """The aggregate QA: both comparisons where a probe QA'd has point lights, else the one."""
+    """The aggregate QA: both comparisons where a probe QA'd has point lights, else the one; the gate's ceilings."""
     agg, same, t = report["aggregate"], report.get("aggregate_same_lights"), report["thresholds"]
     q = report.get("qa_settings") or {}
     lit = sum(1 for p in report["qa"] if p.get("lights") and p.get("mse"))
+    unlit = sum(1 for p in report["qa"] if not p.get("lights") and p.get("mse"))
+    ceilings = t["ceilings"]["lights" if lit else "no_lights"]
     parts = [f"<h2>Reflection QA</h2><p>{q.get('sampled')} of {q.get('candidates')} baked probe(s) "
              f"({q.get('captures')} distinct capture(s)); spheres {q.get('resolution')} px; built split-sum "
-             f"face {html.escape(str(q.get('splitsum_face')))}, {q.get('splitsum_samples')} samples.</p>"]
+             f"face {html.escape(str(q.get('splitsum_face')))}, {q.get('splitsum_samples')} samples.  "
+             "The gate: every probe's same-lights MSE ratio at most the ceiling at each alpha"
+             + (" (probes without lights: " + ", ".join(f"{c:g}" for c in t["ceilings"]["no_lights"]) + ")"
+                if lit and unlit and t["ceilings"]["no_lights"] != ceilings else "")
+             + f"; SHE wins at least {t['min_win_rate']:.0%} of the cases.</p>"]
     if not (lit and same):
-        parts.append(f"<p>{agg['cases']} cases (probe x alpha x material); SHE wins {agg['win_share']:.1%} "
-                     f"(threshold {t['min_win_rate']:.0%}); no probe lights: same lights = end to end.</p>")
-        parts.append(svg_plot([{"label": "SHE / split-sum", "values": agg["ratio"], "color": "#1f77b4"}],
+        parts.append(f"<p>{agg['cases']} cases (probe x alpha x material); SHE wins {agg['win_share']:.1%}; "
+                     "no probe lights: same lights = end to end.</p>")
+        parts.append(svg_plot([{"label": "SHE / split-sum", "values": agg["ratio"], "color": "#1f77b4"},
+                               {"label": "ceiling (each probe)", "values": ceilings, "color": "#888", "dash": "4,3"}],
                               agg["alphas"], "MSE ratio (geometric mean)", hline=1.0))
-        parts.append(_table(["alpha", "MSE ratio SHE / split-sum", "threshold"],
-                            [[f"{a:g}", _fmt(r), f"{t['max_mse_ratio']:g}"] for a, r in zip(agg["alphas"], agg["ratio"])]))
+        parts.append(_table(["alpha", "MSE ratio SHE / split-sum", "ceiling (each probe)"],
+                            [[f"{a:g}", _fmt(r), f"{c:g}"] for a, r, c in zip(agg["alphas"], agg["ratio"], ceilings)]))
         return "".join(parts)
     parts.append(f"<p>{agg['cases']} cases (probe x alpha x material), {lit} probe(s) with point lights.  "
-                 "<b>Same lights</b>: SHE against split-sum prefiltered from the capture with the same peaks split "
-                 "off, plus the probe's own point lights (the fair comparison); <b>end to end</b>: against split-sum "
-                 "of the full capture (what the thresholds read).  SHE wins "
-                 f"{same['win_share']:.1%} (same lights), {agg['win_share']:.1%} (end to end; threshold "
-                 f"{t['min_win_rate']:.0%}).</p>")
+                 "<b>Same lights</b> (what the gate reads): SHE against split-sum prefiltered from the capture with "
+                 "the same peaks split off, plus the probe's own point lights (the fair comparison); <b>end to "
+                 "end</b>: against split-sum of the full capture.  SHE wins "
+                 f"{same['win_share']:.1%} (same lights), {agg['win_share']:.1%} (end to end).</p>")
     parts.append(svg_plot([{"label": "same lights", "values": same["ratio"], "color": METHOD_COLORS[SAME_LIGHTS]},
-                           {"label": "end to end", "values": agg["ratio"], "color": METHOD_COLORS["splitsum"]}],
+                           {"label": "end to end", "values": agg["ratio"], "color": METHOD_COLORS["splitsum"]},
+                           {"label": "ceiling (each probe)", "values": ceilings, "color": "#888", "dash": "4,3"}],
                           agg["alphas"], "MSE ratio SHE / split-sum", hline=1.0))
-    rows = [[f"{a:g}", _fmt(r), _fmt(e), f"{t['max_mse_ratio']:g}"]
-            for a, r, e in zip(agg["alphas"], same["ratio"], agg["ratio"])]
-    parts.append(_table(["alpha", "MSE ratio, same lights", "MSE ratio, end to end", "threshold (end to end)"], rows))
+    rows = [[f"{a:g}", _fmt(r), _fmt(e), f"{c:g}"] for a, r, e, c in zip(agg["alphas"], same["ratio"], agg["ratio"], ceilings)]
+    parts.append(_table(["alpha", "MSE ratio, same lights", "MSE ratio, end to end", "ceiling (each probe, same lights)"],
+                        rows))
     return "".join(parts)
 
 
-def write_report(report: dict, renders: list, folder: str | os.PathLike) -> Path:
+@dataclass(frozen=True)
+class ReportImage:
+    """An extra picture for the report's :data:`EXTRA_TITLE` section (a rendered frame of a stage camera, say):
+    ``path`` an image a browser shows (PNG, JPEG), ``caption`` its text."""
+
+    path: str
+    caption: str = ""
+
+
+#: The heading of the section that shows :class:`ReportImage` pictures.
+EXTRA_TITLE = "Frames"
+
+
+def _extra_section(extra: list, images: Path, rel: str) -> str:
+    """The extra pictures, copied into ``images/extra/`` (the report folder stays self-contained)."""
+    parts = [f'<h2>{html.escape(EXTRA_TITLE)}</h2><div class="imgs frames">']
+    for i, image in enumerate(extra):
+        source = Path(image.path)
+        try:
+            data = source.read_bytes()
+        except OSError as exc:
+            raise OSError(f"report image {source}: cannot read it: {exc.strerror or exc}") from None
+        name = f"{i:02d}_{_slug(source.stem)}{source.suffix.lower()}"
+        write_bytes(images / "extra" / name, data)
+        parts.append(f'<figure><img src="{rel}/extra/{name}" alt="{html.escape(source.name)}">'
+                     f"<figcaption>{html.escape(image.caption or source.name)}</figcaption></figure>")
+    return "".join(parts) + "</div>"
+
+
+def write_report(report: dict, renders: list, folder: str | os.PathLike, extra: list | None = None) -> Path:
     """Write ``folder/index.html``, ``folder/report.json`` and ``folder/images/*.png``; return index.html.
 
     ``report``: :meth:`usd_shexp.usd.validate.ValidationReport.to_dict`;
     ``renders``: :class:`usd_shexp.qa.preview.ProbeRender` objects whose
-    ``name`` is a probe path (those probes get images).
+    ``name`` is a probe path (those probes get images); ``extra``:
+    :class:`ReportImage` pictures shown in their own section after the
+    verdict (copied into ``folder/images/extra/``).
     """
     folder = Path(folder)
     images = folder / "images"
@@ -278,11 +370,19 @@ def write_report(report: dict, renders: list, folder: str | os.PathLike) -> Path
              f"<h1>usd-shexp validate</h1><p><code>{html.escape(report['stage'])}</code>: {verdict} "
              f"(exit code {report['exit_code']}) -- {c['error']} error(s), {c['warning']} warning(s), "
              f"{report['probes']} probe(s); checks via {html.escape(report['route'])}</p>"]
+    if extra:
+        (images / "extra").mkdir(exist_ok=True)
+        parts.append(_extra_section(extra, images, "images"))
     if report["findings"]:
         rows = [[f'<span class="{f["severity"]}">{f["severity"]}</span>', html.escape(f["name"]),
                  f"<code>{html.escape(f['prim'])}</code>", f"<code>{html.escape(f['attribute'] or '')}</code>",
                  html.escape(f["message"])] for f in report["findings"]]
         parts.append("<h2>Findings</h2>" + _table(["severity", "name", "prim", "attribute", "message"], rows))
+    if report.get("set_apart"):
+        rows = [[html.escape(f["name"]), f"<code>{html.escape(f['prim'])}</code>", html.escape(f["message"]),
+                 html.escape(f["reason"])] for f in report["set_apart"]]
+        parts.append("<h2>Set apart (reported, not counted; <code>--all</code> counts them)</h2>"
+                     + _table(["name", "prim", "message", "why not counted"], rows))
     if report["threshold_failures"]:
         items = "".join(f"<li class='error'>{html.escape(m)}</li>" for m in report["threshold_failures"])
         parts.append(f"<h2>Failed QA thresholds</h2><ul>{items}</ul>")
@@ -294,7 +394,8 @@ def write_report(report: dict, renders: list, folder: str | os.PathLike) -> Path
     if report["qa"]:
         parts.append("<h2>Probes</h2>")
         for item in report["qa"]:
-            parts.append(_probe_section(item, by_name.get(item["path"]), images, "images"))
+            parts.append(_probe_section(item, by_name.get(item["path"]), images, "images",
+                                        report["thresholds"]["ceilings"]))
     parts.append("</body></html>")
     write_text(folder / "report.json", json.dumps(report, indent=1))
     index = folder / "index.html"
@@ -302,4 +403,5 @@ def write_report(report: dict, renders: list, folder: str | os.PathLike) -> Path
     return index
 
 
-__all__ = ["write_report", "heat_map_image", "heat_ramp", "svg_plot", "mse_series", "error_luminance"]
+__all__ = ["write_report", "ReportImage", "EXTRA_TITLE", "heat_map_image", "heat_methods", "heat_ramp", "ramp_legend",
+           "svg_plot", "mse_series", "error_luminance"]

@@ -57,9 +57,14 @@ class Cause:
         return asdict(self)
 
 
+def mentions_materialx(text: str) -> bool:
+    """Whether ``text`` names a MaterialX document as an ``@asset@`` (``@...mtlx...@``)."""
+    return bool(_MTLX.search(text))
+
+
 def classify(message: str) -> tuple[str, str]:
     """``(severity, cause text)`` of one message (module doc)."""
-    if message.startswith(USD_PREFIX) and _MTLX.search(message):
+    if message.startswith(USD_PREFIX) and mentions_materialx(message):
         return "note", ("MaterialX (.mtlx) references cannot be read by usd-core (no MaterialX plugin); those prims "
                         "keep their UsdPreviewSurface or the default grey")
     if "using the default grey" in message:
@@ -111,4 +116,4 @@ def _tidy(text: str) -> str:
     return re.sub(r"\s*\(instantiating stage on stage [^)]*\)\s*$", "", " ".join(str(text).split()))
 
 
-__all__ = ["Cause", "classify", "summarise", "trap_usd", "USD_PREFIX"]
+__all__ = ["Cause", "classify", "mentions_materialx", "summarise", "trap_usd", "USD_PREFIX"]

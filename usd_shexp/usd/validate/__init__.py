@@ -3,6 +3,7 @@
 =================  ===========================================================
 ``run``            :func:`validate_stage`: the checks, the reflection QA, the verdict
 ``check_runner``   which validators run and how their errors become findings
+``scope``          which core findings count by default: what touches the probes or the bake's input
 ``registration``   usd-shexp's checks registered with ``UsdValidation``
 ``findings``       :class:`Finding`: one finding, as every check reports it
 ``scene_checks``   where probes sit and what they read: prim types, positions, files, volumes, domes

@@ -2,7 +2,9 @@
 
 By default usd-shexp's own validators and the core checks the probes depend
 on (:data:`PROBE_CORE_VALIDATORS`: composition errors, the stage metadata
-that places the probes, unresolvable dependencies *of probe prims*); with
+that places the probes, unresolvable dependencies *of probe prims*),
+composition errors counted only where they touch the probes or what the bake
+reads (:mod:`usd_shexp.usd.validate.scope`; the rest set apart); with
 ``every`` (``--all``) every registered validator, as ``usdchecker`` would run
 them (usdz-only ones only for ``.usdz``).  usd-shexp's validators go through
 ``UsdValidation``'s registry, or, where that route fails, are called
@@ -12,9 +14,10 @@ finding is reported under.
 
 from __future__ import annotations
 
-from pxr import Tf, Usd, UsdValidation
+from pxr import Tf, UsdValidation
 
 from usd_shexp.usd import validators as shexp
+from usd_shexp.usd.validate.scope import probe_paths, scope_composition
 
 #: usd-core validators that concern probes: run by default (module doc)
 PROBE_CORE_VALIDATORS = (
@@ -100,26 +103,25 @@ def _fixable_on(stage):
     return fixable
 
 
-def _probe_prim_paths(stage) -> set[str]:
-    predicate = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
-    return {str(p.GetPath()) for p in Usd.PrimRange.Stage(stage, predicate)
-            if shexp.applied(p, shexp.LIGHT_PROBE_API) or shexp.applied(p, shexp.VOLUME_API)}
-
-
 def run_checks(stage, stage_path: str, geometry: bool = False, core: bool = True,
-               every: bool = False) -> tuple[list, str, list[str]]:
-    """``(findings, route, core validator names)``: the core validators (module doc) and usd-shexp's.
+               every: bool = False) -> tuple[list, list, str, list[str]]:
+    """``(findings, set apart, route, core validator names)``: the core validators (module doc) and usd-shexp's.
 
-    usd-shexp's checks go through the UsdValidation registry; if that fails
-    (plugin not found, registration refused) they run directly and the route
-    says why.  Findings are sorted by prim, attribute and name.
+    Without ``every`` the composition errors that touch neither the probes
+    nor what the bake reads are set apart
+    (:func:`usd_shexp.usd.validate.scope.scope_composition`: reported, not
+    counted).  usd-shexp's checks go through the UsdValidation registry; if
+    that fails (plugin not found, registration refused) they run directly
+    and the route says why.  Findings are sorted by prim, attribute and name.
     """
     fixable = _fixable_on(stage)
     core_names = core_validator_names(stage_path, every) if core else []
     findings = _run_registry(stage, core_names, fixable) if core_names else []
+    apart = []
     if not every and findings:
-        probes = _probe_prim_paths(stage)
+        probes = probe_paths(stage)
         findings = [f for f in findings if f.validator not in PROBE_SCOPED_VALIDATORS or f.prim in probes]
+        findings, apart = scope_composition(stage, findings)
     shexp.register_with_usd()
     names = [c.validator_name for c in shexp.CHECKS if c.keyword == shexp.KEYWORD or geometry]
     try:
@@ -131,7 +133,8 @@ def run_checks(stage, stage_path: str, geometry: bool = False, core: bool = True
         findings += shexp.check_stage(stage, geometry=geometry)
         route = f"direct (UsdValidation route failed: {str(exc).strip()})"
     findings.sort(key=lambda f: (f.prim, f.attribute or "", f.name, f.message))
-    return findings, route, core_names
+    apart.sort(key=lambda a: (a.finding.prim, a.finding.name, a.finding.message))
+    return findings, apart, route, core_names
 
 
 __all__ = ["PROBE_CORE_VALIDATORS", "PROBE_SCOPED_VALIDATORS", "validator_family", "core_validator_names", "run_checks"]

@@ -32,6 +32,7 @@ import numpy as np
 from usd_shexp.qa import protocol as qa
 from usd_shexp.envmap.colorspace import WORKING_SPACE, convert
 from usd_shexp.fitting.fit import FitSettings
+from usd_shexp.model.probe_lights import light_terms as probe_light_terms
 from usd_shexp.usd.probe_io import P
 
 #: The method name of the same-lights split-sum in a QA result (``QAResult.mse``).
@@ -100,10 +101,29 @@ def light_split(prim, probe, cache: dict) -> LightSplit | None:
 def same_lights_terms(probe, views) -> list:
     """The probe's disc lights on ``views``' samples, per QA alpha, in the working space
     (:func:`usd_shexp.qa.protocol.point_light_terms`; the powers converted from the probe's colour space)."""
+    return qa.point_light_terms(working_lights(probe), views)
+
+
+class WithLights:
+    """The same-lights baseline as one method: ``chain``'s ``evaluate`` plus the disc lights ``lights (k, 7)``
+    (working space) on the same ``(n, v, alpha)``, :func:`usd_shexp.model.probe_lights.light_terms` (what the
+    QA adds with ``lighting``; here for renders)."""
+
+    def __init__(self, chain, lights: np.ndarray):
+        self.chain, self.lights = chain, lights
+
+    def evaluate(self, n, v, alpha, *, f0):
+        f0 = np.asarray(f0, dtype=np.float64)
+        e0, e1 = probe_light_terms(self.lights, n, v, np.broadcast_to(np.asarray(alpha, np.float64), n.shape[:-1]))
+        return self.chain.evaluate(n, v, alpha, f0=f0) + f0 * e0 + (1.0 - f0) * e1
+
+
+def working_lights(probe) -> np.ndarray:
+    """``probe.lights`` as float64 with the powers in the working space."""
     lights = probe.lights.astype(np.float64)
     if probe.color_space != WORKING_SPACE:
         lights[:, 3:6] = convert(lights[:, 3:6], probe.color_space, WORKING_SPACE)
-    return qa.point_light_terms(lights, views)
+    return lights
 
 
 def reproduced(extracted: np.ndarray, probe) -> bool:
@@ -113,4 +133,5 @@ def reproduced(extracted: np.ndarray, probe) -> bool:
         np.all(np.abs(extracted[:, :3].astype(np.float64) - mine[:, :3]) <= DIRECTION_TOLERANCE))
 
 
-__all__ = ["SAME_LIGHTS", "LightSplit", "fit_settings", "light_split", "same_lights_terms", "reproduced"]
+__all__ = ["SAME_LIGHTS", "LightSplit", "WithLights", "fit_settings", "light_split", "same_lights_terms",
+           "working_lights", "reproduced"]

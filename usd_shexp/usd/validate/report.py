@@ -70,6 +70,7 @@ class ValidationReport:
 
     stage: str
     findings: list = field(default_factory=list)  # validators.Finding
+    set_apart: list = field(default_factory=list)  # scope.SetApart: reported, not counted (without --all)
     route: str = ""  # "UsdValidation registry" or "direct (…)"
     core_validators: list = field(default_factory=list)
     probes: int = 0
@@ -77,7 +78,7 @@ class ValidationReport:
     volumes: int = 0
     qa: list = field(default_factory=list)  # ProbeQA
     qa_settings: dict = field(default_factory=dict)
-    aggregate: dict | None = None  # end to end (the thresholds read it)
+    aggregate: dict | None = None  # end to end
     aggregate_same_lights: dict | None = None
     bytes: dict = field(default_factory=dict)
     thresholds: Thresholds = field(default_factory=Thresholds)
@@ -112,6 +113,7 @@ class ValidationReport:
             "counts": {s: self.count(s) for s in SEVERITIES},
             "families": self.families(),
             "findings": [f.to_dict() for f in self.findings],
+            "set_apart": [a.to_dict() for a in self.set_apart],
             "core_validators": list(self.core_validators),
             "probes": self.probes,
             "baked": self.baked,
@@ -121,7 +123,9 @@ class ValidationReport:
             "aggregate": self.aggregate,
             "aggregate_same_lights": self.aggregate_same_lights,
             "bytes": self.bytes,
-            "thresholds": asdict(self.thresholds),
+            "thresholds": {**asdict(self.thresholds), "ceilings": {
+                "lights": [self.thresholds.ceiling(a, True) for a in qa.QA_ALPHAS],
+                "no_lights": [self.thresholds.ceiling(a, False) for a in qa.QA_ALPHAS]}},
             "threshold_failures": list(self.threshold_failures),
             "fixed": [f.to_dict() for f in self.fixed],
             "fix_output": self.fix_output,
@@ -157,16 +161,19 @@ def _comparison_lines(report: ValidationReport) -> list[str]:
     lines = [
         f"QA over {agg['cases']} cases ({len(lit)} of {len(done)} probe(s) with disc lights), SHE / split-sum "
         "MSE ratio by alpha:",
-        f"  same lights (split-sum of the capture with the same peaks split off, plus the same disc lights): "
-        f"{_ratios(same)}; SHE wins {same['win_share']:.1%}",
-        f"  end to end (split-sum of the full capture; the thresholds read this): {_ratios(agg)}; "
-        f"SHE wins {agg['win_share']:.1%}",
+        f"  same lights (split-sum of the capture with the same peaks split off, plus the same disc lights; the gate "
+        f"reads this): {_ratios(same)}; SHE wins {same['win_share']:.1%}",
+        f"  end to end (split-sum of the full capture): {_ratios(agg)}; SHE wins {agg['win_share']:.1%}",
     ]
     off = [p.path for p in lit if p.lights_reproduced is False]
     if off:
         lines.append(f"QA: redoing the split does not give the disc lights of {len(off)} probe(s) (first <{off[0]}>): "
                      "their same-lights split-sum is not of the residual their fit saw")
     return lines
+
+
+def _qa_done(report: ValidationReport) -> bool:
+    return any(p.result is not None for p in report.qa)
 
 
 def format_summary(report: ValidationReport) -> str:
@@ -176,6 +183,9 @@ def format_summary(report: ValidationReport) -> str:
     for family, counts in families.items():  # grouped by validator family
         lines.append(f"{family}: {counts['error']} error(s), {counts['warning']} warning(s)")
         lines += [f"  {f}" for f in report.findings if validator_family(f.validator) == family]
+    if report.set_apart:
+        lines.append(f"set apart (reported, not counted; --all counts them): {len(report.set_apart)} finding(s)")
+        lines += [f"  {a.finding} [{a.reason}]" for a in report.set_apart]
     skipped = {}
     for item in report.qa:
         if item.skipped and (report.baked or item.skipped != NOT_BAKED):  # nothing baked: one line below says so
@@ -205,6 +215,9 @@ def format_summary(report: ValidationReport) -> str:
             "bytes per probe: SHE {she_float32:.0f} (float32) / {she_float16:.0f} (float16); "
             "split-sum {splitsum_bc6h:.0f} (BC6H) / {splitsum_rgba16f:.0f} (RGBA16F)".format(**b)
         )
+    if settings and report.baked and _qa_done(report):
+        lines.append(f"QA gate: each probe's same-lights MSE ratio at most {report.thresholds.describe()}; SHE wins at "
+                     f"least {report.thresholds.min_win_rate:.0%} of the same-lights cases")
     lines += [f"QA threshold failed: {m}" for m in report.threshold_failures]
     if report.fixed:
         lines.append(f"fixed {len(report.fixed)} finding(s) -> {report.fix_output}")

@@ -29,7 +29,8 @@
    (:mod:`usd_shexp.usd.validate.lights`): with the same lights (split-sum
    of the capture with the same peaks split off, plus the probe's lights;
    ``summary_same_lights``, ``aggregate_same_lights``) and end to end (the
-   plain chain above; ``summary``, ``aggregate``, what the thresholds read).
+   plain chain above; ``summary``, ``aggregate``).  The thresholds read the
+   same-lights numbers of every probe QA'd (:mod:`usd_shexp.qa.thresholds`).
 
 Cost (what makes it fit CI): the sphere samples are computed once; the
 reference and the built baseline once per distinct capture *content*
@@ -81,12 +82,14 @@ from usd_shexp.usd.probe_io import CAPTURE, LEGACY_SPLIT_SUM, ProbeDataError, re
 from usd_shexp.usd.probes import probe_prims, volume_prims  # noqa: E402
 from usd_shexp.usd.validate.lights import (  # noqa: E402
     SAME_LIGHTS,
+    WithLights,
     light_split,
+    working_lights,
     reproduced,
     same_lights_terms,
 )
 from usd_shexp.usd.validate.fix import apply_fixes, discard, fix_layer, save_fixed  # noqa: E402
-from usd_shexp.usd.validate.settings import DEFAULT_QA_SAMPLE, DEFAULT_RESOLUTION  # noqa: E402
+from usd_shexp.usd.validate.settings import DEFAULT_QA_SAMPLE, DEFAULT_RESOLUTION, REPORT_RESOLUTION  # noqa: E402
 from usd_shexp.usd.validate.report import (
     NO_LIGHTS,
     NOT_BAKED,
@@ -97,6 +100,8 @@ from usd_shexp.usd.validate.report import (
     format_summary,
 )
 
+#: Why a probe whose capture is black everywhere has no QA.
+BLACK_CAPTURE = "the capture is black: the reflection is 0 and both methods give 0 or next to it; nothing to compare"
 #: Split-sum encodings whose bytes per probe the report lists.
 SPLITSUM_ENCODINGS = ("bc6h", "rgba16f")
 #: The prefiltered chain engines ship: a built baseline's bytes are reported for this face.
@@ -161,6 +166,9 @@ class _Capture:
     built: object = None
     needs_built: bool = False
     splits: dict = field(default_factory=dict)  # LightSplit -> (residual chain, lights) for the same-lights baseline
+    black: bool = False  # every texel 0: nothing to compare (BLACK_CAPTURE)
+    rendered: bool = False  # a probe of it is drawn in the report: the reference on the report's view too
+    render_terms: list | None = None
     error: str | None = None
 
 
@@ -179,27 +187,11 @@ def default_jobs() -> int:
     return task_pool.default_jobs()
 
 
-def _render(name, probe_model, splitsum, views, terms, result, probe):
-    """A :class:`usd_shexp.qa.preview.ProbeRender` of the ``+z`` view from the QA's own samples."""
-    sel = views.view == preview.VIEWS["+z"]
-    sub = qa.SphereViews(views.n[sel], views.v[sel], views.view[sel], views.pixel[sel], views.cameras, views.resolution)
-    view = preview.VIEWS["+z"]
-    images = {}
-    for mat, f0 in qa.MATERIALS.items():
-        f0 = np.asarray(f0, dtype=np.float64)
-        for method, model in (("she", probe_model), ("splitsum", splitsum)):
-            images[(method, mat)] = np.stack([sub.image(model.evaluate(sub.n, sub.v, a, f0=f0), view) for a in qa.QA_ALPHAS])
-        images[("reference", mat)] = np.stack(
-            [sub.image(f0 * e0[sel] + (1.0 - f0) * e1[sel], view) for e0, e1 in terms]
-        )
-    info = {"p_degree": probe.p_degree, "q_degree": probe.q_degree, "bytes": probe.nbytes(), "alpha_range": list(probe.alpha_range)}
-    return preview.ProbeRender(name, tuple(qa.QA_ALPHAS), dict(qa.MATERIALS), sub, "+z", images, result, info)
-
-
 def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, splitsum_face: int | None = None,
            splitsum_samples: int = 1024, jobs: int = 1, renders: int = 0, progress: bool = False,
-           stats: dict | None = None) -> list[ProbeQA]:
-    """QA of the probes at ``paths``; the first ``renders`` QA'd probes also get a render for the report.
+           stats: dict | None = None, render_resolution: int = REPORT_RESOLUTION) -> list[ProbeQA]:
+    """QA of the probes at ``paths``; the first ``renders`` QA'd probes also get a render for the report
+    (the ``+z`` view at ``render_resolution`` pixels: its reference is one more task per capture rendered).
 
     Probe-independent work is shared: captures are grouped by content
     (:func:`_content_key`), and each distinct capture gets one reference
@@ -216,6 +208,7 @@ def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, spl
     its own comparison only.
     """
     views = qa.sphere_views(resolution)
+    render_views = preview.view_samples(render_resolution, "+z") if renders else None
     out, loaded, captures, authored_chains, records = {}, {}, {}, {}, {}
     todo = []  # (item, probe, capture key, authored split-sum or None, LightSplit or None)
     for path in paths:
@@ -240,8 +233,11 @@ def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, spl
                 key = _content_key(env)
                 face = splitsum_face or capture_face(env)
                 loaded[(capture, space)] = key
-                captures.setdefault(key, _Capture(env, face))
+                captures.setdefault(key, _Capture(env, face, black=not np.any(env.radiance())))
             key = loaded[(capture, space)]
+            if captures[key].black:  # both methods give ~0 (SHE exp(...) > 0): a ratio of two zeros says nothing
+                item.skipped = BLACK_CAPTURE
+                continue
             authored, _ = _asset(prim, LEGACY_SPLIT_SUM)
             if authored and authored not in authored_chains:
                 authored_chains[authored] = SplitSum.load(authored)
@@ -255,8 +251,15 @@ def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, spl
             captures[key].splits[split] = None
         todo.append((item, probe, key, authored, split))
 
+    for _, _, key, _, _ in todo[:renders]:  # the probes the report draws (unless their capture's work fails)
+        captures[key].rendered = True
     tasks, owners = [], []
     for key, cap in captures.items():
+        if cap.black:
+            continue
+        if cap.rendered:
+            tasks.append((qa.reference_terms, (cap.env, render_views)))
+            owners.append((key, "render_terms"))
         tasks.append((qa.reference_terms, (cap.env, views)))
         owners.append((key, "terms"))
         if cap.needs_built:
@@ -280,8 +283,8 @@ def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, spl
         else:
             setattr(captures[key], what, value)
     if stats is not None:
-        stats.update(captures=len(captures), capture_files=len(loaded), tasks=len(tasks), workers=workers,
-                     shared_s=shared_s)
+        stats.update(captures=sum(not c.black for c in captures.values()), capture_files=len(loaded), tasks=len(tasks),
+                     workers=workers, shared_s=shared_s)
 
     for item, probe, key, authored, split in todo:
         start = time.perf_counter()
@@ -313,8 +316,12 @@ def run_qa(stage, paths: list[str], *, resolution: int = DEFAULT_RESOLUTION, spl
         item.summary_same_lights = qa.aggregate([item.result], baseline=SAME_LIGHTS)
         item.bytes = {"she_float32": probe.nbytes("float32"), "she_float16": probe.nbytes("float16")}
         item.bytes.update({f"splitsum_{enc}": int(SplitSum.nbytes_chain(engine_face, enc)) for enc in SPLITSUM_ENCODINGS})
-        if renders > sum(1 for p in out.values() if p.render is not None):
-            item.render = _render(item.path, model, splitsum, views, cap.terms, item.result, probe)
+        if renders > sum(1 for p in out.values() if p.render is not None) and cap.render_terms is not None:
+            drawn = {"she": model}
+            if split:
+                drawn[SAME_LIGHTS] = WithLights(methods[SAME_LIGHTS], working_lights(probe))
+            drawn["splitsum"] = splitsum
+            item.render = preview.render_from_terms(probe, item.path, drawn, render_views, cap.render_terms)
         item.seconds = time.perf_counter() - start
     return [out[p] for p in paths]
 
@@ -337,6 +344,7 @@ def validate_stage(
     jobs: int | None = None,
     renders: int = 0,
     progress: bool = False,
+    render_resolution: int = REPORT_RESOLUTION,
 ) -> ValidationReport:
     """Validate ``stage_path``; see the module doc.  Never modifies the stage's layers.
 
@@ -345,19 +353,22 @@ def validate_stage(
     pixels per side (the protocol's is 32); ``splitsum_face``: face of the
     built baseline (None: each capture's own, at most 128); ``jobs``: worker
     processes for the per-capture work (None: one per CPU; 0 or 1: this
-    process); ``renders``: how many probes get images for the HTML report;
+    process); ``renders``: how many probes get images for the HTML report, at
+    ``render_resolution`` pixels a sphere;
     ``every``: run every registered validator, not only the probes' (module doc).
     """
     t0 = time.perf_counter()
     stage = open_stage(stage_path)
     report = ValidationReport(stage=stage_path, thresholds=thresholds)
-    findings, report.route, report.core_validators = run_checks(stage, stage_path, geometry, core, every)
+    findings, report.set_apart, report.route, report.core_validators = run_checks(stage, stage_path, geometry, core,
+                                                                                   every)
     fix_tmp = None
     try:
         if fix_output:
             stage, fix_tmp = fix_layer(stage, stage_path, fix_output)
             report.fixed = apply_fixes(stage, findings)
-            findings, report.route, report.core_validators = run_checks(stage, stage_path, geometry, core, every)
+            findings, report.set_apart, report.route, report.core_validators = run_checks(stage, stage_path, geometry,
+                                                                                           core, every)
         report.findings = findings
         t1 = time.perf_counter()
         prims = probe_prims(stage)
@@ -372,7 +383,8 @@ def validate_stage(
             chosen = set(sample_probes(candidates, qa_sample or None, seed))
             stats = {}
             done = run_qa(stage, [p for p in every if p in chosen], resolution=resolution, splitsum_face=splitsum_face,
-                          splitsum_samples=splitsum_samples, jobs=jobs, renders=renders, progress=progress, stats=stats)
+                          splitsum_samples=splitsum_samples, jobs=jobs, renders=renders, progress=progress, stats=stats,
+                          render_resolution=render_resolution)
             done = {p.path: p for p in done}
             for path in every:
                 if path in done:
@@ -391,10 +403,11 @@ def validate_stage(
             }
             report.timings["qa_shared_s"] = stats.get("shared_s", 0.0)
             results = [p.result for p in report.qa if p.result is not None]
-            report.aggregate = qa.aggregate(results) if results else None  # end to end: the thresholds read it
+            report.aggregate = qa.aggregate(results) if results else None  # end to end
             report.aggregate_same_lights = qa.aggregate(results, baseline=SAME_LIGHTS) if results else None
             report.bytes = bytes_summary(report.qa)
-            report.threshold_failures = threshold_failures(report.aggregate, thresholds)
+            gated = [(p.path, p.summary_same_lights, bool(p.lights)) for p in report.qa if p.result is not None]
+            report.threshold_failures = threshold_failures(gated, report.aggregate_same_lights, thresholds)
         if fix_tmp:
             save_fixed(stage, fix_tmp, fix_output)
             fix_tmp = None

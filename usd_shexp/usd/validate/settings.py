@@ -43,5 +43,7 @@ _DEFAULTS = QASettings()
 DEFAULT_QA_SAMPLE = _DEFAULTS.sample
 #: Sphere-render pixels per side by default (method.md's protocol and the benchmarks: 32).
 DEFAULT_RESOLUTION = _DEFAULTS.resolution
+#: Sphere size of the HTML report's pictures (``--report-probes``; one view each, its own reference).
+REPORT_RESOLUTION = 96
 
-__all__ = ["QASettings", "DEFAULT_QA_SAMPLE", "DEFAULT_RESOLUTION"]
+__all__ = ["QASettings", "DEFAULT_QA_SAMPLE", "DEFAULT_RESOLUTION", "REPORT_RESOLUTION"]
