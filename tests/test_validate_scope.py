@@ -65,7 +65,7 @@ def mtlx_material(stage, prim_path: str = "/World/Looks/Red") -> None:
 
 
 def validate(capsys, path: Path, *args) -> tuple[int, dict, str]:
-    code = main(["validate", str(path), "--no-qa", "--json", *args])
+    code = main(["validate", str(path), "--no-qa", "--json", *map(str, args)])
     out, err = capsys.readouterr()
     return code, json.loads(out), err
 
@@ -82,6 +82,9 @@ def test_unreadable_materialx_reference_on_an_unrelated_prim_passes(tmp_path, ca
     assert data["counts"]["error"] == 0 and composition(data) == []
     assert composition(data, "set_apart") == [("/World/Looks/Red", MATERIALX_REASON)]
     assert "set apart (reported, not counted; --all counts them): 1 finding(s)" in err and "red.mtlx" in err
+    code, data, _ = validate(capsys, path, "--report", tmp_path / "report")
+    page = (tmp_path / "report" / "index.html").read_text()
+    assert code == 0 and "<h2>Set apart" in page and "MaterialX (.mtlx) reference" in page and "passed" in page
     code, data, err = validate(capsys, path, "--all")  # usdchecker's view
     assert code == 1 and ("/World/Looks/Red", "") in composition(data) and data["set_apart"] == []
 

@@ -9,7 +9,12 @@ import os
 import sys
 
 from usd_shexp.qa.report_html import write_report
-from usd_shexp.qa.thresholds import DEFAULT_MIN_WIN_RATE, Thresholds
+from usd_shexp.qa.thresholds import (
+    DEFAULT_MAX_MSE_RATIOS,
+    DEFAULT_MAX_MSE_RATIOS_UNLIT,
+    DEFAULT_MIN_WIN_RATE,
+    Thresholds,
+)
 from usd_shexp.usd.validate.settings import REPORT_RESOLUTION, QASettings
 from usd_shexp.commands import UsageError, add_settings
 
@@ -47,6 +52,15 @@ class _Formatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescription
         return action.help if action.default is None else super()._get_help_string(action)
 
 
+def _ceilings() -> str:
+    """The default ceilings, two lines of the epilog's table."""
+    def line(table):
+        return " ".join(f"{a:g}:{r:g}" for a, r in table.items())
+
+    return (f"probes with disc lights     {line(DEFAULT_MAX_MSE_RATIOS)}\n"
+            f"                     probes without lights       {line(DEFAULT_MAX_MSE_RATIOS_UNLIT)}")
+
+
 def _fraction(text: str) -> float:
     value = float(text)
     if not 0.0 <= value <= 1.0:
@@ -60,7 +74,7 @@ def register(subparsers) -> None:
         help="check probe data with OpenUSD's validators and compare reflections with split-sum (for CI)",
         description="Validate a stage's SHE probes: UsdValidation checks (usd-core's and usd-shexp's) and "
         "reflection QA against the exact reference and the split-sum baseline.",
-        epilog=EPILOG.format(ceilings=Thresholds().describe()),
+        epilog=EPILOG.format(ceilings=_ceilings()),
         formatter_class=_Formatter,
     )
     p.add_argument("stage", help="stage to validate (never modified)")

@@ -359,7 +359,7 @@ def compose(renders: list[ProbeRender], exposure: float | None = None) -> Previe
     row_h = grid.row_height(3)  # material, method, exposure
     width = max([grid.width] + [2 * MARGIN + text_width(_title(r), TITLE_FONT_SIZE) for r in renders])
     height = 2 * MARGIN + BLOCK_GAP * (len(renders) - 1) + sum(
-        TITLE_H + HEADER_H + sum(len(r.methods) * (row_h + GAP) + len(figures[(i, m)]) * LINE_H + GAP
+        TITLE_H + HEADER_H + sum(len(r.methods) * (row_h + GAP) + len(figures[(i, m)]) * LINE_H + 2 * GAP
                                  for m in r.materials)
         for i, r in enumerate(renders))
     canvas = Canvas(width, height)
@@ -391,7 +391,7 @@ def compose(renders: list[ProbeRender], exposure: float | None = None) -> Previe
                 for i, text in enumerate(row):
                     canvas.text(grid.centre(i), y + LINE_H - 5, text, FONT_SIZE, DIM_TEXT, align="center")
                 y += LINE_H
-            y += GAP  # the next material's rows apart from these figures
+            y += 2 * GAP  # the next material's rows apart from these figures
         probes.append({"name": r.name, "exposure": evs[index], "view": r.view, "methods": r.methods,
                        "materials": {k: list(v) for k, v in r.materials.items()}, "alphas": list(alphas),
                        **r.info, "errors": error_rows(r)})

@@ -22,8 +22,10 @@
 
 Heat maps: per pixel the Rec.709 luminance of ``|estimate - reference|``
 (linear RGB), divided by one scale per probe and material -- the 99th
-percentile over the methods and all alphas, so SHE and split-sum compare
-directly -- and mapped through a black-red-yellow-white ramp (1 = the scale
+percentile over SHE and the split-sum it is fairly compared with (same
+lights where the render has it, else plain split-sum) and all alphas, so
+they compare directly; an end-to-end row beside a same-lights one may
+saturate -- and mapped through a black-red-yellow-white ramp (1 = the scale
 or more).  Labels in the images are laid out from their measured size
 (:mod:`usd_shexp.qa.canvas`) and never overlap.  ``DIR/report.json`` holds
 the same numbers as ``--json``.  Every file is written to a temporary name
@@ -96,9 +98,12 @@ def heat_map_image(render: preview.ProbeRender) -> tuple[np.ndarray, dict, list]
     rows = [(mat, m) for mat in render.materials for m in methods]
     mask = np.zeros((res, res), dtype=bool)
     mask[render.views.pixel[:, 0], render.views.pixel[:, 1]] = True
+    # the scale: over SHE and the split-sum it is fairly compared with (same lights where drawn: the end-to-end
+    # row, often 100x worse, then saturates rather than turning the other rows black)
+    scaled = [m for m in methods if m != "splitsum"] if preview.BASELINES[0] in methods else methods
     scales = {}
     for mat in render.materials:
-        errs = np.concatenate([error_luminance(render, m, mat)[:, mask].ravel() for m in methods])
+        errs = np.concatenate([error_luminance(render, m, mat)[:, mask].ravel() for m in scaled])
         scales[mat] = float(np.percentile(errs, HEAT_PERCENTILE)) if errs.size else 0.0
     white = {mat: f"white = {scales[mat]:.3g}" for mat in render.materials}
     ticks = [(f, "0" if f == 0 else ("scale" if f == 1 else f"{f:g} x scale")) for f in RAMP_TICKS]
@@ -151,7 +156,7 @@ def _write_png(image: np.ndarray, path: Path) -> None:
 
 # -- plots -----------------------------------------------------------------------
 def svg_plot(series: list[dict], alphas, ylabel: str, log: bool = True, hline: float | None = None,
-             width: int = 520, height: int = 240) -> str:
+             width: int = 600, height: int = 240) -> str:
     """An inline SVG line plot against alpha.
 
     ``series``: ``{"label", "values" (per alpha), "color", "dash"}``; y on a
@@ -262,8 +267,9 @@ def _probe_section(item: dict, render, images: Path, rel: str, ceilings: dict) -
             f"{html.escape(rows)}; columns alpha; view +z, {render.views.resolution} px spheres, tone-mapped per "
             "material (EV at the row). Under the rows: this view's MSE ratio SHE / each split-sum.</figcaption></figure>"
             f'<figure><img src="{rel}/{heat.name}" alt="error heat maps"><figcaption>|method - reference| luminance '
-            "per pixel, divided by one scale per material (the 99th percentile over the methods and alphas, so they "
-            "compare directly).</figcaption>" + ramp_legend(scales) + "</figure></div>"
+            "per pixel, divided by one scale per material: the 99th percentile over SHE and the split-sum it is "
+            "fairly compared with (same lights where drawn) and all alphas, so they compare directly; white is the "
+            "scale or more (the end-to-end row may saturate).</figcaption>" + ramp_legend(scales) + "</figure></div>"
         )
     lit = bool(item.get("lights")) and item.get("summary_same_lights")
     parts.append(svg_plot(mse_series(mse["mse"], () if lit else (SAME_LIGHTS,)), mse["alphas"], "MSE (linear RGB)"))
