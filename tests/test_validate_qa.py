@@ -22,6 +22,7 @@ from test_bake import SMALL, add_dome, add_probe, new_stage
 from test_bake_separation import write_sunny_sky
 from test_validate_cli import add_probe as add_baked_probe
 from test_validate_cli import new_stage as api_stage
+from test_validators import good_probe
 from usd_shexp.qa import protocol as qa
 from usd_shexp.cli import main
 from usd_shexp.envmap.environment import Environment
@@ -32,6 +33,7 @@ from usd_shexp.usd.bake import BakeOptions, bake_stage
 from usd_shexp.qa.thresholds import DEFAULT_MAX_MSE_RATIOS
 from usd_shexp.usd.probe_io import P, read_probe
 from usd_shexp.usd.validate.report import NO_LIGHTS
+from usd_shexp.usd.validate.run import BLACK_CAPTURE
 
 QA_ARGS = ["--qa-resolution", "8", "--splitsum-face", "16", "--splitsum-samples", "64", "--jobs", "0"]
 SAME = "splitsum_same_lights"
@@ -220,3 +222,16 @@ def test_split_settings_come_from_the_layer(baked, lit_run, tmp_path):
     assert mine["lights_reproduced"] is True and "the default fit settings (no fit record)" in mine["same_lights"]
     lit = next(p for p in lit_run[1]["qa"] if p["mse"])
     np.testing.assert_allclose(mine["summary_same_lights"]["ratio"], lit["summary_same_lights"]["ratio"], rtol=1e-10)
+
+
+def test_a_black_capture_is_not_compared(tmp_path):
+    """A probe that captured black (inside a wall): split-sum's MSE is 0 and SHE's next to it (exp > 0), a ratio of
+    two zeros that would fail any ceiling; it is skipped with the reason, the stage passes."""
+    Environment.constant((0.0, 0.0, 0.0), face_size=8).save(tmp_path / "black.exr")
+    stage = api_stage(tmp_path / "black.usda")
+    add_baked_probe(stage, "/World/Dark", good_probe(), "./black.exr")
+    stage.Save()
+    code, data, err = validate(tmp_path / "black.usda")
+    (item,) = data["qa"]
+    assert code == 0 and item["skipped"] == BLACK_CAPTURE and item["mse"] is None, err
+    assert data["qa_settings"]["tasks"] == 0 and data["threshold_failures"] == []
