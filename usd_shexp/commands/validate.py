@@ -9,8 +9,13 @@ import os
 import sys
 
 from usd_shexp.qa.report_html import write_report
-from usd_shexp.qa.thresholds import DEFAULT_MAX_MSE_RATIO, DEFAULT_MIN_WIN_RATE, Thresholds
-from usd_shexp.usd.validate.settings import QASettings
+from usd_shexp.qa.thresholds import (
+    DEFAULT_MAX_MSE_RATIOS,
+    DEFAULT_MAX_MSE_RATIOS_UNLIT,
+    DEFAULT_MIN_WIN_RATE,
+    Thresholds,
+)
+from usd_shexp.usd.validate.settings import REPORT_RESOLUTION, QASettings
 from usd_shexp.commands import UsageError, add_overwrite_option, add_settings
 
 #: QA cost defaults, stated once in QASettings (a module without pxr, which ``--help`` should not wait for).
@@ -24,8 +29,11 @@ EPILOG = """exit codes:
      an output (-o, --report's files) that would replace a file the stage uses (a layer,
      texture, capture, MaterialX document; --overwrite-stage-files allows it, except over a layer for -o)
 
-QA thresholds (on the aggregate over every probe QA'd):
-  --max-mse-ratio R  at every alpha the geometric-mean MSE ratio SHE / split-sum must be <= R
+QA thresholds (on the same-lights comparison: split-sum given the probe's own disc lights):
+  --max-mse-ratio R  for every probe QA'd and every alpha, its MSE ratio SHE / split-sum (geometric
+                     mean over materials) must be <= R; default: per alpha, from distributions
+                     measured on baked stages (docs/validation.md):
+                     {ceilings}
   --min-win-rate W   SHE must have the lower MSE in at least a share W of the cases
 
 QA cost (defaults sized for CI; the full protocol of method.md is
@@ -46,6 +54,15 @@ class _Formatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescription
         return action.help if action.default is None else super()._get_help_string(action)
 
 
+def _ceilings() -> str:
+    """The default ceilings, two lines of the epilog's table."""
+    def line(table):
+        return " ".join(f"{a:g}:{r:g}" for a, r in table.items())
+
+    return (f"probes with disc lights     {line(DEFAULT_MAX_MSE_RATIOS)}\n"
+            f"                     probes without lights       {line(DEFAULT_MAX_MSE_RATIOS_UNLIT)}")
+
+
 def _fraction(text: str) -> float:
     value = float(text)
     if not 0.0 <= value <= 1.0:
@@ -59,14 +76,15 @@ def register(subparsers) -> None:
         help="check probe data with OpenUSD's validators and compare reflections with split-sum (for CI)",
         description="Validate a stage's SHE probes: UsdValidation checks (usd-core's and usd-shexp's) and "
         "reflection QA against the exact reference and the split-sum baseline.",
-        epilog=EPILOG,
+        epilog=EPILOG.format(ceilings=_ceilings()),
         formatter_class=_Formatter,
     )
     p.add_argument("stage", help="stage to validate (never modified)")
     p.add_argument("--no-qa", action="store_true", help="run the checks only, no reflection QA")
     add_settings(p, QASettings)  # --qa-sample, --seed, --qa-resolution, --splitsum-*, --jobs
-    p.add_argument("--max-mse-ratio", type=float, default=DEFAULT_MAX_MSE_RATIO, metavar="R",
-                   help="fail when SHE / split-sum MSE ratio exceeds this at any alpha")
+    p.add_argument("--max-mse-ratio", type=float, default=None, metavar="R",
+                   help="fail when a probe's SHE / split-sum MSE ratio (same lights) exceeds this at any alpha "
+                        "(default: the per-alpha ceilings below)")
     p.add_argument("--min-win-rate", type=_fraction, default=DEFAULT_MIN_WIN_RATE, metavar="W",
                    help="fail when SHE wins fewer than this share of the QA cases")
     p.add_argument("--strict", action="store_true", help="count warnings as errors")
@@ -82,6 +100,8 @@ def register(subparsers) -> None:
     p.add_argument("-o", "--output", help="with --fix: the new layer (it sublayers STAGE) that holds the fixes")
     p.add_argument("--report", metavar="DIR", help="write an HTML report with PNG images into DIR")
     p.add_argument("--report-probes", type=int, default=8, metavar="N", help="how many probes get images in the report")
+    p.add_argument("--report-size", type=int, default=REPORT_RESOLUTION, metavar="PX",
+                   help="sphere size of the report's images (one view a probe, with its own reference)")
     p.add_argument("--json", action="store_true", help="print the machine-readable report on stdout")
     add_overwrite_option(p)
     p.set_defaults(func=run)
@@ -99,12 +119,13 @@ def run(args) -> int:
     settings = QASettings(args.qa_sample, args.seed, args.qa_resolution, args.splitsum_face, args.splitsum_samples,
                           args.jobs)
     problems = settings.problems() + (["--report-probes must be >= 0"] if args.report_probes < 0 else [])
+    problems += [f"--report-size must be in [8, 1024], got {args.report_size}"] if not 8 <= args.report_size <= 1024 else []
     if problems:
         raise UsageError("; ".join(problems))
     face = args.splitsum_face
     if face is not None and face & (face - 1):
         raise UsageError(f"--splitsum-face must be a power of two, got {face}")
-    if args.max_mse_ratio <= 0:
+    if args.max_mse_ratio is not None and args.max_mse_ratio <= 0:
         raise UsageError("--max-mse-ratio must be > 0")
     if args.report and os.path.exists(args.report) and not os.path.isdir(args.report):
         raise UsageError(f"--report {args.report}: exists and is not a folder")
@@ -128,6 +149,7 @@ def run(args) -> int:
             progress=True,
             report_dir=args.report,
             overwrite_stage_files=args.overwrite_stage_files,
+            render_resolution=args.report_size,
         )
         if args.report:
             index = write_report(report.to_dict(), [p.render for p in report.qa if p.render is not None], args.report)
