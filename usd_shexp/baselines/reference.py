@@ -117,10 +117,11 @@ def reflectance_terms_batch(envs, n, v, alphas) -> list[list[tuple[np.ndarray, n
     Environments of one layout and shape (the reference lat-longs of many
     captures) share the quadrature weights, which are computed once for all
     of them (:func:`usd_shexp.baselines.quadrature_kernel.texel_terms_multi`); each
-    environment's values are bit-identical to those of a call with it alone.
+    environment's values are bit-identical to those of a call with it alone.  An entry of
+    ``alphas`` may be an ``(N,)`` array: one alpha per sample.
     """
     n, v, _, _ = broadcast_inputs(n, v, 1.0, None)
-    alphas = [float(a) for a in alphas]
+    alphas = [np.asarray(a, np.float64) if np.ndim(a) else float(a) for a in alphas]  # scalars or (N,) per sample
     envs = list(envs)
     out = [None] * len(envs)
     groups: dict = {}
@@ -129,7 +130,8 @@ def reflectance_terms_batch(envs, n, v, alphas) -> list[list[tuple[np.ndarray, n
     for members in groups.values():
         for start in range(0, len(members), BATCH_ENVS):
             part = members[start : start + BATCH_ENVS]
-            e0, e1 = _batch_terms([envs[i] for i in part], n, v, alphas, min(alphas) if alphas else 1.0)
+            e0, e1 = _batch_terms([envs[i] for i in part], n, v, alphas,
+                                  min(float(np.min(a)) for a in alphas) if alphas else 1.0)
             for j, i in enumerate(part):
                 out[i] = [(e0[j, k], e1[j, k]) for k in range(len(alphas))]
     return out

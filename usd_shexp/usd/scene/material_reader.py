@@ -7,6 +7,11 @@ contributes its mean), ``scale``/``bias``/``wrapS``/``wrapT``, and the
 ``st`` primvar a ``UsdPrimvarReader_float2`` names.  Each texture file is
 read once; every problem is a :class:`~usd_shexp.usd.scene.scene_reader.SceneWarning`
 naming the shader and file.
+
+:func:`specular_inputs` reads, alongside (for ``usd-shexp render``; the
+capture side stays Lambertian), each material's ``roughness``, ``metallic``,
+``ior``, ``useSpecularWorkflow`` / ``specularColor`` and its base colour: a
+constant, or a connected UsdUVTexture's mean (times its scale, plus bias).
 """
 
 from __future__ import annotations
@@ -180,4 +185,47 @@ class MaterialTable:
         return img
 
 
-__all__ = ["MaterialTable"]
+def _specular_value(table: MaterialTable, shader: UsdShade.Shader, name: str, default):
+    """A UsdPreviewSurface input as a float or an RGB tuple: its constant, a connected UsdUVTexture's mean, or ``default``."""
+    inp = shader.GetInput(name)
+    attrs = inp.GetValueProducingAttributes() if inp else []
+    if not attrs:
+        return default
+    if UsdShade.Output.IsOutput(attrs[0]):
+        src = UsdShade.Shader(attrs[0].GetPrim())
+        if src.GetShaderId() != "UsdUVTexture":
+            return default
+        tex = table._uv_texture(src, UsdShade.Output(attrs[0]).GetBaseName())
+        image = tex["texture"]
+        mean = image.reshape(-1, 3).mean(0) if image is not None else np.asarray(tex["fallback"], np.float64)
+        value = mean * tex["scale"] + tex["bias"]
+        return float(value[0]) if np.isscalar(default) else tuple(float(x) for x in value[:3])
+    value = attrs[0].Get(table.time)
+    if value is None:
+        return default
+    return float(value) if np.isscalar(default) else tuple(float(x) for x in value)
+
+
+def specular_inputs(stage, names: list[str], time) -> list:
+    """:class:`usd_shexp.render.materials.Specular` for each material prim path of ``names`` (a scene's
+    ``Material.name`` list; a name that is no UsdPreviewSurface material gets the defaults)."""
+    from usd_shexp.render.materials import Specular
+
+    table, out = MaterialTable(time), []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SceneWarning)  # the scene reader already warned about these textures
+        for name in names:
+            prim = stage.GetPrimAtPath(name) if name.startswith("/") else None
+            shader = UsdShade.Material(prim).ComputeSurfaceSource()[0] if prim and prim.IsA(UsdShade.Material) else None
+            if not shader or shader.GetShaderId() != "UsdPreviewSurface":
+                out.append(Specular(name))
+                continue
+            v = lambda key, d: _specular_value(table, shader, key, d)  # noqa: E731
+            out.append(Specular(name, base_color=v("diffuseColor", (0.18, 0.18, 0.18)), roughness=v("roughness", 0.5),
+                                metallic=v("metallic", 0.0), ior=v("ior", 1.5),
+                                specular_workflow=bool(v("useSpecularWorkflow", 0.0)),
+                                specular_color=v("specularColor", (0.0, 0.0, 0.0))))
+    return out
+
+
+__all__ = ["MaterialTable", "specular_inputs"]
