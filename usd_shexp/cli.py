@@ -21,7 +21,7 @@ from usd_shexp.commands import (  # noqa: F401  (re-exported: ``usd_shexp.cli.Us
 )
 from usd_shexp.plugins import register_plugins
 
-COMMANDS = ("bake", "validate", "preview", "export")
+COMMANDS = ("bake", "validate", "preview", "export", "render")
 
 
 def build_parser() -> argparse.ArgumentParser:
