@@ -12,6 +12,7 @@ imported only when a file or colour space is first used.
 ``baselines/``   exact quadrature and the split-sum chain engines ship
 ``qa/``          the QA protocol, thresholds, preview strips, the HTML report
 ``export/``      the engine bundle: probe buffer, DFG files (``shaders/``: the GLSL decoder)
+``render/``      frames: a camera's view shaded with SHE, split-sum and a per-pixel reference (GL)
 ``usd/``         everything that touches USD: probes, scene reading, bake, validate, usdview
 ``commands/``    one module per sub-command, options only (``cli`` dispatches)
 ``settings``     settings stated once (default, bound and help text per field)

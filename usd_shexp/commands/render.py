@@ -46,8 +46,7 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from usd_shexp.render.reference_pixels import ReferenceSettings
-    from usd_shexp.usd.render_stage import RenderError, render_stage  # pxr and GL: not for --help
+    from usd_shexp.usd.render_stage import ReferenceSettings, RenderError, render_stage  # pxr, GL: not for --help
 
     if args.reference_face < 1 or args.repeats < 1 or args.jobs < 1:
         raise UsageError("--reference-face, --repeats and --jobs must be >= 1")

@@ -13,6 +13,7 @@ schemas are known.
 ``validate/``       ``usd-shexp validate``: checks, reflection QA, report, fixes
 ``validators``      the checks as OpenUSD's validator plugin loads them (the plugin's module)
 ``export_stage``    ``usd-shexp export``: a stage's probes as an engine bundle
+``render_stage``    ``usd-shexp render``: a camera's frame of a baked stage (-> ``usd_shexp/render/``)
 ``inspect``         looking at a stage's probes: statistics, previews
 ``usdview_plugin``  the usdview "SHE Probes" menu (the plugin's module)
 ``sublayer``        a new layer over a stage (the bake's layer, ``--fix``'s layer)

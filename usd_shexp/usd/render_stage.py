@@ -185,4 +185,4 @@ def _render(ctx, stage_path, output, camera, size, reference_samples, dtype, ref
     return result
 
 
-__all__ = ["RenderError", "render_stage", "stage_camera", "bake_settings"]
+__all__ = ["RenderError", "ReferenceSettings", "render_stage", "stage_camera", "bake_settings"]

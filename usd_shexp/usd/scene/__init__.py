@@ -2,7 +2,7 @@
 
 ===================  =========================================================
 ``scene_reader``     a stage as a :class:`usd_shexp.capture.scene.Scene` (world space, one time)
-``material_reader``  UsdPreviewSurface / UsdUVTexture as Lambertian materials
+``material_reader``  UsdPreviewSurface / UsdUVTexture as Lambertian materials; their specular inputs
 ``dome``             the stage's DomeLights as distant environments in the stage frame
 ===================  =========================================================
 """

@@ -23,6 +23,7 @@ import numpy as np
 from pxr import UsdShade
 
 from usd_shexp.envmap import colorspace
+from usd_shexp.render.materials import Specular
 from usd_shexp.capture.scene import Material, SceneWarning
 from usd_shexp.usd.scene.dome import auto_color_space
 
@@ -209,8 +210,6 @@ def _specular_value(table: MaterialTable, shader: UsdShade.Shader, name: str, de
 def specular_inputs(stage, names: list[str], time) -> list:
     """:class:`usd_shexp.render.materials.Specular` for each material prim path of ``names`` (a scene's
     ``Material.name`` list; a name that is no UsdPreviewSurface material gets the defaults)."""
-    from usd_shexp.render.materials import Specular
-
     table, out = MaterialTable(time), []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", SceneWarning)  # the scene reader already warned about these textures
