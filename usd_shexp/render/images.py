@@ -7,8 +7,9 @@ The EXR files hold the linear values (float32, ``lin_rec709_scene`` or the
 manifest's colour space) and an alpha channel: 1 where the pixel has a
 value (covered; for the reference and error frames, sampled), 0 elsewhere.
 A sparse frame's PNG (a reference sample of a large frame) fills every
-covered pixel within :data:`FILL_RADIUS` pixels of a sample with that
-sample's value, for viewing only; its EXR is not filled.
+covered pixel within ``r`` pixels of a sample with the nearest sample's
+value, ``r = max(FILL_RADIUS, 2 sqrt(covered / samples))`` (twice the mean
+spacing of the samples), for viewing only; its EXR is not filled.
 """
 
 from __future__ import annotations
@@ -17,8 +18,8 @@ import numpy as np
 
 #: Luminance weights (Rec. 709).
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
-#: Pixels around a sample that a sparse frame's PNG fills.
-FILL_RADIUS = 6
+#: Pixels around a sample that a sparse frame's PNG fills, at least.
+FILL_RADIUS = 3
 
 
 def exposure(*images_and_masks) -> float:
@@ -43,7 +44,7 @@ def filled(image: np.ndarray, mask: np.ndarray, covered: np.ndarray) -> np.ndarr
         return image
     distance, (rows, cols) = distance_transform_edt(~mask, return_indices=True)
     out = image[rows, cols]
-    keep = covered & (distance <= FILL_RADIUS)
+    keep = covered & (distance <= max(FILL_RADIUS, 2.0 * np.sqrt(covered.sum() / mask.sum())))
     return np.where(keep[..., None], out, 0.0)
 
 

@@ -44,8 +44,8 @@ BATCH = 16
 @dataclass(frozen=True)
 class ReferenceSettings:
     """How the reference captures are made: cube ``face_size``, ``supersample`` rays per texel edge (the defaults,
-    32 and 1, against the bake's 64 and 2: a relative MSE of 2e-4 between the two references on McUsd's frame,
-    300 times below SHE's error there; docs/render.md),
+    32 and 1, against the bake's 64 and 2: a relative MSE of about 3e-4 between the two references, 150 to 300
+    times below SHE's error; docs/render.md),
     diffuse ``bounces`` (the bake's, read from its layer record), capture ``seed``; ``jobs`` threads."""
 
     face_size: int = 32
