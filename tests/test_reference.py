@@ -128,3 +128,27 @@ def test_a_batch_gives_each_environment_its_own_values_bit_for_bit():
         for k, (b0, b1) in enumerate(terms):
             np.testing.assert_allclose(b0, e0[k], rtol=2e-5)  # float32 terms (alpha >= 0.2), blocked sums
             np.testing.assert_allclose(b1, e1[k], rtol=2e-5, atol=2e-5 * np.abs(e1[k]).max())
+
+
+def test_batch_with_one_alpha_per_sample_is_each_sample_alone():
+    """``reflectance_terms_batch`` with an ``(N,)`` alpha entry: sample i of environment c is the quadrature of
+    environment c at sample i's alpha, as a call with it alone gives, when the samples share a
+    ``quadrature_key`` (what ``usd-shexp render`` batches its per-pixel references with); a batch that mixes
+    keys integrates on its smallest alpha's finer cells, the same integral to 1e-2 (the small Fresnel tail E1 moves most)."""
+    from usd_shexp.baselines.reference import quadrature_key, reflectance_terms_batch
+
+    rng = np.random.default_rng(4)
+    envs = [Environment.from_cube(rng.random((6, 16, 16, 3)) * 2.0) for _ in range(3)]
+    n = rng.standard_normal((4, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    v = n + 0.5 * rng.standard_normal((4, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    for alpha, rtol in ((np.array([0.75, 0.8, 0.9, 1.0]), 1e-12), (np.array([0.3, 0.5, 0.8, 1.0]), 1e-2)):
+        same = len({quadrature_key(envs[0], a) for a in alpha}) == 1
+        assert same == (rtol < 1e-6)
+        terms = reflectance_terms_batch(envs, n, v, [alpha])
+        for c, env in enumerate(envs):
+            for i in range(4):
+                e0, e1 = reflectance_terms(env, n[i:i + 1], v[i:i + 1], alpha[i])
+                np.testing.assert_allclose(terms[c][0][0][i], e0[0], rtol=rtol)
+                np.testing.assert_allclose(terms[c][0][1][i], e1[0], rtol=rtol)

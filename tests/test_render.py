@@ -152,19 +152,21 @@ def test_reference_pixel_is_the_quadrature_of_a_capture_there(tmp_path):
     """A reference pixel is the GGX quadrature of a capture taken at that pixel's own surface point."""
     probe = random_probe(np.random.default_rng(6))
     stage = probe_stage(str(tmp_path), [("/World/Probe", (0.0, 0.0, 1.0), probe, sun_and_sky(16), None)],
-                        (-0.5, 0.5, -0.5, 0.5), metallic=1.0)
-    result = render_stage(stage, None, size=(40, 30), reference_samples=24, reference=SMALL)
+                        (-0.5, 0.5, -0.5, 0.5), focal=20.0, metallic=1.0)
+    result = render_stage(stage, None, size=(40, 30), reference_samples=60, reference=SMALL)
     s = result.samples
     scene = read_scene(Usd.Stage.Open(stage))
     renderer = CaptureRenderer(scene)
-    for i in range(0, len(s["pixel"]), 5):
+    boxes = np.flatnonzero(s["material"] == 2)
+    assert len(boxes) and (s["material"] == 1).sum(), "both materials (alpha 0.49 and 0.25) in the sample"
+    for i in sorted(set(range(0, len(s["pixel"]), 6)) | set(boxes[:3].tolist())):
         point = s["position"][i] + OFFSET * renderer.scale * s["normal"][i]
         env = Environment(renderer.capture(point, SMALL.face_size, 1, SMALL.supersample), CUBE)
         want = reflectance(env, s["normal"][i:i + 1], s["view"][i:i + 1], s["alpha"][i], s["f0"][i])[0]
         np.testing.assert_allclose(s["reference"][i], want, rtol=1e-9)
     gold = s["material"] == 1  # metallic 1: F0 is the base colour
     np.testing.assert_allclose(s["f0"][gold], np.tile([0.9, 0.6, 0.3], (gold.sum(), 1)), rtol=1e-6)
-    assert result.statistics["reference_pixels"] == 24 and result.statistics["she"] > 0
+    assert result.statistics["reference_pixels"] == 60 and result.statistics["she"] > 0
 
 
 def test_two_probes_blend_as_the_docs_describe(tmp_path):

@@ -64,6 +64,13 @@ def _subdivision(env: Environment, alpha: float) -> int:
     return max(1, int(np.ceil(RESOLVE_FACTOR * texel_angle / max(alpha, 1e-6))))
 
 
+def quadrature_key(env: Environment, alpha: float) -> tuple[int, bool]:
+    """What fixes the quadrature of a sample at ``alpha`` over ``env``: the texel split and the float64 switch.
+    Samples of one batch (:func:`reflectance_terms_batch`) whose keys are equal get the values each would get
+    alone; a batch's split and precision follow its smallest alpha."""
+    return min(_subdivision(env, alpha), MAX_SUBDIVISION), bool(alpha < FLOAT32_ALPHA_MIN)
+
+
 def _quadrature_env(env: Environment, alpha_min: float) -> Environment:
     return _subdivided(env, min(_subdivision(env, alpha_min), MAX_SUBDIVISION))
 

@@ -11,8 +11,10 @@ normal ``n``, view direction ``v``, material ``alpha`` and ``F0``:
 2. exact quadrature of ``E = F0 E0 + (1 - F0) E1`` over that capture
    (:func:`usd_shexp.baselines.reference.reflectance_terms_batch`, the
    quadrature of :func:`usd_shexp.baselines.reference.reflectance`, each
-   pixel at its own alpha; :data:`BATCH` pixels a call, all pairs computed
-   and the diagonal kept: cheaper than a call a pixel).
+   pixel at its own alpha; :data:`BATCH` pixels of one
+   :func:`~usd_shexp.baselines.reference.quadrature_key` a call, all pairs
+   computed and the diagonal kept: cheaper than a call a pixel, and each
+   pixel's value the one it gets alone).
 
 So the reference has no probe in it: its difference from a probe-shaded
 pixel includes the interpolation between probes.  What it leaves out is in
@@ -32,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from usd_shexp.baselines.reference import reflectance_terms_batch
+from usd_shexp.baselines.reference import quadrature_key, reflectance_terms_batch
 from usd_shexp.envmap.environment import CUBE, Environment
 
 #: Capture origin above the surface, as a fraction of the scene's bounding-box diagonal.
@@ -88,12 +90,15 @@ def reference_values(renderer, positions, normals, views, alphas, f0, settings: 
         envs = list(pool.map(capture, range(count)))
     captured = time.perf_counter()
     out = np.empty((count, 3))
-    for lo in range(0, count, BATCH):
-        part = np.arange(lo, min(lo + BATCH, count))
-        terms = reflectance_terms_batch([envs[i] for i in part], normals[part], views[part], [alphas[part]])
-        for j, i in enumerate(part):
-            e0, e1 = terms[j][0]
-            out[i] = f0[i] * e0[j] + (1.0 - f0[i]) * e1[j]
+    keys = [quadrature_key(env, float(a)) for env, a in zip(envs, alphas)]
+    for key in sorted(set(keys)):
+        members = np.array([i for i, k in enumerate(keys) if k == key])
+        for lo in range(0, len(members), BATCH):
+            part = members[lo:lo + BATCH]
+            terms = reflectance_terms_batch([envs[i] for i in part], normals[part], views[part], [alphas[part]])
+            for j, i in enumerate(part):
+                e0, e1 = terms[j][0]
+                out[i] = f0[i] * e0[j] + (1.0 - f0[i]) * e1[j]
     seconds = {"lighting_solve_s": solved - start, "capture_s": captured - solved,
                "quadrature_s": time.perf_counter() - captured}
     return out, seconds
