@@ -150,7 +150,10 @@ def _render(ctx, stage_path, output, camera, size, reference_samples, dtype, ref
         separate_scene(scene, str(settings.get("separate_lights", "none")))
         renderer = CaptureRenderer(scene, seed=int(settings.get("seed", 0)))
         cam = stage_camera(stage, stage_path, camera, size, time, scene.bounds())
-        bundle = Bundle(os.path.join(tmp, "bundle"))
+        try:
+            bundle = Bundle(os.path.join(tmp, "bundle"))
+        except ValueError as exc:  # more volumes than a frame blends
+            raise RenderError(f"{stage_path}: {exc}") from None
         records = bundle.manifest["records"]
         captures = []
         for r in records:
@@ -174,6 +177,8 @@ def _render(ctx, stage_path, output, camera, size, reference_samples, dtype, ref
         try:
             result = render_frame(ctx, inputs)
         except RenderInputError as exc:
+            raise RenderError(f"{stage_path}: {exc}") from None
+        except GLUnavailable as exc:  # e.g. a cube-map array larger than the GL implementation allows
             raise RenderError(f"{stage_path}: {exc}") from None
         result.timings = {**timings, **result.timings}
         result.timings["total_s"] = _time.perf_counter() - t0
