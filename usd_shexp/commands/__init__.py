@@ -1,5 +1,5 @@
 """The ``usd-shexp`` sub-commands, one module each (``register(subparsers)``):
-``bake``, ``validate``, ``preview``, ``export``; options, progress and summaries
+``bake``, ``validate``, ``preview``, ``export``, ``render``; options, progress and summaries
 only, over the library calls that do the work.
 
 Shared by every command: :class:`UsageError` (bad input a user can fix,
