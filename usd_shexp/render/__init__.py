@@ -14,6 +14,7 @@ and a per-pixel reference for a sample of the pixels (docs/render.md):
 ``reference_pixels`` the sampled pixels' own captures and their GGX quadrature
 ``statistics``       relative MSE by material and by distance to the nearest probe
 ``images``           EXR and tone-mapped PNG frames, error images
+``materials``        :class:`Specular`: the specular inputs a frame shades with (roughness, F0)
 ``frame``            :func:`render_frame`: the passes in order, timed, written at once
 ===================  ========================================================
 
