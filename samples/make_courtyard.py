@@ -191,6 +191,16 @@ def make_courtyard(out_dir: str) -> str:
     prim.GetAttribute("shexp:volume:spacing").Set(Gf.Vec3f(4.0, 2.0, 4.0))
     prim.GetAttribute("shexp:volume:clearance").Set(0.3)
     prim.GetAttribute("shexp:volume:maxProbes").Set(64)
+
+    # a lighter's view from the low east wall at eye height, over the fountain (usd-shexp render,
+    # validate --report's frames)
+    camera = UsdGeom.Camera.Define(stage, "/World/Cameras/Main")
+    camera.CreateFocalLengthAttr(18.0)
+    camera.CreateHorizontalApertureAttr(36.0)
+    camera.CreateVerticalApertureAttr(20.25)
+    camera.CreateClippingRangeAttr(Gf.Vec2f(0.05, 100.0))
+    look = Gf.Matrix4d().SetLookAt(Gf.Vec3d(5.4, 2.0, 0.8), Gf.Vec3d(-2.0, 0.6, -0.8), Gf.Vec3d(0.0, 1.0, 0.0))
+    camera.AddTransformOp().Set(look.GetInverse())
     stage.GetRootLayer().Save()
     return path
 

@@ -253,7 +253,7 @@ def test_api_refuses_what_the_cli_refuses(tmp_path):
 
 @pytest.mark.slow
 def test_shipped_sample_renders(tmp_path):
-    """The shipped courtyard, baked small, renders from the framing default with every output file."""
+    """The shipped courtyard, baked small, renders from its camera with every output file."""
     from usd_shexp.usd.bake import BakeOptions, bake_stage
 
     layer = str(tmp_path / "baked" / "courtyard_probes.usda")
@@ -264,5 +264,31 @@ def test_shipped_sample_renders(tmp_path):
     assert main(["render", layer, "-o", str(out), "--size", "96", "54", "--reference-samples", "64",
                  "--reference-face", "16", "--json"]) == 0
     s = __import__("json").loads((out / "render.json").read_text())
-    assert s["camera"] == "<framing default>" and s["statistics"]["reference_pixels"] == 64
+    assert s["camera"] == "/World/Cameras/Main" and s["statistics"]["reference_pixels"] == 64
     assert s["statistics"]["she"] > 0 and s["statistics"]["splitsum"] > 0
+
+
+@pytest.mark.slow
+def test_validate_report_shows_the_cameras_frames(tmp_path):
+    """validate --report renders the stage's camera (SHE, split-sum, reference, both errors) into its Frames
+    section; report.json carries the frame's statistics."""
+    import json
+
+    probe = random_probe(np.random.default_rng(5))
+    stage = probe_stage(str(tmp_path), [("/World/Probe", (0.0, 0.0, 0.0), probe, sun_and_sky(16), None)],
+                        (-0.5, 0.5, -0.5, 0.5))
+    qa = tmp_path / "qa"
+    code = main(["validate", stage, "--report", str(qa), "--report-size", "12", "--qa-resolution", "8",
+                 "--report-frame-size", "48", "27", "--json"])
+    assert code in (0, 1)  # a random probe may fail the QA gate: the frames are what is checked here
+    (frame,) = json.loads((qa / "report.json").read_text())["frames"]
+    assert frame["camera"] == "/World/Camera" and frame["statistics"]["pixels"] > 0
+    assert frame["statistics"]["she"] > 0 and frame["statistics"]["splitsum"] > 0
+    extra = sorted(os.listdir(qa / "images" / "extra"))
+    assert [name.split("_", 1)[1] for name in extra] == [f"{n}.png" for n in
+                                                           ("she", "splitsum", "reference", "error_she", "error_splitsum")]
+    page = (qa / "index.html").read_text()
+    assert "<h2>Frames</h2>" in page and page.count('src="images/extra/') == 5
+    assert main(["validate", stage, "--report", str(tmp_path / "qa0"), "--report-size", "12", "--qa-resolution", "8",
+                 "--report-frames", "0"]) in (0, 1)
+    assert not (tmp_path / "qa0" / "images" / "extra").exists()

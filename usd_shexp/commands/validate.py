@@ -7,6 +7,7 @@ import argparse
 import json
 import os
 import sys
+import tempfile
 
 from usd_shexp.qa.report_html import write_report
 from usd_shexp.qa.thresholds import (
@@ -102,6 +103,11 @@ def register(subparsers) -> None:
     p.add_argument("--report-probes", type=int, default=8, metavar="N", help="how many probes get images in the report")
     p.add_argument("--report-size", type=int, default=REPORT_RESOLUTION, metavar="PX",
                    help="sphere size of the report's images (one view a probe, with its own reference)")
+    p.add_argument("--report-frames", type=int, default=2, metavar="N",
+                   help="with --report: render up to N of the stage's cameras (SHE, split-sum, reference; the framing "
+                        "default when it has none) into the report's Frames section; 0: none (default: 2)")
+    p.add_argument("--report-frame-size", nargs=2, type=int, default=(480, 270), metavar=("W", "H"),
+                   help="size of those frames (default: 480 270; 1,024 reference pixels each)")
     p.add_argument("--json", action="store_true", help="print the machine-readable report on stdout")
     add_overwrite_option(p)
     p.set_defaults(func=run)
@@ -120,6 +126,8 @@ def run(args) -> int:
                           args.jobs)
     problems = settings.problems() + (["--report-probes must be >= 0"] if args.report_probes < 0 else [])
     problems += [f"--report-size must be in [8, 1024], got {args.report_size}"] if not 8 <= args.report_size <= 1024 else []
+    if args.report_frames < 0 or min(args.report_frame_size) < 16:
+        problems.append("--report-frames must be >= 0 and --report-frame-size at least 16 x 16")
     if problems:
         raise UsageError("; ".join(problems))
     face = args.splitsum_face
@@ -151,8 +159,11 @@ def run(args) -> int:
             overwrite_stage_files=args.overwrite_stage_files,
             render_resolution=args.report_size,
         )
+        data = report.to_dict()
         if args.report:
-            index = write_report(report.to_dict(), [p.render for p in report.qa if p.render is not None], args.report)
+            with tempfile.TemporaryDirectory(prefix="usd-shexp-frames-") as tmp:
+                extra, data["frames"] = _frames(args, tmp)
+                index = write_report(data, [p.render for p in report.qa if p.render is not None], args.report, extra)
     except ValidateInputError as exc:
         raise UsageError(str(exc)) from None
     except OSError as exc:
@@ -161,6 +172,20 @@ def run(args) -> int:
     if args.report:
         print(f"report: {index}", file=sys.stderr)
     if args.json:
-        json.dump(report.to_dict(), sys.stdout, indent=2)
+        json.dump(data, sys.stdout, indent=2)
         print()
     return report.exit_code
+
+
+def _frames(args, folder: str) -> tuple[list, list]:
+    """The report's camera frames (usd_shexp.usd.render_stage.report_frames), rendered into ``folder`` (write_report
+    copies them from there); a stage or machine that cannot render them gets a note, not a failure."""
+    if not args.report_frames:
+        return [], []
+    from usd_shexp.usd.render_stage import RenderError, report_frames  # GL: only with --report
+
+    try:
+        return report_frames(args.stage, folder, args.report_frames, tuple(args.report_frame_size))
+    except RenderError as exc:
+        print(f"report: no frames ({exc})", file=sys.stderr)
+        return [], [{"skipped": str(exc)}]

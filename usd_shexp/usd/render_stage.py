@@ -34,6 +34,7 @@ import numpy as np
 from pxr import Gf, Usd, UsdGeom
 
 from usd_shexp.capture.raycast import CaptureRenderer
+from usd_shexp.qa.report_html import ReportImage
 from usd_shexp.capture.scene import SceneInputError
 from usd_shexp.render.camera import Camera, framing_camera
 from usd_shexp.render.frame import FrameInputs, RenderInputError, render_frame, write_result
@@ -190,4 +191,43 @@ def _render(ctx, stage_path, output, camera, size, reference_samples, dtype, ref
     return result
 
 
-__all__ = ["RenderError", "ReferenceSettings", "render_stage", "stage_camera", "bake_settings"]
+#: The pictures of one camera in ``validate --report``'s "Frames" section, and their captions.
+REPORT_PICTURES = (("she", "SHE"), ("splitsum", "split-sum"), ("reference", "reference (sampled pixels)"),
+                   ("error_she", "SHE error"), ("error_splitsum", "split-sum error"))
+
+
+def stage_cameras(stage_path: str, limit: int) -> list[str | None]:
+    """Paths of the stage's UsdGeomCameras in traversal order, at most ``limit``; ``[None]`` (the framing
+    default) when it has none."""
+    stage = open_stage(stage_path, RenderError)
+    paths = [str(p.GetPath()) for p in stage.Traverse() if p.IsA(UsdGeom.Camera)]
+    return paths[:max(int(limit), 0)] or ([None] if limit > 0 else [])
+
+
+def report_frames(stage_path: str, folder: str, cameras: int = 2, size=(480, 270),
+                  reference_samples: int = 1024) -> tuple[list[ReportImage], list[dict]]:
+    """The frames of up to ``cameras`` of the stage's cameras (:func:`stage_cameras`) for the validate report:
+    each rendered as :func:`render_stage` does, into ``folder/<n>/``, at ``size`` with ``reference_samples``
+    reference pixels.  Returns the pictures (:data:`REPORT_PICTURES` per camera, captions with the frame's
+    relative MSE) and per camera ``{"camera", "statistics", "timings"}``.  Raises :class:`RenderError`
+    (no GL context, an unrenderable camera)."""
+    images, summaries = [], []
+    for i, camera in enumerate(stage_cameras(stage_path, cameras)):
+        out = os.path.join(folder, f"{i:02d}")
+        result = render_stage(stage_path, out, camera=camera, size=size, reference_samples=reference_samples,
+                              repeats=1)
+        name = camera or "framing default"
+        stats = result.statistics
+        she, ss = stats.get("she"), stats.get("splitsum")
+        mse = (f"relative MSE over {stats.get('pixels', 0)} sampled pixels: SHE {she:.3g}, split-sum {ss:.3g}"
+               if she is not None and ss is not None else "no sampled pixels")
+        for stem, label in REPORT_PICTURES:
+            path = os.path.join(out, f"{stem}.png")
+            if os.path.isfile(path):
+                images.append(ReportImage(path, f"{name}: {label}" + (f" ({mse})" if stem == "she" else "")))
+        summaries.append({"camera": name, "statistics": stats, "timings": result.timings})
+    return images, summaries
+
+
+__all__ = ["RenderError", "ReferenceSettings", "render_stage", "stage_camera", "bake_settings", "stage_cameras",
+           "report_frames"]
