@@ -239,7 +239,11 @@ def test_function_local_imports_of_project_modules_say_why():
 
 
 def test_few_function_local_imports_of_project_modules():
-    sites = {(m, line) for m, line, t in _local_import_sites() if not _is_kernel(t)}
+    """Besides the compiled kernels and the commands' lazy library imports, at most MAX_LOCAL_IMPORTS."""
+    kernel_sites = {(m, line) for m, line, t in _local_import_sites() if _is_kernel(t)}
+    # the commands import their library side on first use by design (--help loads no pxr): not counted
+    sites = {(m, line) for m, line, t in _local_import_sites()
+             if (m, line) not in kernel_sites and not m.startswith("usd_shexp.commands.")}
     listing = "\n".join(f"  {MODULES[m].relative_to(PACKAGE.parent)}:{line}" for m, line in sorted(sites))
     assert len(sites) <= MAX_LOCAL_IMPORTS, (
         f"{len(sites)} function-local imports of project modules besides compiled kernels "
