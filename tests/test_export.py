@@ -26,6 +26,7 @@ from engine_fixtures import AUTHORED, EMPTY_CELL, probe_stage, random_probe, rea
 from usd_shexp.model.brdf import dfg_table  # noqa: E402
 from usd_shexp.cli import main  # noqa: E402
 from usd_shexp.export import SHADER_PATH  # noqa: E402
+from usd_shexp.export.shader_source import specialised_shader  # noqa: E402
 from usd_shexp.export.probe_buffer import (
     BufferLayout,
     layout_of,
@@ -125,7 +126,11 @@ def test_dfg_files_hold_the_table_the_reconstruction_uses(scene, tmp_path):
     image = oiio.ImageBuf(str(tmp_path / "float16" / "dfg.exr"))
     assert image.spec().channelnames == ("R", "G") and image.spec().format == oiio.FLOAT
     assert np.array_equal(image.get_pixels(oiio.FLOAT), raw)
-    assert (tmp_path / "float16" / "shexp.glsl").read_bytes() == SHADER_PATH.read_bytes()
+    # the exported decoder is the generic one specialised to this buffer's model (its constants first)
+    layout = unpack_records((tmp_path / "float16" / "probes.shexp").read_bytes()).layout
+    shader = (tmp_path / "float16" / "shexp.glsl").read_text()
+    assert shader == specialised_shader(layout) and SHADER_PATH.read_text() in shader
+    assert f"#define SHEXP_FIXED_LP {layout.p_degree}\n" in shader and "#define SHEXP_FIXED_SCALAR 2u\n" in shader
 
 
 def test_export_is_deterministic_and_replaces_an_earlier_export(scene, tmp_path):

@@ -118,11 +118,13 @@ def gl():
     ctx.release()
 
 
-def run_shader(ctx, main: str, buffer: bytes, inputs: np.ndarray, count: int, cells=(-1,), uniforms=None) -> np.ndarray:
-    """Run ``shexp.glsl`` + ``main`` over ``count`` samples; returns ``(count, 3)`` float64."""
+def run_shader(ctx, main: str, buffer: bytes, inputs: np.ndarray, count: int, cells=(-1,), uniforms=None,
+               decoder: str | None = None) -> np.ndarray:
+    """Run ``decoder`` (default: the generic ``shexp.glsl``) + ``main`` over ``count`` samples; ``(count, 3)`` float64."""
     import moderngl
 
-    source = "#version 430\nlayout(local_size_x = 64) in;\n" + SHADER_PATH.read_text() + main
+    decoder = SHADER_PATH.read_text() if decoder is None else decoder
+    source = "#version 430\nlayout(local_size_x = 64) in;\n" + decoder + main
     shader = ctx.compute_shader(source)
     texels = dfg_texels()
     size = texels.shape[0]
@@ -172,7 +174,7 @@ def sample_sets(probes: list[ShExpProbe], seed: int = 1, samples: int = SAMPLES)
     return [random_inputs(rng, samples, p.alpha_range) for p in probes]
 
 
-def gpu_evaluate(ctx, buffer: bytes, sets: list[tuple[np.ndarray, ...]]) -> np.ndarray:
+def gpu_evaluate(ctx, buffer: bytes, sets: list[tuple[np.ndarray, ...]], decoder: str | None = None) -> np.ndarray:
     """``shexp_evaluate`` of record k at ``sets[k]``; ``(sum of sizes, 3)``."""
     rows = []
     for k, (n, v, alpha, f0) in enumerate(sets):
@@ -180,7 +182,7 @@ def gpu_evaluate(ctx, buffer: bytes, sets: list[tuple[np.ndarray, ...]]) -> np.n
         record = np.full(m, k, dtype="<u4").view("<f4")
         rows.append(np.stack([np.c_[n, alpha], np.c_[v, np.zeros(m)], np.c_[f0, record]], axis=1))
     inputs = np.concatenate(rows).reshape(-1, 4)
-    return run_shader(ctx, EVALUATE_MAIN, buffer, inputs, len(inputs) // 3)
+    return run_shader(ctx, EVALUATE_MAIN, buffer, inputs, len(inputs) // 3, decoder=decoder)
 
 
 def numpy_evaluate(probes: list[ShExpProbe], sets) -> np.ndarray:

@@ -3,8 +3,8 @@
 The pxr-free half of ``usd-shexp export`` (docs/engine.md):
 :mod:`.probe_buffer` (the binary layout), :mod:`.dfg_files` (the DFG table),
 :mod:`.influence` (default influence radii), :mod:`.staged_folder` (atomic
-output).  Reading probes off a stage is :mod:`usd_shexp.usd.export_stage`.
-The shader itself is ``usd_shexp/shaders/shexp.glsl`` (:data:`SHADER_PATH`).
+output), :mod:`.shader_source` (the decoder ``shexp.glsl`` specialised to a buffer).  Reading probes off a stage is :mod:`usd_shexp.usd.export_stage`.
+The generic shader is ``usd_shexp/shaders/shexp.glsl`` (:data:`SHADER_PATH`).
 """
 
 from pathlib import Path

@@ -55,9 +55,17 @@
 #ifndef SHEXP_MAX_BLEND
 #define SHEXP_MAX_BLEND 16
 #endif
+// Hooks for cost counters (benchmarks/bench_shader.py, tests): called once per GGX BRDF evaluation and once per
+// probe light drawn (a non-zero light row).  Empty by default.
+#ifndef SHEXP_COUNT_BRDF
+#define SHEXP_COUNT_BRDF()
+#endif
+#ifndef SHEXP_COUNT_LIGHT
+#define SHEXP_COUNT_LIGHT()
+#endif
 
-layout(std430, binding = SHEXP_PROBE_BINDING) readonly buffer ShexpProbeBuffer { uint shexp_words[]; };
-layout(std430, binding = SHEXP_CELL_BINDING) readonly buffer ShexpCellBuffer { int shexp_cells[]; };
+layout(std430, binding = SHEXP_PROBE_BINDING) restrict readonly buffer ShexpProbeBuffer { uint shexp_words[]; };
+layout(std430, binding = SHEXP_CELL_BINDING) restrict readonly buffer ShexpCellBuffer { int shexp_cells[]; };
 layout(binding = SHEXP_DFG_UNIT) uniform sampler2D shexp_dfg;
 
 const uint SHEXP_FLOAT32 = 1u;
@@ -73,6 +81,26 @@ const float SHEXP_Y00 = 0.28209479177387814;  // sqrt(1 / (4 pi))
 
 // -- header (version 1: 64 bytes = words 0..15, 80 = words 0..19 in its light layout;
 //    version 2: 96 bytes = words 0..23) -------------------------------------------
+#ifdef SHEXP_SPECIALISED
+// A specialised decoder (usd-shexp export writes one: the buffer's model as SHEXP_FIXED_* constants before
+// this file) answers the header's questions with compile-time constants: no header word is read per value.
+uint shexp_version() { return SHEXP_FIXED_VERSION; }
+uint shexp_probe_count() { return shexp_words[3]; }
+int shexp_p_degree() { return SHEXP_FIXED_LP; }
+int shexp_q_degree() { return SHEXP_FIXED_LQ; }
+uint shexp_scalar_type() { return SHEXP_FIXED_SCALAR; }
+uint shexp_stride() { return SHEXP_FIXED_STRIDE; }
+uint shexp_first_record() { return SHEXP_FIXED_FIRST; }
+vec2 shexp_alpha_range() { return vec2(SHEXP_FIXED_ALPHA_MIN, SHEXP_FIXED_ALPHA_MAX); }
+uint shexp_flags() { return SHEXP_FIXED_FLAGS; }
+vec3 shexp_attenuation() { return vec3(SHEXP_FIXED_C_P, SHEXP_FIXED_C_Q, SHEXP_FIXED_C_T); }
+int shexp_t_degree() { return SHEXP_FIXED_LT; }
+uint shexp_light_count() { return SHEXP_FIXED_LIGHTS; }
+uint shexp_light_offset() { return SHEXP_FIXED_LIGHT_OFFSET; }
+int shexp_p_alpha_degree(int k) { return k == 1 ? SHEXP_FIXED_L1 : k == 2 ? SHEXP_FIXED_L2 : -1; }
+int shexp_q_alpha_degree() { return SHEXP_FIXED_LQA; }
+vec4 shexp_p_lobe() { return SHEXP_FIXED_LOBE; }
+#else
 uint shexp_version() { return shexp_words[2]; }
 uint shexp_probe_count() { return shexp_words[3]; }
 int shexp_p_degree() { return int(shexp_words[4]); }
@@ -99,6 +127,9 @@ uint shexp_light_count() {
     return (shexp_flags() & SHEXP_FLAG_LIGHTS) != 0u ? shexp_words[16] : 0u;
 }
 
+// Byte offset of the light block from a record's start (header word 17).
+uint shexp_light_offset() { return shexp_words[17]; }
+
 // Header word w of version 2's alpha-term degrees (bytes 72-83 = words 18..20); 0 without alpha terms.
 uint shexp_alpha_word(uint w) {
     return shexp_version() >= 2u && (shexp_flags() & SHEXP_FLAG_ALPHA_TERMS) != 0u ? shexp_words[w] : 0u;
@@ -114,6 +145,7 @@ vec4 shexp_p_lobe() {
     if (shexp_version() < 2u || (shexp_flags() & SHEXP_FLAG_P_LOBE) == 0u) return vec4(0.0, 1.0, 0.0, 1.0);
     return vec4(unpackHalf2x16(shexp_words[21]), unpackHalf2x16(shexp_words[22]));
 }
+#endif  // SHEXP_SPECIALISED
 
 // -- records ---------------------------------------------------------------------
 // World position (stage units) in xyz, influence radius in w.
@@ -144,7 +176,7 @@ vec3 shexp_coefficient(uint record, uint j) {
 // (5 words); version 1: 6 float32 [d, P], angle 0.  A padding row is all zero.
 void shexp_light(uint record, uint j, out vec3 direction, out vec3 power, out float angle) {
     bool v1 = shexp_version() < 2u, halves = !v1 && shexp_scalar_type() == SHEXP_FLOAT16;
-    uint w = (shexp_first_record() + record * shexp_stride() + shexp_words[17]) / 4u + (v1 ? 6u : halves ? 5u : 7u) * j;
+    uint w = (shexp_first_record() + record * shexp_stride() + shexp_light_offset()) / 4u + (v1 ? 6u : halves ? 5u : 7u) * j;
     if (halves) {
         vec2 xy = unpackHalf2x16(shexp_words[w]), za = unpackHalf2x16(shexp_words[w + 1u]);  // .x: the lower address
         direction = vec3(xy, za.x);
@@ -356,6 +388,7 @@ vec3 shexp_sh_sum(ShexpBlend b, uint block, int degree, int first_index, vec3 d,
 // A light below the horizon (n.l <= 0) adds nothing (nor does a zero row).
 void shexp_light_add(vec3 l, vec3 power, float weight, vec3 n, vec3 v, float nv, float alpha,
                      inout vec3 e0, inout vec3 e1) {
+    SHEXP_COUNT_BRDF();
     float nl = dot(n, l);
     if (!(nl > 0.0)) return;
     nl = min(nl, 1.0);
@@ -386,6 +419,7 @@ void shexp_disc_light_add(vec3 d, vec3 power, float angle, float weight, vec3 n,
                           inout vec3 e0, inout vec3 e1) {
     float len = length(d);
     if (!(len > 0.0)) return;  // a padding row (all zero)
+    SHEXP_COUNT_LIGHT();
     d /= len;  // a float16 direction is unit only to about 5e-4
     if (!(angle > 0.0)) { shexp_light_add(d, power, weight, n, v, nv, alpha, e0, e1); return; }
     vec3 t1 = normalize(cross(d, abs(d.x) < 0.9 ? vec3(1.0, 0.0, 0.0) : vec3(0.0, 1.0, 0.0)));
@@ -404,6 +438,10 @@ void shexp_disc_light_add(vec3 d, vec3 power, float angle, float weight, vec3 n,
     }
 }
 
+vec3 shexp_evaluate_blend(ShexpBlend b, vec3 n, vec3 v, float alpha, vec3 f0);
+vec3 shexp_evaluate(uint record, vec3 n, vec3 v, float alpha, vec3 f0);
+
+#ifndef SHEXP_SPECIALISED
 // E for a blend of probes (weights need not sum to 1: they are normalised here).
 // n, v: unit world-space normal and direction toward the viewer; alpha: GGX
 // alpha (perceptual roughness squared), clamped into the header's fitted
@@ -461,3 +499,4 @@ vec3 shexp_evaluate_blend(ShexpBlend b, vec3 n, vec3 v, float alpha, vec3 f0) {
 vec3 shexp_evaluate(uint record, vec3 n, vec3 v, float alpha, vec3 f0) {
     return shexp_evaluate_blend(shexp_blend_single(record), n, v, alpha, f0);
 }
+#endif  // SHEXP_SPECIALISED: the specialised decoder's shexp_evaluate_blend and shexp_evaluate follow

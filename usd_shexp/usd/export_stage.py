@@ -19,7 +19,8 @@
   authored probe.
 
 :func:`export_stage` writes ``probes.shexp``, ``probes.json``, ``dfg.f32``,
-``dfg.exr`` and ``shexp.glsl`` into a folder at once
+``dfg.exr`` and ``shexp.glsl`` (the decoder of that buffer,
+:func:`usd_shexp.export.shader_source.specialised_shader`) into a folder at once
 (:func:`usd_shexp.export.staged_folder.staged_folder`).  Every input problem
 is an :class:`ExportError` with a one-line message naming the stage and prim.
 Each record carries its probe's disc lights as ``read_probe`` returns them
@@ -34,13 +35,11 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
 from dataclasses import dataclass, field
 
 import numpy as np
 from pxr import Usd, UsdGeom
 
-from usd_shexp.export import SHADER_PATH
 from usd_shexp.export.dfg_files import write_dfg
 from usd_shexp.export.influence import AUTHORED, default_radii
 from usd_shexp.export.probe_buffer import (
@@ -50,6 +49,7 @@ from usd_shexp.export.probe_buffer import (
     pack_records,
     probe_coefficients,
 )
+from usd_shexp.export.shader_source import specialised_shader
 from usd_shexp.export.staged_folder import staged_folder
 from usd_shexp.usd.probe_io import INFLUENCE_RADIUS, VOLUME_SPACING, ProbeDataError, read_probe
 from usd_shexp.usd.probes import (
@@ -328,7 +328,8 @@ def export_stage(stage_path: str, output: str, dtype: str = "float16", time=Usd.
             with open(os.path.join(tmp, BINARY_NAME), "wb") as fh:
                 fh.write(data)
             dfg = write_dfg(tmp)
-            shutil.copyfile(SHADER_PATH, os.path.join(tmp, SHADER_NAME))
+            with open(os.path.join(tmp, SHADER_NAME), "w", encoding="utf-8") as fh:
+                fh.write(specialised_shader(layout))  # the decoder of this buffer (its model as constants)
             with open(os.path.join(tmp, MANIFEST_NAME), "w", encoding="utf-8") as fh:
                 json.dump(manifest(stage, stage_path, records, volumes, layout, dfg), fh, indent=1)
                 fh.write("\n")
