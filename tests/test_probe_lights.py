@@ -6,7 +6,7 @@ import pytest
 from usd_shexp import Environment
 from usd_shexp.qa import protocol as qa
 from usd_shexp.fitting.fit import FitSettings, Fitter
-from usd_shexp.model.disc_light import light_terms as exact_disc_terms
+from usd_shexp.model.disc_light import disc_nodes as exact_disc_nodes, light_terms as exact_disc_terms
 from usd_shexp.envmap.environment import CUBE, LATLONG
 from usd_shexp.fitting.light_separation import (
     LUMINANCE,
@@ -16,7 +16,7 @@ from usd_shexp.fitting.light_separation import (
     extract_lights,
 )
 from usd_shexp.model.probe import ShExpProbe
-from usd_shexp.model.probe_lights import disc_directions, light_terms
+from usd_shexp.model.probe_lights import clipped_cosine, disc_directions, light_terms
 from usd_shexp.baselines.quadrature_kernel import texel_terms
 from usd_shexp.baselines.reference import reflectance_terms
 from usd_shexp.model.sampling import tangent_frames
@@ -62,26 +62,50 @@ def test_light_terms_are_the_reference_integrand_for_one_direction():
     np.testing.assert_array_equal(light_terms(seven, n, v, np.full(400, 0.5))[0], light_terms(lights, n, v, np.full(400, 0.5))[0])
 
 
-def test_the_twelve_node_disc_rule_has_the_disc_s_moments_and_converges_to_the_exact_disc():
-    d = SUN
-    for angle in (2.0, 10.0, 30.0):
-        nodes = disc_directions(d, angle)
-        c = np.cos(np.radians(angle / 2))
-        np.testing.assert_allclose(np.linalg.norm(nodes, axis=1), 1.0, rtol=0, atol=1e-12)
-        # two Gauss-Legendre nodes in mu integrate mu and mu^2 exactly; six azimuths cancel the mean tangent
-        np.testing.assert_allclose(np.mean(nodes @ d), (1 + c) / 2, rtol=1e-12)
-        np.testing.assert_allclose(np.mean((nodes @ d) ** 2), (1 + c + c * c) / 3, rtol=1e-12)
-        np.testing.assert_allclose(nodes.mean(axis=0), (1 + c) / 2 * d, atol=1e-12)
-        assert np.all(nodes @ d >= c - 1e-12)
+def test_the_clipped_cosine_is_the_disc_s_cosine_integral_by_quadrature():
+    """``clipped_cosine``: the closed form against 64 x 128 quadrature of max(n.l, 0) over the disc, above,
+    across and below the horizon, narrow (a sun) to wide."""
+    n = np.array([0.0, 0.0, 1.0])
+    for angle in (0.5, 0.87, 5.0, 30.0, 120.0):
+        half = np.radians(angle) / 2
+        for elevation in (-1.2, -0.5, -0.1, 0.0, 0.3, 0.9, 1.5, 4.0):  # n.d in units of sin(half), clipped to [-1, 1]
+            ct = float(np.clip(elevation * np.sin(half), -1, 1))
+            d = np.array([0.0, np.sqrt(1 - ct * ct), ct])
+            dirs, w = exact_disc_nodes(SeparatedLight(d, np.full(3, 2 * np.pi * (1 - np.cos(half))), angle), 64, 128)
+            want = float(np.sum(np.maximum(dirs @ n, 0.0) * w[:, 0]))
+            got = float(clipped_cosine(np.array([ct]), half)[0])
+            assert got == pytest.approx(want, rel=2e-4, abs=1e-12 * angle), (angle, elevation, got, want)
+
+
+#: relative RMS error of (E0, E1) against the 512-node disc allowed per angular diameter, at every alpha
+#: (measured at most .0036/.0058, .044/.077, .076/.181)
+TWO_NODE_TOLERANCE = {3.0: (0.006, 0.01), 8.0: (0.07, 0.12), 14.0: (0.12, 0.28)}
+
+
+def test_the_two_node_disc_rule_is_close_to_the_exact_disc_at_every_alpha():
+    """Two BRDF evaluations a disc: the nodes lie inside the disc on a chord parallel to the horizon, and the
+    rule is within TWO_NODE_TOLERANCE of the 512-node disc (disc_light, 16 x 32 nodes) at every alpha, with
+    E0 at most half the point form's error (E1 at most the point form's up to alpha 0.81)."""
     n, v = _views(2000, seed=3)
+    for angle in (2.0, 10.0, 30.0):
+        plus, minus = disc_directions(SUN, angle, n)
+        c = np.cos(np.radians(angle / 2))
+        np.testing.assert_allclose(np.linalg.norm(plus, axis=1), 1.0, atol=1e-12)
+        assert np.all(plus @ SUN >= c - 1e-12) and np.all(minus @ SUN >= c - 1e-12)
+        # the chord is parallel to the horizon: both nodes have the same n.l, and their midpoint lies in the plane of d and n
+        np.testing.assert_allclose(np.sum(n * plus, axis=1), np.sum(n * minus, axis=1), atol=1e-12)
+        np.testing.assert_allclose(np.sum(np.cross(SUN, n) * (plus + minus), axis=1), 0.0, atol=1e-12)
     power = np.array([2.0, 1.0, 0.5])
-    for angle, alpha, tol in ((10.0, 0.25, 0.015), (10.0, 0.6, 0.002), (20.0, 0.25, 0.03)):  # measured .0075 .0004 .014
-        mine = light_terms(np.array([[*d, *power, angle]]), n, v, np.full(2000, alpha))
-        ((e0, e1),) = exact_disc_terms(SeparatedLight(d, power, angle), n, v, [alpha], 64, 128)
-        point = light_terms(np.array([[*d, *power]]), n, v, np.full(2000, alpha))
-        err = np.sqrt(np.mean((mine[0] - e0) ** 2) / np.mean(e0 ** 2))
-        err_point = np.sqrt(np.mean((point[0] - e0) ** 2) / np.mean(e0 ** 2))
-        assert err < tol and err < 0.2 * err_point, (angle, alpha, err, err_point)  # the point: .11 .015 .33
+    alphas = (0.18, 0.25, 0.36, 0.49, 0.64, 0.81, 1.0)
+    rms = lambda got, want: np.sqrt(np.mean((got - want) ** 2) / np.mean(want ** 2))  # noqa: E731
+    for angle, (tol0, tol1) in TWO_NODE_TOLERANCE.items():
+        exact = exact_disc_terms(SeparatedLight(SUN, power, angle), n, v, alphas)
+        for alpha, (e0, e1) in zip(alphas, exact):
+            m0, m1 = light_terms(np.array([[*SUN, *power, angle]]), n, v, np.full(2000, alpha))
+            p0, p1 = light_terms(np.array([[*SUN, *power, 0.0]]), n, v, np.full(2000, alpha))
+            err0, err1 = rms(m0, e0), rms(m1, e1)
+            assert err0 < tol0 and err1 < tol1 and err0 < 0.5 * rms(p0, e0), (angle, alpha, err0, err1)
+            assert alpha > 0.81 or err1 < rms(p1, e1), (angle, alpha, err1, rms(p1, e1))
 
 
 def test_extraction_finds_the_sun_and_leaves_an_overcast_sky_alone():

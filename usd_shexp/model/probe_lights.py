@@ -16,26 +16,38 @@ its angular diameter in degrees (the uniform disc with the excess's mean
 cosine about ``d``, :func:`usd_shexp.fitting.light_separation.disc_of`; UsdLux's
 ``DistantLight`` ``inputs:angle`` convention; 0 is a point light).
 
-A probe with lights reconstructs (per colour channel), with the disc's
-:data:`NODES` = 12 nodes ``l_kj`` (below), each carrying ``P_k / 12``::
+A probe with lights reconstructs (per colour channel) each disc light of
+power ``P``, direction ``d`` and half-angle ``theta`` (``c = cos theta``,
+solid angle ``Omega = 2 pi (1 - c)``) from two nodes ``l_+, l_-``::
 
-    E0_hat += sum_k sum_j P_k / 12  D(n.h_kj) V(n.v, n.l_kj) max(n.l_kj, 0)
-    E1_hat += sum_k sum_j P_k / 12  D(n.h_kj) V(n.v, n.l_kj) max(n.l_kj, 0) (1 - v.h_kj)^5
-    h_kj = normalize(v + l_kj)
+    E0_hat += P / Omega  I(n.d, theta)  sum_+- 1/2  D(n.h_+-) V(n.v, max(n.l_+-, 1e-4))
+    E1_hat += P / Omega  I(n.d, theta)  sum_+- 1/2  D(n.h_+-) V(n.v, max(n.l_+-, 1e-4)) (1 - l_+-.h_+-)^5
+    h_+- = normalize(v + l_+-)
 
-the GGX BRDF (``D``, ``V`` and Schlick's weight of :mod:`usd_shexp.model.brdf`) of
-the disc by a fixed product rule: two Gauss-Legendre nodes in ``mu``, the
-cosine of the angle to ``d``, over ``[cos theta, 1]`` (``theta`` = angle / 2),
-``mu_i = c + (1 - c) (1 -+ 1/sqrt 3) / 2`` with ``c = cos theta``, times six
-azimuth midpoints ``phi_j = (j + 1/2) pi / 3`` in the frame
-:func:`usd_shexp.model.sampling.tangent_frames` of ``d``: ``l = sqrt(1 - mu^2)
-(cos phi t1 + sin phi t2) + mu d``.  All twelve weights are equal (the
-Gauss-Legendre weights of two nodes are equal, as are the midpoints'), so
-each node is a directional light of ``P / 12``; for ``angle = 0`` every node
-is ``d`` and the light is the point form ``P D V max(n.d, 0)``.  Measured on
-the QA protocol (three HDRIs, 6 lights each, discs 3 to 14 degrees wide):
-the point form's own error reached 1.08 x split-sum's at alpha 0.25 in the
-studio HDRI, the 12-node disc 0.038 x (the exact disc, 512 nodes: 0.035 x).
+the GGX ``D``, ``V`` and Schlick weight of :mod:`usd_shexp.model.brdf` with the
+cosine factored out: ``I = integral over the disc of max(n.l, 0) dl``, in
+closed form with the horizon's clipping (:func:`clipped_cosine`, the
+illuminance of a uniform spherical cap: Snyder 1996, as in Lagarde and de
+Rousiers 2014, "Moving Frostbite to PBR", eq. 17-20), so a disc sinking
+below the horizon fades exactly.  The nodes, with ``t`` the unit tangent of
+``d`` toward ``n`` (``n - (n.d) d``; the frame's ``t1`` of
+:func:`usd_shexp.model.sampling.tangent_frames` when its length is at most
+1e-6) and ``b = d x t``::
+
+    s^2 = (1 - c)(2 + c) / 3,   mu = sqrt(1 - s^2)
+    sigma = min(sqrt(1 - (n.d)^2) s^2 / (2 max(n.d, 0.05)), s)
+    l_+- = normalize(mu d + sigma t +- s / sqrt(2) b)
+
+lie on the chord parallel to the horizon through the ``n.l``-weighted
+centroid of the disc (shifted toward ``n`` by ``sigma``), at the disc's
+second moment along ``b`` (``E[(l.b)^2] = (1 - E[mu^2]) / 2``, ``E[mu^2] =
+(1 + c + c^2) / 3``): the rule integrates the cosine exactly, and the rest
+of the BRDF (``D V`` and the Schlick weight) to second order along ``b`` and
+to first order along ``t``, weighted by the cosine.  Two BRDF evaluations a
+light (the 12-node product rule before it cost twelve; docs/engine.md's cost
+section).  For ``angle = 0`` the light is the point form ``P D V max(n.d,
+0)``, one evaluation.  Measured against the 512-node disc
+(:mod:`usd_shexp.model.disc_light`) in ``tests/test_probe_lights.py``.
 """
 
 from __future__ import annotations
@@ -47,10 +59,12 @@ from usd_shexp.model.sampling import tangent_frames
 
 #: Floats a light takes in a probe record: direction xyz, power rgb, angular diameter (degrees).
 LIGHT_FLOATS = 7
-#: The disc rule: Gauss-Legendre nodes in mu (unit interval) x azimuth midpoints; 12 equal-weight nodes.
-RADIAL = (0.5 - 0.5 / np.sqrt(3.0), 0.5 + 0.5 / np.sqrt(3.0))
-AZIMUTHS = 6
-NODES = len(RADIAL) * AZIMUTHS
+#: The disc rule: two equal-weight nodes, oriented toward the reflection ray (module docstring).
+NODES = 2
+#: Below this tangent length ``n`` is taken to be along ``+-d`` (the frame's t1 is used).
+_ALIGNED = 1e-6
+#: The least n.l in a disc node's visibility term (a node may sit below the horizon; its cosine is not used).
+_COSINE_FLOOR = 1e-4
 
 
 def as_rows(lights, dtype=np.float32) -> np.ndarray:
@@ -70,17 +84,48 @@ def join_lights(directions: np.ndarray, powers: np.ndarray, angles: np.ndarray) 
     return np.concatenate([directions, powers, np.asarray(angles, np.float32)[:, None]], axis=1).astype(np.float32)
 
 
-def disc_directions(direction: np.ndarray, angle: float) -> np.ndarray:
-    """The :data:`NODES` unit node directions ``(12, 3)`` of a disc light (module docstring)."""
+def _atan_minus(z: np.ndarray) -> np.ndarray:
+    """``atan(z) - z`` without cancellation for small ``z >= 0`` (its series below 0.25)."""
+    z2 = z * z
+    series = z * z2 * (-1.0 / 3.0 + z2 * (1.0 / 5.0 + z2 * (-1.0 / 7.0 + z2 / 9.0)))
+    return np.where(z < 0.25, series, np.arctan(z) - z)
+
+
+def clipped_cosine(n_dot_d: np.ndarray, half_angle: float) -> np.ndarray:
+    """``integral max(n.l, 0) dl`` over a disc of half-angle ``half_angle`` (radians) at cosine ``n_dot_d``
+    to the normal, ``(N,)`` (sr): ``pi sin^2 theta n.d`` above the horizon, 0 below, and where it crosses
+    it Snyder's closed form ``(n.d acos y - x u) sin^2 theta + atan(u / x)`` (``x = cot theta``, ``y = -x
+    n.d / sin(n, d)``, ``u = sin(n, d) sqrt(1 - y^2)``), summed as ``sin^2 theta (n.d acos y + z) +
+    (atan z - z)`` with ``z = u / x`` (``x u sin^2 theta = z cos^2 theta``), which keeps a narrow disc's
+    digits in float32."""
+    ct = np.clip(np.asarray(n_dot_d, dtype=np.float64), -1.0, 1.0)
+    st = np.sqrt(np.maximum(1.0 - ct * ct, 0.0))
+    s2 = np.sin(half_angle) ** 2
+    x = np.sqrt(max(1.0 / s2 - 1.0, 0.0))  # cot theta
+    y = np.clip(-x * ct / np.maximum(st, 1e-30), -1.0, 1.0)
+    z = st * np.sqrt(1.0 - y * y) / max(x, 1e-30)
+    partial = s2 * (ct * np.arccos(y) + z) + _atan_minus(z)
+    return np.where(ct * ct > s2, np.pi * s2 * np.maximum(ct, 0.0), np.maximum(partial, 0.0))
+
+
+def disc_directions(direction: np.ndarray, angle: float, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The two unit node directions ``(N, 3)`` each of a disc light seen from surfaces of normals ``n (N, 3)``."""
     d = np.asarray(direction, dtype=np.float64).reshape(3)
     d = d / np.linalg.norm(d)
-    c = np.cos(np.radians(float(angle)) / 2.0)
-    mu = c + (1.0 - c) * np.asarray(RADIAL)  # (2,), the far node first
-    s = np.sqrt(np.maximum(1.0 - mu * mu, 0.0))
-    phi = (np.arange(AZIMUTHS) + 0.5) * (2.0 * np.pi / AZIMUTHS)
-    (t1,), (t2,) = tangent_frames(d[None])
-    ring = np.cos(phi)[:, None] * t1 + np.sin(phi)[:, None] * t2  # (6, 3)
-    return (s[:, None, None] * ring[None] + mu[:, None, None] * d).reshape(-1, 3)
+    half = np.sin(np.radians(float(angle)) / 4.0)
+    one_minus_c = 2.0 * half * half  # 1 - cos(angle / 2), kept for narrow discs
+    s = np.sqrt(one_minus_c * (3.0 - one_minus_c) / 3.0)  # (1 - c)(2 + c) / 3
+    mu = np.sqrt(max(1.0 - s * s, 0.0))
+    (t1,), _ = tangent_frames(d[None])
+    nd = n @ d
+    t = n - nd[:, None] * d
+    length = np.linalg.norm(t, axis=1)
+    t = np.where(length[:, None] > _ALIGNED, t / np.maximum(length, 1e-300)[:, None], t1)
+    b = np.cross(d, t)
+    sigma = np.minimum(length * (0.5 * s * s) / np.maximum(nd, 0.05), s)[:, None]
+    centre = mu * d + sigma * t
+    nodes = (centre + s / np.sqrt(2.0) * b, centre - s / np.sqrt(2.0) * b)
+    return tuple(l / np.linalg.norm(l, axis=1, keepdims=True) for l in nodes)
 
 
 def light_terms(lights: np.ndarray, n: np.ndarray, v: np.ndarray, alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -95,15 +140,20 @@ def light_terms(lights: np.ndarray, n: np.ndarray, v: np.ndarray, alpha: np.ndar
     for light in as_rows(lights, np.float64):
         if not np.any(light[:3]):  # a padding row (all zero) of an engine buffer's light block
             continue
-        if light[6] > 0.0:
-            nodes, power = disc_directions(light[:3], light[6]), light[3:6] / NODES
-        else:  # a point light: the twelve nodes coincide
-            nodes, power = light[None, :3] / np.linalg.norm(light[:3]), light[3:6]
-        for d in nodes:
-            h = v + d
+        d = light[:3] / np.linalg.norm(light[:3])
+        if light[6] > 0.0:  # a disc: the cosine in closed form, D V (and Schlick's weight) at two nodes
+            half = np.radians(light[6]) / 2.0
+            omega = 4.0 * np.pi * np.sin(half / 2.0) ** 2
+            scale = clipped_cosine(n @ d, half) / (omega * NODES)
+            nodes, floor = disc_directions(d, light[6], n), _COSINE_FLOOR
+        else:  # a point light: one node, d, with its cosine
+            nodes, floor, scale = [np.broadcast_to(d, n.shape)], 0.0, None
+        for l in nodes:
+            h = v + l
             h /= np.maximum(np.linalg.norm(h, axis=-1, keepdims=True), 1e-300)
-            nl = np.clip(n @ d, 0.0, 1.0)
-            w = ggx_d(np.sum(n * h, axis=-1), alpha) * smith_v(nv, nl, alpha) * nl
-            e0 += w[:, None] * power
-            e1 += (w * schlick_weight(h @ d))[:, None] * power
+            nl = np.clip(np.sum(n * l, axis=-1), 0.0, 1.0)
+            w = ggx_d(np.sum(n * h, axis=-1), alpha) * smith_v(nv, np.maximum(nl, floor), alpha)
+            w = w * nl if scale is None else w * scale
+            e0 += w[:, None] * light[3:6]
+            e1 += (w * schlick_weight(np.sum(h * l, axis=-1)))[:, None] * light[3:6]
     return e0, e1

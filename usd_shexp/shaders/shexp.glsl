@@ -29,8 +29,8 @@
 // power P_j, angular diameter a_j), the GGX BRDF of a directional light,
 // x = D(n.h) V(n.v, n.l) max(n.l, 0), h = normalize(v + l) (GGX D,
 // height-correlated Smith V, alpha the same clamped alpha), summed over the
-// disc's 12 nodes l with P_j / 12 each (shexp_disc_light_add); a_j = 0: the
-// point light l = d_j with P_j.  Cost: 12 GGX evaluations per disc light
+// disc's 2 view-oriented nodes l with P_j / 2 each (shexp_disc_light_add); a_j = 0:
+// the point light l = d_j with P_j.  Cost: 2 GGX evaluations per disc light
 // (1 per point light) per blended probe per pixel.
 //
 // Y_i are the real spherical harmonics of usd-shexp (index i = l*l + l + m,
@@ -381,17 +381,21 @@ vec3 shexp_sh_sum(ShexpBlend b, uint block, int degree, int first_index, vec3 d,
 
 // -- probe lights -----------------------------------------------------------------
 // Add weight * power * x to e0 and weight * power * x (1 - l.h)^5 to e1, with
-// x = D(n.h) V(n.v, n.l) max(n.l, 0) the GGX BRDF (times n.l) of a directional
-// light from unit direction l, h = normalize(v + l), nv = clamp(n.v, 0, 1):
+// x = D(n.h) V(n.v, max(n.l, nl_floor)) * cosine the GGX BRDF of a directional light from
+// unit direction l, h = normalize(v + l), nv = clamp(n.v, 0, 1):
 //   D = a2 / (pi t^2),  t = (n.h)^2 (a2 - 1) + 1,  a2 = alpha^2
 //   V = 0.5 / (n.l sqrt(nv^2 (1 - a2) + a2) + nv sqrt((n.l)^2 (1 - a2) + a2))
-// A light below the horizon (n.l <= 0) adds nothing (nor does a zero row).
-void shexp_light_add(vec3 l, vec3 power, float weight, vec3 n, vec3 v, float nv, float alpha,
-                     inout vec3 e0, inout vec3 e1) {
+// cosine < 0: the light's own max(n.l, 0) (a point light or a node: nothing below the horizon);
+// else the given factor (a disc node: the disc's clipped cosine integral, shexp_disc_light_add).
+void shexp_brdf_add(vec3 l, vec3 power, float weight, vec3 n, vec3 v, float nv, float alpha, float cosine,
+                    float nl_floor, inout vec3 e0, inout vec3 e1) {
     SHEXP_COUNT_BRDF();
     float nl = dot(n, l);
-    if (!(nl > 0.0)) return;
-    nl = min(nl, 1.0);
+    if (cosine < 0.0) {
+        if (!(nl > 0.0)) return;
+        cosine = min(nl, 1.0);
+    }
+    nl = clamp(nl, nl_floor, 1.0);
     vec3 hv = v + l;
     vec3 h = hv / max(length(hv), 1e-30);
     float a2 = alpha * alpha;
@@ -401,20 +405,40 @@ void shexp_light_add(vec3 l, vec3 power, float weight, vec3 n, vec3 v, float nv,
     float vis = 0.5 / (nl * sqrt(nv * nv * (1.0 - a2) + a2) + nv * sqrt(nl * nl * (1.0 - a2) + a2));
     float s = 1.0 - clamp(dot(l, h), 0.0, 1.0);  // = v.h for a unit l
     float s2 = s * s;
-    vec3 x = (weight * d * vis * nl) * power;
+    vec3 x = (weight * d * vis * cosine) * power;
     e0 += x;
     e1 += x * (s2 * s2 * s);
 }
 
-// A disc light of angular diameter angle (degrees) about d: the fixed 12-node
-// rule of usd_shexp/probe_lights.py, each node a directional light of
-// power / 12 through shexp_light_add; angle 0: the point light d (as stored).
-//   t1 = normalize(cross(d, |d.x| < 0.9 ? +X : +Y)),  t2 = cross(d, t1)   (d normalised)
-//   c = cos(angle / 2),  mu_i = c + (1 - c) (1/2 -+ 1/(2 sqrt 3)),  i = 0, 1
-//   phi_j = (j + 1/2) pi / 3,  j = 0..5
-//   l_ij = sqrt(1 - mu_i^2) (cos phi_j t1 + sin phi_j t2) + mu_i d
-// 1 - c = 2 sin^2(angle / 4) and 1 - mu^2 = (1 - mu)(1 + mu), so a narrow
-// disc keeps its width in float32.
+// One directional light's GGX terms (a point light), times weight, added to e0 and e1.
+void shexp_light_add(vec3 l, vec3 power, float weight, vec3 n, vec3 v, float nv, float alpha,
+                     inout vec3 e0, inout vec3 e1) {
+    shexp_brdf_add(l, power, weight, n, v, nv, alpha, -1.0, 0.0, e0, e1);
+}
+
+// integral of max(n.l, 0) over a disc of half-angle theta (sin^2 theta = s2) at n.d = ct (sr): the
+// illuminance of a spherical cap; where it crosses the horizon Snyder's closed form, summed as
+// s2 (ct acos y + z) + (atan z - z), z = u / x (probe_lights.clipped_cosine), so a narrow disc keeps its digits.
+float shexp_clipped_cosine(float ct, float s2) {
+    if (ct * ct > s2) return SHEXP_PI * s2 * max(ct, 0.0);
+    float st = sqrt(max(1.0 - ct * ct, 0.0));
+    float x = sqrt(max(1.0 / s2 - 1.0, 0.0));  // cot theta
+    float y = clamp(-x * ct / max(st, 1e-30), -1.0, 1.0);
+    float z = st * sqrt(1.0 - y * y) / max(x, 1e-30);
+    float z2 = z * z;
+    float atan_minus = z < 0.25 ? z * z2 * (-1.0 / 3.0 + z2 * (1.0 / 5.0 + z2 * (-1.0 / 7.0 + z2 / 9.0))) : atan(z) - z;
+    return max(s2 * (ct * acos(y) + z) + atan_minus, 0.0);
+}
+
+// A disc light of angular diameter angle (degrees) about d: the two-node rule of
+// usd_shexp/model/probe_lights.py; angle 0: the point light d (as stored).  Two GGX evaluations a disc:
+//   t = normalize(n - (n.d) d)  (t1 below when |n - (n.d) d| <= 1e-6),  b = d x t
+//   t1 = normalize(cross(d, |d.x| < 0.9 ? +X : +Y))                                  (d normalised)
+//   c = cos(angle / 2),  s^2 = (1 - c)(2 + c) / 3,  mu = sqrt(1 - s^2)
+//   sigma = min(|n - (n.d) d| s^2 / (2 max(n.d, 0.05)), s)
+//   l_+- = normalize(mu d + sigma t +- s / sqrt(2) b)
+//   E0 += P / Omega I sum_+- 1/2 D V(max(n.l, 1e-4)),  Omega = 2 pi (1 - c),  I = shexp_clipped_cosine
+// 1 - c = 2 sin^2(angle / 4), so a narrow disc keeps its width in float32.
 void shexp_disc_light_add(vec3 d, vec3 power, float angle, float weight, vec3 n, vec3 v, float nv, float alpha,
                           inout vec3 e0, inout vec3 e1) {
     float len = length(d);
@@ -422,20 +446,22 @@ void shexp_disc_light_add(vec3 d, vec3 power, float angle, float weight, vec3 n,
     SHEXP_COUNT_LIGHT();
     d /= len;  // a float16 direction is unit only to about 5e-4
     if (!(angle > 0.0)) { shexp_light_add(d, power, weight, n, v, nv, alpha, e0, e1); return; }
-    vec3 t1 = normalize(cross(d, abs(d.x) < 0.9 ? vec3(1.0, 0.0, 0.0) : vec3(0.0, 1.0, 0.0)));
-    vec3 t2 = cross(d, t1);
+    float nd = dot(n, d);
     float half_sin = sin(radians(angle) * 0.25);
     float one_minus_c = 2.0 * half_sin * half_sin;
-    for (int i = 0; i < 2; ++i) {
-        float one_minus_mu = one_minus_c * (i == 0 ? 0.5 + 0.5 / sqrt(3.0) : 0.5 - 0.5 / sqrt(3.0));
-        float mu = 1.0 - one_minus_mu;
-        float s = sqrt(max(one_minus_mu * (1.0 + mu), 0.0));
-        for (int j = 0; j < 6; ++j) {
-            float phi = (float(j) + 0.5) * (SHEXP_PI / 3.0);
-            vec3 l = s * (cos(phi) * t1 + sin(phi) * t2) + mu * d;
-            shexp_light_add(l, power, weight / 12.0, n, v, nv, alpha, e0, e1);
-        }
-    }
+    float sin2 = one_minus_c * (2.0 - one_minus_c);  // sin^2(angle / 2)
+    float cosine = shexp_clipped_cosine(nd, sin2) / (4.0 * SHEXP_PI * half_sin * half_sin);  // I / Omega
+    if (!(cosine > 0.0)) return;  // below the horizon
+    vec3 t = n - nd * d;
+    float tl = length(t);
+    t = tl > 1e-6 ? t / tl : normalize(cross(d, abs(d.x) < 0.9 ? vec3(1.0, 0.0, 0.0) : vec3(0.0, 1.0, 0.0)));
+    vec3 b = cross(d, t);
+    float s = sqrt(one_minus_c * (3.0 - one_minus_c) / 3.0);
+    float mu = sqrt(max(1.0 - s * s, 0.0));
+    float sigma = min(tl * (0.5 * s * s) / max(nd, 0.05), s);
+    vec3 centre = mu * d + sigma * t, offset = (s * 0.7071067811865476) * b;
+    shexp_brdf_add(normalize(centre + offset), power, 0.5 * weight, n, v, nv, alpha, cosine, 1e-4, e0, e1);
+    shexp_brdf_add(normalize(centre - offset), power, 0.5 * weight, n, v, nv, alpha, cosine, 1e-4, e0, e1);
 }
 
 vec3 shexp_evaluate_blend(ShexpBlend b, vec3 n, vec3 v, float alpha, vec3 f0);
