@@ -9,7 +9,10 @@ Mesa's llvmpipe with one thread (LP_NUM_THREADS=1), compute dispatches of
 256 x 256 pixels with random n, v (hemisphere of n), alpha in [0.05, 1] and F0
 (hashed per pixel in the shader, so no input buffer is read):
 
-* ``1 probe``: ``shexp_evaluate`` of the record with the most probe lights;
+* ``1 probe``: ``shexp_evaluate`` of the record with the most probe lights
+  (its index taken modulo the header's probe count, so that the compiler
+  cannot fold the record's address into constants, as it could not in an
+  engine: with a constant record llvmpipe runs the default's SH sums 5x faster);
 * ``8 probes``: ``shexp_blend_add_volume`` + ``shexp_evaluate_blend`` at a
   random point of the volume cell whose 8 corners all hold probes (the one
   with the most lights);
@@ -18,10 +21,12 @@ Mesa's llvmpipe with one thread (LP_NUM_THREADS=1), compute dispatches of
   ``F0 A + B`` from one bilinear fetch of an RG16F 64 x 64 DFG texture; for 8
   probes 8 such cubes blended linearly with the same trilinear weights.
 
-Printed per variant and decoder (``generic``: the package's shexp.glsl, every
+Printed per variant (its kernels and the split-sum lookups timed in the same
+interleaved rounds, so each ratio compares dispatches run side by side) and decoder (``generic``: the package's shexp.glsl, every
 model value read from the header; ``specialised``: what ``usd-shexp export``
 writes, the buffer's model as constants): ns per pixel (median of
-``--repeats`` dispatches, a warm-up first), the ratio to split-sum, data
+``--repeats`` rounds, a warm-up first; the process's CPU time, which a busy machine disturbs far less
+than wall time), the ratio to split-sum, data
 bytes read per pixel (coefficients and light rows of every evaluated probe,
 DFG texels, volume cells; split-sum: 2 x 8 RGBA16F texels a cube and 4 RG16F
 DFG texels), GGX BRDF evaluations and probe lights drawn per pixel (counted
@@ -105,6 +110,7 @@ vec3 split_sum(vec3 n, vec3 v, float alpha, vec3 f0, vec3 f, int probes) {
 }
 """
 
+SPLIT_SUM_KERNELS = {f"ss{p}": (SPLIT_SUM, f"split_sum(n, v, alpha, f0, f, {p})") for p in (1, 8)}
 #: the harness alone (the decoder call replaced by its inputs): subtracted from the SPIR-V counts
 NULL_KERNEL = ("", "n + v + f0 * alpha")
 COUNTERS = "uint bench_brdf = 0u, bench_light = 0u;\n#define SHEXP_COUNT_BRDF() bench_brdf += 1u\n#define SHEXP_COUNT_LIGHT() bench_light += 1u\n"
@@ -154,11 +160,11 @@ def glsl_vec(x) -> str:
     return "(" + ", ".join(f"{float(c)!r}" for c in x) + ")"
 
 
-def kernels(bundle: Path, decoder_name: str) -> dict[str, str]:
+def kernels(bundle: Path, decoder_name: str, generic: str | None = None) -> dict[str, str]:
     """Compute-shader bodies (after the #version line) of the 1-probe and 8-probe cases and the null harness."""
     manifest = json.loads((bundle / "probes.json").read_text())
     layout = unpack_records((bundle / "probes.shexp").read_bytes()).layout
-    decoder = generic_shader() if decoder_name == "generic" else specialised_shader(layout)
+    decoder = (generic or generic_shader()) if decoder_name == "generic" else specialised_shader(layout)
     lights = [r["lights"] for r in manifest["records"]]
     record = int(np.argmax(lights))
     vol, cell = pick_cell(manifest, lights)
@@ -169,7 +175,7 @@ def kernels(bundle: Path, decoder_name: str) -> dict[str, str]:
     helper = (f"vec3 bench_blend(vec3 x, vec3 n, vec3 v, float alpha, vec3 f0) {{\n"
               f"    ShexpBlend b = shexp_blend_empty();\n    shexp_blend_add_volume(b, {volume}, x, 1.0);\n"
               f"    return shexp_evaluate_blend(b, n, v, alpha, f0);\n}}\n")
-    return {"null": NULL_KERNEL, "she1": (decoder, f"shexp_evaluate({record}u, n, v, alpha, f0)"),
+    return {"null": NULL_KERNEL, "she1": (decoder, f"shexp_evaluate(({record}u + shexp_probe_count()) % shexp_probe_count(), n, v, alpha, f0)"),
             "she8": (decoder + helper, blend), "_meta": (manifest, layout, record, cell)}
 
 
@@ -217,18 +223,21 @@ class Runner:
         for binding, buf in enumerate(self.data):
             buf.bind_to_storage_buffer(binding)
 
-    def time(self, src: str, repeats: int) -> float:
-        """Median ns per pixel of ``repeats`` dispatches (one warm-up dispatch first)."""
-        shader = self.ctx.compute_shader(src)
-        times = []
+    def time(self, sources: list[str], repeats: int) -> list[float]:
+        """Median ns per pixel of each source over ``repeats`` rounds that dispatch every source once in turn
+        (interleaved, so a busy machine slows all alike; one warm-up round first)."""
+        shaders = [self.ctx.compute_shader(src) for src in sources]
+        times = [[] for _ in shaders]
         for rep in range(repeats + 1):
-            self.ctx.finish()
-            t = time.perf_counter()
-            shader.run(group_x=PIXELS // LOCAL)
-            self.ctx.finish()
-            times.append(time.perf_counter() - t)
-        shader.release()
-        return float(np.median(times[1:])) / PIXELS * 1e9
+            for shader, out in zip(shaders, times):
+                self.ctx.finish()
+                t = time.process_time()
+                shader.run(group_x=PIXELS // LOCAL)
+                self.ctx.finish()
+                out.append(time.process_time() - t)
+        for shader in shaders:
+            shader.release()
+        return [float(np.median(t[1:])) / PIXELS * 1e9 for t in times]
 
     def counts(self, src: str) -> tuple[float, float]:
         """Mean GGX evaluations and probe lights drawn per pixel."""
@@ -269,37 +278,32 @@ def data_bytes(layout, probes: int, blended: bool) -> int:
     return probes * per_probe + 4 * 8 + (8 * 4 if blended else 0)
 
 
-def measure(runner: Runner, bundle: Path, decoders, repeats: int, ss: dict) -> dict:
+def measure(runner: Runner, bundle: Path, decoders, repeats: int, generic: str | None = None) -> dict:
+    """Each decoder's 1- and 8-probe kernels and the split-sum lookups, timed interleaved in one set of rounds."""
     runner.bind(bundle)
+    null_spirv = spirv_instructions(source(*NULL_KERNEL, version=450))
+    kernels_of = {name: kernels(bundle, name, generic) for name in decoders}
+    names = [("-", f"ss{p}") for p in (1, 8)] + [(d, f"she{p}") for d in decoders for p in (1, 8)]
+    libs = {("-", f"ss{p}"): SPLIT_SUM_KERNELS[f"ss{p}"] for p in (1, 8)}
+    libs.update({(d, k): kernels_of[d][k] for d in decoders for k in ("she1", "she8")})
+    ns = dict(zip(names, runner.time([source(*libs[key]) for key in names], repeats)))
     out = {}
-    for name in decoders:
-        ks = kernels(bundle, name)
-        manifest, layout, record, cell = ks.pop("_meta")
-        null_spirv = spirv_instructions(source(*ks["null"], version=450))
-        row = {"layout": {"stride": layout.stride, "triplets": layout.triplets, "lights": layout.lights},
-               "record": record, "cell": list(cell)}
-        for probes in (1, 8):
-            lib, ev = ks[f"she{probes}"]
-            ns = runner.time(source(lib, ev), repeats)
+    for decoder, kind in names:
+        probes = kind[-1]
+        lib, ev = libs[(decoder, kind)]
+        spirv = spirv_instructions(source(lib, ev, version=450))
+        entry = {"ns": ns[(decoder, kind)], "x_split_sum": ns[(decoder, kind)] / ns[("-", f"ss{probes}")],
+                 "spirv": None if spirv is None else spirv - null_spirv}
+        if decoder == "-":
+            entry |= {"bytes": int(probes) * 2 * 8 * 8 + 4 * 4, "ggx": 0.0, "lights": 0.0}
+        else:
+            _, layout, record, cell = kernels_of[decoder]["_meta"]
             brdf, lights = runner.counts(source(lib, ev, count=True))
-            spirv = spirv_instructions(source(lib, ev, version=450))
-            row[str(probes)] = {"ns": ns, "x_split_sum": ns / ss[str(probes)]["ns"],
-                                "bytes": data_bytes(layout, probes, probes == 8), "ggx": brdf, "lights": lights,
-                                "spirv": None if spirv is None else spirv - null_spirv}
-        out[name] = row
+            entry |= {"bytes": data_bytes(layout, int(probes), probes == "8"), "ggx": brdf, "lights": lights}
+            out.setdefault(decoder, {"layout": {"stride": layout.stride, "triplets": layout.triplets,
+                                                "lights": layout.lights}, "record": record, "cell": list(cell)})
+        out.setdefault(decoder, {})[probes] = entry
     return out
-
-
-def split_sum_row(runner: Runner, repeats: int) -> dict:
-    ks = {"ss1": (SPLIT_SUM, "split_sum(n, v, alpha, f0, f, 1)"), "ss8": (SPLIT_SUM, "split_sum(n, v, alpha, f0, f, 8)")}
-    null = spirv_instructions(source(*NULL_KERNEL, version=450))
-    row = {}
-    for probes in (1, 8):
-        src = source(*ks[f"ss{probes}"])
-        spirv = spirv_instructions(source(*ks[f"ss{probes}"], version=450))
-        row[str(probes)] = {"ns": runner.time(src, repeats), "x_split_sum": 1.0, "bytes": probes * 2 * 8 * 8 + 4 * 4,
-                            "ggx": 0.0, "lights": 0.0, "spirv": None if spirv is None else spirv - null}
-    return row
 
 
 def print_table(results: dict) -> None:
@@ -308,6 +312,7 @@ def print_table(results: dict) -> None:
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for variant, rows in results.items():
         for decoder, row in rows.items():
+            decoder = "split-sum lookup (same rounds)" if decoder == "-" else decoder
             a, b = row["1"], row["8"]
             print(f"| {variant} | {decoder} | {a['ns']:,.0f} | {a['x_split_sum']:.1f} | {b['ns']:,.0f} | "
                   f"{b['x_split_sum']:.1f} | {a['bytes']} | {b['bytes']} | {a['ggx']:.1f} | {b['ggx']:.1f} | "
@@ -320,6 +325,8 @@ def main(argv=None) -> int:
     ap.add_argument("--capture-size", type=int, default=32, help="cube face of the bake's captures")
     ap.add_argument("--decoders", default="generic,specialised", help="comma-separated: generic, specialised")
     ap.add_argument("--variants", default="", help="comma-separated subset of the variant names (default: all)")
+    ap.add_argument("--generic", help="time this file as the generic decoder (e.g. an older shexp.glsl; default: "
+                    "the package's)")
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
     args = ap.parse_args(argv)
     decoders = [d for d in args.decoders.split(",") if d]
@@ -327,9 +334,9 @@ def main(argv=None) -> int:
         print("usage: --decoders takes generic and/or specialised; --repeats >= 1", file=sys.stderr)
         return 2
     register_plugins()
+    generic = Path(args.generic).read_text() if args.generic else None
     runner = Runner()
-    ss = split_sum_row(runner, args.repeats)
-    results = {"split-sum lookup": {"-": ss}}
+    results = {}
     chosen = variants()
     if args.variants:
         chosen = {k: v for k, v in chosen.items() if k in args.variants.split(",")}
@@ -337,7 +344,7 @@ def main(argv=None) -> int:
         for k, (name, options) in enumerate(chosen.items()):
             folder = Path(tmp) / f"v{k}"
             bundle = bake_variant(folder, options, args.capture_size)
-            results[name] = measure(runner, bundle, decoders, args.repeats, ss)
+            results[name] = measure(runner, bundle, decoders, args.repeats, generic)
     if args.json:
         print(json.dumps(results, indent=1))
     else:

@@ -129,7 +129,9 @@ def test_dfg_files_hold_the_table_the_reconstruction_uses(scene, tmp_path):
     # the exported decoder is the generic one specialised to this buffer's model (its constants first)
     layout = unpack_records((tmp_path / "float16" / "probes.shexp").read_bytes()).layout
     shader = (tmp_path / "float16" / "shexp.glsl").read_text()
-    assert shader == specialised_shader(layout) and SHADER_PATH.read_text() in shader
+    lights = unpack_records((tmp_path / "float16" / "probes.shexp").read_bytes()).lights
+    point = bool(np.any((lights[..., 6] == 0) & np.any(lights[..., :3] != 0, axis=-1)))
+    assert shader == specialised_shader(layout, point) and SHADER_PATH.read_text() in shader
     assert f"#define SHEXP_FIXED_LP {layout.p_degree}\n" in shader and "#define SHEXP_FIXED_SCALAR 2u\n" in shader
 
 

@@ -10,6 +10,7 @@ relative, docs/engine.md's budget) and with each other.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -88,3 +89,24 @@ def test_specialised_blend_matches_the_generic_blend(gl, tmp_path):
     err = relative_error(got, generic)
     report("specialised blend vs generic blend, float16, lights", err)
     assert np.all(np.isfinite(got)) and err.max() < FLOAT32_BUDGET
+
+
+def test_a_decoder_without_the_point_light_branch_draws_disc_lights_alike(gl):
+    """``specialised_shader(layout, point_lights=False)`` (what export writes when no light is a point) draws
+    disc lights as the full decoder does; a point light then adds nothing."""
+    rng = np.random.default_rng(37)
+    probes = [random_probe(rng, t_degree=2, attenuation=(0.3, 0.1, 0.0), lights=3, angle=(1.0, 12.0)) for _ in range(2)]
+    buffer = probe_buffer(probes, "float32")
+    layout = unpack_records(buffer).layout
+    sets = [light_views(rng, p, 16)[0] for p in probes]
+    want = numpy_evaluate(probes, sets)
+    err = relative_error(gpu_evaluate(gl, buffer, sets, decoder=specialised_shader(layout, False)), want)
+    report("specialised without point lights, disc lights", err)
+    assert err.max() < FLOAT32_BUDGET
+    probes[0].lights[0, 6] = 0.0  # a point light: this decoder leaves it out, the full one draws it
+    point = probe_buffer(probes, "float32")
+    full = gpu_evaluate(gl, point, sets, decoder=specialised_shader(layout, True))
+    assert relative_error(full, numpy_evaluate(probes, sets)).max() < FLOAT32_BUDGET
+    unlit = [dataclasses.replace(probes[0], lights=probes[0].lights[1:])] + probes[1:]
+    got = gpu_evaluate(gl, point, sets, decoder=specialised_shader(layout, False))
+    assert relative_error(got, numpy_evaluate(unlit, sets)).max() < FLOAT32_BUDGET

@@ -9,8 +9,9 @@ header accessors become those constants under ``SHEXP_SPECIALISED``), then
 spherical harmonics by the normalised associated-Legendre recurrence of the
 generic decoder with its constants folded in Python, the band attenuation
 ``g_l = exp(-l (l+1) c alpha)`` as ``q^(l (l+1) / 2)`` of one
-``q = exp(-2 c alpha)`` per sum, and per blended probe every coefficient
-read once (a float16 triplet from two words) and multiplied in at its
+``q = exp(-2 c alpha)`` per sum, and per blended probe the coefficient block
+read once as whole 16-byte words (``uvec4``, the record's block being
+16-aligned), each coefficient multiplied in at its
 combined basis value; P's alpha terms share P's basis (``p_i + phi p^(1)_i +
 phi^2 p^(2)_i``), Q's alpha term Q's.  The maths is the generic decoder's
 (and ``ShExpProbe.evaluate``'s), the entry points' names and signatures too.
@@ -89,30 +90,57 @@ def _blocks(layout: BufferLayout) -> dict[str, int]:
     return offsets
 
 
+class _Record:
+    """Code that reads one record's coefficient block as whole 16-byte words (``uvec4``), each once."""
+
+    def __init__(self, layout: BufferLayout):
+        self.half = layout.dtype == "float16"
+        self.lines: list[str] = []
+        self.quads: set[int] = set()
+        self.words: set[int] = set()
+
+    def word(self, w: int) -> str:
+        q, comp = divmod(w, 4)
+        if q not in self.quads:
+            self.quads.add(q)
+            self.lines.append(f"        uvec4 c{q} = shexp_quads[base + {q}u];")
+        if w not in self.words:
+            self.words.add(w)
+            value = f"unpackHalf2x16(c{q}.{'xyzw'[comp]})" if self.half else f"uintBitsToFloat(c{q}.{'xyzw'[comp]})"
+            self.lines.append(f"        {'vec2' if self.half else 'float'} w{w} = {value};")
+        return f"w{w}"
+
+    def triplet(self, j: int) -> str:
+        if self.half:  # halves 3j .. 3j + 2; .x of a word is its lower address
+            return "vec3(" + ", ".join(f"{self.word(h // 2)}.{'xy'[h % 2]}" for h in range(3 * j, 3 * j + 3)) + ")"
+        return "vec3(" + ", ".join(self.word(w) for w in range(3 * j, 3 * j + 3)) + ")"
+
+
 def _probe_sums(layout: BufferLayout) -> list[str]:
     """Statements adding one probe's (record ``rec``, weight ``w``) log PQ and log T to ``log_pq``, ``log_t``."""
     off = _blocks(layout)
     l1, l2 = (list(layout.p_alpha_degrees) + [-1, -1])[:2]
     n_p, n1, n2 = (layout.p_degree + 1) ** 2, (l1 + 1) ** 2 if l1 >= 0 else 0, (l2 + 1) ** 2 if l2 >= 0 else 0
     n_q, n_qa = (layout.q_degree + 1) ** 2, (layout.q_alpha_degree + 1) ** 2 if layout.q_alpha_degree >= 1 else 0
-    lines = [f"        uint base = {(layout.header_bytes + RECORD_HEAD_BYTES) // 4}u + rec * {layout.stride // 4}u;",
-             "        vec3 acc = vec3(0.0);"]
+    rec = _Record(layout)
+    sums = ["        vec3 acc = vec3(0.0);"]
     for i in range(max(n_p, n1, n2)):
-        terms = ([f"shexp_fixed_triplet(base, {i}u)"] if i < n_p else [])
-        terms += [f"phi * shexp_fixed_triplet(base, {off['a1'] + i}u)"] if i < n1 else []
-        terms += [f"phi2 * shexp_fixed_triplet(base, {off['a2'] + i}u)"] if i < n2 else []
-        lines.append(f"        acc += yp{i} * ({' + '.join(terms)});")
+        terms = ([rec.triplet(i)] if i < n_p else [])
+        terms += [f"phi * {rec.triplet(off['a1'] + i)}"] if i < n1 else []
+        terms += [f"phi2 * {rec.triplet(off['a2'] + i)}"] if i < n2 else []
+        sums.append(f"        acc += yp{i} * ({' + '.join(terms)});")
     for i in range(1, max(n_q, n_qa)):
-        terms = ([f"shexp_fixed_triplet(base, {off['q'] + i - 1}u)"] if i < n_q else [])
-        terms += [f"phi * shexp_fixed_triplet(base, {off['qa'] + i - 1}u)"] if i < n_qa else []
-        lines.append(f"        acc += yq{i} * ({' + '.join(terms)});")
-    lines.append("        log_pq += w * acc;")
+        terms = ([rec.triplet(off["q"] + i - 1)] if i < n_q else [])
+        terms += [f"phi * {rec.triplet(off['qa'] + i - 1)}"] if i < n_qa else []
+        sums.append(f"        acc += yq{i} * ({' + '.join(terms)});")
+    sums.append("        log_pq += w * acc;")
     if layout.t_degree >= 0:
-        lines.append("        acc = vec3(0.0);")
+        sums.append("        acc = vec3(0.0);")
         for i in range((layout.t_degree + 1) ** 2):
-            lines.append(f"        acc += yt{i} * shexp_fixed_triplet(base, {off['t'] + i}u);")
-        lines.append("        log_t += w * acc;")
-    return lines
+            sums.append(f"        acc += yt{i} * {rec.triplet(off['t'] + i)};")
+        sums.append("        log_t += w * acc;")
+    base = [f"        uint base = {(layout.header_bytes + RECORD_HEAD_BYTES) // 16}u + rec * {layout.stride // 16}u;"]
+    return base + sorted(rec.lines, key=lambda line: not line.lstrip().startswith("uvec4")) + sums
 
 
 def _pow(x: str, e: float) -> str:
@@ -162,19 +190,18 @@ def _light_loop(record: str, weight: str, indent: str) -> str:
             f"{indent}    shexp_disc_light_add(l, power, angle, {weight}, n, v, nv, alpha, e0, e1);\n{indent}}}")
 
 
-def _triplet_function(layout: BufferLayout) -> str:
-    if layout.dtype == "float32":
-        body = ("    return uintBitsToFloat(uvec3(shexp_words[base + 3u * j], shexp_words[base + 3u * j + 1u], "
-                "shexp_words[base + 3u * j + 2u]));")
-    else:
-        body = ("    uint s = 3u * j;  // halves s, s + 1, s + 2; .x of a word is its lower address\n"
-                "    vec2 a = unpackHalf2x16(shexp_words[base + s / 2u]), b = unpackHalf2x16(shexp_words[base + s / 2u + 1u]);\n"
-                "    return (s & 1u) == 0u ? vec3(a, b.x) : vec3(a.y, b);")
-    return f"// RGB coefficient j of the record whose coefficients start at word base.\nvec3 shexp_fixed_triplet(uint base, uint j) {{\n{body}\n}}\n"
+_QUADS = ("// The probe buffer again, as 16-byte words: a record's coefficient block starts 16-aligned (header 64, 80 or\n"
+          "// 96 bytes, record head 16, stride a multiple of 16), so it is read as whole uvec4s.\n"
+          "layout(std430, binding = SHEXP_PROBE_BINDING) readonly buffer ShexpProbeQuads { uvec4 shexp_quads[]; };\n")
 
 
-def specialised_shader(layout: BufferLayout) -> str:
-    """The decoder of buffers of ``layout`` (module docstring): the text of ``shexp.glsl``."""
+def specialised_shader(layout: BufferLayout, point_lights: bool = True) -> str:
+    """The decoder of buffers of ``layout`` (module docstring): the text of ``shexp.glsl``.
+
+    ``point_lights``: whether the buffer holds point lights (angle 0); False leaves their branch out of
+    the decoder (a point light's row then adds nothing), which a rasteriser that runs untaken branches
+    (llvmpipe) pays for at every light.
+    """
     off_words = layout.light_offset if layout.lights else 0
     l1, l2 = (list(layout.p_alpha_degrees) + [-1, -1])[:2]
     defines = {
@@ -184,7 +211,7 @@ def specialised_shader(layout: BufferLayout) -> str:
         "SHEXP_FIXED_LP": str(layout.p_degree), "SHEXP_FIXED_LQ": str(layout.q_degree),
         "SHEXP_FIXED_LT": str(layout.t_degree), "SHEXP_FIXED_L1": str(l1), "SHEXP_FIXED_L2": str(l2),
         "SHEXP_FIXED_LQA": str(layout.q_alpha_degree), "SHEXP_FIXED_LIGHTS": f"{layout.lights}u",
-        "SHEXP_FIXED_LIGHT_OFFSET": f"{off_words}u",
+        "SHEXP_FIXED_LIGHT_OFFSET": f"{off_words}u", "SHEXP_FIXED_POINT_LIGHTS": "1" if point_lights else "0",
         "SHEXP_FIXED_ALPHA_MIN": _f(layout.alpha_range[0]), "SHEXP_FIXED_ALPHA_MAX": _f(layout.alpha_range[1]),
         "SHEXP_FIXED_C_P": _f(layout.attenuation[0]), "SHEXP_FIXED_C_Q": _f(layout.attenuation[1]),
         "SHEXP_FIXED_C_T": _f(layout.attenuation[2]),
@@ -199,7 +226,7 @@ def specialised_shader(layout: BufferLayout) -> str:
             "// package) reads these values from any buffer's header.  Entry points and resources: docs/engine.md.",
             ""]
     head += [f"#define {k} {v}" for k, v in defines.items()] + [""]
-    body = [_triplet_function(layout),
+    body = [_QUADS,
             "// E for a blend of probes (weights normalised here); the model of the generic decoder, with this buffer's",
             "// constants.  SHE blends in log space, the probe lights linearly.",
             "vec3 shexp_evaluate_blend(ShexpBlend b, vec3 n, vec3 v, float alpha, vec3 f0) {",

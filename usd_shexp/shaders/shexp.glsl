@@ -445,7 +445,9 @@ void shexp_disc_light_add(vec3 d, vec3 power, float angle, float weight, vec3 n,
     if (!(len > 0.0)) return;  // a padding row (all zero)
     SHEXP_COUNT_LIGHT();
     d /= len;  // a float16 direction is unit only to about 5e-4
+#if !defined(SHEXP_SPECIALISED) || SHEXP_FIXED_POINT_LIGHTS
     if (!(angle > 0.0)) { shexp_light_add(d, power, weight, n, v, nv, alpha, e0, e1); return; }
+#endif
     float nd = dot(n, d);
     float half_sin = sin(radians(angle) * 0.25);
     float one_minus_c = 2.0 * half_sin * half_sin;

@@ -329,7 +329,8 @@ def export_stage(stage_path: str, output: str, dtype: str = "float16", time=Usd.
                 fh.write(data)
             dfg = write_dfg(tmp)
             with open(os.path.join(tmp, SHADER_NAME), "w", encoding="utf-8") as fh:
-                fh.write(specialised_shader(layout))  # the decoder of this buffer (its model as constants)
+                point = bool(np.any((lights[..., 6] == 0) & np.any(lights[..., :3] != 0, axis=-1)))
+                fh.write(specialised_shader(layout, point))  # the decoder of this buffer (its model as constants)
             with open(os.path.join(tmp, MANIFEST_NAME), "w", encoding="utf-8") as fh:
                 json.dump(manifest(stage, stage_path, records, volumes, layout, dfg), fh, indent=1)
                 fh.write("\n")
