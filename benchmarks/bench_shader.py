@@ -23,8 +23,8 @@ Mesa's llvmpipe with one thread (LP_NUM_THREADS=1), compute dispatches of
 
 Printed per variant (its kernels and the split-sum lookups timed in the same
 interleaved rounds, so each ratio compares dispatches run side by side) and decoder (``generic``: the package's shexp.glsl, every
-model value read from the header; ``specialised``: what ``usd-shexp export``
-writes, the buffer's model as constants): ns per pixel (median of
+model value read from the header; ``specialised``: the ``shexp.glsl`` that
+``usd-shexp export`` wrote, the buffer's model as constants): ns per pixel (median of
 ``--repeats`` rounds, a warm-up first; the process's CPU time, which a busy machine disturbs far less
 than wall time), the ratio to split-sum, data
 bytes read per pixel (coefficients and light rows of every evaluated probe,
@@ -59,7 +59,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from usd_shexp.export.dfg_files import dfg_texels  # noqa: E402
 from usd_shexp.export.probe_buffer import unpack_records  # noqa: E402
-from usd_shexp.export.shader_source import generic_shader, specialised_shader  # noqa: E402
+from usd_shexp.export.shader_source import generic_shader  # noqa: E402
 from usd_shexp.fitting.fit_settings import PRESETS  # noqa: E402
 from usd_shexp.plugins import register_plugins  # noqa: E402
 
@@ -164,7 +164,7 @@ def kernels(bundle: Path, decoder_name: str, generic: str | None = None) -> dict
     """Compute-shader bodies (after the #version line) of the 1-probe and 8-probe cases and the null harness."""
     manifest = json.loads((bundle / "probes.json").read_text())
     layout = unpack_records((bundle / "probes.shexp").read_bytes()).layout
-    decoder = (generic or generic_shader()) if decoder_name == "generic" else specialised_shader(layout)
+    decoder = (generic or generic_shader()) if decoder_name == "generic" else (bundle / "shexp.glsl").read_text()
     lights = [r["lights"] for r in manifest["records"]]
     record = int(np.argmax(lights))
     vol, cell = pick_cell(manifest, lights)
