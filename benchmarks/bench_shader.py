@@ -324,7 +324,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=5, help="timed dispatches per kernel (median)")
     ap.add_argument("--capture-size", type=int, default=32, help="cube face of the bake's captures")
     ap.add_argument("--decoders", default="generic,specialised", help="comma-separated: generic, specialised")
-    ap.add_argument("--variants", default="", help="comma-separated subset of the variant names (default: all)")
+    ap.add_argument("--variants", default="", help="semicolon-separated subset of the variant names (default: all)")
     ap.add_argument("--generic", help="time this file as the generic decoder (e.g. an older shexp.glsl; default: "
                     "the package's)")
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
@@ -339,7 +339,7 @@ def main(argv=None) -> int:
     results = {}
     chosen = variants()
     if args.variants:
-        chosen = {k: v for k, v in chosen.items() if k in args.variants.split(",")}
+        chosen = {k: v for k, v in chosen.items() if k in [name.strip() for name in args.variants.split(";")]}
     with tempfile.TemporaryDirectory(prefix="bench_shader_") as tmp:
         for k, (name, options) in enumerate(chosen.items()):
             folder = Path(tmp) / f"v{k}"

@@ -187,6 +187,7 @@ def _light_loop(record: str, weight: str, indent: str) -> str:
     return (f"{indent}for (uint j = 0u; j < SHEXP_FIXED_LIGHTS; ++j) {{\n"
             f"{indent}    vec3 l, power;\n{indent}    float angle;\n"
             f"{indent}    shexp_light({record}, j, l, power, angle);\n"
+            f"{indent}    if (!(dot(l, l) > 0.0)) break;  // padding: the rows after a zero row are zero too\n"
             f"{indent}    shexp_disc_light_add(l, power, angle, {weight}, n, v, nv, alpha, e0, e1);\n{indent}}}")
 
 

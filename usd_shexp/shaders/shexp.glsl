@@ -517,6 +517,7 @@ vec3 shexp_evaluate_blend(ShexpBlend b, vec3 n, vec3 v, float alpha, vec3 f0) {
             vec3 l, power;
             float angle;
             shexp_light(b.record[i], j, l, power, angle);
+            if (!(dot(l, l) > 0.0)) break;  // padding: the rows after a zero row are zero too
             shexp_disc_light_add(l, power, angle, b.weight[i], n, v, nv, alpha, e0, e1);
         }
     }
