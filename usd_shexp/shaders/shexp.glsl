@@ -427,7 +427,8 @@ float shexp_clipped_cosine(float ct, float s2) {
     float z = st * sqrt(1.0 - y * y) / max(x, 1e-30);
     float z2 = z * z;
     float atan_minus = z < 0.25 ? z * z2 * (-1.0 / 3.0 + z2 * (1.0 / 5.0 + z2 * (-1.0 / 7.0 + z2 / 9.0))) : atan(z) - z;
-    return max(s2 * (ct * acos(y) + z) + atan_minus, 0.0);
+    float acos_y = 2.0 * atan(sqrt(max(1.0 - y, 0.0)), sqrt(1.0 + y));  // acos(y); Mesa's acos is coarser than its atan
+    return max(s2 * (ct * acos_y + z) + atan_minus, 0.0);
 }
 
 // A disc light of angular diameter angle (degrees) about d: the two-node rule of
