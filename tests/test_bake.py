@@ -500,6 +500,8 @@ def capture_pixels(folder) -> dict[str, str]:
     out = {}
     for root, _, files in os.walk(folder):
         for name in files:
+            if not name.endswith(".exr"):
+                continue  # the folder's manifest
             p = os.path.join(root, name)
             inp = oiio.ImageInput.open(p)
             pixels = inp.read_image(oiio.HALF) if inp is not None else None

@@ -156,11 +156,13 @@ def test_save_and_load_round_trip_both_layouts(tmp_path):
         back = Environment.load(path)
         assert back.layout == env.layout
         np.testing.assert_array_equal(back.data, env.data)
-        spec = oiio.ImageInput.open(str(path)).spec()  # a cube is written one tile a face (up to 64 x 64)
-        assert (spec.tile_width, spec.tile_height) == ((8, 8) if env.layout == "cube" else (0, 0))
+        spec = oiio.ImageInput.open(str(path)).spec()  # ZIP scanlines (usd_shexp.envmap.exr_file), the envmap kind
+        assert spec.tile_width == 0 and spec.get_string_attribute("compression") == "zip"
+        assert spec.get_string_attribute("textureformat") == (
+            "CubeFace Environment" if env.layout == "cube" else "LatLong Environment")
     big = Environment.from_cube(rng.random((6, 128, 128, 3)))
     big.save(tmp_path / "big.exr")
-    assert oiio.ImageInput.open(str(tmp_path / "big.exr")).spec().tile_width == 64
+    assert oiio.ImageInput.open(str(tmp_path / "big.exr")).spec().format == oiio.HALF
     np.testing.assert_array_equal(Environment.load(tmp_path / "big.exr").data,
                                   big.data.astype(np.float16).astype(np.float32))
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import os
 import sys
+from functools import lru_cache
 
 #: A pool is started only above this many tasks' worth of captures per job (see :func:`pool_size`).
 MIN_ITEMS_PER_JOB = 2
@@ -35,6 +36,25 @@ def pool_size(items: int, jobs: int) -> int:
     """Worker processes for ``items`` independent captures: ``jobs`` above
     :data:`MIN_ITEMS_PER_JOB` per job, else 1 (this process; the quadrature is multi-threaded)."""
     return jobs if items > MIN_ITEMS_PER_JOB * jobs else 1
+
+
+@lru_cache(maxsize=1)
+def _blas_controller():
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
+
+
+def one_blas_thread():
+    """Context holding the BLAS library to one thread.
+
+    The fit's matrix products and the light search run inside it, so their
+    bits do not depend on the BLAS thread count (a threaded BLAS splits
+    reductions, a dot product of a face-64 cube's 24,576 texels included,
+    differently), and small products do not pay for a spinning thread pool
+    on a busy machine.
+    """
+    return _blas_controller().limit(limits=1, user_api="blas")
 
 
 def _one_thread() -> None:
@@ -75,4 +95,4 @@ def run_tasks(tasks: list, jobs: int, progress: bool = False, desc: str = "tasks
     return results
 
 
-__all__ = ["MIN_ITEMS_PER_JOB", "default_jobs", "pool_size", "run_tasks"]
+__all__ = ["MIN_ITEMS_PER_JOB", "default_jobs", "pool_size", "run_tasks", "one_blas_thread"]

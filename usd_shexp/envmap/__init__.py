@@ -4,6 +4,7 @@
 ``environment``     :class:`Environment`: a lat-long or cube map, loaded through OpenImageIO
 ``cubemap``         cube-map geometry in the OpenEXR ``envmap=cube`` convention
 ``latlong``         lat-long geometry in the OpenEXR / UsdLux DomeLight convention
+``exr_file``        OpenEXR files encoded byte for byte here (a full disk raises, never hangs)
 ``colorspace``      colour conversion through OpenColorIO's built-in config
 ``cube_kernels``    compiled cube reads: seamless bilinear, trilinear, lat-long resampling
 ``capture_cache``   on-disk cache of arrays derived from a capture's pixels

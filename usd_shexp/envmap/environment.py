@@ -23,7 +23,8 @@ from usd_shexp.envmap import colorspace
 from usd_shexp.envmap import cubemap
 from usd_shexp.envmap import latlong
 from usd_shexp.envmap.latlong import stretch_latlong
-from usd_shexp.atomic_write import atomic_path
+from usd_shexp.atomic_write import write_bytes
+from usd_shexp.envmap import exr_file
 
 LATLONG, CUBE = "latlong", "cube"
 
@@ -225,30 +226,21 @@ class Environment:
         return cls(pixels, LATLONG, path)
 
     def save(self, path: str | os.PathLike, dtype: str = "half") -> None:
-        """Write an OpenEXR (or any OIIO format) file atomically; ``dtype``: ``'half'`` or ``'float'``.
+        """Write an OpenEXR file atomically; ``dtype``: ``'half'`` or ``'float'``.
 
-        Cube maps are written OpenEXR-style (six faces stacked vertically, ``envmap=cube``,
-        tiled), lat-longs with ``envmap=latlong``."""
-        import OpenImageIO as oiio
-
+        Cube maps are written OpenEXR-style (six faces stacked vertically, ``envmap=cube``),
+        lat-longs with ``envmap=latlong``, as ZIP scanlines encoded by :mod:`usd_shexp.envmap.exr_file`
+        and written by Python: a full disk or a file-size limit raises ``OSError`` (OpenImageIO's tiled
+        writer never returns there)."""
         path = os.fspath(path)
+        if not path.lower().endswith(".exr"):
+            raise ValueError(f"{path}: an environment is saved as OpenEXR (.exr)")
+        write_bytes(path, self.to_exr(dtype))
+
+    def to_exr(self, dtype: str = "half") -> bytes:
+        """The bytes of the OpenEXR file :meth:`save` writes (:func:`usd_shexp.envmap.exr_file.encode`)."""
         img = cubemap.to_image(self.data) if self.layout == CUBE else self.data
-        fmt = oiio.HALF if dtype == "half" else oiio.FLOAT
-        spec = oiio.ImageSpec(img.shape[1], img.shape[0], 3, fmt)
-        spec.attribute("textureformat", "CubeFace Environment" if self.layout == CUBE else "LatLong Environment")
-        spec.attribute("compression", "zip")
-        if self.layout == CUBE:  # tiles of up to 64 x 64 (a face-64 face is one): 12 % less CPU than scanlines
-            spec.tile_width = spec.tile_height = min(self.shape[1], 64)
-        spec.attribute("DateTime", "")  # no time stamp: same pixels, same bytes
-        with atomic_path(path) as tmp:
-            out = oiio.ImageOutput.create(path)
-            if out is None or not out.open(tmp, spec):
-                raise OSError(f"{path}: cannot write image: {oiio.geterror()}")
-            ok = out.write_image(np.ascontiguousarray(img, dtype=np.float32))
-            ok = out.close() and ok
-            del out  # OIIO 3.2 writes a cube/lat-long EXR when the writer dies, not at close(): before the rename
-            if not ok or os.path.getsize(tmp) == 0:
-                raise OSError(f"{path}: failed writing image: {oiio.geterror() or 'nothing was written'}")
+        return exr_file.encode(img, dtype, self.layout)
 
     # -- geometry -----------------------------------------------------------
     @property

@@ -51,10 +51,8 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import replace
-from functools import lru_cache
 
 import numpy as np
-from threadpoolctl import ThreadpoolController
 
 from usd_shexp.model.brdf import dfg_table
 from usd_shexp.fitting.fit_samples import fit_samples
@@ -72,6 +70,7 @@ from usd_shexp.model.probe import ShExpProbe, alpha_term_counts, design_matrix, 
 from usd_shexp.fitting.refine import Refiner, kernels
 from usd_shexp.fitting.target_tables import TargetTables
 from usd_shexp.model.sh import num_coefficients
+from usd_shexp.task_pool import one_blas_thread  # noqa: F401  (public here: benchmarks use it)
 
 #: Target floor as a fraction of the capture's mean radiance (max over channels).
 FLOOR_FRACTION = 1e-4
@@ -79,25 +78,6 @@ FLOOR_FRACTION = 1e-4
 DARK_E0 = 2.0 ** -20
 #: Materials the refinement balances: name -> RGB F0 (method.md's QA set).
 DEFAULT_MATERIALS = {"dielectric": (0.04, 0.04, 0.04), "gold": (1.0, 0.766, 0.336)}
-
-
-@lru_cache(maxsize=1)
-def _blas_controller() -> ThreadpoolController:
-    return ThreadpoolController()
-
-
-def one_blas_thread():
-    """Context holding the BLAS library to one thread.
-
-    The fit's matrix products run inside it, so coefficients are
-    bit-identical whatever the BLAS thread count (a threaded BLAS splits
-    reductions differently), and small products do not pay for a spinning
-    thread pool on a busy machine.
-    """
-    return _blas_controller().limit(limits=1, user_api="blas")
-
-
-
 
 
 class Fitter:
@@ -169,18 +149,17 @@ class Fitter:
         ``return_exceptions`` comes back as the exception so the others are kept.
         """
         s = self.settings
-        if s.lights:  # the brightest peaks become the probes' disc lights; SHE fits the rest
-            with one_blas_thread():  # small products: a BLAS thread pool costs more than the work
+        with one_blas_thread():  # every product and sum, the capture levels' too: the same bits whatever the BLAS
+            if s.lights:  # the brightest peaks become the probes' disc lights; SHE fits the rest
                 split = [extract_lights(e, s.lights, s.light_threshold, s.light_radius, s.light_min_share) for e in envs]
-            envs, lights = [r for r, _ in split], [ls for _, ls in split]
-        rad = np.stack([self.capture_radiance(e) for e in envs], axis=-1)  # (T, 3, B)
-        t, c, b = rad.shape
-        flat = rad.reshape(t, c * b)
-        with one_blas_thread():
+                envs, lights = [r for r, _ in split], [ls for _, ls in split]
+            rad = np.stack([self.capture_radiance(e) for e in envs], axis=-1)  # (T, 3, B)
+            t, c, b = rad.shape
+            flat = rad.reshape(t, c * b)
             e0, e1 = self.target_tables.products(flat)
-        e0 = e0.astype(np.float64).reshape(-1, c, b).transpose(2, 0, 1)  # (B, M, 3)
-        e1 = e1.astype(np.float64).reshape(-1, c, b).transpose(2, 0, 1)
-        levels = np.array([np.max(e.mean_radiance()) for e in envs])
+            e0 = e0.astype(np.float64).reshape(-1, c, b).transpose(2, 0, 1)  # (B, M, 3)
+            e1 = e1.astype(np.float64).reshape(-1, c, b).transpose(2, 0, 1)
+            levels = np.array([np.max(e.mean_radiance()) for e in envs])
         probes = self.fit_targets(e0, e1, levels, [e.source for e in envs], return_exceptions)
         if s.lights:
             for probe, ls in zip(probes, lights):

@@ -56,6 +56,7 @@ from functools import lru_cache
 import numpy as np
 
 from usd_shexp.envmap.environment import Environment, _directions
+from usd_shexp.task_pool import one_blas_thread
 
 #: Rec. 709 luminance weights.
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
@@ -384,8 +385,18 @@ def extract_lights(env: Environment, count: int, threshold: float, radius: float
     a peak's excess carries no more than ``min_share`` of ``env``'s
     luminance power (``sum_t Y(L_t) omega_t``): a light that small is not
     worth its 28 bytes and its shader terms, and stays in the residual.  The
-    texel arrays are shared between the peaks (one luminance pass).
+    texel arrays are shared between the peaks (one luminance pass).  It
+    runs on one BLAS thread (:func:`usd_shexp.task_pool.one_blas_thread`):
+    the level's sum over the texels decides ties between peaks (a
+    mirror-symmetric scene's), so a threaded BLAS would give other lights,
+    or the same in another order, than the bake's fit got.
     """
+    with one_blas_thread():
+        return _extract_lights(env, count, threshold, radius, min_share)
+
+
+def _extract_lights(env: Environment, count: int, threshold: float, radius: float,
+                    min_share: float) -> tuple[Environment, np.ndarray]:
     if threshold <= 0 or radius <= 0:
         raise ValueError(f"threshold and radius must be positive, got {threshold}, {radius}")
     omega, dirs = env.solid_angles(), env.texel_directions()

@@ -35,6 +35,7 @@ error name                              severity  fires when
 ``ShExpNonFinitePosition``              error     the probe's world-space position is NaN or infinite
 ``ShExpUnresolvableCapture``            error     ``shexp:capture`` is authored but does not resolve
 ``ShExpDamagedCapture``                 error     ``shexp:capture`` resolves but does not read as an image
+``ShExpCaptureNotFitted``               error     the capture's sha256 is not the one the bake recorded for the probe
 ``ShExpUnresolvableSplitSum``           error     ``shexp:legacySplitSum`` authored, not resolvable
 ``ShExpUnknownColorSpace``              error     the coefficients' or capture's colour space is unknown
 ``ShExpVolumeNotBoundable``             error     ``ShExpProbeVolumeAPI`` on a prim that is not Boundable
@@ -367,7 +368,8 @@ CHECKS: tuple[Check, ...] = (
     Check("ProbePosition", "A probe's world-space position must be finite.", LIGHT_PROBE_API,
           ("ShExpNonFinitePosition",), check_position),
     Check("ProbeAssets", "shexp:capture and shexp:legacySplitSum must resolve where authored; a capture must read.",
-          LIGHT_PROBE_API, ("ShExpUnresolvableCapture", "ShExpDamagedCapture", "ShExpUnresolvableSplitSum"),
+          LIGHT_PROBE_API, ("ShExpUnresolvableCapture", "ShExpDamagedCapture", "ShExpCaptureNotFitted",
+                            "ShExpUnresolvableSplitSum"),
           check_assets),
     Check("ProbeColorSpace", "The coefficients' and the capture's colour spaces must be known.", LIGHT_PROBE_API,
           ("ShExpUnknownColorSpace",), check_color_space),

@@ -71,7 +71,8 @@ class ProbeFit:
 
     ``capture_s``: its capture's seconds; ``fit_s``: the chunk's fit time
     shared evenly; ``capture_data``: the capture file's bytes (farm workers
-    only); ``io_error``: a write failure that stops the bake (module doc).
+    only); ``capture_digest``: their sha256 hex; ``io_error``: a write failure
+    that stops the bake (module doc).
     """
 
     path: str
@@ -81,6 +82,7 @@ class ProbeFit:
     capture_s: float = 0.0
     fit_s: float = 0.0
     capture_data: bytes | None = None
+    capture_digest: str | None = None
     io_error: str | None = None
 
 
@@ -172,12 +174,14 @@ def _capture(chunk: Chunk, results: list[ProbeFit], scratch: str | None) -> tupl
         t0 = _time.perf_counter()
         target = os.path.join(scratch, f"{i}.exr") if scratch else task.capture_out
         try:
-            envs.append(capture_probe(task, target, _STATE.renderer, _STATE.capture))
+            env, result.capture_digest = capture_probe(task, target, _STATE.renderer, _STATE.capture)
+            envs.append(env)
             fitted.append(i)
             if scratch and task.mode != "written":
                 result.capture_data = read_capture_bytes(target)
         except OSError as exc:  # disk full, read-only folder: the bake stops (module doc)
-            result.reason = result.io_error = str(exc)
+            where = exc.filename or task.capture_out
+            result.reason = result.io_error = f"{exc.strerror or exc} ({where})" if exc.strerror else str(exc)
             break
         except Exception as exc:  # a failed probe never stops the others
             result.reason = f"{type(exc).__name__}: {exc}"

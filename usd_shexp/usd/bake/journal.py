@@ -7,7 +7,9 @@ float repr), capture settings (face, bounces, supersample, seed), the
 scene's content hash (ray-cast) or the authored image's bytes and colour
 space (file), and the complete fit settings.  The fingerprint of a chunk
 (:func:`chunk_fingerprint`) hashes its members' fingerprints in order, since
-a fit's bits depend on the batch it is fitted in.
+a fit's bits depend on the batch it is fitted in.  A capture is re-used only
+when it is intact (:func:`intact_capture`: the sha256 the earlier bake
+recorded, or, before digests were recorded, a whole read).
 
 The journal is a folder next to the output layer, ``.<output name>.journal/``,
 with one JSON file per finished chunk, written atomically (temp file +
@@ -24,10 +26,16 @@ import hashlib
 import json
 import os
 import shutil
+import warnings
 from dataclasses import dataclass
 
 from usd_shexp.atomic_write import write_text
+from usd_shexp.envmap.environment import Environment
 from usd_shexp.model.probe import ShExpProbe
+
+#: The record entry (journal, and the layer's per-probe ``customData["usdShExp"]``) holding the sha256 hex of
+#: the capture file the probe was fitted from.
+CAPTURE_DIGEST = "captureSha256"
 
 
 def fingerprint(record: dict) -> str:
@@ -38,6 +46,30 @@ def fingerprint(record: dict) -> str:
 def chunk_fingerprint(fingerprints: list[str]) -> str:
     """sha256 hex of a chunk's member fingerprints, in chunk order."""
     return hashlib.sha256("\n".join(fingerprints).encode()).hexdigest()
+
+
+def intact_capture(path: str, digest: str | None) -> str | None:
+    """The sha256 hex of the capture file ``path`` if an earlier bake's probe can re-use it, else None.
+
+    It can when the file is the one that probe was fitted from (its recorded
+    ``digest``) or, where none is recorded (a layer baked before digests
+    were), when it reads whole as an environment; a missing, unreadable,
+    damaged or replaced file is captured again.
+    """
+    try:
+        with open(path, "rb") as fh:
+            found = hashlib.sha256(fh.read()).hexdigest()
+    except OSError:
+        return None
+    if digest is not None:
+        return found if found == digest else None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            Environment.load(path)
+    except (ValueError, OSError):
+        return None
+    return found
 
 
 def file_digest(path: str) -> str:
@@ -57,7 +89,8 @@ class Baked:
     fingerprints; ``capture``: the capture file relative to the layer;
     ``local_position``: for a generated probe of a volume, the
     ``xformOp:translate`` of its new ``def Xform`` (None otherwise; the
-    journal does not keep it).
+    journal does not keep it); ``capture_digest``: the capture file's sha256
+    hex (None in layers baked before it was recorded).
     """
 
     path: str
@@ -66,6 +99,7 @@ class Baked:
     probe: ShExpProbe
     capture: str | None
     local_position: tuple | None = None
+    capture_digest: str | None = None
 
 
 def journal_dir(output: str) -> str:
@@ -87,7 +121,8 @@ class Journal:
         os.makedirs(self.folder, exist_ok=True)
         name = f"chunk-{index:06d}-{chunk_fp[:16]}.json"
         records = [
-            {"path": b.path, "fingerprint": b.fingerprint, "chunk": b.chunk, "capture": b.capture, "probe": b.probe.to_dict()}
+            {"path": b.path, "fingerprint": b.fingerprint, "chunk": b.chunk, "capture": b.capture,
+             CAPTURE_DIGEST: b.capture_digest, "probe": b.probe.to_dict()}
             for b in baked
         ]
         write_text(os.path.join(self.folder, name), json.dumps({"chunk": chunk_fp, "probes": records}))
@@ -110,10 +145,11 @@ class Journal:
                 with open(os.path.join(self.folder, name)) as fh:
                     data = json.load(fh)
                 for r in data["probes"]:
-                    found[r["path"]] = Baked(r["path"], r["fingerprint"], r["chunk"], ShExpProbe.from_dict(r["probe"]), r["capture"])
+                    found[r["path"]] = Baked(r["path"], r["fingerprint"], r["chunk"], ShExpProbe.from_dict(r["probe"]),
+                                             r["capture"], capture_digest=r.get(CAPTURE_DIGEST))
             except (OSError, ValueError, KeyError, TypeError):
                 continue
         return found
 
 
-__all__ = ["fingerprint", "chunk_fingerprint", "file_digest", "Baked", "Journal", "journal_dir"]
+__all__ = ["CAPTURE_DIGEST", "fingerprint", "chunk_fingerprint", "file_digest", "intact_capture", "Baked", "Journal", "journal_dir"]

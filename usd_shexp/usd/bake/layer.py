@@ -6,8 +6,10 @@ and :func:`author_spec`: the same attribute names,
 types, variability and ``colorSpace`` metadata), but with Sdf specs inside
 one ``Sdf.ChangeBlock``: the Usd-level path recomposes per attribute and
 takes minutes for thousands of probes.  Each probe prim also carries
-``customData = {"usdShExp": {"fingerprint", "chunk"}}`` (see
-:mod:`usd_shexp.usd.bake.journal`), what ``--incremental`` compares.  The
+``customData = {"usdShExp": {"fingerprint", "chunk", "captureSha256"}}`` (see
+:mod:`usd_shexp.usd.bake.journal`), what ``--incremental`` compares;
+``captureSha256`` (the sha256 of the capture the probe was fitted from) is
+what ``validate`` checks the capture file against.  The
 layer (:func:`usd_shexp.usd.sublayer.new_sublayer`) is saved to a temporary
 file in the output folder and renamed over the output
 (:func:`usd_shexp.atomic_write.atomic_path`).
@@ -30,7 +32,7 @@ from pxr import Gf, Sdf, Vt
 from usd_shexp.atomic_write import atomic_path
 from usd_shexp.model.probe import ShExpProbe
 from usd_shexp.model.probe_lights import join_lights
-from usd_shexp.usd.bake.journal import Baked
+from usd_shexp.usd.bake.journal import CAPTURE_DIGEST, Baked
 from usd_shexp.usd.probe_io import (
     ALPHA_RANGE,
     CAPTURE,
@@ -95,7 +97,10 @@ def write_layer(stage_path: str, output: str, record: dict, probes: list[Baked])
                     )
                     order.default = Vt.TokenArray(["xformOp:translate"])
                 spec.SetInfo("apiSchemas", schemas)
-                spec.customData = {RECORD_KEY: {"fingerprint": item.fingerprint, "chunk": item.chunk}}
+                record = {"fingerprint": item.fingerprint, "chunk": item.chunk}
+                if item.capture_digest:
+                    record[CAPTURE_DIGEST] = item.capture_digest
+                spec.customData = {RECORD_KEY: record}
                 author_spec(spec, item.probe, item.capture)
         if not layer.Save():
             raise OSError(f"{output}: USD could not save the layer")
@@ -131,7 +136,8 @@ def read_baked(output: str) -> dict[str, Baked]:
             probe, capture = read_spec(spec)
         except (TypeError, ValueError, KeyError):
             continue
-        found[str(path)] = Baked(str(path), record["fingerprint"], record.get("chunk", ""), probe, capture)
+        found[str(path)] = Baked(str(path), record["fingerprint"], record.get("chunk", ""), probe, capture,
+                                 capture_digest=record.get(CAPTURE_DIGEST))
     return found
 
 
@@ -197,4 +203,4 @@ def read_spec(spec) -> tuple[ShExpProbe, str | None]:
     return probe, (capture.path if capture else None)
 
 
-__all__ = ["write_layer", "read_baked", "author_spec", "read_spec", "relative", "RECORD_KEY"]
+__all__ = ["write_layer", "read_baked", "author_spec", "read_spec", "relative", "RECORD_KEY", "CAPTURE_DIGEST"]

@@ -33,7 +33,7 @@ import numpy as np
 
 from usd_shexp import __version__
 from usd_shexp.capture.placement import TOO_CLOSE
-from usd_shexp.usd.bake.journal import chunk_fingerprint, file_digest, fingerprint
+from usd_shexp.usd.bake.journal import chunk_fingerprint, file_digest, fingerprint, intact_capture
 from usd_shexp.usd.bake.report import ProbeResult
 from usd_shexp.usd.sublayer import relative
 
@@ -218,17 +218,22 @@ def make_chunks(tasks: list[ProbeTask], size: int) -> list[Chunk]:
 def reuse(chunk: Chunk, previous: dict, folder: str) -> Chunk | None:
     """What of ``chunk`` an earlier bake still holds: None when the whole chunk is re-usable, else the chunk to run.
 
-    A probe holds when its fingerprint matches and its capture file exists;
-    such probes become ``written`` (refit from the capture) unless every
-    member holds with the same chunk fingerprint: then the coefficients
-    themselves are re-used (None).  ``previous``: :class:`usd_shexp.usd.bake.journal.Baked`
-    by prim path; ``folder``: the output layer's.
+    A probe holds when its fingerprint matches and its capture file is
+    intact (:func:`usd_shexp.usd.bake.journal.intact_capture`: the digest the
+    earlier bake recorded, or a whole read where it recorded none; the
+    record's ``capture_digest`` is then set); such probes become ``written``
+    (refit from the capture) unless every member holds with the same chunk
+    fingerprint: then the coefficients themselves are re-used (None).  A
+    missing or damaged capture is captured again.  ``previous``:
+    :class:`usd_shexp.usd.bake.journal.Baked` by prim path; ``folder``: the output layer's.
     """
     holds = []
     for t in chunk.tasks:
         b = previous.get(t.path)
-        ok = (b is not None and b.fingerprint == t.fingerprint and b.capture == t.capture_rel
-              and os.path.isfile(os.path.join(folder, b.capture)))
+        ok = b is not None and b.fingerprint == t.fingerprint and b.capture == t.capture_rel
+        if ok:
+            b.capture_digest = intact_capture(os.path.join(folder, b.capture), b.capture_digest)
+            ok = b.capture_digest is not None
         holds.append(ok)
     if all(holds) and all(previous[t.path].chunk == chunk.fingerprint for t in chunk.tasks):
         return None

@@ -25,6 +25,7 @@ class ProbeResult:
     earlier bake) or ``"capture"`` (its capture re-used, refitted); None when
     baked from scratch.  ``position``: where the capture was taken;
     ``moved_from``: the authored (or grid) position when placement moved the probe.
+    ``capture_digest``: the capture file's sha256 hex (what the layer records).
     """
 
     path: str
@@ -42,6 +43,7 @@ class ProbeResult:
     chunk: str | None = field(default=None, repr=False)
     moved_from: tuple | None = None
     position: tuple | None = None
+    capture_digest: str | None = field(default=None, repr=False)
 
 
 @dataclass

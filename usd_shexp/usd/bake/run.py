@@ -53,10 +53,12 @@ and :class:`~usd_shexp.usd.bake.plan.Chunk` (planned), :class:`usd_shexp.usd.bak
   in ``customLayerData["usdShExp"]``.  It is saved to a temporary file in
   the output folder and renamed over the output, only once every chunk is
   back.
-* Faults (:mod:`usd_shexp.usd.bake.guard`): a lock on the output (a second
-  bake of it fails naming the holder); any I/O failure (disk full, a
-  read-only folder) is one :class:`BakeIOError` (CLI exit 2) with the
-  temporary files removed; usd-core's diagnostics are trapped and, like
+* Faults (:mod:`usd_shexp.usd.bake.guard`): a lock on the output and its
+  captures folder (a second bake of it, or of ``X.usdc`` beside ``X.usda``,
+  fails naming the holder); a captures folder that belongs to another layer
+  is refused; temporaries an interrupted bake left are removed; any I/O
+  failure (disk full, a read-only folder) is one :class:`BakeIOError` (CLI
+  exit 2) with the temporary files removed; usd-core's diagnostics are trapped and, like
   every warning, summarised by cause (:mod:`usd_shexp.usd.diagnostics`).
 """
 
@@ -84,8 +86,12 @@ from usd_shexp.usd.bake.guard import (
     BakeIOError,
     LockHeld,
     OutputLock,
+    captures_dir,
+    check_captures,
     check_output,
+    claim_captures,
     io_message,
+    remove_leftovers,
     remove_temporaries,
 )
 from usd_shexp.usd.bake.journal import Baked, Journal, fingerprint
@@ -185,7 +191,7 @@ def bake_stage(
     with trap_usd(opening):
         stage = open_stage(stage_path, BakeInputError)
     output = check_output(output_path, stage)
-    report = BakeReport(os.path.abspath(stage_path), None, os.path.splitext(output)[0] + "_captures", options)
+    report = BakeReport(os.path.abspath(stage_path), None, captures_dir(output), options)
     report.warnings += opening
     lock = OutputLock(output)
     try:
@@ -194,6 +200,11 @@ def bake_stage(
         raise BakeInputError(str(exc)) from None
     usd_messages = []
     try:
+        check_captures(output)
+        left = remove_leftovers(output, Journal(output).folder)
+        if left:
+            report.warnings.append(f"removed {len(left)} temporary file(s) an interrupted bake of {output_path} left "
+                                   f"(e.g. {left[0]})")
         with trap_usd(usd_messages):
             _bake(_Bake(stage, stage_path, output, options, report, progress, t_start))
         return report
@@ -282,6 +293,7 @@ def _volumes_left_nothing(volumes: dict) -> str:
 
 def _chunks(job: _Bake, planned: _Planned) -> list[Chunk]:
     """The tasks fingerprinted and chunked; the dome's capture (its peak separated) written, in a chunk of its own."""
+    claim_captures(job.output)  # the captures folder is this layer's (guard)
     base = fingerprint_base(job.options)
     chunks = make_chunks(fingerprinted(planned.tasks, base, job.report.scene_hash), job.options.chunk_size)
     if planned.dome_sites:  # one shared capture, fitted alone
@@ -308,7 +320,8 @@ def _earlier_bake(job: _Bake, chunks: list[Chunk]) -> list[Chunk]:
             job.add(ProbeResult(t.path, t.planned_mode, t.generated, True, None, b.capture,
                                 fit_error=b.probe.fit_error, probe=b.probe, reused="coefficients",
                                 fingerprint=b.fingerprint, chunk=b.chunk, moved_from=t.moved_from,
-                                position=tuple(t.position) if t.position is not None else None))
+                                position=tuple(t.position) if t.position is not None else None,
+                                capture_digest=b.capture_digest))
     return pending  # the earlier bake's records: those re-used live on in the report, the rest go now
 
 
@@ -353,7 +366,8 @@ def _run_chunks(job: _Bake, planned: _Planned, pending: list[Chunk]) -> None:
                 report.chunks_run += 1
                 if not chunk.dome:
                     journal.write(chunk.index, chunk.fingerprint, [
-                        Baked(p.path, p.fingerprint, p.chunk, p.probe, p.capture) for p in results if p.ok
+                        Baked(p.path, p.fingerprint, p.chunk, p.probe, p.capture, capture_digest=p.capture_digest)
+                        for p in results if p.ok
                     ])
                 report.warnings += done.warnings
                 for result in results:
@@ -384,7 +398,8 @@ def _finished(chunk: Chunk, done: ChunkResult, dome_sites: list) -> list[ProbeRe
             ProbeResult(path, task.planned_mode, generated, fit.ok, fit.reason, task.capture_rel if fit.ok else None,
                         fit.capture_s, fit.fit_s, fit.probe.fit_error if fit.probe is not None else None, fit.probe,
                         task.reused, task.fingerprint, chunk.fingerprint, task.moved_from,
-                        tuple(task.position) if task.position is not None else None)
+                        tuple(task.position) if task.position is not None else None,
+                        fit.capture_digest if fit.ok else None)
             for path, generated in targets
         ]
     return results
@@ -401,7 +416,7 @@ def _write(job: _Bake, sites: list) -> None:
         r.probe.extra["capture"] = r.capture
         site = by_path[r.path]
         probes.append(Baked(r.path, r.fingerprint or "", r.chunk or "", r.probe, r.capture,
-                            site.local_position if site.generated else None))
+                            site.local_position if site.generated else None, r.capture_digest))
     try:
         write_layer(job.stage_path, job.output, layer_record(report), probes)
     except Tf.ErrorException as exc:

@@ -8,7 +8,8 @@ Plain functions ``check(prim) -> list[Finding]`` (stage-wide ones
   whose world-space position is finite;
 * :func:`check_assets`: ``shexp:capture`` / ``shexp:legacySplitSum``
   resolve, and an authored capture reads as an image (header and every
-  pixel, through OpenImageIO);
+  pixel, through OpenImageIO) and is the one the probe was fitted from
+  (:func:`check_capture_digest`: the sha256 the bake recorded);
 * :func:`check_volume_target`, :func:`check_volume_grid`: a volume is
   Boundable, has bounds, a positive spacing and a grid within its
   ``maxProbes`` and :data:`usd_shexp.usd.probes.GRID_LIMIT` (counted in
@@ -37,6 +38,8 @@ from usd_shexp.usd.probe_io import (
     VOLUME_MAX_PROBES,
     VOLUME_SPACING,
 )
+from usd_shexp.usd.bake.journal import CAPTURE_DIGEST, file_digest
+from usd_shexp.usd.bake.layer import RECORD_KEY
 from usd_shexp.usd.probes import grid_failure, probe_prims, world_bounds
 from usd_shexp.usd.scene.scene_reader import read_scene
 
@@ -110,10 +113,32 @@ def _layer_of(attr) -> str:
 
 
 def check_assets(prim: Usd.Prim) -> list[Finding]:
-    """``shexp:capture`` and ``shexp:legacySplitSum``, where authored, must resolve; a capture must read."""
-    return _asset_finding(prim, CAPTURE, "ShExpUnresolvableCapture", "capture", "ShExpDamagedCapture") + _asset_finding(
+    """``shexp:capture`` and ``shexp:legacySplitSum``, where authored, must resolve; a capture must read and be
+    the one the probe was fitted from (:func:`check_capture_digest`)."""
+    capture = _asset_finding(prim, CAPTURE, "ShExpUnresolvableCapture", "capture", "ShExpDamagedCapture")
+    return (capture or check_capture_digest(prim)) + _asset_finding(
         prim, LEGACY_SPLIT_SUM, "ShExpUnresolvableSplitSum", "split-sum texture"
     )
+
+
+def check_capture_digest(prim: Usd.Prim) -> list[Finding]:
+    """The capture file's sha256 must be the one the bake recorded for the probe
+    (``customData["usdShExp"]["captureSha256"]``); probes baked before it was recorded are not checked."""
+    want = (prim.GetCustomDataByKey(RECORD_KEY) or {}).get(CAPTURE_DIGEST)
+    attr = prim.GetAttribute(CAPTURE)
+    value = attr.Get() if want and attr and attr.HasAuthoredValue() else None
+    if value is None or not value.resolvedPath:
+        return []
+    try:
+        found = file_digest(value.resolvedPath)
+    except OSError:
+        return []  # the read check reports it
+    if found == want:
+        return []
+    return [_finding("ShExpCaptureNotFitted", "error", prim, CAPTURE,
+                     f"capture @{value.path}@ ({value.resolvedPath}) is not the capture the probe was fitted from "
+                     f"(sha256 {found[:16]}, the bake recorded {want[:16]}); rebake it (bake --incremental "
+                     "captures it again)")]
 
 
 # -- probe-volume checks -----------------------------------------------------------
