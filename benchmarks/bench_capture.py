@@ -15,8 +15,12 @@ and the cube average included), ``packets_vs_raw`` the packets' speed-up
 over embreex, ``capture_vs_packets`` the capture against its own first
 hits; medians over the probes.  Also the
 bake worker's cost per probe after the capture: writing the half-float
-EXR (``write_ms``) and the fit's view of it without reading it back
-(``stored_ms``, :func:`usd_shexp.usd.bake.capture.stored`).
+EXR (``write_ms``: :func:`usd_shexp.usd.bake.capture.write_capture`, bytes
+encoded by :mod:`usd_shexp.envmap.exr_file` and written by Python), the
+same capture as the tiled OpenImageIO write the bake used before issue 25
+(``tiled_write_ms``, which hangs on a full disk; ``write_vs_tiled`` the
+ratio, interleaved per probe) and the fit's view of it without reading it
+back (``stored_ms``, :func:`usd_shexp.usd.bake.capture.stored`).
 
     python benchmarks/bench_capture.py [--probes 32] [--face-size 64] [--supersample 2] [--bounces 1] [--json]
 """
@@ -30,12 +34,15 @@ import tempfile
 import time
 
 import numpy as np
+import OpenImageIO as oiio
 import trimesh
 
+from usd_shexp.atomic_write import atomic_path
 from usd_shexp.envmap.environment import Environment
 from usd_shexp.capture.raycast import CaptureRenderer
 from usd_shexp.capture.scene import DistantLight, DomeLight, Material, Mesh, Scene, SphereLight
 from usd_shexp.capture.tracer import Tracer
+from usd_shexp.envmap import cubemap
 from usd_shexp.usd.bake.capture import stored, write_capture
 
 
@@ -69,6 +76,23 @@ def bench_scene(seed: int = 0) -> Scene:
     )
 
 
+def tiled_write(env: Environment, path: str) -> None:
+    """The capture write before issue 25 (``Environment.save`` then): OpenImageIO, half, ZIP, one 64 x 64 tile
+    a face, into a temporary file renamed over ``path``."""
+    img = cubemap.to_image(env.data)
+    spec = oiio.ImageSpec(img.shape[1], img.shape[0], 3, oiio.HALF)
+    spec.attribute("textureformat", "CubeFace Environment")
+    spec.attribute("compression", "zip")
+    spec.tile_width = spec.tile_height = min(env.shape[1], 64)
+    spec.attribute("DateTime", "")
+    with atomic_path(path) as tmp:
+        out = oiio.ImageOutput.create(path)
+        ok = out.open(tmp, spec) and out.write_image(np.ascontiguousarray(img, dtype=np.float32))
+        ok = out.close() and ok
+        del out  # OIIO 3.2 finishes a cube EXR when the writer dies
+        assert ok and os.path.getsize(tmp) > 0, oiio.geterror()
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--probes", type=int, default=32)
@@ -92,7 +116,7 @@ def main(argv=None) -> int:
     embreex_scene = Tracer(renderer.vertices, renderer.faces, packets=False).scene  # embreex's own BVH and loop
     packets = renderer.tracer.packets  # None where embreex bundles no libembree4: the capture uses embreex too
     seeds = rng.integers(0, 2**62, args.probes)  # a bake seeds every probe's capture differently
-    times, cpu, raw, tm, pk, write, keep = [], [], [], [], [], [], []
+    times, cpu, raw, tm, pk, write, tiled, keep, sizes = [], [], [], [], [], [], [], [], []
     scratch = tempfile.mkdtemp(prefix="bench_capture_")
     for i, p in enumerate(probes):  # interleaved, so that a busy machine slows all three alike
         t, c = time.perf_counter(), time.process_time()
@@ -103,6 +127,11 @@ def main(argv=None) -> int:
         t = time.perf_counter()
         write_capture(env, path)
         write.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        tiled_write(env, path + ".tiled.exr")
+        tiled.append(time.perf_counter() - t)
+        sizes.append((os.path.getsize(path), os.path.getsize(path + ".tiled.exr")))
+        os.unlink(path + ".tiled.exr")
         t = time.perf_counter()
         stored(env, path)
         keep.append(time.perf_counter() - t)
@@ -139,6 +168,10 @@ def main(argv=None) -> int:
         "capture_vs_packets": round(float(np.median(pk)) / float(np.median(times)), 3) if pk else None,
         "median_cpu_ms_per_probe": round(1000 * float(np.median(cpu)), 2),
         "write_ms": round(1000 * float(np.median(write)), 2),
+        "tiled_write_ms": round(1000 * float(np.median(tiled)), 2),
+        "write_vs_tiled": round(float(np.median(write)) / float(np.median(tiled)), 3),
+        "write_kb": round(float(np.median([a for a, _ in sizes])) / 1000, 1),
+        "tiled_kb": round(float(np.median([b for _, b in sizes])) / 1000, 1),
         "stored_ms": round(1000 * float(np.median(keep)), 2),
     }
     os.rmdir(scratch)

@@ -1,8 +1,8 @@
 """Faults and bad input in a bake: each case fails the way the issue says it must, and leaves no mess.
 
-Real processes and files: a file-size limit (``RLIMIT_FSIZE``) stands in for a
-full disk, a real second process holds the output's lock, a bake killed with
-SIGKILL must not leave its worker running.
+Real processes and files: a file-size limit (``RLIMIT_FSIZE``) and, as root,
+a full tmpfs, a real second process holds the output's lock, a bake killed
+with SIGKILL must not leave its worker running.
 """
 
 from __future__ import annotations
@@ -124,6 +124,38 @@ def test_an_io_failure_is_one_line_exit_2_and_leaves_no_temporary_files(tmp_path
     assert not out.exists()
     assert _leftovers(tmp_path / "o") == []
     assert not (out.parent / ".p.usda.lock").exists()
+
+
+@pytest.fixture
+def full_disk(tmp_path):
+    """A 160 kB tmpfs (root only): a bake's captures fill it."""
+    if not sys.platform.startswith("linux") or os.geteuid() != 0:
+        pytest.skip("mounting a small tmpfs needs root on Linux")
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=160k", "tmpfs", str(disk)], capture_output=True,
+                             text=True)
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.strip()}")
+    try:
+        yield disk
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], check=False)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("jobs", [0, 1])
+def test_a_full_disk_is_one_line_exit_2_not_a_hang(tmp_path, full_disk, jobs):
+    # OpenImageIO's tiled EXR write waited forever on a full tmpfs; the timeout fails the test instead
+    src = box_scene(tmp_path)
+    out = full_disk / "p.usda"
+    proc = _cli("bake", src, "-o", out, "--capture-size", "64", "--supersample", "1", "--fit-samples", "256",
+                "--bounces", "0", "--jobs", jobs, timeout=240)
+    assert proc.returncode == 2, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip() and not line.startswith("bake:")]
+    assert len(lines) == 1 and "No space left on device" in lines[0] and "Traceback" not in proc.stderr, proc.stderr
+    assert not out.exists() and _leftovers(full_disk) == []
+    assert not (full_disk / ".p.usda.lock").exists() and not (full_disk / ".p_captures.lock").exists()
 
 
 def _children(pid: int) -> list[int]:

@@ -38,8 +38,9 @@ import numpy as np
 #: ZIP compression: 16 scanlines per block (OpenEXR's ``ZIP_COMPRESSION``).
 ZIP = 3
 LINES_PER_BLOCK = 16
-#: zlib level of the blocks (OpenEXR's default ``zipCompressionLevel``).
-ZIP_LEVEL = 4
+#: zlib level of the blocks: 1, not OpenEXR's default 4: bench_capture's face-64 captures are written in
+#: 0.91-0.97x the time of OpenImageIO's tiled write, 38.3 kB instead of its 34.5 (docs/benchmarks.md)
+ZIP_LEVEL = 1
 #: ``envmap`` attribute values.
 ENVMAP = {"latlong": 0, "cube": 1}
 _PIXEL_TYPES = {"half": (1, np.dtype("<f2")), "float": (2, np.dtype("<f4"))}
@@ -67,14 +68,16 @@ def _header(width: int, height: int, pixel_type: int, envmap: str | None) -> byt
     return b"\x76\x2f\x31\x01" + struct.pack("<I", 2) + b"".join(attributes) + b"\0"
 
 
-def _zip(raw: bytes) -> bytes:
-    """One block's data as OpenEXR's ZIP compressor writes it (module doc); raw when that is not smaller."""
-    b = np.frombuffer(raw, np.uint8)
-    reordered = np.concatenate([b[0::2], b[1::2]])
-    delta = reordered.copy()
-    delta[1:] = reordered[1:] - reordered[:-1] + np.uint8(128)  # uint8 arithmetic: mod 256
-    packed = zlib.compress(delta.tobytes(), ZIP_LEVEL)
-    return packed if len(packed) < len(raw) else raw
+def _zip(raw: np.ndarray) -> bytes:
+    """One block's data (``uint8``) as OpenEXR's ZIP compressor writes it (module doc); raw when that is not
+    smaller."""
+    reordered = np.concatenate([raw[0::2], raw[1::2]])
+    delta = np.empty_like(reordered)
+    delta[0] = reordered[0]
+    np.subtract(reordered[1:], reordered[:-1], out=delta[1:])
+    delta[1:] += np.uint8(128)  # uint8 arithmetic: mod 256
+    packed = zlib.compress(delta, ZIP_LEVEL)
+    return packed if len(packed) < raw.size else raw.tobytes()
 
 
 def encode(image: np.ndarray, dtype: str = "half", envmap: str | None = None) -> bytes:
@@ -90,12 +93,12 @@ def encode(image: np.ndarray, dtype: str = "half", envmap: str | None = None) ->
     height, width = image.shape[:2]
     pixel_type, file_type = _PIXEL_TYPES[dtype]
     with np.errstate(over="ignore"):  # a value past half's range is infinity, as OpenEXR writes it
-        pixels = image.astype(np.float32).astype(file_type)
+        pixels = image.astype(np.float32, copy=False).astype(file_type)
     planar = np.ascontiguousarray(pixels[:, :, ::-1].transpose(0, 2, 1))  # (H, B G R, W): a scanline's channels
     header = _header(width, height, pixel_type, envmap)
     blocks = []
     for y in range(0, height, LINES_PER_BLOCK):
-        data = _zip(planar[y : y + LINES_PER_BLOCK].tobytes())
+        data = _zip(planar[y : y + LINES_PER_BLOCK].reshape(-1).view(np.uint8))
         blocks.append(struct.pack("<ii", y, len(data)) + data)
     offsets, at = [], len(header) + 8 * len(blocks)
     for block in blocks:

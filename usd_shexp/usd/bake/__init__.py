@@ -7,7 +7,8 @@ The bake is one sequence (:func:`bake_stage` in ``run``), each step a module::
 =================  ===========================================================
 ``run``            the orchestrator: the steps below, called in order
 ``options``        :class:`BakeOptions` (what is asked) and :func:`check` (what no bake can run with)
-``guard``          open/check: the output's checks and lock, the bake's errors, temporaries removed on failure
+``guard``          open/check: the output's checks, its lock and its captures folder's (and manifest), the
+                   bake's errors, temporaries removed (on failure, and those an interrupted bake left)
 ``plan``           which probes are captured how, where their captures go, their fingerprints, the chunks;
                    the records :class:`ProbeTask` and :class:`Chunk`
 ``capture``        a probe's capture as a half-float EXR cube (in the workers), the dome's (here)

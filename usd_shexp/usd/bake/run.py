@@ -26,7 +26,9 @@ and :class:`~usd_shexp.usd.bake.plan.Chunk` (planned), :class:`usd_shexp.usd.bak
   stage has geometry, else ``dome``.
 * Every capture is written as a half-float OpenEXR cube map under
   ``<output stem>_captures/`` next to the output layer (one file per prim path,
-  mirroring it in folders), and the fit reads that very file back.
+  mirroring it in folders; the folder's manifest names the layer), and the
+  fit sees exactly the pixels that file holds; its sha256 goes into the
+  probe's record.
 * Chunks: the probes, sorted by prim path, are cut into consecutive chunks of
   ``chunk_size``; a chunk is captured and fitted by one worker in one batch
   (:mod:`usd_shexp.usd.bake.fit`).  A fit's bits depend on its batch, so
