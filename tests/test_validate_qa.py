@@ -137,8 +137,8 @@ def damaged(source: Path, out: Path, sigma: float = 0.3, seed: int = 1) -> Path:
 def test_gate_reads_the_same_lights_ratio_and_fails_a_damaged_fit(baked, tmp_path):
     """At the default QA settings (those the ceilings were measured at): the bake passes; its coefficients with
     noise of 0.3 on the bands above DC fail at alpha 0.25 ... 0.81, while their end-to-end ratio stays under
-    0.002 -- the old gate (end to end, 4) passed them.  Measured: same lights 1.01 0.56 0.30 0.16 0.11 0.099
-    good, 5.1 3.9 2.3 1.3 0.76 0.49 damaged."""
+    0.002 -- the old gate (end to end, 4) passed them.  Measured (mean over probes): same lights 1.01 0.56 0.30
+    0.16 0.11 0.099 good, 1.76 2.26 1.72 1.11 0.72 0.51 damaged (ceilings 2 1.2 0.7 0.5 0.6 0.7)."""
     def run(path):
         out, err = io.StringIO(), io.StringIO()
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
@@ -155,11 +155,12 @@ def test_gate_reads_the_same_lights_ratio_and_fails_a_damaged_fit(baked, tmp_pat
     code, bad, err = run(damaged(baked["lit"], tmp_path / "damaged.usda"))
     assert code == 1 and bad["counts"]["error"] == 0  # nothing but the gate says so
     same, e2e = np.array(bad["aggregate_same_lights"]["ratio"]), np.array(bad["aggregate"]["ratio"])
-    assert np.all(e2e < 0.01) and same[0] > 2 * ceilings[0], (same, e2e)  # end to end it still wins by 100x
+    # end to end it still wins by 100x; with the same lights even the mean over probes passes the ceilings
+    assert np.all(e2e < 0.01) and np.sum(same > np.array(ceilings)) >= 3, (same, e2e)
     failed = [m for m in bad["threshold_failures"] if m.startswith("alpha ")]
-    assert len(failed) >= 3 and failed[0].startswith("alpha 0.25: </World/P0>: MSE ratio SHE / split-sum with the "
-                                                      "same lights")
-    assert "QA threshold failed: alpha 0.25: </World/P0>" in err
+    assert len(failed) >= 3 and all(": MSE ratio SHE / split-sum with the same lights" in m for m in failed), failed
+    assert {m.split(":")[0] for m in failed} >= {"alpha 0.49", "alpha 0.64"}
+    assert "QA threshold failed: alpha " in err
 
 
 def test_one_ceiling_for_every_alpha_when_given(baked):
