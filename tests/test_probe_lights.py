@@ -16,7 +16,7 @@ from usd_shexp.fitting.light_separation import (
     extract_lights,
 )
 from usd_shexp.model.probe import ShExpProbe
-from usd_shexp.model.probe_lights import clipped_cosine, disc_directions, light_terms
+from usd_shexp.model.probe_lights import SPREAD, clipped_cosine, disc_cosines, disc_directions, light_terms
 from usd_shexp.baselines.quadrature_kernel import texel_terms
 from usd_shexp.baselines.reference import reflectance_terms
 from usd_shexp.model.sampling import tangent_frames
@@ -78,8 +78,9 @@ def test_the_clipped_cosine_is_the_disc_s_cosine_integral_by_quadrature():
 
 
 #: relative RMS error of (E0, E1) against the 512-node disc allowed per angular diameter, at every alpha
-#: (measured at most .0036/.0058, .044/.077, .076/.181)
-TWO_NODE_TOLERANCE = {3.0: (0.006, 0.01), 8.0: (0.07, 0.12), 14.0: (0.12, 0.28)}
+#: (measured at most .0039/.0029, .053/.090, .053/.090; the rule with the chord and V on the second
+#: moments measured .0036/.0058, .044/.077, .076/.181)
+TWO_NODE_TOLERANCE = {3.0: (0.006, 0.005), 8.0: (0.07, 0.12), 14.0: (0.07, 0.12)}
 
 
 def test_the_two_node_disc_rule_is_close_to_the_exact_disc_at_every_alpha():
@@ -95,6 +96,15 @@ def test_the_two_node_disc_rule_is_close_to_the_exact_disc_at_every_alpha():
         # the chord is parallel to the horizon: both nodes have the same n.l, and their midpoint lies in the plane of d and n
         np.testing.assert_allclose(np.sum(n * plus, axis=1), np.sum(n * minus, axis=1), atol=1e-12)
         np.testing.assert_allclose(np.sum(np.cross(SUN, n) * (plus + minus), axis=1), 0.0, atol=1e-12)
+        # V's two cosines: the disc's n.l spread (its standard deviation by 512-node quadrature) times SPREAD
+        # about the centroid's, for normals that see the whole disc; the rule leaves out the spread of
+        # n.d cos(l, d) (at most (1 - c) / sqrt(12), cos(l, d) uniform on [c, 1]), the absolute tolerance
+        up = (n @ SUN) > np.sin(np.radians(angle / 2)) + 0.05
+        dirs, w = exact_disc_nodes(SeparatedLight(SUN, np.ones(3), angle), 16, 32)
+        nl, w = n[up] @ dirs.T, w[:, 0] / w[:, 0].sum()
+        sd = np.sqrt(np.maximum(nl ** 2 @ w - (nl @ w) ** 2, 0.0))
+        hi, lo = (c[up] for c in disc_cosines(SUN, angle, n))
+        np.testing.assert_allclose((hi - lo) / 2, SPREAD * sd, rtol=2e-3 + (angle / 60) ** 2, atol=SPREAD * (1 - c) / np.sqrt(12))
     power = np.array([2.0, 1.0, 0.5])
     alphas = (0.18, 0.25, 0.36, 0.49, 0.64, 0.81, 1.0)
     rms = lambda got, want: np.sqrt(np.mean((got - want) ** 2) / np.mean(want ** 2))  # noqa: E731

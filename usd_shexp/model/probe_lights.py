@@ -20,8 +20,8 @@ A probe with lights reconstructs (per colour channel) each disc light of
 power ``P``, direction ``d`` and half-angle ``theta`` (``c = cos theta``,
 solid angle ``Omega = 2 pi (1 - c)``) from two nodes ``l_+, l_-``::
 
-    E0_hat += P / Omega  I(n.d, theta)  sum_+- 1/2  D(n.h_+-) V(n.v, max(n.l_+-, 1e-4))
-    E1_hat += P / Omega  I(n.d, theta)  sum_+- 1/2  D(n.h_+-) V(n.v, max(n.l_+-, 1e-4)) (1 - l_+-.h_+-)^5
+    E0_hat += P / Omega  I(n.d, theta)  [sum_+- 1/2 D(n.h_+-)]  [sum_+- 1/2 V(n.v, nu_+-)]
+    E1_hat += P / Omega  I(n.d, theta)  [sum_+- 1/2 D(n.h_+-) (1 - l_+-.h_+-)^5]  [sum_+- 1/2 V(n.v, nu_+-)]
     h_+- = normalize(v + l_+-)
 
 the GGX ``D``, ``V`` and Schlick weight of :mod:`usd_shexp.model.brdf` with the
@@ -30,24 +30,33 @@ closed form with the horizon's clipping (:func:`clipped_cosine`, the
 illuminance of a uniform spherical cap: Snyder 1996, as in Lagarde and de
 Rousiers 2014, "Moving Frostbite to PBR", eq. 17-20), so a disc sinking
 below the horizon fades exactly.  The nodes, with ``t`` the unit tangent of
-``d`` toward ``n`` (``n - (n.d) d``; the frame's ``t1`` of
-:func:`usd_shexp.model.sampling.tangent_frames` when its length is at most
+``d`` toward ``n`` (``n - (n.d) d``, of length ``tau``; the frame's ``t1`` of
+:func:`usd_shexp.model.sampling.tangent_frames` when ``tau`` is at most
 1e-6) and ``b = d x t``::
 
     s^2 = (1 - c)(2 + c) / 3,   mu = sqrt(1 - s^2)
-    sigma = min(sqrt(1 - (n.d)^2) s^2 / (2 max(n.d, 0.05)), s)
-    l_+- = normalize(mu d + sigma t +- s / sqrt(2) b)
+    sigma = min(tau s^2 / (2 max(n.d, 0.05)), s),   l_c = normalize(mu d + sigma t)
+    l_+- = normalize(mu d + sigma t +- CHORD s / sqrt(2) b)
+    nu_+- = clamp(n.l_c +- SPREAD tau s / sqrt(2), 1e-4, 1)
 
 lie on the chord parallel to the horizon through the ``n.l``-weighted
-centroid of the disc (shifted toward ``n`` by ``sigma``), at the disc's
-second moment along ``b`` (``E[(l.b)^2] = (1 - E[mu^2]) / 2``, ``E[mu^2] =
-(1 + c + c^2) / 3``): the rule integrates the cosine exactly, and the rest
-of the BRDF (``D V`` and the Schlick weight) to second order along ``b`` and
-to first order along ``t``, weighted by the cosine.  Two BRDF evaluations a
-light (the 12-node product rule before it cost twelve; docs/engine.md's cost
-section).  For ``angle = 0`` the light is the point form ``P D V max(n.d,
-0)``, one evaluation.  Measured against the 512-node disc
-(:mod:`usd_shexp.model.disc_light`) in ``tests/test_probe_lights.py``.
+centroid ``l_c`` of the disc (shifted toward ``n`` by ``sigma``); the disc's
+second moment along ``b`` is ``E[(l.b)^2] = s^2 / 2`` (``E[mu^2] = (1 + c +
+c^2) / 3``), and along ``t`` the same, so ``n.l`` over the disc has the
+spread ``tau s / sqrt(2)``.  The rule integrates the cosine exactly; ``D``
+(and ``D`` times the Schlick weight) at the two chord nodes, and the
+visibility, which depends only on ``n.l``, at ``n.l_c`` plus and minus its
+spread, each averaged, and the averages multiplied (so a disc seen at a
+grazing angle gets the mean of ``V``, convex in ``n.l``, not ``V`` of the mean
+``n.l``).  ``CHORD = 0.91`` and ``SPREAD = 0.8`` (1 and 1 are the second
+moments) are the values that minimise the fair protocol's alpha-0.25 ratio
+(docs/benchmarks.md, "disc lights"): with ``1, 1`` it is 0.476, with the
+chord on the second moment and V of the mean ``n.l`` 0.478, the 512-node
+disc 0.462.  Two BRDF evaluations a light (the 12-node product rule before
+it cost twelve; docs/engine.md's cost section).  For ``angle = 0`` the light
+is the point form ``P D V max(n.d, 0)``, one evaluation.  Measured against
+the 512-node disc (:mod:`usd_shexp.model.disc_light`) in
+``tests/test_probe_lights.py``.
 """
 
 from __future__ import annotations
@@ -59,8 +68,10 @@ from usd_shexp.model.sampling import tangent_frames
 
 #: Floats a light takes in a probe record: direction xyz, power rgb, angular diameter (degrees).
 LIGHT_FLOATS = 7
-#: The disc rule: two equal-weight nodes, oriented toward the reflection ray (module docstring).
+#: The disc rule: two equal-weight nodes on a chord parallel to the horizon (module docstring).
 NODES = 2
+#: The nodes' offset along the chord and the spread of n.l for V, in units of their second moments (module docstring).
+CHORD, SPREAD = 0.91, 0.8
 #: Below this tangent length ``n`` is taken to be along ``+-d`` (the frame's t1 is used).
 _ALIGNED = 1e-6
 #: The least n.l in a disc node's visibility term (a node may sit below the horizon; its cosine is not used).
@@ -108,10 +119,10 @@ def clipped_cosine(n_dot_d: np.ndarray, half_angle: float) -> np.ndarray:
     return np.where(ct * ct > s2, np.pi * s2 * np.maximum(ct, 0.0), np.maximum(partial, 0.0))
 
 
-def disc_directions(direction: np.ndarray, angle: float, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The two unit node directions ``(N, 3)`` each of a disc light seen from surfaces of normals ``n (N, 3)``."""
-    d = np.asarray(direction, dtype=np.float64).reshape(3)
-    d = d / np.linalg.norm(d)
+def _disc_frame(d: np.ndarray, angle: float, n: np.ndarray):
+    """``(s, centre (N, 3), t (N, 3), tau (N,))`` of a disc of unit direction ``d`` and angular diameter
+    ``angle`` (degrees) seen from normals ``n (N, 3)``: its spread, the unnormalised ``mu d + sigma t``, the
+    unit tangent toward ``n`` and its length (module docstring)."""
     half = np.sin(np.radians(float(angle)) / 4.0)
     one_minus_c = 2.0 * half * half  # 1 - cos(angle / 2), kept for narrow discs
     s = np.sqrt(one_minus_c * (3.0 - one_minus_c) / 3.0)  # (1 - c)(2 + c) / 3
@@ -119,13 +130,36 @@ def disc_directions(direction: np.ndarray, angle: float, n: np.ndarray) -> tuple
     (t1,), _ = tangent_frames(d[None])
     nd = n @ d
     t = n - nd[:, None] * d
-    length = np.linalg.norm(t, axis=1)
-    t = np.where(length[:, None] > _ALIGNED, t / np.maximum(length, 1e-300)[:, None], t1)
-    b = np.cross(d, t)
-    sigma = np.minimum(length * (0.5 * s * s) / np.maximum(nd, 0.05), s)[:, None]
-    centre = mu * d + sigma * t
-    nodes = (centre + s / np.sqrt(2.0) * b, centre - s / np.sqrt(2.0) * b)
-    return tuple(l / np.linalg.norm(l, axis=1, keepdims=True) for l in nodes)
+    tau = np.linalg.norm(t, axis=1)
+    t = np.where(tau[:, None] > _ALIGNED, t / np.maximum(tau, 1e-300)[:, None], t1)
+    sigma = np.minimum(tau * (0.5 * s * s) / np.maximum(nd, 0.05), s)[:, None]
+    return s, mu * d + sigma * t, t, tau
+
+
+def disc_directions(direction: np.ndarray, angle: float, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The two unit node directions ``(N, 3)`` each of a disc light seen from surfaces of normals ``n (N, 3)``."""
+    d = np.asarray(direction, dtype=np.float64).reshape(3)
+    d = d / np.linalg.norm(d)
+    s, centre, t, _ = _disc_frame(d, angle, n)
+    offset = CHORD * s / np.sqrt(2.0) * np.cross(d, t)
+    return tuple(l / np.linalg.norm(l, axis=1, keepdims=True) for l in (centre + offset, centre - offset))
+
+
+def disc_cosines(direction: np.ndarray, angle: float, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The two ``n.l`` values ``nu_+-`` ``(N,)`` at which a disc's visibility is taken (module docstring)."""
+    d = np.asarray(direction, dtype=np.float64).reshape(3)
+    d = d / np.linalg.norm(d)
+    s, centre, _, tau = _disc_frame(d, angle, n)
+    nl = np.sum(n * centre, axis=1) / np.linalg.norm(centre, axis=1)
+    spread = SPREAD * tau * s / np.sqrt(2.0)
+    return np.clip(nl + spread, _COSINE_FLOOR, 1.0), np.clip(nl - spread, _COSINE_FLOOR, 1.0)
+
+
+def _half_terms(l: np.ndarray, n: np.ndarray, v: np.ndarray, alpha: np.ndarray):
+    """``(D(n.h), (1 - l.h)^5, max(n.l, 0))`` ``(N,)`` each of unit light directions ``l (N, 3)``."""
+    h = v + l
+    h /= np.maximum(np.linalg.norm(h, axis=-1, keepdims=True), 1e-300)
+    return ggx_d(np.sum(n * h, axis=-1), alpha), schlick_weight(np.sum(h * l, axis=-1)), np.clip(np.sum(n * l, axis=-1), 0.0, 1.0)
 
 
 def light_terms(lights: np.ndarray, n: np.ndarray, v: np.ndarray, alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -141,19 +175,18 @@ def light_terms(lights: np.ndarray, n: np.ndarray, v: np.ndarray, alpha: np.ndar
         if not np.any(light[:3]):  # a padding row (all zero) of an engine buffer's light block
             continue
         d = light[:3] / np.linalg.norm(light[:3])
-        if light[6] > 0.0:  # a disc: the cosine in closed form, D V (and Schlick's weight) at two nodes
+        if light[6] > 0.0:  # a disc: the cosine in closed form, D (and Schlick's weight) and V at two nodes each
             half = np.radians(light[6]) / 2.0
             omega = 4.0 * np.pi * np.sin(half / 2.0) ** 2
-            scale = clipped_cosine(n @ d, half) / (omega * NODES)
-            nodes, floor = disc_directions(d, light[6], n), _COSINE_FLOOR
+            scale = clipped_cosine(n @ d, half) / (omega * NODES * NODES)
+            terms = [_half_terms(l, n, v, alpha) for l in disc_directions(d, light[6], n)]
+            vis = sum(smith_v(nv, nu, alpha) for nu in disc_cosines(d, light[6], n)) * scale
+            w0 = sum(dd for dd, _, _ in terms) * vis
+            w1 = sum(dd * f for dd, f, _ in terms) * vis
         else:  # a point light: one node, d, with its cosine
-            nodes, floor, scale = [np.broadcast_to(d, n.shape)], 0.0, None
-        for l in nodes:
-            h = v + l
-            h /= np.maximum(np.linalg.norm(h, axis=-1, keepdims=True), 1e-300)
-            nl = np.clip(np.sum(n * l, axis=-1), 0.0, 1.0)
-            w = ggx_d(np.sum(n * h, axis=-1), alpha) * smith_v(nv, np.maximum(nl, floor), alpha)
-            w = w * nl if scale is None else w * scale
-            e0 += w[:, None] * light[3:6]
-            e1 += (w * schlick_weight(np.sum(h * l, axis=-1)))[:, None] * light[3:6]
+            dd, f, nl = _half_terms(np.broadcast_to(d, n.shape), n, v, alpha)
+            w0 = dd * smith_v(nv, nl, alpha) * nl
+            w1 = w0 * f
+        e0 += w0[:, None] * light[3:6]
+        e1 += w1[:, None] * light[3:6]
     return e0, e1

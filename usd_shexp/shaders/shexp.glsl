@@ -28,8 +28,8 @@
 // with, for probe light j (flag bit 2: direction d_j toward the light,
 // power P_j, angular diameter a_j), the GGX BRDF of a directional light,
 // x = D(n.h) V(n.v, n.l) max(n.l, 0), h = normalize(v + l) (GGX D,
-// height-correlated Smith V, alpha the same clamped alpha), summed over the
-// disc's 2 view-oriented nodes l with P_j / 2 each (shexp_disc_light_add); a_j = 0:
+// height-correlated Smith V, alpha the same clamped alpha), for a disc its cosine
+// integrated in closed form and D, V each averaged over 2 nodes (shexp_disc_light_add); a_j = 0:
 // the point light l = d_j with P_j.  Cost: 2 GGX evaluations per disc light
 // (1 per point light) per blended probe per pixel.
 //
@@ -386,7 +386,7 @@ vec3 shexp_sh_sum(ShexpBlend b, uint block, int degree, int first_index, vec3 d,
 //   D = a2 / (pi t^2),  t = (n.h)^2 (a2 - 1) + 1,  a2 = alpha^2
 //   V = 0.5 / (n.l sqrt(nv^2 (1 - a2) + a2) + nv sqrt((n.l)^2 (1 - a2) + a2))
 // cosine < 0: the light's own max(n.l, 0) (a point light or a node: nothing below the horizon);
-// else the given factor (a disc node: the disc's clipped cosine integral, shexp_disc_light_add).
+// else the given factor.
 void shexp_brdf_add(vec3 l, vec3 power, float weight, vec3 n, vec3 v, float nv, float alpha, float cosine,
                     float nl_floor, inout vec3 e0, inout vec3 e1) {
     SHEXP_COUNT_BRDF();
@@ -431,14 +431,32 @@ float shexp_clipped_cosine(float ct, float s2) {
     return max(s2 * (ct * acos_y + z) + atan_minus, 0.0);
 }
 
+// GGX D(n.h) and Schlick's (1 - l.h)^5 of a disc node l (unit), as in shexp_brdf_add; one GGX evaluation.
+vec2 shexp_disc_node(vec3 l, vec3 n, vec3 v, float a2) {
+    SHEXP_COUNT_BRDF();
+    vec3 hv = v + l;
+    vec3 h = hv / max(length(hv), 1e-30);
+    float nh = dot(n, h);
+    float t = nh * nh * (a2 - 1.0) + 1.0;
+    float s = 1.0 - clamp(dot(l, h), 0.0, 1.0);
+    float s2 = s * s;
+    return vec2(1.0, s2 * s2 * s) * (a2 / (SHEXP_PI * t * t));
+}
+
+// Smith's V(n.v, n.l) of shexp_brdf_add at a given n.l.
+float shexp_disc_vis(float nl, float nv, float a2) {
+    return 0.5 / (nl * sqrt(nv * nv * (1.0 - a2) + a2) + nv * sqrt(nl * nl * (1.0 - a2) + a2));
+}
+
 // A disc light of angular diameter angle (degrees) about d: the two-node rule of
 // usd_shexp/model/probe_lights.py; angle 0: the point light d (as stored).  Two GGX evaluations a disc:
-//   t = normalize(n - (n.d) d)  (t1 below when |n - (n.d) d| <= 1e-6),  b = d x t
+//   t = normalize(n - (n.d) d)  (t1 below when tau = |n - (n.d) d| <= 1e-6),  b = d x t
 //   t1 = normalize(cross(d, |d.x| < 0.9 ? +X : +Y))                                  (d normalised)
 //   c = cos(angle / 2),  s^2 = (1 - c)(2 + c) / 3,  mu = sqrt(1 - s^2)
-//   sigma = min(|n - (n.d) d| s^2 / (2 max(n.d, 0.05)), s)
-//   l_+- = normalize(mu d + sigma t +- s / sqrt(2) b)
-//   E0 += P / Omega I sum_+- 1/2 D V(max(n.l, 1e-4)),  Omega = 2 pi (1 - c),  I = shexp_clipped_cosine
+//   sigma = min(tau s^2 / (2 max(n.d, 0.05)), s),  l_c = normalize(mu d + sigma t)
+//   l_+- = normalize(mu d + sigma t +- 0.91 s / sqrt(2) b),  nu_+- = clamp(n.l_c +- 0.8 tau s / sqrt(2), 1e-4, 1)
+//   E0 += P / Omega I [sum_+- 1/2 D(l_+-)] [sum_+- 1/2 V(nu_+-)],  E1 the same with D (1 - l.h)^5,
+//   Omega = 2 pi (1 - c),  I = shexp_clipped_cosine
 // 1 - c = 2 sin^2(angle / 4), so a narrow disc keeps its width in float32.
 void shexp_disc_light_add(vec3 d, vec3 power, float angle, float weight, vec3 n, vec3 v, float nv, float alpha,
                           inout vec3 e0, inout vec3 e1) {
@@ -462,9 +480,14 @@ void shexp_disc_light_add(vec3 d, vec3 power, float angle, float weight, vec3 n,
     float s = sqrt(one_minus_c * (3.0 - one_minus_c) / 3.0);
     float mu = sqrt(max(1.0 - s * s, 0.0));
     float sigma = min(tl * (0.5 * s * s) / max(nd, 0.05), s);
-    vec3 centre = mu * d + sigma * t, offset = (s * 0.7071067811865476) * b;
-    shexp_brdf_add(normalize(centre + offset), power, 0.5 * weight, n, v, nv, alpha, cosine, 1e-4, e0, e1);
-    shexp_brdf_add(normalize(centre - offset), power, 0.5 * weight, n, v, nv, alpha, cosine, 1e-4, e0, e1);
+    vec3 centre = mu * d + sigma * t, offset = (0.91 * s * 0.7071067811865476) * b;
+    float a2 = alpha * alpha;
+    vec2 df = shexp_disc_node(normalize(centre + offset), n, v, a2) + shexp_disc_node(normalize(centre - offset), n, v, a2);
+    float nl = dot(n, centre) / length(centre), spread = 0.8 * tl * s * 0.7071067811865476;
+    float vis = shexp_disc_vis(clamp(nl + spread, 1e-4, 1.0), nv, a2) + shexp_disc_vis(clamp(nl - spread, 1e-4, 1.0), nv, a2);
+    vec2 x = (0.25 * weight * cosine * vis) * df;  // the two nodes' mean D (and D F) times their mean V
+    e0 += x.x * power;
+    e1 += x.y * power;
 }
 
 vec3 shexp_evaluate_blend(ShexpBlend b, vec3 n, vec3 v, float alpha, vec3 f0);
