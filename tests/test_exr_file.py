@@ -101,3 +101,50 @@ def test_a_write_past_a_file_size_limit_fails_at_once_and_leaves_nothing(tmp_pat
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split() == ["OSError", "27"]  # EFBIG
     assert os.listdir(tmp_path) == []  # no capture, no temporary file
+
+
+_WRITE_TO_FULL_DISK = textwrap.dedent("""
+    import errno, os, sys
+    import numpy as np
+    from usd_shexp.baselines.splitsum import SplitSum
+    from usd_shexp.envmap.environment import Environment
+    from usd_shexp.export.dfg_files import write_dfg
+    folder = sys.argv[1]
+    rng = np.random.default_rng(0)
+    with open(os.path.join(folder, "filler"), "wb") as fh:  # fill the disk but a few kB
+        try:
+            fh.write(rng.integers(0, 255, 1 << 20, dtype=np.uint8).tobytes())
+        except OSError:
+            pass
+    env = Environment.from_cube(rng.random((6, 64, 64, 3)).astype(np.float32))
+    chain = SplitSum.from_environment(env, 16, 64)
+    for name, write in (("capture", lambda: env.save(os.path.join(folder, "c.exr"))),
+                        ("chain", lambda: chain.save(os.path.join(folder, "s.exr"))),
+                        ("dfg", lambda: write_dfg(folder))):
+        try:
+            write()
+            print(name, "written")
+        except OSError as exc:
+            print(name, errno.errorcode.get(exc.errno, exc.errno))
+""")
+
+
+def test_every_openexr_write_on_a_full_disk_raises_instead_of_waiting(tmp_path):
+    """A capture, a split-sum chain and the DFG table onto a full tmpfs (root only): each write fails with
+    ENOSPC at once (OpenImageIO's own writer waited forever there) and leaves no file."""
+    if not sys.platform.startswith("linux") or os.geteuid() != 0:
+        pytest.skip("mounting a small tmpfs needs root on Linux")
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(disk)], capture_output=True,
+                             text=True)
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.strip()}")
+    try:
+        proc = subprocess.run([sys.executable, "-c", _WRITE_TO_FULL_DISK, str(disk)], capture_output=True, text=True,
+                              timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        assert proc.stdout.split("\n")[:3] == ["capture ENOSPC", "chain ENOSPC", "dfg ENOSPC"], proc.stdout
+        assert sorted(os.listdir(disk)) == ["filler"]  # nothing half-written, no temporary file
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], check=False)

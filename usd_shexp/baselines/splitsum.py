@@ -30,9 +30,9 @@ import os
 
 import numpy as np
 
-from usd_shexp.envmap import cubemap
+from usd_shexp.envmap import cubemap, exr_file
 from usd_shexp.envmap.image_file import ImageFileError, open_image
-from usd_shexp.atomic_write import atomic_path
+from usd_shexp.atomic_write import write_bytes
 from usd_shexp.model.brdf import dfg_table, ggx_d
 from usd_shexp.envmap.environment import CUBE, Environment
 from usd_shexp.model.probe import broadcast_inputs, reflect_frame
@@ -205,7 +205,7 @@ class SplitSum:
 
     # -- files ------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> None:
-        """Write an OpenEXR cube map (half, tiled) with the chain as its MIP levels.
+        """Write an OpenEXR cube map (half, tiled) with the chain as its MIP levels, atomically.
 
         OpenEXR's MIP pyramid of a ``F x 6F`` image continues below ``1 x 6``
         (``1 x 3``, ``1 x 1``); those trailing levels are box-filtered
@@ -219,12 +219,14 @@ class SplitSum:
             img = images[-1]
             h = max(1, img.shape[0] // 2)
             images.append(img[: 2 * h].reshape(h, 2, img.shape[1], 3).mean(axis=1).astype(np.float32))
-        with atomic_path(path) as tmp:
-            self._write_levels(oiio, path, tmp, images)
+        # made in memory, written by Python: a full disk raises instead of hanging OpenEXR (envmap.exr_file)
+        data = exr_file.in_memory(lambda name: self._write_levels(oiio, path, name, images),
+                                  sum(img.size for img in images) * 2)
+        write_bytes(path, data)
 
     def _write_levels(self, oiio, path: str, tmp: str, images: list) -> None:
         """The MIP chain ``images`` as one tiled half-float EXR at ``tmp`` (errors name ``path``)."""
-        out = oiio.ImageOutput.create(tmp)
+        out = oiio.ImageOutput.create("chain.exr")  # an OpenEXR writer, whatever ``tmp`` is named
         if out is None:
             raise OSError(f"{path}: cannot create an OpenEXR writer: {oiio.geterror()}")
         try:

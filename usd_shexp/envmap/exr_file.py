@@ -34,6 +34,7 @@ from __future__ import annotations
 import errno
 import os
 import tempfile
+from pathlib import Path
 
 import numpy as np
 
@@ -45,14 +46,15 @@ CUBE_TILE = 64
 OVERHEAD = 64 * 1024
 
 
-def _check_size_limit(image: np.ndarray, dtype: str) -> None:
-    """``EFBIG`` now if the process's file-size limit is below what the file may take (module doc)."""
+def _check_size_limit(pixel_bytes: int) -> None:
+    """``EFBIG`` now if the process's file-size limit is below what a file of ``pixel_bytes`` raw pixel bytes
+    may take (module doc)."""
     try:
         import resource
     except ImportError:  # not POSIX: no such limit
         return
     soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
-    largest = image.size * (2 if dtype == "half" else 4) + OVERHEAD
+    largest = pixel_bytes + OVERHEAD
     if soft != resource.RLIM_INFINITY and soft < largest:
         raise OSError(errno.EFBIG, f"the file-size limit ({soft} bytes) is below what this OpenEXR file may "
                                    f"take ({largest} bytes)")
@@ -93,17 +95,28 @@ def encode(image: np.ndarray, dtype: str = "half", envmap: str | None = None) ->
     if envmap is not None and envmap not in TEXTURE_FORMATS:
         raise ValueError(f"envmap must be one of {sorted(TEXTURE_FORMATS)} or None, got {envmap!r}")
     pixels = np.ascontiguousarray(image, dtype=np.float32)
-    _check_size_limit(pixels, dtype)
+    _check_size_limit(pixels.size * (2 if dtype == "half" else 4))
     spec = _spec(oiio, image.shape[1], image.shape[0], dtype, envmap)
+    return in_memory(lambda name: _write(oiio, name, pixels, spec))
+
+
+def in_memory(write, largest: int | None = None) -> bytes:
+    """The bytes ``write(name)`` writes into the file ``name``, an anonymous in-memory file (module doc).
+
+    For any OpenImageIO writer (a MIP chain, a two-channel table): the caller writes the bytes to disk
+    with :func:`usd_shexp.atomic_write.write_bytes`.  ``largest``: the file's largest size in bytes,
+    checked against the file-size limit first (None: not checked).
+    """
+    if largest is not None:
+        _check_size_limit(largest)
     if hasattr(os, "memfd_create"):
         fd = os.memfd_create("usd-shexp.exr")
         name = f"/proc/self/fd/{fd}"
     else:
         fd, name = tempfile.mkstemp(suffix=".exr")
     try:
-        _write(oiio, name, pixels, spec)
-        size = os.fstat(fd).st_size
-        data = os.pread(fd, size, 0) if hasattr(os, "pread") else open(name, "rb").read()
+        write(name)
+        data = os.pread(fd, os.fstat(fd).st_size, 0) if hasattr(os, "pread") else Path(name).read_bytes()
     finally:
         os.close(fd)
         if not hasattr(os, "memfd_create"):
@@ -112,5 +125,4 @@ def encode(image: np.ndarray, dtype: str = "half", envmap: str | None = None) ->
         raise OSError("cannot make an OpenEXR file: OpenImageIO wrote nothing")
     return data
 
-
-__all__ = ["encode", "TEXTURE_FORMATS", "CUBE_TILE"]
+__all__ = ["encode", "in_memory", "TEXTURE_FORMATS", "CUBE_TILE"]

@@ -22,6 +22,8 @@ import os
 
 import numpy as np
 
+from usd_shexp.atomic_write import write_bytes
+from usd_shexp.envmap import exr_file
 from usd_shexp.model.brdf import dfg_table
 
 RAW_NAME = "dfg.f32"
@@ -41,20 +43,24 @@ def write_dfg(folder: str) -> dict:
 
     texels = dfg_texels()
     size = texels.shape[0]
-    with open(os.path.join(folder, RAW_NAME), "wb") as fh:
-        fh.write(texels.astype("<f4").tobytes())
+    write_bytes(os.path.join(folder, RAW_NAME), texels.astype("<f4").tobytes())
     spec = oiio.ImageSpec(size, size, 2, oiio.FLOAT)
     spec.channelnames = ("R", "G")
     spec.attribute("compression", "zip")
     spec.attribute("DateTime", "")  # no time stamp: same table, same bytes
     path = os.path.join(folder, EXR_NAME)
-    out = oiio.ImageOutput.create(path)
-    if out is None or not out.open(path, spec):
-        raise OSError(f"{path}: cannot write image: {oiio.geterror()}")
-    ok = out.write_image(texels)
-    out.close()
-    if not ok:
-        raise OSError(f"{path}: failed writing image: {oiio.geterror()}")
+
+    def write(name: str) -> None:
+        out = oiio.ImageOutput.create(path)
+        if out is None or not out.open(name, spec):
+            raise OSError(f"{path}: cannot write image: {oiio.geterror()}")
+        ok = out.write_image(texels)
+        ok = out.close() and ok
+        if not ok:
+            raise OSError(f"{path}: failed writing image: {oiio.geterror()}")
+
+    # made in memory, written by Python: a full disk raises instead of hanging OpenEXR (envmap.exr_file)
+    write_bytes(path, exr_file.in_memory(write, texels.nbytes))
     return {
         "raw": RAW_NAME,
         "exr": EXR_NAME,
