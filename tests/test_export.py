@@ -387,8 +387,11 @@ def test_alpha_term_and_version_errors():
     data = bytearray(pack_probes(alpha_probes(rng, (1,)), np.zeros((1, 3)), np.ones(1)))
     with pytest.raises(ValueError, match="truncated"):
         unpack_records(bytes(data[:-4]))
-    data[8:12] = struct.pack("<I", 3)
-    with pytest.raises(ValueError, match="version 3"):
+    data[8:12] = struct.pack("<I", 3)  # version 3 without its shared-lights flag
+    with pytest.raises(ValueError, match="disagree with the version-3 header"):
+        unpack_records(bytes(data))
+    data[8:12] = struct.pack("<I", 4)
+    with pytest.raises(ValueError, match="version 4"):
         unpack_records(bytes(data))
 
 
@@ -446,7 +449,7 @@ def test_export_carries_probe_lights(tmp_path):
     write_probe(probes["/A"], stage.GetPrimAtPath("/A"))
     stage.GetRootLayer().Save()
     assert all(read_probe(stage.GetPrimAtPath(p)).bit_equal(probe) for p, probe in probes.items())  # lights read back
-    export_stage(str(tmp_path / "lit.usda"), str(tmp_path / "out"), dtype="float16")
+    export_stage(str(tmp_path / "lit.usda"), str(tmp_path / "out"), dtype="float16", shared_lights=False)
     manifest = json.loads((tmp_path / "out" / "probes.json").read_text())
     buf = read_buffer((tmp_path / "out" / "probes.shexp").read_bytes())
     assert manifest["headerBytes"] == buf["offset"] == 96 and manifest["lightsPerRecord"] == buf["lights_per_record"] == 2
@@ -457,6 +460,27 @@ def test_export_carries_probe_lights(tmp_path):
         probe = probes[record["prim"]]
         assert buf["lights"][k, :len(probe.lights)].tobytes() == probe.astype("float16").lights.tobytes()
         assert not buf["lights"][k, len(probe.lights):].any()
+    # the default: one shared light table (version 3), read here from the layout of docs/engine.md alone
+    export_stage(str(tmp_path / "lit.usda"), str(tmp_path / "v3"), dtype="float16")
+    data = (tmp_path / "v3" / "probes.shexp").read_bytes()
+    manifest = json.loads((tmp_path / "v3" / "probes.json").read_text())
+    version, count, stride, offset = (struct.unpack_from("<I", data, at)[0] for at in (8, 12, 28, 32))
+    (flags,) = struct.unpack_from("<I", data, 44)
+    rows, light_offset = struct.unpack_from("<2I", data, 64)
+    table_offset, sources = struct.unpack_from("<2I", data, 96)
+    assert (version, offset, rows, flags & 32) == (3, 112, 2, 32) == (manifest["layoutVersion"], manifest["headerBytes"],
+                                                                      manifest["lightsPerRecord"], 32)
+    assert sources == 3 and table_offset == offset + count * stride and len(data) == table_offset + 16 * sources
+    table = np.frombuffer(data, "<f4", 4 * sources, table_offset).reshape(sources, 4)
+    for k, record in enumerate(manifest["records"]):
+        probe = probes[record["prim"]]
+        block = np.frombuffer(data, "<u4", 4 * rows, offset + k * stride + light_offset).reshape(rows, 4)
+        seen = block[block[:, 0] > 0]
+        assert len(seen) == len(probe.lights) and np.all(np.diff(seen[:, 0].astype(int)) > 0)
+        for row in seen:  # each light of the probe: its direction, angle and power as stored (float32 here)
+            light = probe.lights[np.argmax(probe.lights[:, :3] @ table[row[0] - 1, :3])]
+            np.testing.assert_array_equal(table[row[0] - 1], np.r_[light[:3], light[6]].astype(np.float32))
+            np.testing.assert_array_equal(row[1:].view("<f4"), light[3:6].astype(np.float32))
 
 
 def test_export_carries_alpha_terms_and_refuses_mixed_degrees(tmp_path):
@@ -467,7 +491,7 @@ def test_export_carries_alpha_terms_and_refuses_mixed_degrees(tmp_path):
     stage.GetRootLayer().Save()
     if not read_probe(stage.GetPrimAtPath("/A")).bit_equal(probes[0]):
         pytest.skip("probe_io does not store the alpha terms yet")
-    export_stage(str(tmp_path / "alpha.usda"), str(tmp_path / "out"), dtype="float32")
+    export_stage(str(tmp_path / "alpha.usda"), str(tmp_path / "out"), dtype="float32", shared_lights=False)
     manifest = json.loads((tmp_path / "out" / "probes.json").read_text())
     assert [manifest[k] for k in ("layoutVersion", "headerBytes", "pAlphaDegrees", "qAlphaDegree")] == [2, 96, [2, 1], 1]
     back = unpack_records((tmp_path / "out" / "probes.shexp").read_bytes())  # float32: bit-exact

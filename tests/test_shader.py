@@ -38,6 +38,7 @@ from usd_shexp.export.probe_buffer import (  # noqa: E402
     light_rows,
     pack_probes,
     pack_records,
+    unpack_records,
 )
 from usd_shexp.export.probe_buffer import probe_coefficients  # noqa: E402
 from usd_shexp.model.probe import ShExpProbe  # noqa: E402
@@ -451,6 +452,10 @@ def test_shipped_sample_exports_and_decodes(gl, tmp_path):
         sets = sample_sets(probes, samples=512)
         got = gpu_evaluate(gl, (bundle / "probes.shexp").read_bytes(), sets)
         report(f"shipped sample, {dtype}", relative_error(got, numpy_evaluate(probes, sets)))
-        err = relative_error(got, numpy_evaluate([p.astype(dtype) for p in probes], sets))  # float16: lights too
+        # the probes rounded to dtype with the lights as stored: version 3's shared sources (float32)
+        stored = unpack_records((bundle / "probes.shexp").read_bytes())
+        assert stored.layout.version == manifest["layoutVersion"] == 3
+        rounded = [dataclasses.replace(p.astype(dtype), lights=stored.probe(k).lights) for k, p in enumerate(probes)]
+        err = relative_error(got, numpy_evaluate(rounded, sets))
         report(f"shipped sample, {dtype}, vs the probes rounded to {dtype}", err)
         assert err.max() < FLOAT32_BUDGET

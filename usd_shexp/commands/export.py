@@ -29,6 +29,9 @@ def register(subparsers) -> None:
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder (created if needed)")
     p.add_argument("--dtype", choices=("float16", "float32"), default="float16",
                    help="scalar type of the coefficients (default: float16)")
+    p.add_argument("--per-probe-lights", action="store_true",
+                   help="keep each record's own light rows (layout version 2) instead of one shared light table "
+                   "(version 3: each source drawn once per pixel in a blend; docs/engine.md)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     add_overwrite_option(p)
     p.set_defaults(func=run)
@@ -39,7 +42,8 @@ def run(args) -> int:
 
     try:
         summary = export_stage(args.stage, args.output, dtype=args.dtype,
-                               overwrite_stage_files=args.overwrite_stage_files)
+                               overwrite_stage_files=args.overwrite_stage_files,
+                               shared_lights=not args.per_probe_lights)
     except ExportError as exc:
         raise UsageError(str(exc)) from None
     if args.json:

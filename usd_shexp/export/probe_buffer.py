@@ -72,16 +72,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from usd_shexp.export.light_table import LightTable, decode_table, encode_table
 from usd_shexp.model.p_lobe import NO_LOBE
 from usd_shexp.model.probe import ShExpProbe, alpha_term_counts
 from usd_shexp.model.probe_lights import LIGHT_FLOATS, as_rows
 
 MAGIC = b"SHEXPRB\x00"
-VERSION = 2  # the newest; a buffer without lights and alpha terms is written as version 1
-VERSIONS = (1, 2)
+VERSION = 3  # the newest (shared lights); without them 2, and 1 without lights and alpha terms
+VERSIONS = (1, 2, 3)
 HEADER_BYTES = 64
 LIGHTS_HEADER_BYTES = 80  # version 1 with FLAG_LIGHTS (read only)
 V2_HEADER_BYTES = 96
+V3_HEADER_BYTES = 112  # version 3: bytes 96-99 u32 source table offset, 100-103 u32 source count, 104-111 zero
 RECORD_HEAD_BYTES = 16  # f32 x, y, z, radius
 SCALAR_TYPES = {"float32": 1, "float16": 2}
 FLAG_ATTENUATION = 1 << 0
@@ -89,12 +91,15 @@ FLAG_TAIL = 1 << 1
 FLAG_LIGHTS = 1 << 2
 FLAG_ALPHA_TERMS = 1 << 3
 FLAG_P_LOBE = 1 << 4
+FLAG_SHARED_LIGHTS = 1 << 5  # version 3: the records hold powers of a shared light table (light_table)
 MAX_P_ALPHA_ORDERS = 2
 _HEADER = struct.Struct("<8s7I2fI3fI")
 _V2_HEADER = struct.Struct("<5I4e4x")
+_V3_HEADER = struct.Struct("<2I8x")
 assert _HEADER.size == HEADER_BYTES and _HEADER.size + _V2_HEADER.size == V2_HEADER_BYTES
 #: bytes of one light row: version 1 (6 float32), version 2 by scalar type
-_ROW_BYTES = {(1, "float32"): 24, (1, "float16"): 24, (2, "float32"): 28, (2, "float16"): 20}
+_ROW_BYTES = {(1, "float32"): 24, (1, "float16"): 24, (2, "float32"): 28, (2, "float16"): 20, (3, "float32"): 16,
+              (3, "float16"): 16}
 
 
 @dataclass(frozen=True)
@@ -104,8 +109,10 @@ class BufferLayout:
     ``t_degree``: -1 when the probes carry no tail block.  ``lights``: light
     rows per record (0: no light block, the flag clear).  ``p_alpha_degrees``
     ``(L1[, L2])`` and ``q_alpha_degree`` (-1: none) as on `ShExpProbe`.
-    ``version``: 0 (the default) picks the writer's: 1 without lights and
-    alpha terms, else 2; 1 with lights is the older light layout (6-float rows).
+    ``version``: 0 (the default) picks the writer's: 3 with ``shared_lights``
+    (``lights``: source rows a record, the most any record sees), else 1
+    without lights and alpha terms, else 2; 1 with lights is the older light
+    layout (6-float rows).
     """
 
     p_degree: int
@@ -119,6 +126,7 @@ class BufferLayout:
     q_alpha_degree: int = -1
     version: int = 0
     p_lobe: tuple[float, float, float, float] = NO_LOBE
+    shared_lights: bool = False
 
     def __post_init__(self):
         if self.dtype not in SCALAR_TYPES:
@@ -133,10 +141,12 @@ class BufferLayout:
         object.__setattr__(self, "q_alpha_degree", int(self.q_alpha_degree) if self.q_alpha_degree >= 1 else -1)
         object.__setattr__(self, "p_lobe", tuple(float(c) for c in self.p_lobe))
         if self.version == 0:
-            object.__setattr__(self, "version", 2 if self.lights or self.has_alpha_terms or self.has_lobe else 1)
-        if self.version not in VERSIONS or (self.version == 1 and (self.has_alpha_terms or self.has_lobe)):
+            object.__setattr__(self, "version", 3 if self.shared_lights else
+                               2 if self.lights or self.has_alpha_terms or self.has_lobe else 1)
+        if self.version not in VERSIONS or (self.version == 1 and (self.has_alpha_terms or self.has_lobe)) or (
+                (self.version == 3) != (self.shared_lights and self.lights > 0)):
             raise ValueError(f"probe buffer version {self.version} cannot hold this layout (versions {VERSIONS}; "
-                             "alpha terms need version 2, and so does P's lobe)")
+                             "alpha terms need version 2, and so does P's lobe; shared lights are version 3)")
 
     @property
     def has_alpha_terms(self) -> bool:
@@ -155,7 +165,8 @@ class BufferLayout:
 
     @property
     def row_bytes(self) -> int:
-        """Bytes of one light row: 28 (float32), 20 (float16), 24 in the version-1 light layout."""
+        """Bytes of one light row: 28 (float32), 20 (float16), 24 in the version-1 light layout, 16 in version
+        3 (u32 source index + 1, f32 RGB power)."""
         return _ROW_BYTES[(self.version, self.dtype)]
 
     @property
@@ -174,18 +185,20 @@ class BufferLayout:
 
     @property
     def header_bytes(self) -> int:
-        """The first-record offset: 64 (version 1; 80 in its light layout) or 96 (version 2)."""
-        if self.version == 2:
-            return V2_HEADER_BYTES
+        """The first-record offset: 64 (version 1; 80 in its light layout), 96 (version 2) or 112 (version 3)."""
+        if self.version >= 2:
+            return V2_HEADER_BYTES if self.version == 2 else V3_HEADER_BYTES
         return LIGHTS_HEADER_BYTES if self.lights else HEADER_BYTES
 
     @property
     def flags(self) -> int:
         return (FLAG_ATTENUATION | (FLAG_TAIL if self.t_degree >= 0 else 0) | (FLAG_LIGHTS if self.lights else 0)
-                | (FLAG_ALPHA_TERMS if self.has_alpha_terms else 0) | (FLAG_P_LOBE if self.has_lobe else 0))
+                | (FLAG_ALPHA_TERMS if self.has_alpha_terms else 0) | (FLAG_P_LOBE if self.has_lobe else 0)
+                | (FLAG_SHARED_LIGHTS if self.version == 3 else 0))
 
-    def header(self, count: int) -> bytes:
-        """The header bytes (:attr:`header_bytes` of them) for ``count`` records."""
+    def header(self, count: int, sources: int = 0) -> bytes:
+        """The header bytes (:attr:`header_bytes` of them) for ``count`` records (and ``sources`` shared
+        lights in version 3, their table after the records)."""
         head = _HEADER.pack(
             MAGIC, self.version, count, self.p_degree, self.q_degree, SCALAR_TYPES[self.dtype], self.stride,
             self.header_bytes, *self.alpha_range, self.flags, *self.attenuation, max(self.t_degree, 0),
@@ -193,8 +206,9 @@ class BufferLayout:
         if self.version == 1:
             return head + (struct.pack("<2I8x", self.lights, self.light_offset) if self.lights else b"")
         orders = [d + 1 for d in self.p_alpha_degrees] + [0] * (MAX_P_ALPHA_ORDERS - len(self.p_alpha_degrees))
-        return head + _V2_HEADER.pack(self.lights, self.light_offset if self.lights else 0, *orders,
-                                      max(self.q_alpha_degree, 0), *(self.p_lobe if self.has_lobe else (0.0,) * 4))
+        head += _V2_HEADER.pack(self.lights, self.light_offset if self.lights else 0, *orders,
+                                max(self.q_alpha_degree, 0), *(self.p_lobe if self.has_lobe else (0.0,) * 4))
+        return head + (_V3_HEADER.pack(self.header_bytes + count * self.stride, sources) if self.version == 3 else b"")
 
 
 def probe_coefficients(probe) -> np.ndarray:
@@ -215,10 +229,11 @@ def light_rows(probes) -> np.ndarray:
     return out
 
 
-def layout_of(probe, dtype: str = "float16", lights: int = 0) -> BufferLayout:
+def layout_of(probe, dtype: str = "float16", lights: int = 0, shared: bool = False) -> BufferLayout:
     """The layout a buffer of probes like ``probe`` uses (old models: c = 0.5, no tail, no alpha terms).
 
-    ``lights``: light rows per record (the most any probe of the buffer has).
+    ``lights``: light rows per record (the most any probe of the buffer has); ``shared``: version 3, the
+    records holding ``lights`` rows of a shared light table.
     Raises ``ValueError`` for more than two P alpha-term orders.
     """
     return BufferLayout(
@@ -232,6 +247,7 @@ def layout_of(probe, dtype: str = "float16", lights: int = 0) -> BufferLayout:
         p_alpha_degrees=tuple(getattr(probe, "p_alpha_degrees", ())),
         q_alpha_degree=int(getattr(probe, "q_alpha_degree", -1)),
         p_lobe=tuple(getattr(probe, "p_lobe", NO_LOBE)),
+        shared_lights=bool(shared and lights),
     )
 
 
@@ -271,14 +287,18 @@ def pack_records(layout: BufferLayout, positions: np.ndarray, radii: np.ndarray,
     radii (stage units); ``coefficients``: ``(K, triplets, 3)`` float32
     (:func:`probe_coefficients`); ``lights``: ``(K, layout.lights, 7)``
     float32 in probe order ``[d, P, angle]`` (:func:`light_rows`), or None
-    when ``layout.lights`` is 0.
+    when ``layout.lights`` is 0; version 3: a
+    :class:`~usd_shexp.export.light_table.LightTable` with ``layout.lights`` slots.
     """
     positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     count = positions.shape[0]
     coefficients = np.asarray(coefficients, dtype=np.float32).reshape(count, -1, 3)
     if coefficients.shape[1] != layout.triplets:
         raise ValueError(f"records need {layout.triplets} RGB coefficients each, got {coefficients.shape[1]}")
-    lights = np.zeros((count, 0, LIGHT_FLOATS)) if lights is None else np.asarray(lights)
+    table = lights if isinstance(lights, LightTable) else None
+    if (table is not None) != (layout.version == 3) or (table is not None and table.slots != layout.lights):
+        raise ValueError("a version-3 layout takes a LightTable of as many slots as its lights, other versions rows")
+    lights = np.zeros((count, 0, LIGHT_FLOATS)) if lights is None else table.rows() if table else np.asarray(lights)
     if lights.shape != (count, layout.lights, LIGHT_FLOATS):
         raise ValueError(f"records need lights of shape {(count, layout.lights, LIGHT_FLOATS)}, got {lights.shape}")
     head = np.zeros((count, 4), dtype="<f4")
@@ -294,8 +314,12 @@ def pack_records(layout: BufferLayout, positions: np.ndarray, radii: np.ndarray,
     records = np.zeros((count, layout.stride), dtype=np.uint8)
     records[:, :RECORD_HEAD_BYTES] = head.view(np.uint8).reshape(count, RECORD_HEAD_BYTES)
     records[:, RECORD_HEAD_BYTES:RECORD_HEAD_BYTES + body.shape[1] * body.itemsize] = body.view(np.uint8).reshape(count, -1)
+    start = layout.light_offset
+    if table is not None:
+        block, sources = encode_table(table)
+        records[:, start:start + block.shape[1]] = block
+        return layout.header(count, len(table.sources)) + records.tobytes() + sources
     if layout.lights and count:
-        start = layout.light_offset
         records[:, start:start + layout.row_bytes * layout.lights] = _encode_lights(layout, lights)
     return layout.header(count) + records.tobytes()
 
@@ -322,7 +346,9 @@ class Records:
     ``positions (K, 3)`` and ``radii (K,)`` float32; ``coefficients
     (K, triplets, 3)`` float32 (float16 values widened exactly; P, Q, t, the
     alpha terms); ``lights (K, L, 7)`` float32 in probe order ``[d, P,
-    angle]``, rows of zeros where a probe has fewer (angle 0 in version 1).
+    angle]``, rows of zeros where a probe has fewer (angle 0 in version 1;
+    version 3: slot j as its shared source with the record's power, ``table``
+    the shared lights).
     """
 
     layout: BufferLayout
@@ -330,6 +356,7 @@ class Records:
     radii: np.ndarray
     coefficients: np.ndarray
     lights: np.ndarray
+    table: LightTable | None = None
 
     def probe(self, k: int) -> ShExpProbe:
         """Record ``k`` as a `ShExpProbe` (the buffer's values; padding light rows dropped)."""
@@ -355,11 +382,11 @@ def _read_layout(data: bytes) -> tuple[BufferLayout, int, int, int]:
     if version not in VERSIONS or scalar not in SCALAR_TYPES.values():
         raise ValueError(f"unsupported probe buffer: version {version} (this reader knows {VERSIONS}), "
                          f"scalar type {scalar}")
-    size = V2_HEADER_BYTES if version == 2 else LIGHTS_HEADER_BYTES if flags & FLAG_LIGHTS else HEADER_BYTES
+    size = {2: V2_HEADER_BYTES, 3: V3_HEADER_BYTES}.get(version, LIGHTS_HEADER_BYTES if flags & FLAG_LIGHTS else HEADER_BYTES)
     if len(data) < size:
         raise ValueError(f"probe buffer truncated: {len(data)} bytes, its version-{version} header needs {size}")
     lights, light_offset, p_orders, q_alpha, p_lobe = 0, 0, (), -1, NO_LOBE
-    if version == 2:
+    if version >= 2:
         lights, light_offset, order1, order2, q_alpha, *lobe = _V2_HEADER.unpack_from(data, HEADER_BYTES)
         p_lobe = tuple(lobe) if flags & FLAG_P_LOBE else NO_LOBE
         p_orders = tuple(d - 1 for d in (order1, order2) if d)
@@ -367,12 +394,13 @@ def _read_layout(data: bytes) -> tuple[BufferLayout, int, int, int]:
             raise ValueError("probe buffer: the alpha-terms flag and the alpha-term degrees disagree")
     elif flags & FLAG_LIGHTS:
         lights, light_offset = struct.unpack_from("<2I", data, HEADER_BYTES)
-    if bool(flags & FLAG_LIGHTS) != bool(lights) or flags & (FLAG_ALPHA_TERMS | FLAG_P_LOBE) and version == 1:
+    if bool(flags & FLAG_LIGHTS) != bool(lights) or flags & (FLAG_ALPHA_TERMS | FLAG_P_LOBE) and version == 1 or (
+            bool(flags & FLAG_SHARED_LIGHTS) != (version == 3)):
         raise ValueError(f"probe buffer: flags {flags:#x} disagree with the version-{version} header")
     dtype = {code: name for name, code in SCALAR_TYPES.items()}[scalar]
     layout = BufferLayout(lp, lq, lt if flags & FLAG_TAIL else -1, alpha_range,
                           attenuation if flags & FLAG_ATTENUATION else (0.5, 0.5, 0.5), dtype, lights, p_orders,
-                          q_alpha if q_alpha else -1, version, p_lobe)
+                          q_alpha if q_alpha else -1, version, p_lobe, version == 3)
     if lights and light_offset != layout.light_offset:
         raise ValueError("probe buffer: the light block offset does not follow the coefficients")
     if stride < layout.stride or offset < size or len(data) < offset + count * stride:
@@ -382,7 +410,7 @@ def _read_layout(data: bytes) -> tuple[BufferLayout, int, int, int]:
 
 
 def unpack_records(data: bytes) -> Records:
-    """Read a ``probes.shexp`` buffer of version 1 (with or without the older light rows) or 2;
+    """Read a ``probes.shexp`` buffer of version 1 (with or without the older light rows), 2 or 3;
     ``ValueError`` when it is not one or of an unknown version."""
     layout, count, stride, offset = _read_layout(data)
     records = np.frombuffer(data, np.uint8, count * stride, offset).reshape(count, stride)
@@ -391,12 +419,19 @@ def unpack_records(data: bytes) -> Records:
     raw = records[:, RECORD_HEAD_BYTES:RECORD_HEAD_BYTES + 3 * layout.triplets * size].copy()
     coefficients = raw.view("<f4" if layout.dtype == "float32" else "<f2").astype(np.float32).reshape(count, -1, 3)
     start = layout.light_offset
+    if layout.version == 3:
+        table_offset, sources = _V3_HEADER.unpack_from(data, V2_HEADER_BYTES)
+        if table_offset < offset + count * stride or len(data) < table_offset + 16 * sources:
+            raise ValueError(f"probe buffer truncated: its light table ({sources} sources at byte {table_offset}) "
+                             f"does not fit in {len(data)} bytes")
+        table = decode_table(records[:, start:start + 16 * layout.lights], data[table_offset:table_offset + 16 * sources])
+        return Records(layout, head[:, :3].copy(), head[:, 3].copy(), coefficients, table.rows(), table)
     lights = _decode_lights(layout, records[:, start:start + layout.row_bytes * layout.lights])
     return Records(layout, head[:, :3].copy(), head[:, 3].copy(), coefficients, lights)
 
 
 __all__ = [
-    "MAGIC", "VERSION", "VERSIONS", "HEADER_BYTES", "LIGHTS_HEADER_BYTES", "V2_HEADER_BYTES", "SCALAR_TYPES",
-    "FLAG_ATTENUATION", "FLAG_TAIL", "FLAG_LIGHTS", "FLAG_ALPHA_TERMS", "FLAG_P_LOBE", "MAX_P_ALPHA_ORDERS", "BufferLayout", "Records",
+    "MAGIC", "VERSION", "VERSIONS", "HEADER_BYTES", "LIGHTS_HEADER_BYTES", "V2_HEADER_BYTES", "V3_HEADER_BYTES",
+    "SCALAR_TYPES", "FLAG_ATTENUATION", "FLAG_TAIL", "FLAG_LIGHTS", "FLAG_ALPHA_TERMS", "FLAG_P_LOBE", "FLAG_SHARED_LIGHTS", "MAX_P_ALPHA_ORDERS", "BufferLayout", "Records",
     "probe_coefficients", "light_rows", "layout_of", "pack_records", "pack_probes", "unpack_records",
 ]

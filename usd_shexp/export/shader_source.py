@@ -191,8 +191,8 @@ def _light_loop(record: str, weight: str, indent: str) -> str:
             f"{indent}    shexp_disc_light_add(l, power, angle, {weight}, n, v, nv, alpha, e0, e1);\n{indent}}}")
 
 
-_QUADS = ("// The probe buffer again, as 16-byte words: a record's coefficient block starts 16-aligned (header 64, 80 or\n"
-          "// 96 bytes, record head 16, stride a multiple of 16), so it is read as whole uvec4s.\n"
+_QUADS = ("// The probe buffer again, as 16-byte words: a record's coefficient block starts 16-aligned (header 64, 80,\n"
+          "// 96 or 112 bytes, record head 16, stride a multiple of 16), so it is read as whole uvec4s.\n"
           "layout(std430, binding = SHEXP_PROBE_BINDING) readonly buffer ShexpProbeQuads { uvec4 shexp_quads[]; };\n")
 
 
@@ -222,7 +222,7 @@ def specialised_shader(layout: BufferLayout, point_lights: bool = True) -> str:
             f"// Its model: layout version {layout.version}, {layout.dtype}, Lp {layout.p_degree}, Lq {layout.q_degree}, "
             f"Lt {layout.t_degree}, P alpha degrees {list(layout.p_alpha_degrees)}, Q' {layout.q_alpha_degree},",
             f"// attenuation {list(layout.attenuation)}, P lobe {list(layout.p_lobe)}, alpha range "
-            f"{list(layout.alpha_range)}, {layout.lights} light rows a record, stride {layout.stride} bytes.",
+            f"{list(layout.alpha_range)}, {layout.lights} {'shared-light' if layout.version == 3 else 'light'} rows a record, stride {layout.stride} bytes.",
             "// It decodes buffers of exactly this model; the generic decoder (usd_shexp/shaders/shexp.glsl in the",
             "// package) reads these values from any buffer's header.  Entry points and resources: docs/engine.md.",
             ""]
@@ -236,11 +236,15 @@ def specialised_shader(layout: BufferLayout, point_lights: bool = True) -> str:
     body += _frame(layout)
     body += ["    for (int k = 0; k < b.count; ++k) {", "        uint rec = b.record[k];",
              "        float w = b.weight[k] / total;"] + _probe_sums(layout) + ["    }"]
-    body += _finish(layout, "    for (int k = 0; k < b.count; ++k) {\n" + _light_loop("b.record[k]", "b.weight[k] / total", "        ") + "\n    }")
+    shared = layout.version == 3
+    body += _finish(layout, "    shexp_shared_lights_add(b, 1.0 / total, n, v, nv, alpha, e0, e1);" if shared else
+                    "    for (int k = 0; k < b.count; ++k) {\n" + _light_loop("b.record[k]", "b.weight[k] / total", "        ")
+                    + "\n    }")
     body += ["", "// E for one probe record.", "vec3 shexp_evaluate(uint record, vec3 n, vec3 v, float alpha, vec3 f0) {"]
     body += _frame(layout)
     body += ["    {", "        uint rec = record;", "        float w = 1.0;"] + _probe_sums(layout) + ["    }"]
-    body += _finish(layout, _light_loop("record", "1.0", "    "))
+    body += _finish(layout, "    shexp_record_shared_lights_add(record, 1.0, n, v, nv, alpha, e0, e1);" if shared else
+                    _light_loop("record", "1.0", "    "))
     return "\n".join(head) + "\n" + generic_shader() + "\n" + "\n".join(body) + "\n"
 
 

@@ -1,4 +1,4 @@
-// shexp.glsl: reference decoder for usd-shexp probe buffers (layout versions 1 and 2).
+// shexp.glsl: reference decoder for usd-shexp probe buffers (layout versions 1, 2 and 3).
 //
 // Plain GLSL 4.30 functions; paste or #include them after your own #version
 // line.  The file declares three resources (override the bindings by defining
@@ -31,7 +31,8 @@
 // height-correlated Smith V, alpha the same clamped alpha), summed over the
 // disc's 2 view-oriented nodes l with P_j / 2 each (shexp_disc_light_add); a_j = 0:
 // the point light l = d_j with P_j.  Cost: 2 GGX evaluations per disc light
-// (1 per point light) per blended probe per pixel.
+// (1 per point light) per blended probe per pixel; with shared lights (version 3, flag bit 5) per distinct
+// source of the blend per pixel (shexp_shared_lights_add: each source drawn once, its power blended).
 //
 // Y_i are the real spherical harmonics of usd-shexp (index i = l*l + l + m,
 // polar axis +Z, no Condon-Shortley phase), evaluated by the normalised
@@ -75,6 +76,8 @@ const uint SHEXP_FLAG_TAIL = 2u;         // header bytes 60-63: u32 tail degree;
 const uint SHEXP_FLAG_LIGHTS = 4u;       // header bytes 64-71: u32 lights per record, u32 their offset
 const uint SHEXP_FLAG_ALPHA_TERMS = 8u;  // version 2, header bytes 72-83: P alpha orders 1, 2 (degree + 1), Q' degree
 const uint SHEXP_FLAG_P_LOBE = 16u;      // version 2, header bytes 84-91: f16 kappa, e, beta, f of P's lobe
+const uint SHEXP_FLAG_SHARED_LIGHTS = 32u;  // version 3, header bytes 96-103: u32 source table offset, source count
+const uint SHEXP_NO_SOURCE = 0xffffffffu;
 const float SHEXP_PI = 3.14159265358979;
 const float SHEXP_SQRT2 = 1.4142135623730951;
 const float SHEXP_Y00 = 0.28209479177387814;  // sqrt(1 / (4 pi))
@@ -188,6 +191,23 @@ void shexp_light(uint record, uint j, out vec3 direction, out vec3 power, out fl
         w += v1 ? 3u : 4u;
     }
     power = uintBitsToFloat(uvec3(shexp_words[w], shexp_words[w + 1u], shexp_words[w + 2u]));
+}
+
+// -- shared lights (version 3) -------------------------------------------------------
+// A record's light block holds L rows of 4 words [source index + 1 (0: padding), P_r, P_g, P_b] (float32 power),
+// the sources ascending; the source table (header word 24: its byte offset) rows of 4 float32 [d, angle].
+uint shexp_shared_source(uint record, uint j) {  // the source of row j, SHEXP_NO_SOURCE past the record's
+    if (j >= shexp_light_count()) return SHEXP_NO_SOURCE;
+    uint s = shexp_words[(shexp_first_record() + record * shexp_stride() + shexp_light_offset()) / 4u + 4u * j];
+    return s == 0u ? SHEXP_NO_SOURCE : s - 1u;
+}
+vec3 shexp_shared_power(uint record, uint j) {
+    uint w = (shexp_first_record() + record * shexp_stride() + shexp_light_offset()) / 4u + 4u * j + 1u;
+    return uintBitsToFloat(uvec3(shexp_words[w], shexp_words[w + 1u], shexp_words[w + 2u]));
+}
+vec4 shexp_source(uint s) {  // unit direction toward the light, angular diameter (degrees)
+    uint w = shexp_words[24] / 4u + 4u * s;
+    return uintBitsToFloat(uvec4(shexp_words[w], shexp_words[w + 1u], shexp_words[w + 2u], shexp_words[w + 3u]));
 }
 
 // -- blends: up to SHEXP_MAX_BLEND (record, weight) pairs ---------------------------
@@ -467,6 +487,39 @@ void shexp_disc_light_add(vec3 d, vec3 power, float angle, float weight, vec3 n,
     shexp_brdf_add(normalize(centre - offset), power, 0.5 * weight, n, v, nv, alpha, cosine, 1e-4, e0, e1);
 }
 
+// Shared lights (version 3) of a blend: the records' ascending source lists merged, each source drawn once
+// with power sum_i w_i P_i (the blend's weights: the per-probe linear light blend, per source), times scale.
+void shexp_shared_lights_add(ShexpBlend b, float scale, vec3 n, vec3 v, float nv, float alpha,
+                             inout vec3 e0, inout vec3 e1) {
+    uint cursor[SHEXP_MAX_BLEND], head[SHEXP_MAX_BLEND];
+    for (int i = 0; i < b.count; ++i) { cursor[i] = 0u; head[i] = shexp_shared_source(b.record[i], 0u); }
+    for (uint guard = 0u; guard < uint(b.count) * shexp_light_count(); ++guard) {
+        uint s = SHEXP_NO_SOURCE;
+        for (int i = 0; i < b.count; ++i) s = min(s, head[i]);
+        if (s == SHEXP_NO_SOURCE) break;
+        vec3 power = vec3(0.0);
+        for (int i = 0; i < b.count; ++i) {
+            if (head[i] != s) continue;
+            power += b.weight[i] * shexp_shared_power(b.record[i], cursor[i]);
+            cursor[i] += 1u;
+            head[i] = shexp_shared_source(b.record[i], cursor[i]);
+        }
+        vec4 src = shexp_source(s);
+        shexp_disc_light_add(src.xyz, power, src.w, scale, n, v, nv, alpha, e0, e1);
+    }
+}
+
+// The shared lights (version 3) of one record, times weight.
+void shexp_record_shared_lights_add(uint record, float weight, vec3 n, vec3 v, float nv, float alpha,
+                                    inout vec3 e0, inout vec3 e1) {
+    for (uint j = 0u; j < shexp_light_count(); ++j) {
+        uint s = shexp_shared_source(record, j);
+        if (s == SHEXP_NO_SOURCE) break;
+        vec4 src = shexp_source(s);
+        shexp_disc_light_add(src.xyz, shexp_shared_power(record, j), src.w, weight, n, v, nv, alpha, e0, e1);
+    }
+}
+
 vec3 shexp_evaluate_blend(ShexpBlend b, vec3 n, vec3 v, float alpha, vec3 f0);
 vec3 shexp_evaluate(uint record, vec3 n, vec3 v, float alpha, vec3 f0);
 
@@ -512,7 +565,8 @@ vec3 shexp_evaluate_blend(ShexpBlend b, vec3 n, vec3 v, float alpha, vec3 f0) {
     vec3 tail = lt >= 0 ? exp(min(shexp_sh_sum(b, np + nq, lt, 0, r, alpha, c.z), vec3(80.0))) : vec3(1.0);
     vec2 ab = shexp_dfg_lookup(nv, alpha);
     vec3 e0 = (ab.x + ab.y) * pq, e1 = ab.y * pq * tail;
-    uint lights = shexp_light_count();
+    uint lights = (shexp_flags() & SHEXP_FLAG_SHARED_LIGHTS) != 0u ? 0u : shexp_light_count();
+    if (lights == 0u && shexp_light_count() > 0u) shexp_shared_lights_add(b, 1.0, n, v, nv, alpha, e0, e1);
     for (int i = 0; i < b.count; ++i) {
         for (uint j = 0u; j < lights; ++j) {
             vec3 l, power;

@@ -27,7 +27,11 @@ Each record carries its probe's disc lights as ``read_probe`` returns them
 (``ShExpProbe.lights``, float32) and its alpha terms; the buffer holds as
 many light rows per record as the probe with the most has
 (:func:`usd_shexp.export.probe_buffer.light_rows`), and it is the version-1
-layout when no probe has lights or alpha terms, version 2 otherwise.
+layout when no probe has lights or alpha terms, version 2 otherwise.  With
+``shared_lights`` (the default) and some probe lit it is version 3: the
+stage's lights clustered into one table of sources
+(:func:`usd_shexp.export.light_table.share_lights`), each record listing the
+sources it sees with its power, so a blend draws each source once.
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ from pxr import Usd, UsdGeom
 
 from usd_shexp.export.dfg_files import EXR_NAME, RAW_NAME, write_dfg
 from usd_shexp.export.influence import AUTHORED, default_radii
+from usd_shexp.export.light_table import share_lights
 from usd_shexp.export.probe_buffer import (
     SCALAR_TYPES,
     layout_of,
@@ -307,10 +312,11 @@ def manifest(stage, stage_path: str, records: list[Record], volumes: list[Volume
 
 
 def export_stage(stage_path: str, output: str, dtype: str = "float16", time=Usd.TimeCode.Default(),
-                 overwrite_stage_files: bool = False) -> ExportSummary:
+                 overwrite_stage_files: bool = False, shared_lights: bool = True) -> ExportSummary:
     """Export the baked probes of the stage at ``stage_path`` into the folder ``output``.
 
-    ``dtype``: ``float16`` or ``float32`` coefficients.  Raises
+    ``dtype``: ``float16`` or ``float32`` coefficients; ``shared_lights``: layout version 3 when some probe
+    has lights (one light table for the stage), else each record its own rows (version 2).  Raises
     :class:`ExportError` for bad input (nothing is written then), for an
     output folder that cannot be written, and for a bundle file that would
     replace a file the stage uses (unless ``overwrite_stage_files``:
@@ -323,7 +329,10 @@ def export_stage(stage_path: str, output: str, dtype: str = "float16", time=Usd.
                   error=ExportError)
     records, volumes = collect_probes(stage, stage_path, time)
     lights = light_rows([r.probe for r in records])  # (K, L, 7) float32, L = the most any probe has
-    layout = layout_of(records[0].probe, dtype, lights=lights.shape[1])
+    if shared_lights and lights.shape[1]:
+        lights = share_lights(lights)  # one table of sources for the stage, each record its list of them
+    rows = lights.slots if hasattr(lights, "slots") else lights.shape[1]
+    layout = layout_of(records[0].probe, dtype, lights=rows, shared=hasattr(lights, "slots"))
     coefficients = np.stack([probe_coefficients(r.probe) for r in records])
     if dtype == "float16":
         over = np.flatnonzero(np.abs(coefficients).reshape(len(records), -1).max(axis=1) > np.finfo(np.float16).max)
@@ -337,7 +346,8 @@ def export_stage(stage_path: str, output: str, dtype: str = "float16", time=Usd.
                 fh.write(data)
             dfg = write_dfg(tmp)
             with open(os.path.join(tmp, SHADER_NAME), "w", encoding="utf-8") as fh:
-                point = bool(np.any((lights[..., 6] == 0) & np.any(lights[..., :3] != 0, axis=-1)))
+                rows = lights.rows() if layout.version == 3 else lights
+                point = bool(np.any((rows[..., 6] == 0) & np.any(rows[..., :3] != 0, axis=-1)))
                 fh.write(specialised_shader(layout, point))  # the decoder of this buffer (its model as constants)
             with open(os.path.join(tmp, MANIFEST_NAME), "w", encoding="utf-8") as fh:
                 json.dump(manifest(stage, stage_path, records, volumes, layout, dfg), fh, indent=1)
