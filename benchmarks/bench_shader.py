@@ -123,8 +123,9 @@ def variants() -> dict[str, dict]:
     return dict(sorted(out.items(), key=lambda kv: (kv[0] == "default", "lights 0" in kv[0], kv[0])))
 
 
-def bake_variant(folder: Path, options: dict, capture_size: int) -> Path:
-    """Bake the courtyard with ``options`` and export it as float16; returns the bundle folder."""
+def bake_variant(folder: Path, options: dict, capture_size: int, per_probe: bool = False) -> Path:
+    """Bake the courtyard with ``options`` and export it as float16; returns the bundle folder (``per_probe``:
+    also exported with each record's own light rows, layout version 2, into the folder ``engine_per_probe``)."""
     from usd_shexp.usd.bake import BakeOptions, bake_stage  # pxr (the bake) only when run
     from usd_shexp.usd.export_stage import export_stage
 
@@ -134,6 +135,8 @@ def bake_variant(folder: Path, options: dict, capture_size: int) -> Path:
     if report.exit_code != 0:
         raise SystemExit(f"bake of the courtyard failed ({options})")
     export_stage(str(layer), str(folder / "engine"), dtype="float16")
+    if per_probe:
+        export_stage(str(layer), str(folder / "engine_per_probe"), dtype="float16", shared_lights=False)
     return folder / "engine"
 
 
@@ -272,7 +275,8 @@ def spirv_instructions(src: str) -> int | None:
 
 
 def data_bytes(layout, probes: int, blended: bool) -> int:
-    """Unique data bytes a pixel reads: coefficients and light rows per probe, 4 DFG texels (RG32F), cells."""
+    """Unique data bytes a pixel reads: coefficients and light rows per probe, 4 DFG texels (RG32F), cells
+    (version 3: the light rows of the records, not the source table's 16 bytes a source drawn)."""
     size = 2 if layout.dtype == "float16" else 4
     per_probe = 3 * layout.triplets * size + layout.lights * layout.row_bytes
     return probes * per_probe + 4 * 8 + (8 * 4 if blended else 0)
@@ -327,6 +331,8 @@ def main(argv=None) -> int:
     ap.add_argument("--variants", default="", help="semicolon-separated subset of the variant names (default: all)")
     ap.add_argument("--generic", help="time this file as the generic decoder (e.g. an older shexp.glsl; default: "
                     "the package's)")
+    ap.add_argument("--per-probe-lights", action="store_true", help="also time each variant exported with per-probe "
+                    "light rows (layout version 2, each blended probe's lights drawn) beside the shared light table")
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
     args = ap.parse_args(argv)
     decoders = [d for d in args.decoders.split(",") if d]
@@ -343,8 +349,11 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench_shader_") as tmp:
         for k, (name, options) in enumerate(chosen.items()):
             folder = Path(tmp) / f"v{k}"
-            bundle = bake_variant(folder, options, args.capture_size)
+            bundle = bake_variant(folder, options, args.capture_size, args.per_probe_lights)
             results[name] = measure(runner, bundle, decoders, args.repeats, generic)
+            if args.per_probe_lights and (folder / "engine_per_probe").is_dir():
+                results[f"{name} (per-probe lights, version 2)"] = measure(runner, folder / "engine_per_probe", decoders,
+                                                                           args.repeats, generic)
     if args.json:
         print(json.dumps(results, indent=1))
     else:

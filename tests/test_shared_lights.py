@@ -85,9 +85,11 @@ def test_share_lights_clusters_one_source_per_light_seen_by_many_probes():
     assert len(share_lights(pair).sources) == 2
     pair[1, 0, :3], pair[:, 0, 6] = SUN, (6.0, 9.0)
     assert len(share_lights(pair).sources) == 2
-    pair[:, 0, 6] = (6.0, 7.0)  # within 25 %: one source of the power-weighted mean diameter
+    pair[:, 0, 6] = (6.0, 7.0)  # 14 % apart: two sources; 8 %: one source of the power-weighted mean diameter
+    assert len(share_lights(pair).sources) == 2
+    pair[:, 0, 6] = (6.0, 6.5)
     merged = share_lights(pair)
-    assert len(merged.sources) == 1 and abs(merged.sources[0, 3] - 6.5) < 1e-6
+    assert len(merged.sources) == 1 and abs(merged.sources[0, 3] - 6.25) < 1e-6
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float16"])

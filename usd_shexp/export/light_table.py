@@ -37,7 +37,7 @@ import numpy as np
 DIRECTION_TOLERANCE_DEG = 1.0
 ANGLE_SHARE = 0.25
 #: ... and their angular diameters within this share of the larger.
-ANGLE_TOLERANCE = 0.25
+ANGLE_TOLERANCE = 0.1
 
 
 @dataclass
