@@ -54,7 +54,7 @@ def bake(scene: str, folder: Path, city_probes: int) -> Path:
     if scene == "city":
         from bench_scale import make_city
 
-        stage, _ = make_city(str(folder), city_probes)
+        stage = make_city(str(folder), city_probes)
     else:
         stage = str(ROOT / "samples" / "courtyard" / "courtyard.usda")
     layer = folder / "baked.usda"
@@ -175,7 +175,7 @@ def main(argv=None) -> int:
     if args.json:
         print(json.dumps(result, indent=1))
         return 0
-    print(f"{args.scene}: {result['probes']} probes, {result['light rows']} light rows -> {result['sources']} sources; "
+    print(f"{args.layer or args.scene}: {result['probes']} probes, {result['light rows']} light rows -> {result['sources']} sources; "
           f"lights drawn per 8-probe blend {result['lights per 8-probe blend']}")
     print("| case | alpha " + " | ".join(str(a) for a in ALPHAS) + " |")
     print("|---|---" + "|---" * len(ALPHAS) + "|")

@@ -471,6 +471,7 @@ def test_export_carries_probe_lights(tmp_path):
     assert (version, offset, rows, flags & 32) == (3, 112, 2, 32) == (manifest["layoutVersion"], manifest["headerBytes"],
                                                                       manifest["lightsPerRecord"], 32)
     assert sources == 3 and table_offset == offset + count * stride and len(data) == table_offset + 16 * sources
+    assert (manifest["lightSources"], manifest["lightTableOffset"]) == (sources, table_offset)
     table = np.frombuffer(data, "<f4", 4 * sources, table_offset).reshape(sources, 4)
     for k, record in enumerate(manifest["records"]):
         probe = probes[record["prim"]]

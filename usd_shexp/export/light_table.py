@@ -34,8 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 
 #: Two lights are one source when their directions are within this (degrees) or ANGLE_SHARE of the diameter ...
-DIRECTION_TOLERANCE_DEG = 1.0
-ANGLE_SHARE = 0.25
+DIRECTION_TOLERANCE_DEG = 0.5
+ANGLE_SHARE = 0.125
 #: ... and their angular diameters within this share of the larger.
 ANGLE_TOLERANCE = 0.1
 

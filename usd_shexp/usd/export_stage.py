@@ -265,8 +265,9 @@ def _assign_radii(stage, where: str, authored: list[Record], time) -> None:
         r.radius, r.radius_source = (given, AUTHORED) if given > 0.0 else (float(radius), source)
 
 
-def manifest(stage, stage_path: str, records: list[Record], volumes: list[Volume], layout, dfg: dict) -> dict:
-    """The ``probes.json`` content (docs/engine.md, "The manifest")."""
+def manifest(stage, stage_path: str, records: list[Record], volumes: list[Volume], layout, dfg: dict,
+             sources: int = 0) -> dict:
+    """The ``probes.json`` content (docs/engine.md, "The manifest"); ``sources``: version 3's shared lights."""
     first = records[0].probe
     offset, vols = 0, []
     for v in volumes:
@@ -286,6 +287,8 @@ def manifest(stage, stage_path: str, records: list[Record], volumes: list[Volume
         "recordStride": layout.stride,
         "lightsPerRecord": layout.lights,
         "lightOffset": layout.light_offset if layout.lights else None,
+        "lightSources": sources if layout.version == 3 else None,
+        "lightTableOffset": layout.header_bytes + len(records) * layout.stride if layout.version == 3 else None,
         "probeCount": len(records),
         "pDegree": layout.p_degree,
         "qDegree": layout.q_degree,
@@ -350,7 +353,8 @@ def export_stage(stage_path: str, output: str, dtype: str = "float16", time=Usd.
                 point = bool(np.any((rows[..., 6] == 0) & np.any(rows[..., :3] != 0, axis=-1)))
                 fh.write(specialised_shader(layout, point))  # the decoder of this buffer (its model as constants)
             with open(os.path.join(tmp, MANIFEST_NAME), "w", encoding="utf-8") as fh:
-                json.dump(manifest(stage, stage_path, records, volumes, layout, dfg), fh, indent=1)
+                sources = len(lights.sources) if layout.version == 3 else 0
+                json.dump(manifest(stage, stage_path, records, volumes, layout, dfg, sources), fh, indent=1)
                 fh.write("\n")
             files = sorted(os.listdir(tmp))
     except OSError as exc:
