@@ -1,4 +1,10 @@
-"""The engine probe buffer ``probes.shexp``: layout versions 1 and 2 (docs/engine.md).
+"""The engine probe buffer ``probes.shexp``: layout versions 1, 2 and 3 (docs/engine.md).
+
+Version 3 (``FLAG_SHARED_LIGHTS``; a 112-byte header whose bytes 96-103 are
+the u32 byte offset and count S of the light table after the records) is
+version 2 with the light rows replaced by rows of 4 words ``[u32 source
+index + 1 (0: padding), f32 P_r, P_g, P_b]``, ascending, and the table's S
+rows of 4 float32 ``[d_x, d_y, d_z, angle]`` (:mod:`usd_shexp.export.light_table`).
 
 Little-endian throughout.  A header of 64 bytes (version 1) or 96 bytes
 (version 2), then one fixed-size record per probe at ``offset + k * stride``::
