@@ -489,22 +489,32 @@ void shexp_disc_light_add(vec3 d, vec3 power, float angle, float weight, vec3 n,
 
 // Shared lights (version 3) of a blend: the records' ascending source lists merged, each source drawn once
 // with power sum_i w_i P_i (the blend's weights: the per-probe linear light blend, per source), times scale.
+// (The rows are read by word address: base[i] is record i's light block, words 4 j .. 4 j + 3 its row j.)
 void shexp_shared_lights_add(ShexpBlend b, float scale, vec3 n, vec3 v, float nv, float alpha,
                              inout vec3 e0, inout vec3 e1) {
-    uint cursor[SHEXP_MAX_BLEND], head[SHEXP_MAX_BLEND];
-    for (int i = 0; i < b.count; ++i) { cursor[i] = 0u; head[i] = shexp_shared_source(b.record[i], 0u); }
-    for (uint guard = 0u; guard < uint(b.count) * shexp_light_count(); ++guard) {
+    uint base[SHEXP_MAX_BLEND], head[SHEXP_MAX_BLEND], end[SHEXP_MAX_BLEND];
+    uint rows = shexp_light_count(), table = shexp_words[24] / 4u;
+    for (int i = 0; i < b.count; ++i) {
+        base[i] = (shexp_first_record() + b.record[i] * shexp_stride() + shexp_light_offset()) / 4u;
+        end[i] = base[i] + 4u * rows;
+        uint s = shexp_words[base[i]];
+        head[i] = s == 0u ? SHEXP_NO_SOURCE : s - 1u;
+    }
+    for (uint guard = 0u; guard < uint(b.count) * rows; ++guard) {
         uint s = SHEXP_NO_SOURCE;
         for (int i = 0; i < b.count; ++i) s = min(s, head[i]);
         if (s == SHEXP_NO_SOURCE) break;
         vec3 power = vec3(0.0);
         for (int i = 0; i < b.count; ++i) {
             if (head[i] != s) continue;
-            power += b.weight[i] * shexp_shared_power(b.record[i], cursor[i]);
-            cursor[i] += 1u;
-            head[i] = shexp_shared_source(b.record[i], cursor[i]);
+            uint w = base[i];
+            power += b.weight[i] * uintBitsToFloat(uvec3(shexp_words[w + 1u], shexp_words[w + 2u], shexp_words[w + 3u]));
+            base[i] = w + 4u;
+            uint next = base[i] < end[i] ? shexp_words[base[i]] : 0u;
+            head[i] = next == 0u ? SHEXP_NO_SOURCE : next - 1u;
         }
-        vec4 src = shexp_source(s);
+        uint t = table + 4u * s;
+        vec4 src = uintBitsToFloat(uvec4(shexp_words[t], shexp_words[t + 1u], shexp_words[t + 2u], shexp_words[t + 3u]));
         shexp_disc_light_add(src.xyz, power, src.w, scale, n, v, nv, alpha, e0, e1);
     }
 }
@@ -512,11 +522,14 @@ void shexp_shared_lights_add(ShexpBlend b, float scale, vec3 n, vec3 v, float nv
 // The shared lights (version 3) of one record, times weight.
 void shexp_record_shared_lights_add(uint record, float weight, vec3 n, vec3 v, float nv, float alpha,
                                     inout vec3 e0, inout vec3 e1) {
-    for (uint j = 0u; j < shexp_light_count(); ++j) {
-        uint s = shexp_shared_source(record, j);
-        if (s == SHEXP_NO_SOURCE) break;
-        vec4 src = shexp_source(s);
-        shexp_disc_light_add(src.xyz, shexp_shared_power(record, j), src.w, weight, n, v, nv, alpha, e0, e1);
+    uint w = (shexp_first_record() + record * shexp_stride() + shexp_light_offset()) / 4u, table = shexp_words[24] / 4u;
+    for (uint j = 0u; j < shexp_light_count(); ++j, w += 4u) {
+        uint s = shexp_words[w];
+        if (s == 0u) break;  // padding: the rows after it are zero too
+        uint t = table + 4u * (s - 1u);
+        vec4 src = uintBitsToFloat(uvec4(shexp_words[t], shexp_words[t + 1u], shexp_words[t + 2u], shexp_words[t + 3u]));
+        vec3 power = uintBitsToFloat(uvec3(shexp_words[w + 1u], shexp_words[w + 2u], shexp_words[w + 3u]));
+        shexp_disc_light_add(src.xyz, power, src.w, weight, n, v, nv, alpha, e0, e1);
     }
 }
 
