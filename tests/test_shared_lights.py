@@ -13,14 +13,15 @@ per-probe light blend of layout version 2; the cost hooks
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
 
-from engine_fixtures import random_lights, random_probe
+from engine_fixtures import probe_stage, random_lights, random_probe
 from test_shader import (  # noqa: F401  (gl: the module's GL context fixture)
-    EVALUATE_MAIN, FLOAT32_BUDGET, gl, gpu_evaluate, light_views, numpy_evaluate, random_inputs, relative_error, report, run_shader,
-    sample_sets,
+    BLEND_MAIN, EVALUATE_MAIN, FLOAT32_BUDGET, gl, gpu_evaluate, light_views, numpy_evaluate, random_inputs,
+    reference_weights, relative_error, report, run_shader, sample_sets,
 )
 from usd_shexp.export.light_table import share_lights
 from usd_shexp.export.probe_buffer import (
@@ -28,6 +29,7 @@ from usd_shexp.export.probe_buffer import (
 )
 from usd_shexp.export.shader_source import generic_shader, specialised_shader
 from usd_shexp.model.probe_lights import light_terms
+from usd_shexp.usd.export_stage import export_stage
 
 SUN = np.array([0.45, 0.6, 0.66]) / np.linalg.norm([0.45, 0.6, 0.66])
 COUNTERS = ("uint count_brdf = 0u, count_light = 0u;\n#define SHEXP_COUNT_BRDF() count_brdf += 1u\n"
@@ -171,3 +173,51 @@ def test_an_8_probe_blend_draws_each_source_once_at_two_ggx_a_light(gl):
         old = blend8(gl, separate, decoder if name == "generic" else specialised_shader(old_layout, False),
                      n, v, alpha, f0, weights, counts=True)
         assert old[:, 0].max() == rows_drawn > sources  # version 2: the sun drawn 8 times
+
+
+def test_blends_of_authored_and_volume_probes_draw_the_stage_table(gl, tmp_path):
+    """``shexp_blend_at`` (authored probes by influence, the volume filling in) over a version-3 buffer: both
+    decoders equal the numpy blend (blended coefficients; each source of the stage's table at its blended
+    power, which is each probe's decoded lights with its weight) at off-grid points."""
+    probe_stage(str(tmp_path / "scene.usda"), seed=3)
+    export_stage(str(tmp_path / "scene.usda"), str(tmp_path / "out"), dtype="float32")
+    manifest = json.loads((tmp_path / "out" / "probes.json").read_text())
+    read = unpack_records((tmp_path / "out" / "probes.shexp").read_bytes())
+    count = len(read.positions)
+    rng = np.random.default_rng(17)
+    lights = np.zeros((count, 3, 7), np.float32)
+    sun = np.r_[SUN, 30.0, 28.0, 25.0, 6.4]
+    for k in range(count):  # the sun in every other record (power varying), 0 to 2 lights of its own
+        own = random_lights(rng, k % 3, angle=(1.0, 12.0))
+        rows = ([sun * np.r_[1, 1, 1, rng.uniform(0.5, 1.5, 3), 1]] if k % 2 else []) + list(own)
+        lights[k, :len(rows)] = np.reshape(rows, (-1, 7))
+    table = share_lights(lights)
+    layout = layout_of(read.probe(0), "float32", table.slots, shared=True)
+    buffer = pack_records(layout, read.positions, read.radii, read.coefficients, table)
+    decoded = unpack_records(buffer)
+    suns = count // 2
+    assert len(decoded.table.sources) == np.count_nonzero(np.any(lights[..., :3] != 0, -1)) - suns + 1  # one sun
+    vol = manifest["volumes"][0]
+    m = 256
+    lo = np.asarray(vol["origin"]) - 1.0
+    x = rng.uniform(lo, lo + 2.0 + np.asarray(vol["spacing"]) * (np.asarray(vol["dims"]) - 1), (m, 3))
+    n, v, alpha, f0 = random_inputs(rng, m, (0.25, 1.0))
+    inputs = np.stack([np.c_[n, alpha], np.c_[v, np.zeros(m)], np.c_[f0, np.zeros(m)], np.c_[x, np.zeros(m)]], axis=1)
+    uniforms = {"authored_count": manifest["authored"]["count"], "volume_origin": tuple(vol["origin"]),
+                "volume_spacing": tuple(vol["spacing"]), "volume_dims": tuple(vol["dims"])}
+    want = np.empty((m, 3))
+    base = read.probe(0)
+    for s in range(m):
+        weights = reference_weights(x[s], manifest)
+        c = sum(w * read.coefficients[k] for k, w in weights.items())
+        e0, e1 = dataclasses.replace(base, p=c[:len(base.p)], q=c[len(base.p):]).terms(n[s:s + 1], v[s:s + 1], alpha[s])
+        for k, w in weights.items():
+            l0, l1 = light_terms(decoded.lights[k], n[s:s + 1], v[s:s + 1], alpha[s:s + 1])
+            e0, e1 = e0 + w * l0, e1 + w * l1
+        want[s] = (f0[s] * e0 + (1 - f0[s]) * e1)[0]
+    for name, decoder in (("generic", None), ("specialised", specialised_shader(layout))):
+        got = run_shader(gl, BLEND_MAIN, buffer, inputs.reshape(-1, 4), m, cells=vol["cells"], uniforms=uniforms,
+                         decoder=decoder)
+        err = relative_error(got, want)
+        report(f"shexp_blend_at over shared lights, {name}", err)
+        assert np.all(np.isfinite(got)) and err.max() < FLOAT32_BUDGET
