@@ -261,3 +261,16 @@ def test_one_module_names_the_coefficient_attributes():
     # the same test as `grep -rn '"shexp:p"\|shexp:q' usd_shexp`
     naming = sorted(m for m, p in MODULES.items() if '"shexp:p"' in (text := p.read_text()) or "shexp:q" in text)
     assert naming == [CODEC], f"modules naming the coefficient attributes: {naming} (only {CODEC} may)"
+
+
+def test_docs_api_layout_table_names_every_module():
+    """docs/api.md's layout table has a row per subpackage that names each of its modules (docs match the code)."""
+    table = (PACKAGE.parent / "docs" / "api.md").read_text()
+    rows = {line.split("`")[1]: line for line in table.splitlines() if line.startswith("| `usd_shexp/")}
+    for pkg, mods in _packages().items():
+        if pkg == "usd_shexp":
+            continue
+        key = pkg.replace(".", "/") + "/"
+        assert key in rows, f"docs/api.md has no layout row for {key}"
+        missing = [m.rpartition(".")[2] for m in mods if f"`{m.rpartition('.')[2]}`" not in rows[key]]
+        assert not missing, f"docs/api.md's row for {key} does not name {missing}"
