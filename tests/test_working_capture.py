@@ -135,8 +135,9 @@ def test_a_real_hdri_fits_as_at_its_own_resolution(name):
     is the same light, its direction within a tenth of its diameter and its luminance power within 8 % (courtyard, whose
     lights are pieces of a bright sky 9 to 14 degrees wide that the coarser search cuts elsewhere: 1.4 degrees
     of 13.2 and 6.3 %; night 0.02 degrees and 0.15 %; studio 0 and 0.05 %); and the QA error (MSE against the
-    full capture's reference, each alpha and material) within 0.7 to 1.05 of the fine fit's (measured 0.77
-    to 1.02).  Against the face-64 cube of the same environment (the bake's capture, searched on its own
+    full capture's reference, each alpha and material) within 0.6 to 1.05 of the fine fit's (measured 0.77
+    to 1.02 with the first two-node disc rule, 0.69 to 1.02 with the tuned one: studio at alpha 0.25, whose
+    grazing softboxes the rule draws better from the working cube's lights).  Against the face-64 cube of the same environment (the bake's capture, searched on its own
     texels): the same strongest light to a third of a working texel (measured 0 to 0.23 degrees) and 10 % of
     its power (measured 0.1 to 6.7 %), no wider (the cube's is 0 to 0.65 degrees wider), the lights' power to
     5 % (measured 0.2 to 4 %), and a QA error at most 1.05 x the cube's (measured 0.56 to 1.003)."""
@@ -152,7 +153,7 @@ def test_a_real_hdri_fits_as_at_its_own_resolution(name):
     np.testing.assert_allclose(strongest[0][3:6] @ LUMINANCE, strongest[1][3:6] @ LUMINANCE, rtol=0.08)
     mse = _qa_mse(env, probes)
     ratio = mse["new"] / mse["before"]
-    assert np.all((0.7 < ratio) & (ratio < 1.05)), ratio
+    assert np.all((0.6 < ratio) & (ratio < 1.05)), ratio
     coarse = probes["cube"].lights
     np.testing.assert_allclose(new[:, 3:6].sum(axis=0), coarse[:, 3:6].sum(axis=0), rtol=0.05)
     cube_strongest = coarse[int(np.argmax(coarse[:, 3:6] @ LUMINANCE))]
