@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom
 
+from conftest import small_tmpfs
 from test_bake import SMALL, add_probe, add_volume, box_scene, new_stage, run_cli
 from usd_shexp.usd.bake import BakeInputError, BakeOptions, bake_stage
 from usd_shexp.usd.bake.journal import Baked, Journal
@@ -152,18 +153,8 @@ def test_an_io_failure_is_one_line_exit_2_and_leaves_no_temporary_files(tmp_path
 @pytest.fixture
 def full_disk(tmp_path):
     """A 160 kB tmpfs (root only): a bake's captures fill it."""
-    if not sys.platform.startswith("linux") or os.geteuid() != 0:
-        pytest.skip("mounting a small tmpfs needs root on Linux")
-    disk = tmp_path / "disk"
-    disk.mkdir()
-    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=160k", "tmpfs", str(disk)], capture_output=True,
-                             text=True)
-    if mounted.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.strip()}")
-    try:
+    with small_tmpfs(tmp_path / "disk", "160k") as disk:
         yield disk
-    finally:
-        subprocess.run(["umount", "-l", str(disk)], check=False)
 
 
 @pytest.mark.slow

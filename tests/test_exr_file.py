@@ -17,6 +17,7 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 
+from conftest import small_tmpfs
 from usd_shexp.envmap import exr_file
 from usd_shexp.envmap.environment import Environment
 
@@ -132,19 +133,9 @@ _WRITE_TO_FULL_DISK = textwrap.dedent("""
 def test_every_openexr_write_on_a_full_disk_raises_instead_of_waiting(tmp_path):
     """A capture, a split-sum chain and the DFG table onto a full tmpfs (root only): each write fails with
     ENOSPC at once (OpenImageIO's own writer waited forever there) and leaves no file."""
-    if not sys.platform.startswith("linux") or os.geteuid() != 0:
-        pytest.skip("mounting a small tmpfs needs root on Linux")
-    disk = tmp_path / "disk"
-    disk.mkdir()
-    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(disk)], capture_output=True,
-                             text=True)
-    if mounted.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.strip()}")
-    try:
+    with small_tmpfs(tmp_path / "disk", "64k") as disk:
         proc = subprocess.run([sys.executable, "-c", _WRITE_TO_FULL_DISK, str(disk)], capture_output=True, text=True,
                               timeout=120)
         assert proc.returncode == 0, proc.stderr
         assert proc.stdout.split("\n")[:3] == ["capture ENOSPC", "chain ENOSPC", "dfg ENOSPC"], proc.stdout
         assert sorted(os.listdir(disk)) == ["filler"]  # nothing half-written, no temporary file
-    finally:
-        subprocess.run(["umount", "-l", str(disk)], check=False)
