@@ -16,6 +16,10 @@ Mesa's llvmpipe with one thread (LP_NUM_THREADS=1), compute dispatches of
 * ``8 probes``: ``shexp_blend_add_volume`` + ``shexp_evaluate_blend`` at a
   random point of the volume cell whose 8 corners all hold probes (the one
   with the most lights);
+* ``8 probes, texture`` (the specialised decoder): ``shexp_evaluate_volume_texture`` at the same
+  point, the volume's exported 3D texture bound (linear filter): the sampler blends the 8 corners, one
+  trilinear fetch a coefficient slice and one a light slice of the volume's sources (docs/engine.md,
+  "Volume textures");
 * the split-sum lookup in the same run: one trilinear ``textureLod`` of an
   RGBA16F face-128 cube with its 8 mips (lod = sqrt(alpha) 7) times
   ``F0 A + B`` from one bilinear fetch of an RG16F 64 x 64 DFG texture; for 8
@@ -46,6 +50,7 @@ os.environ.setdefault("LP_NUM_THREADS", "1")  # before any GL context: one llvmp
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import re  # noqa: E402
 import shutil  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
@@ -60,12 +65,14 @@ sys.path.insert(0, str(ROOT))
 from usd_shexp.export.dfg_files import dfg_texels  # noqa: E402
 from usd_shexp.export.probe_buffer import unpack_records  # noqa: E402
 from usd_shexp.export.shader_source import generic_shader  # noqa: E402
+from usd_shexp.export.volume_texture import coefficient_slices  # noqa: E402
 from usd_shexp.fitting.fit_settings import PRESETS  # noqa: E402
 from usd_shexp.plugins import register_plugins  # noqa: E402
 
 PIXELS = 256 * 256
 LOCAL = 64
 CUBE_FACE, CUBE_MIPS = 128, 8
+VOLUME_UNIT = 10  # the volume texture's unit (the split-sum cubes take 1 .. 8, its DFG 9)
 
 HARNESS = """
 layout(std430, binding = 3) writeonly buffer Outputs { vec4 outputs[]; };
@@ -163,11 +170,21 @@ def glsl_vec(x) -> str:
     return "(" + ", ".join(f"{float(c)!r}" for c in x) + ")"
 
 
+def without_coefficient_loads(decoder: str) -> str:
+    """The specialised decoder with each coefficient word load replaced by a value made from the record index
+    (no memory access, the same arithmetic after it): what its SH part costs without its loads (``--ablate``)."""
+    return re.sub(r"shexp_quads\[base \+ (\d+)u\]", lambda m: f"(uvec4(0x3c003c00u + {m.group(1)}u * 16u) ^ uvec4(rec & 1u))",
+                  decoder)
+
+
 def kernels(bundle: Path, decoder_name: str, generic: str | None = None) -> dict[str, str]:
-    """Compute-shader bodies (after the #version line) of the 1-probe and 8-probe cases and the null harness."""
+    """Compute-shader bodies (after the #version line) of the 1-probe and 8-probe cases and the null harness
+    (decoder ``specialised-no-loads``: :func:`without_coefficient_loads`)."""
     manifest = json.loads((bundle / "probes.json").read_text())
     layout = unpack_records((bundle / "probes.shexp").read_bytes()).layout
     decoder = (generic or generic_shader()) if decoder_name == "generic" else (bundle / "shexp.glsl").read_text()
+    if decoder_name == "specialised-no-loads":
+        decoder = without_coefficient_loads(decoder)
     lights = [r["lights"] for r in manifest["records"]]
     record = int(np.argmax(lights))
     vol, cell = pick_cell(manifest, lights)
@@ -178,12 +195,20 @@ def kernels(bundle: Path, decoder_name: str, generic: str | None = None) -> dict
     helper = (f"vec3 bench_blend(vec3 x, vec3 n, vec3 v, float alpha, vec3 f0) {{\n"
               f"    ShexpBlend b = shexp_blend_empty();\n    shexp_blend_add_volume(b, {volume}, x, 1.0);\n"
               f"    return shexp_evaluate_blend(b, n, v, alpha, f0);\n}}\n")
-    return {"null": NULL_KERNEL, "she1": (decoder, f"shexp_evaluate(({record}u + shexp_probe_count()) % shexp_probe_count(), n, v, alpha, f0)"),
-            "she8": (decoder + helper, blend), "_meta": (manifest, layout, record, cell)}
+    out = {"null": NULL_KERNEL, "she1": (decoder, f"shexp_evaluate(({record}u + shexp_probe_count()) % shexp_probe_count(), n, v, alpha, f0)"),
+           "she8": (decoder + helper, blend), "_meta": (manifest, layout, record, cell)}
+    tex = vol.get("texture")
+    if decoder_name.startswith("specialised") and tex:  # the same point through the volume texture (docs/engine.md)
+        vt = (f"ShexpVolumeTexture(vec3{glsl_vec(vol['origin'])}, vec3{glsl_vec(vol['spacing'])}, "
+              f"ivec3({', '.join(str(d) for d in vol['dims'])}), {len(tex['lightSources'])})")
+        out["she8tex"] = (decoder, f"shexp_evaluate_volume_texture({vt}, vec3{glsl_vec(lo)} + vec3{glsl_vec(vol['spacing'])} "
+                                   "* (0.02 + 0.96 * f), n, v, alpha, f0)")
+    return out
 
 
 def source(lib: str, ev: str, count: bool = False, version: int = 430) -> str:
-    head = f"#version {version}\nlayout(local_size_x = {LOCAL}) in;\n" + (COUNTERS if count else "")
+    head = (f"#version {version}\nlayout(local_size_x = {LOCAL}) in;\n#define SHEXP_VOLUME_UNIT {VOLUME_UNIT}\n"
+            + (COUNTERS if count else ""))
     main = HARNESS.replace("EVAL", ev).replace("COUNT", "float(bench_brdf) + 1024.0 * float(bench_light)" if count else "0.0")
     return head + lib + main
 
@@ -225,6 +250,15 @@ class Runner:
         self.data = [self.ctx.buffer((bundle / "probes.shexp").read_bytes()), self.ctx.buffer(np.asarray(cells, "<i4").tobytes())]
         for binding, buf in enumerate(self.data):
             buf.bind_to_storage_buffer(binding)
+        for vol in manifest["volumes"][:1]:  # the volume the 8-probe case samples
+            tex = vol.get("texture")
+            if tex:
+                dtype = "f2" if tex["format"] == "RGBA16F" else "f4"
+                volume = self.ctx.texture3d(tuple(tex["size"]), 4, (bundle / tex["file"]).read_bytes(), dtype=dtype)
+                volume.filter = (self.mgl.LINEAR, self.mgl.LINEAR)
+                volume.repeat_x = volume.repeat_y = volume.repeat_z = False
+                volume.use(location=VOLUME_UNIT)
+                self.data.append(volume)
 
     def time(self, sources: list[str], repeats: int) -> list[float]:
         """Median ns per pixel of each source over ``repeats`` rounds that dispatch every source once in turn
@@ -282,28 +316,37 @@ def data_bytes(layout, probes: int, blended: bool) -> int:
     return probes * per_probe + 4 * 8 + (8 * 4 if blended else 0)
 
 
+def texture_bytes(layout, sources: int) -> int:
+    """Texel bytes a pixel's trilinear fetches read from a volume texture: 8 texels a slice (its S coefficient
+    slices and L light slices), 4 DFG texels (RG32F), and each light's source row (16 bytes)."""
+    size = 2 if layout.dtype == "float16" else 4
+    return 8 * 4 * size * (coefficient_slices(layout.triplets) + sources) + 4 * 8 + 16 * sources
+
+
 def measure(runner: Runner, bundle: Path, decoders, repeats: int, generic: str | None = None) -> dict:
     """Each decoder's 1- and 8-probe kernels and the split-sum lookups, timed interleaved in one set of rounds."""
     runner.bind(bundle)
     null_spirv = spirv_instructions(source(*NULL_KERNEL, version=450))
     kernels_of = {name: kernels(bundle, name, generic) for name in decoders}
-    names = [("-", f"ss{p}") for p in (1, 8)] + [(d, f"she{p}") for d in decoders for p in (1, 8)]
+    names = [("-", f"ss{p}") for p in (1, 8)] + [(d, k) for d in decoders for k in ("she1", "she8", "she8tex")
+                                                 if k in kernels_of[d]]
     libs = {("-", f"ss{p}"): SPLIT_SUM_KERNELS[f"ss{p}"] for p in (1, 8)}
-    libs.update({(d, k): kernels_of[d][k] for d in decoders for k in ("she1", "she8")})
+    libs.update({(d, k): kernels_of[d][k] for d in decoders for k in ("she1", "she8", "she8tex") if k in kernels_of[d]})
     ns = dict(zip(names, runner.time([source(*libs[key]) for key in names], repeats)))
     out = {}
     for decoder, kind in names:
-        probes = kind[-1]
+        probes = "8t" if kind == "she8tex" else kind[-1]
         lib, ev = libs[(decoder, kind)]
         spirv = spirv_instructions(source(lib, ev, version=450))
-        entry = {"ns": ns[(decoder, kind)], "x_split_sum": ns[(decoder, kind)] / ns[("-", f"ss{probes}")],
+        entry = {"ns": ns[(decoder, kind)], "x_split_sum": ns[(decoder, kind)] / ns[("-", f"ss{probes[0]}")],
                  "spirv": None if spirv is None else spirv - null_spirv}
         if decoder == "-":
             entry |= {"bytes": int(probes) * 2 * 8 * 8 + 4 * 4, "ggx": 0.0, "lights": 0.0}
         else:
             _, layout, record, cell = kernels_of[decoder]["_meta"]
             brdf, lights = runner.counts(source(lib, ev, count=True))
-            entry |= {"bytes": data_bytes(layout, int(probes), probes == "8"), "ggx": brdf, "lights": lights}
+            entry |= {"bytes": texture_bytes(layout, len(kernels_of[decoder]["_meta"][0]["volumes"][0]["texture"]["lightSources"]))
+                      if probes == "8t" else data_bytes(layout, int(probes), probes == "8"), "ggx": brdf, "lights": lights}
             out.setdefault(decoder, {"layout": {"stride": layout.stride, "triplets": layout.triplets,
                                                 "lights": layout.lights}, "record": record, "cell": list(cell)})
         out.setdefault(decoder, {})[probes] = entry
@@ -311,23 +354,29 @@ def measure(runner: Runner, bundle: Path, decoders, repeats: int, generic: str |
 
 
 def print_table(results: dict) -> None:
-    print("| variant | decoder | ns/px 1 | x ss | ns/px 8 | x ss | bytes/px 1 | bytes/px 8 | GGX/px 1 | GGX/px 8 "
-          "| lights/px 8 | SPIR-V 1 | SPIR-V 8 |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| variant | decoder | ns/px 1 | x ss | ns/px 8 | x ss | ns/px 8, texture | x ss | bytes/px 1 | bytes/px 8 "
+          "| bytes/px 8, texture | GGX/px 1 | GGX/px 8 | GGX/px 8, texture | lights/px 8 | lights/px 8, texture | SPIR-V 1 "
+          "| SPIR-V 8 | SPIR-V 8, texture |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for variant, rows in results.items():
         for decoder, row in rows.items():
             decoder = "split-sum lookup (same rounds)" if decoder == "-" else decoder
             a, b = row["1"], row["8"]
+            t = row.get("8t")
+            tex = ((f"{t['ns']:,.0f} | {t['x_split_sum']:.1f}", str(t["bytes"]), str(t["spirv"]), f"{t['ggx']:.1f}",
+                    f"{t['lights']:.1f}") if t else ("- | -", "-", "-", "-", "-"))
             print(f"| {variant} | {decoder} | {a['ns']:,.0f} | {a['x_split_sum']:.1f} | {b['ns']:,.0f} | "
-                  f"{b['x_split_sum']:.1f} | {a['bytes']} | {b['bytes']} | {a['ggx']:.1f} | {b['ggx']:.1f} | "
-                  f"{b['lights']:.1f} | {a['spirv']} | {b['spirv']} |")
+                  f"{b['x_split_sum']:.1f} | {tex[0]} | {a['bytes']} | {b['bytes']} | {tex[1]} | {a['ggx']:.1f} | "
+                  f"{b['ggx']:.1f} | {tex[3]} | {b['lights']:.1f} | {tex[4]} | {a['spirv']} | {b['spirv']} | {tex[2]} |")
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5, help="timed dispatches per kernel (median)")
     ap.add_argument("--capture-size", type=int, default=32, help="cube face of the bake's captures")
-    ap.add_argument("--decoders", default="generic,specialised", help="comma-separated: generic, specialised")
+    ap.add_argument("--decoders", default="generic,specialised", help="comma-separated: generic, specialised, "
+                    "specialised-no-loads (the specialised decoder with its coefficient loads replaced by arithmetic: "
+                    "what the loads cost on this rasteriser)")
     ap.add_argument("--variants", default="", help="semicolon-separated subset of the variant names (default: all)")
     ap.add_argument("--generic", help="time this file as the generic decoder (e.g. an older shexp.glsl; default: "
                     "the package's)")
@@ -336,8 +385,9 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
     args = ap.parse_args(argv)
     decoders = [d for d in args.decoders.split(",") if d]
-    if not set(decoders) <= {"generic", "specialised"} or args.repeats < 1:
-        print("usage: --decoders takes generic and/or specialised; --repeats >= 1", file=sys.stderr)
+    if not set(decoders) <= {"generic", "specialised", "specialised-no-loads"} or args.repeats < 1:
+        print("usage: --decoders takes generic, specialised and/or specialised-no-loads; --repeats >= 1",
+              file=sys.stderr)
         return 2
     register_plugins()
     generic = Path(args.generic).read_text() if args.generic else None

@@ -39,7 +39,7 @@ from usd_shexp.export.probe_buffer import (
 from usd_shexp.usd.export_stage import ExportError, export_stage  # noqa: E402
 from usd_shexp.usd.probe_io import read_probe, write_probe  # noqa: E402
 
-FILES = ["dfg.exr", "dfg.f32", "probes.json", "probes.shexp", "shexp.glsl"]
+FILES = ["dfg.exr", "dfg.f32", "probes.json", "probes.shexp", "shexp.glsl", "volume_0.rgba16f"]  # the fixture has one volume
 
 
 @pytest.fixture(scope="module")
@@ -139,9 +139,10 @@ def test_export_is_deterministic_and_replaces_an_earlier_export(scene, tmp_path)
     path, _ = scene
     out = tmp_path / "bundle"
     export_stage(path, str(out), dtype="float32")
-    first = {n: (out / n).read_bytes() for n in FILES}
+    files = FILES[:-1] + ["volume_0.rgba32f"]
+    first = {n: (out / n).read_bytes() for n in files}
     export_stage(path, str(out), dtype="float32")
-    assert sorted(os.listdir(out)) == FILES and {n: (out / n).read_bytes() for n in FILES} == first
+    assert sorted(os.listdir(out)) == files and {n: (out / n).read_bytes() for n in files} == first
     assert sorted(os.listdir(tmp_path)) == ["bundle"]  # no temporary folder left behind
 
 
@@ -151,7 +152,7 @@ def test_cli_summary_and_bytes_per_probe(scene, tmp_path, capsys):
     summary = json.loads(capsys.readouterr().out)
     assert summary["files"] == FILES and summary["probes"] == len(probes) and summary["authored"] == 2
     assert summary["dtype"] == "float16" and summary["record_stride"] == 224
-    assert summary["volumes"] == [{"prim": "/World/Volume", "dims": [3, 2, 2], "probes": 11}]
+    assert summary["volumes"] == [{"prim": "/World/Volume", "dims": [3, 2, 2], "probes": 11, "texture": "volume_0.rgba16f"}]
     assert main(["export", path, "-o", str(tmp_path / "b"), "--dtype", "float32"]) == 0
     assert "416 bytes per probe" in capsys.readouterr().out
 
@@ -503,3 +504,14 @@ def test_export_carries_alpha_terms_and_refuses_mixed_degrees(tmp_path):
     with pytest.raises(ExportError, match="</C> has a different probe model than </A>"):
         export_stage(str(tmp_path / "alpha.usda"), str(tmp_path / "out2"))
     assert not (tmp_path / "out2").exists()
+
+
+def test_a_reexport_replaces_the_volume_texture_of_the_other_dtype(scene, tmp_path):
+    path, _ = scene
+    out = tmp_path / "bundle"
+    export_stage(path, str(out), dtype="float16")
+    export_stage(path, str(out), dtype="float32")
+    manifest = json.loads((out / "probes.json").read_text())
+    assert sorted(os.listdir(out)) == FILES[:-1] + ["volume_0.rgba32f"] == sorted(FILES[:-1] + [manifest["volumes"][0]["texture"]["file"]])
+    size = manifest["volumes"][0]["texture"]["size"]
+    assert (out / "volume_0.rgba32f").stat().st_size == int(np.prod(size)) * 16

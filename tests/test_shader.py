@@ -443,7 +443,8 @@ def test_shipped_sample_exports_and_decodes(gl, tmp_path):
     for dtype in ("float32", "float16"):
         bundle = tmp_path / dtype
         assert main(["export", layer, "-o", str(bundle), "--dtype", dtype]) == 0
-        assert sorted(os.listdir(bundle)) == ["dfg.exr", "dfg.f32", "probes.json", "probes.shexp", "shexp.glsl"]
+        assert sorted(os.listdir(bundle)) == ["dfg.exr", "dfg.f32", "probes.json", "probes.shexp", "shexp.glsl",
+                                              f"volume_0.rgba{dtype[5:]}f"]  # the sample's one volume
         manifest = json.loads((bundle / "probes.json").read_text())
         probes = [read_probe(stage.GetPrimAtPath(r["prim"])) for r in manifest["records"]]
         assert len(probes) == manifest["probeCount"] == len(baked.baked) > 3

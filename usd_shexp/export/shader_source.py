@@ -23,10 +23,9 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from usd_shexp.export import SHADER_PATH
 from usd_shexp.export.probe_buffer import RECORD_HEAD_BYTES, SCALAR_TYPES, BufferLayout
+from usd_shexp.export.volume_texture import coefficient_slices
 
 _SQRT2 = math.sqrt(2.0)
 _Y00 = 1.0 / math.sqrt(4.0 * math.pi)
@@ -116,13 +115,33 @@ class _Record:
         return "vec3(" + ", ".join(self.word(w) for w in range(3 * j, 3 * j + 3)) + ")"
 
 
-def _probe_sums(layout: BufferLayout) -> list[str]:
-    """Statements adding one probe's (record ``rec``, weight ``w``) log PQ and log T to ``log_pq``, ``log_t``."""
+class _Texels:
+    """Code that fetches a volume texture's coefficient slices (module ``volume_texture``), each once: value
+    ``v`` of the flattened block is component ``v % 4`` of slice ``v // 4``."""
+
+    def __init__(self):
+        self.lines: list[str] = []
+        self.slices: set[int] = set()
+
+    def value(self, v: int) -> str:
+        s, comp = divmod(v, 4)
+        if s not in self.slices:
+            self.slices.add(s)
+            self.lines.append(f"        vec4 t{s} = texture(shexp_volume_texture, vec3(uv, (z0 + {float(s)!r} * nz) * inv_depth));")
+        return f"t{s}.{'xyzw'[comp]}"
+
+    def triplet(self, j: int) -> str:
+        return "vec3(" + ", ".join(self.value(3 * j + c) for c in range(3)) + ")"
+
+
+def _probe_sums(layout: BufferLayout, reader=None) -> list[str]:
+    """Statements adding one probe's (record ``rec``, weight ``w``) log PQ and log T to ``log_pq``, ``log_t``;
+    with a :class:`_Texels` ``reader`` the blended values of a volume texture's fetches instead."""
     off = _blocks(layout)
     l1, l2 = (list(layout.p_alpha_degrees) + [-1, -1])[:2]
     n_p, n1, n2 = (layout.p_degree + 1) ** 2, (l1 + 1) ** 2 if l1 >= 0 else 0, (l2 + 1) ** 2 if l2 >= 0 else 0
     n_q, n_qa = (layout.q_degree + 1) ** 2, (layout.q_alpha_degree + 1) ** 2 if layout.q_alpha_degree >= 1 else 0
-    rec = _Record(layout)
+    rec = reader or _Record(layout)
     sums = ["        vec3 acc = vec3(0.0);"]
     for i in range(max(n_p, n1, n2)):
         terms = ([rec.triplet(i)] if i < n_p else [])
@@ -139,6 +158,8 @@ def _probe_sums(layout: BufferLayout) -> list[str]:
         for i in range((layout.t_degree + 1) ** 2):
             sums.append(f"        acc += yt{i} * {rec.triplet(off['t'] + i)};")
         sums.append("        log_t += w * acc;")
+    if reader is not None:
+        return reader.lines + sums
     base = [f"        uint base = {(layout.header_bytes + RECORD_HEAD_BYTES) // 16}u + rec * {layout.stride // 16}u;"]
     return base + sorted(rec.lines, key=lambda line: not line.lstrip().startswith("uvec4")) + sums
 
@@ -196,6 +217,46 @@ _QUADS = ("// The probe buffer again, as 16-byte words: a record's coefficient b
           "layout(std430, binding = SHEXP_PROBE_BINDING) readonly buffer ShexpProbeQuads { uvec4 shexp_quads[]; };\n")
 
 
+_VOLUME_HEAD = """
+// -- volume textures (docs/engine.md, "Volume textures") ------------------------
+// One volume's coefficients and light powers as an RGBA 3D texture (probes.json volumes[v].texture), bound
+// to SHEXP_VOLUME_UNIT with linear filtering and clamp-to-edge: the sampler blends the 8 corners.
+#ifndef SHEXP_VOLUME_UNIT
+#define SHEXP_VOLUME_UNIT 1
+#endif
+layout(binding = SHEXP_VOLUME_UNIT) uniform sampler3D shexp_volume_texture;
+// origin, spacing, dims: the manifest's volumes[v]; lights: volumes[v].texture.lightSources' length.
+struct ShexpVolumeTexture { vec3 origin; vec3 spacing; ivec3 dims; int lights; };
+
+// E at world point x from the bound volume texture: the log-space blend of the volume's present corners
+// (x clamped into its grid, as shexp_blend_add_volume) and their lights blended linearly, each source once.
+vec3 shexp_evaluate_volume_texture(ShexpVolumeTexture vt, vec3 x, vec3 n, vec3 v, float alpha, vec3 f0) {
+    vec3 g = clamp((x - vt.origin) / vt.spacing, vec3(0.0), vec3(vt.dims - 1));
+    vec2 uv = (g.xy + 0.5) / vec2(vt.dims.xy);
+    float nz = float(vt.dims.z), z0 = g.z + 0.5;
+"""
+
+
+def _volume_texture_function(layout: BufferLayout) -> list[str]:
+    """``shexp_evaluate_volume_texture``: the specialised sums over one trilinear fetch per coefficient slice."""
+    slices = coefficient_slices(layout.triplets)
+    presence = _Texels()
+    where = presence.value(3 * layout.triplets)
+    lines = [f"    float inv_depth = 1.0 / (nz * float({slices} + vt.lights));", *(x.strip().rjust(len(x.strip()) + 4) for x in presence.lines),
+             f"    float present = {where};", "    if (!(present > 0.0)) return vec3(0.0);"]
+    lines += _frame(layout)
+    reader = _Texels()
+    reader.slices, reader.lines = set(presence.slices), []
+    lines += ["    {", "        float w = 1.0 / present;"] + _probe_sums(layout, reader) + ["    }"]
+    light = ("    for (int j = 0; j < vt.lights; ++j) {  // light slice j: RGB the blended power, A the source + 1\n"
+             f"        vec4 slot = texture(shexp_volume_texture, vec3(uv, (z0 + float({slices} + j) * nz) * inv_depth));\n"
+             "        vec3 power = slot.rgb / present;\n"
+             "        if (!(max(power.r, max(power.g, power.b)) > 0.0)) continue;  // no corner sees it\n"
+             "        vec4 src = shexp_source(uint(slot.a + 0.5) - 1u);\n"
+             "        shexp_disc_light_add(src.xyz, power, src.w, 1.0, n, v, nv, alpha, e0, e1);\n    }")
+    return lines + _finish(layout, light if layout.version == 3 else "")
+
+
 def specialised_shader(layout: BufferLayout, point_lights: bool = True) -> str:
     """The decoder of buffers of ``layout`` (module docstring): the text of ``shexp.glsl``.
 
@@ -245,6 +306,8 @@ def specialised_shader(layout: BufferLayout, point_lights: bool = True) -> str:
     body += ["    {", "        uint rec = record;", "        float w = 1.0;"] + _probe_sums(layout) + ["    }"]
     body += _finish(layout, "    shexp_record_shared_lights_add(record, 1.0, n, v, nv, alpha, e0, e1);" if shared else
                     _light_loop("record", "1.0", "    "))
+    if layout.version == 3 or not layout.lights:  # volume textures carry shared lights only (no version 2)
+        body += [_VOLUME_HEAD.rstrip("\n")] + _volume_texture_function(layout)
     return "\n".join(head) + "\n" + generic_shader() + "\n" + "\n".join(body) + "\n"
 
 

@@ -56,6 +56,7 @@ from usd_shexp.export.probe_buffer import (
 )
 from usd_shexp.export.shader_source import specialised_shader
 from usd_shexp.export.staged_folder import staged_folder
+from usd_shexp.export.volume_texture import volume_texels
 from usd_shexp.usd.probe_io import INFLUENCE_RADIUS, VOLUME_SPACING, ProbeDataError, read_probe
 from usd_shexp.usd.probes import (
     VOLUME_MAX_SHIFT,
@@ -73,6 +74,8 @@ BINARY_NAME, MANIFEST_NAME, SHADER_NAME = "probes.shexp", "probes.json", "shexp.
 BUNDLE_FILES = (BINARY_NAME, MANIFEST_NAME, RAW_NAME, EXR_NAME, SHADER_NAME)
 #: the bake's name of a volume's grid probe, ``probe_<i>_<j>_<k>`` (zero-padded indices)
 _GRID_NAME = re.compile(r"probe_(\d+)_(\d+)_(\d+)")
+#: the name of a volume texture (:func:`texture_name`)
+_TEXTURE_NAME = re.compile(r"volume_\d+\.rgba(16|32)f")
 #: how far (a fraction of the smallest spacing) the bake's placement may move a grid probe
 _MAX_SHIFT = VOLUME_MAX_SHIFT
 
@@ -265,14 +268,41 @@ def _assign_radii(stage, where: str, authored: list[Record], time) -> None:
         r.radius, r.radius_source = (given, AUTHORED) if given > 0.0 else (float(radius), source)
 
 
+def texture_name(k: int, dtype: str) -> str:
+    """The file of volume ``k``'s texture: raw little-endian RGBA texels, float16 or float32."""
+    return f"volume_{k}.rgba{16 if dtype == 'float16' else 32}f"
+
+
+def volume_textures(volumes: list[Volume], coefficients: np.ndarray, lights, dtype: str) -> list:
+    """Each volume's :class:`usd_shexp.export.volume_texture.VolumeTexels`, or None where the buffer has
+    per-record light rows (version 2: a texture carries shared lights only) or the texture would be too deep
+    (the buffer path still serves the volume)."""
+    shared = hasattr(lights, "slots")  # a LightTable (version 3), else (K, L, 7) rows
+    if not shared and np.asarray(lights).shape[1]:
+        return [None] * len(volumes)
+    index, power = (lights.index, lights.power) if shared else (None, None)
+    out = []
+    for v in volumes:
+        try:
+            out.append(volume_texels(v.dims, v.cells, coefficients, index, power))
+        except ValueError:
+            out.append(None)
+    return out
+
+
 def manifest(stage, stage_path: str, records: list[Record], volumes: list[Volume], layout, dfg: dict,
-             sources: int = 0) -> dict:
-    """The ``probes.json`` content (docs/engine.md, "The manifest"); ``sources``: version 3's shared lights."""
+             sources: int = 0, textures: list | None = None) -> dict:
+    """The ``probes.json`` content (docs/engine.md, "The manifest"); ``sources``: version 3's shared lights;
+    ``textures``: :func:`volume_textures`."""
     first = records[0].probe
     offset, vols = 0, []
-    for v in volumes:
+    for k, v in enumerate(volumes):
+        tex = (textures or [None] * len(volumes))[k]
         vols.append({"prim": v.path, "origin": list(v.origin), "spacing": list(v.spacing), "dims": list(v.dims),
-                     "cellOffset": offset, "cells": v.cells})
+                     "cellOffset": offset, "cells": v.cells, "texture": None if tex is None else {
+                         "file": texture_name(k, layout.dtype), "format": "RGBA16F" if layout.dtype == "float16"
+                         else "RGBA32F", "size": list(tex.size), "coefficientSlices": tex.slices,
+                         "lightSources": list(tex.sources)}})
         offset += len(v.cells)
     authored = sum(1 for r in records if r.volume is None)
     return {
@@ -328,9 +358,9 @@ def export_stage(stage_path: str, output: str, dtype: str = "float16", time=Usd.
     if dtype not in SCALAR_TYPES:
         raise ExportError(f"--dtype must be one of {sorted(SCALAR_TYPES)}, got {dtype!r}")
     stage = open_stage(stage_path, ExportError)
-    check_outputs(stage, [os.path.join(output, n) for n in BUNDLE_FILES], overwrite=overwrite_stage_files,
-                  error=ExportError)
     records, volumes = collect_probes(stage, stage_path, time)
+    names = list(BUNDLE_FILES) + [texture_name(k, dtype) for k in range(len(volumes))]
+    check_outputs(stage, [os.path.join(output, n) for n in names], overwrite=overwrite_stage_files, error=ExportError)
     lights = light_rows([r.probe for r in records])  # (K, L, 7) float32, L = the most any probe has
     if shared_lights and lights.shape[1]:
         lights = share_lights(lights)  # one table of sources for the stage, each record its list of them
@@ -343,20 +373,28 @@ def export_stage(stage_path: str, output: str, dtype: str = "float16", time=Usd.
             raise ExportError(f"{stage_path}: <{records[int(over[0])].path}>: a coefficient exceeds float16's "
                               "range (65504); export with --dtype float32")
     data = pack_records(layout, [r.position for r in records], [r.radius for r in records], coefficients, lights)
+    textures = volume_textures(volumes, coefficients, lights, dtype)
     try:
         with staged_folder(output, order=(BINARY_NAME, MANIFEST_NAME)) as tmp:
             with open(os.path.join(tmp, BINARY_NAME), "wb") as fh:
                 fh.write(data)
             dfg = write_dfg(tmp)
+            for k, tex in enumerate(textures):
+                if tex is not None:
+                    with open(os.path.join(tmp, texture_name(k, dtype)), "wb") as fh:
+                        fh.write(np.ascontiguousarray(tex.texels, "<f2" if dtype == "float16" else "<f4").tobytes())
             with open(os.path.join(tmp, SHADER_NAME), "w", encoding="utf-8") as fh:
                 rows = lights.rows() if layout.version == 3 else lights
                 point = bool(np.any((rows[..., 6] == 0) & np.any(rows[..., :3] != 0, axis=-1)))
                 fh.write(specialised_shader(layout, point))  # the decoder of this buffer (its model as constants)
             with open(os.path.join(tmp, MANIFEST_NAME), "w", encoding="utf-8") as fh:
                 sources = len(lights.sources) if layout.version == 3 else 0
-                json.dump(manifest(stage, stage_path, records, volumes, layout, dfg, sources), fh, indent=1)
+                json.dump(manifest(stage, stage_path, records, volumes, layout, dfg, sources, textures), fh, indent=1)
                 fh.write("\n")
             files = sorted(os.listdir(tmp))
+        for stale in set(os.listdir(output)) - set(files):  # an earlier export's textures of other volumes or dtype
+            if _TEXTURE_NAME.fullmatch(stale):
+                os.remove(os.path.join(output, stale))
     except OSError as exc:
         raise ExportError(_one_line(exc)) from None
     return ExportSummary(
@@ -364,7 +402,9 @@ def export_stage(stage_path: str, output: str, dtype: str = "float16", time=Usd.
         files=files,
         probes=len(records),
         authored=sum(1 for r in records if r.volume is None),
-        volumes=[{"prim": v.path, "dims": list(v.dims), "probes": sum(c >= 0 for c in v.cells)} for v in volumes],
+        volumes=[{"prim": v.path, "dims": list(v.dims), "probes": sum(c >= 0 for c in v.cells),
+                  "texture": None if t is None else texture_name(k, dtype)}
+                 for k, (v, t) in enumerate(zip(volumes, textures))],
         dtype=dtype,
         record_stride=layout.stride,
         binary_bytes=len(data),
@@ -372,4 +412,5 @@ def export_stage(stage_path: str, output: str, dtype: str = "float16", time=Usd.
     )
 
 
-__all__ = ["ExportError", "Record", "Volume", "ExportSummary", "collect_probes", "manifest", "export_stage"]
+__all__ = ["ExportError", "Record", "Volume", "ExportSummary", "collect_probes", "manifest", "texture_name",
+           "volume_textures", "export_stage"]
