@@ -18,7 +18,7 @@ Mesa's llvmpipe with one thread (LP_NUM_THREADS=1), compute dispatches of
   with the most lights);
 * ``8 probes, texture`` (the specialised decoder): ``shexp_evaluate_volume_texture`` at the same
   point, the volume's exported 3D texture bound (linear filter): the sampler blends the 8 corners, one
-  trilinear fetch a coefficient slice and one a light slice of the volume's sources (docs/engine.md,
+  trilinear fetch a coefficient slice and one a light slot of the cell's sources (docs/engine.md,
   "Volume textures");
 * the split-sum lookup in the same run: one trilinear ``textureLod`` of an
   RGBA16F face-128 cube with its 8 mips (lod = sqrt(alpha) 7) times
@@ -200,7 +200,7 @@ def kernels(bundle: Path, decoder_name: str, generic: str | None = None) -> dict
     tex = vol.get("texture")
     if decoder_name.startswith("specialised") and tex:  # the same point through the volume texture (docs/engine.md)
         vt = (f"ShexpVolumeTexture(vec3{glsl_vec(vol['origin'])}, vec3{glsl_vec(vol['spacing'])}, "
-              f"ivec3({', '.join(str(d) for d in vol['dims'])}), {len(tex['lightSources'])})")
+              f"ivec3({', '.join(str(d) for d in vol['dims'])}), {tex['lightSlots']})")
         out["she8tex"] = (decoder, f"shexp_evaluate_volume_texture({vt}, vec3{glsl_vec(lo)} + vec3{glsl_vec(vol['spacing'])} "
                                    "* (0.02 + 0.96 * f), n, v, alpha, f0)")
     return out
@@ -316,11 +316,12 @@ def data_bytes(layout, probes: int, blended: bool) -> int:
     return probes * per_probe + 4 * 8 + (8 * 4 if blended else 0)
 
 
-def texture_bytes(layout, sources: int) -> int:
-    """Texel bytes a pixel's trilinear fetches read from a volume texture: 8 texels a slice (its S coefficient
-    slices and L light slices), 4 DFG texels (RG32F), and each light's source row (16 bytes)."""
+def texture_bytes(layout, slots: int) -> int:
+    """Texel bytes a pixel reads from a volume texture: 8 texels a trilinear fetch (its S coefficient slices
+    and K light slots), one texel a slot map (4 slots), 4 DFG texels (RG32F), a source row (16 bytes) a slot."""
     size = 2 if layout.dtype == "float16" else 4
-    return 8 * 4 * size * (coefficient_slices(layout.triplets) + sources) + 4 * 8 + 16 * sources
+    return (8 * 4 * size * (coefficient_slices(layout.triplets) + slots) + 4 * size * -(-slots // 4) + 4 * 8
+            + 16 * slots)
 
 
 def measure(runner: Runner, bundle: Path, decoders, repeats: int, generic: str | None = None) -> dict:
@@ -345,7 +346,7 @@ def measure(runner: Runner, bundle: Path, decoders, repeats: int, generic: str |
         else:
             _, layout, record, cell = kernels_of[decoder]["_meta"]
             brdf, lights = runner.counts(source(lib, ev, count=True))
-            entry |= {"bytes": texture_bytes(layout, len(kernels_of[decoder]["_meta"][0]["volumes"][0]["texture"]["lightSources"]))
+            entry |= {"bytes": texture_bytes(layout, kernels_of[decoder]["_meta"][0]["volumes"][0]["texture"]["lightSlots"])
                       if probes == "8t" else data_bytes(layout, int(probes), probes == "8"), "ggx": brdf, "lights": lights}
             out.setdefault(decoder, {"layout": {"stride": layout.stride, "triplets": layout.triplets,
                                                 "lights": layout.lights}, "record": record, "cell": list(cell)})

@@ -21,7 +21,7 @@ from test_shader import BLEND_MAIN, gl, random_inputs, relative_error, report, r
 from usd_shexp.export.light_table import share_lights
 from usd_shexp.export.probe_buffer import layout_of, pack_records, unpack_records
 from usd_shexp.export.shader_source import specialised_shader
-from usd_shexp.export.volume_texture import MAX_DEPTH, coefficient_slices, sample, volume_texels
+from usd_shexp.export.volume_texture import MAX_DEPTH, blend_cells, coefficient_slices, sample, slot_sources, volume_texels
 from usd_shexp.usd.export_stage import export_stage
 
 TEXTURE_MAIN = """
@@ -61,35 +61,46 @@ def corner_blend(dims, cells, values: np.ndarray, g: np.ndarray) -> np.ndarray:
 
 def test_texels_are_the_renormalised_blend_of_the_present_corners():
     rng = np.random.default_rng(5)
-    dims = (3, 2, 4)
-    cells = np.arange(24)
-    cells[[5, 17]] = -1  # two empty cells: their corners drop out of the blend
-    records = 30  # more records than cells: the volume names a subset, out of order
-    cells = np.where(cells >= 0, rng.permutation(records)[:24], -1)
+    dims = (4, 2, 5)
+    cells = np.arange(40)
+    cells[[5, 17, 33]] = -1  # empty cells: their corners drop out of the blend
+    records = 50  # more records than cells: the volume names a subset, out of order
+    cells = np.where(cells >= 0, rng.permutation(records)[:40], -1)
     coefficients = rng.normal(size=(records, 65, 3)).astype(np.float32)
     lights = np.zeros((records, 3, 7), np.float32)
-    for k in range(records):
-        lights[k, :k % 4] = random_lights(rng, k % 4, angle=(1.0, 12.0))[: min(k % 4, 3)]
+    for k in range(records):  # 0 to 3 lights each, all different: many sources, few per cell
+        lights[k, :k % 4] = random_lights(rng, k % 4, angle=(1.0, 12.0))
     table = share_lights(lights)
     vt = volume_texels(dims, cells, coefficients, table.index, table.power)
     slices = coefficient_slices(65)
-    assert slices == 49 and vt.slices == slices and vt.size == (3, 2, 4 * (slices + len(vt.sources)))
+    assert slices == 49 and vt.slices == slices and vt.size == (4, 2, 5 * (slices + vt.slots + vt.maps))
     assert set(vt.sources) == {int(s) for s in table.index[cells[cells >= 0]].ravel() if s >= 0}
-    g = rng.uniform(-0.5, np.asarray(dims) - 0.5, (200, 3))
+    # the slots are reused across the volume: fewer than its sources, at least the most a blend cell sees
+    grid = cells.reshape(dims)
+    most = max(len({int(s) for c in corners if grid[c] >= 0 for s in table.index[grid[c]] if s >= 0})
+               for _, corners in blend_cells(dims))
+    assert most <= vt.slots < len(vt.sources)
+    g = rng.uniform(-0.5, np.asarray(dims) - 0.5, (300, 3))
+    g[:40] = np.clip(g[:40], 0, np.asarray(dims) - 1).round()  # grid points and the clamped border
     fetched = sample(vt, dims, g)
     present = fetched[:, 48, 3]  # value 3 T = 195: slice 48, component 3
-    assert np.all(present > 0) and np.all(present <= 1 + 1e-12)
+    assert np.all(present >= 0) and np.all(present <= 1 + 1e-12)
+    empty = present == 0  # all the weight on empty cells: nothing to blend (the shader returns 0, as the buffer)
+    assert 0 < empty.sum() < 10
+    g, fetched, present = g[~empty], fetched[~empty], present[~empty]
     blended = fetched[:, :slices].reshape(len(g), -1)[:, :195] / present[:, None]
-    power = np.zeros((records, len(vt.sources), 3))
-    for slot, s in enumerate(vt.sources):
-        power[:, slot] = np.where((table.index == s)[..., None], table.power, 0).sum(1)
+    held = slot_sources(vt, dims, g)  # (N, K) the cell's source in each slot, -1 unused
+    power_of = {int(s): np.where((table.index == s)[..., None], table.power, 0).sum(1) for s in vt.sources}
     for p in range(len(g)):
         np.testing.assert_allclose(blended[p], corner_blend(dims, cells, coefficients.reshape(records, -1), g[p]),
                                    rtol=1e-9, atol=1e-9)
-        np.testing.assert_allclose(fetched[p, slices:, :3] / present[p], corner_blend(dims, cells, power, g[p]),
-                                   rtol=1e-9, atol=1e-9)
-    np.testing.assert_allclose(fetched[:, slices:, 3], np.broadcast_to(np.asarray(vt.sources) + 1.0, (len(g), len(vt.sources))),
-                               rtol=1e-12)  # A: the source index + 1 at every texel
+        # every source a corner of the cell sees sits in exactly one slot, its blended power there
+        want = {s: corner_blend(dims, cells, power_of[s], g[p]) for s in vt.sources}
+        cell_sources = {s for s, w in want.items() if np.any(w > 0)}
+        assert cell_sources <= {int(s) for s in held[p] if s >= 0} and len(set(held[p][held[p] >= 0])) == np.sum(held[p] >= 0)
+        for m in range(vt.slots):
+            got = fetched[p, slices + m, :3] / present[p]
+            np.testing.assert_allclose(got, want[int(held[p, m])] if held[p, m] >= 0 else 0.0, rtol=1e-9, atol=1e-9)
 
 
 def test_a_texture_deeper_than_gl_allows_is_refused():
@@ -148,10 +159,10 @@ def test_texture_path_matches_the_buffer_path_on_llvmpipe(gl, tmp_path, with_lig
     want = run_shader(gl, BLEND_MAIN, buffer, inputs, samples, cells=cells, uniforms={**uniforms, "authored_count": 0},
                       decoder=decoder)
     got = run_shader(gl, TEXTURE_MAIN, buffer, inputs, samples, cells=cells,
-                     uniforms={**uniforms, "volume_lights": len(vt.sources)}, decoder=decoder)
+                     uniforms={**uniforms, "volume_lights": vt.slots}, decoder=decoder)
     texture.release()
     err = relative_error(got, want)
     report(f"volume texture vs buffer blend{', with lights' if with_lights else ''}", err)
     assert np.all(np.isfinite(got)) and err.max() < 2e-4
-    if with_lights:  # the lights are there: the same blend without them differs
-        assert len(vt.sources) >= 2
+    if with_lights:  # the sun and each probe's own lights: more sources than slots
+        assert 2 <= vt.slots < len(vt.sources)

@@ -225,11 +225,12 @@ _VOLUME_HEAD = """
 #define SHEXP_VOLUME_UNIT 1
 #endif
 layout(binding = SHEXP_VOLUME_UNIT) uniform sampler3D shexp_volume_texture;
-// origin, spacing, dims: the manifest's volumes[v]; lights: volumes[v].texture.lightSources' length.
+// origin, spacing, dims: the manifest's volumes[v]; lights: volumes[v].texture.lightSlots (K).
 struct ShexpVolumeTexture { vec3 origin; vec3 spacing; ivec3 dims; int lights; };
 
 // E at world point x from the bound volume texture: the log-space blend of the volume's present corners
-// (x clamped into its grid, as shexp_blend_add_volume) and their lights blended linearly, each source once.
+// (x clamped into its grid, as shexp_blend_add_volume) and their lights blended linearly, each source once
+// (the blend cell's sources, one a light slot).
 vec3 shexp_evaluate_volume_texture(ShexpVolumeTexture vt, vec3 x, vec3 n, vec3 v, float alpha, vec3 f0) {
     vec3 g = clamp((x - vt.origin) / vt.spacing, vec3(0.0), vec3(vt.dims - 1));
     vec2 uv = (g.xy + 0.5) / vec2(vt.dims.xy);
@@ -242,17 +243,21 @@ def _volume_texture_function(layout: BufferLayout) -> list[str]:
     slices = coefficient_slices(layout.triplets)
     presence = _Texels()
     where = presence.value(3 * layout.triplets)
-    lines = [f"    float inv_depth = 1.0 / (nz * float({slices} + vt.lights));", *(x.strip().rjust(len(x.strip()) + 4) for x in presence.lines),
+    lines = [f"    float inv_depth = 1.0 / (nz * float({slices} + vt.lights + (vt.lights + 3) / 4));", *(x.strip().rjust(len(x.strip()) + 4) for x in presence.lines),
              f"    float present = {where};", "    if (!(present > 0.0)) return vec3(0.0);"]
     lines += _frame(layout)
     reader = _Texels()
     reader.slices, reader.lines = set(presence.slices), []
     lines += ["    {", "        float w = 1.0 / present;"] + _probe_sums(layout, reader) + ["    }"]
-    light = ("    for (int j = 0; j < vt.lights; ++j) {  // light slice j: RGB the blended power, A the source + 1\n"
-             f"        vec4 slot = texture(shexp_volume_texture, vec3(uv, (z0 + float({slices} + j) * nz) * inv_depth));\n"
-             "        vec3 power = slot.rgb / present;\n"
-             "        if (!(max(power.r, max(power.g, power.b)) > 0.0)) continue;  // no corner sees it\n"
-             "        vec4 src = shexp_source(uint(slot.a + 0.5) - 1u);\n"
+    light = ("    ivec3 cell = min(ivec3(floor(g)), max(vt.dims - 2, ivec3(0)));  // the blend cell's lower corner\n"
+             "    for (int m = 0; m < vt.lights; ++m) {  // light slot m: RGB the blended power of the cell's source\n"
+             f"        vec4 ids = texelFetch(shexp_volume_texture, ivec3(cell.xy, cell.z + vt.dims.z * ({slices} + vt.lights"
+             " + m / 4)), 0);\n"
+             "        float id = ids[m % 4];  // the slot map: the cell's source in slot m, + 1 (0: unused)\n"
+             "        if (!(id > 0.5)) continue;\n"
+             f"        vec3 power = texture(shexp_volume_texture, vec3(uv, (z0 + float({slices} + m) * nz) * inv_depth)).rgb"
+             " / present;\n"
+             "        vec4 src = shexp_source(uint(id + 0.5) - 1u);\n"
              "        shexp_disc_light_add(src.xyz, power, src.w, 1.0, n, v, nv, alpha, e0, e1);\n    }")
     return lines + _finish(layout, light if layout.version == 3 else "")
 

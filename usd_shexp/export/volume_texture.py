@@ -4,16 +4,25 @@ The buffer path blends a volume's 8 corner records in the shader: per pixel
 8 records' coefficients are read and summed, so its cost grows with the
 blend.  Here the sampler does that blend.  For a volume of ``dims = (nx, ny,
 nz)`` grid cells, :func:`volume_texels` lays out an RGBA texture of size
-``(nx, ny, nz * (S + L))``, texel ``(i, j, k + nz * s)`` holding, for the
-probe at cell ``(i, j, k)``:
+``(nx, ny, nz * (S + K + M))``, texel ``(i, j, k + nz * s)`` holding, for
+the probe at cell ``(i, j, k)``:
 
 * *coefficient slices* ``s < S``: values ``4 s .. 4 s + 3`` of the record's
   coefficient block flattened triplet by triplet (``c_0.rgb, c_1.rgb, ...``,
   the buffer's order: P, Q, the tail, the alpha terms), followed by the
   *presence* 1, zero-padded: ``S = ceil((3 T + 1) / 4)`` for ``T`` triplets;
-* *light slices* ``S + j`` (layout version 3 only): RGB the probe's power of
-  the volume's ``j``-th light source (0 when it does not see it), A the
-  source's index in the buffer's light table + 1, the same at every texel.
+* *light slots* ``S + m`` (layout version 3 only), ``m < K``: RGB the probe's
+  power of its light source in slot ``m`` (0 when it has none there), A 0;
+* *slot maps* ``S + K + q``, ``q < M = ceil(K / 4)``, read unfiltered at a
+  blend cell's lower corner ``(i, j, k)`` (the cell of corners ``(i, j, k) +
+  {0, 1}^3``): the light-table index + 1 of the source in slots ``4 q .. 4 q
+  + 3`` of that cell, 0 for an unused slot.
+
+Slots are the colours of a greedy colouring of the volume's sources in which
+two sources seen within one blend cell (by any of its 8 corners) differ, so
+in every cell a slot holds at most one source and its 8 corner texels are
+that source's powers (or 0): ``K`` is about the most sources any cell sees,
+not the volume's count, and so is a pixel's light work.
 
 An empty cell (no baked probe) is all zero, presence included, so one
 trilinear fetch at the point's cell coordinates ``g`` returns
@@ -21,9 +30,9 @@ trilinear fetch at the point's cell coordinates ``g`` returns
 ``a_c`` the presence), and dividing by the fetched presence
 ``sum_c w_c a_c`` gives exactly the buffer path's renormalised blend of the
 present corners (``shexp_blend_add_volume``): the log-space blend of the
-coefficients and the linear blend of the light powers.  The texture
+coefficients and the linear blend of each source's power.  The texture
 coordinate of slice ``s`` is ``((g_x + 1/2) / nx, (g_y + 1/2) / ny,
-(g_z + 1/2 + nz s) / (nz (S + L)))``, ``g`` clamped to ``[0, dims - 1]``,
+(g_z + 1/2 + nz s) / (nz (S + K + M)))``, ``g`` clamped to ``[0, dims - 1]``,
 so the filter never mixes two slices.
 """
 
@@ -41,12 +50,14 @@ MAX_SOURCES = 2048
 
 @dataclass(frozen=True)
 class VolumeTexels:
-    """One volume's texture: ``texels (nz * (S + L), ny, nx, 4)`` float32 (GL upload order: x fastest),
-    ``slices`` S coefficient slices, ``sources (L,)`` the light-table index of each light slice."""
+    """One volume's texture: ``texels (nz * (S + K + M), ny, nx, 4)`` float32 (GL upload order: x fastest),
+    ``slices`` S coefficient slices, ``slots`` K light slots, ``sources`` the light-table indices the volume's
+    probes see (ascending)."""
 
     texels: np.ndarray
     slices: int
-    sources: tuple[int, ...]
+    slots: int = 0
+    sources: tuple[int, ...] = ()
 
     @property
     def size(self) -> tuple[int, int, int]:
@@ -54,10 +65,45 @@ class VolumeTexels:
         depth, height, width, _ = self.texels.shape
         return width, height, depth
 
+    @property
+    def maps(self) -> int:
+        """M: slot-map slices (4 slots a texel)."""
+        return -(-self.slots // 4)
+
 
 def coefficient_slices(triplets: int) -> int:
     """``S = ceil((3 T + 1) / 4)``: RGBA slices of ``T`` coefficient triplets and the presence."""
     return -(-(3 * triplets + 1) // 4)
+
+
+def blend_cells(dims) -> list[tuple[tuple[int, int, int], list[tuple[int, int, int]]]]:
+    """``[(lower corner, its corners)]`` of every blend cell: lower corners ``[0, max(d - 2, 0)]`` an axis (as
+    ``shexp_blend_add_volume`` picks them), corners ``lower + {0, 1}^3`` clamped to the grid."""
+    top = [max(int(d) - 2, 0) for d in dims]
+    out = []
+    for lo in np.ndindex(*(t + 1 for t in top)):
+        corners = {tuple(min(lo[a] + h[a], int(dims[a]) - 1) for a in range(3)) for h in np.ndindex(2, 2, 2)}
+        out.append((tuple(int(c) for c in lo), sorted(corners)))
+    return out
+
+
+def light_slots(dims, cells: np.ndarray, index: np.ndarray) -> tuple[dict[int, int], list]:
+    """``({source: slot}, [(lower corner, {slot: source})])``: the greedy colouring of the module docstring
+    (sources by most conflicts first, then index; each the least slot no conflicting source holds).
+    ``cells (nx, ny, nz)`` records or -1; ``index (K, L)`` each record's sources, -1 padding."""
+    seen = []
+    for lo, corners in blend_cells(dims):
+        recs = [cells[c] for c in corners if cells[c] >= 0]
+        seen.append((lo, sorted({int(s) for r in recs for s in index[r] if s >= 0})))
+    conflicts: dict[int, set[int]] = {}
+    for _, group in seen:
+        for s in group:
+            conflicts.setdefault(s, set()).update(x for x in group if x != s)
+    slot: dict[int, int] = {}
+    for s in sorted(conflicts, key=lambda x: (-len(conflicts[x]), x)):
+        taken = {slot[x] for x in conflicts[s] if x in slot}
+        slot[s] = next(k for k in range(len(taken) + 1) if k not in taken)
+    return slot, [(lo, {slot[s]: s for s in group}) for lo, group in seen]
 
 
 def volume_texels(dims, cells, coefficients: np.ndarray, index: np.ndarray | None = None,
@@ -75,33 +121,40 @@ def volume_texels(dims, cells, coefficients: np.ndarray, index: np.ndarray | Non
     count, triplets = coefficients.shape[:2]
     slices = coefficient_slices(triplets)
     used = cells[cells >= 0]
-    sources: tuple[int, ...] = ()
+    slot, per_cell, sources = {}, [], ()
     if index is not None and used.size:
-        sources = tuple(int(s) for s in np.unique(index[used]) if s >= 0)
+        slot, per_cell = light_slots((nx, ny, nz), cells, index)
+        sources = tuple(sorted(slot))
         if sources and sources[-1] + 1 > MAX_SOURCES:
             raise ValueError(f"volume texture: light source {sources[-1]} exceeds the {MAX_SOURCES} a float16 "
-                             "slice can name")
-    depth = nz * (slices + len(sources))
+                             "texel can name")
+    slots = max(slot.values(), default=-1) + 1
+    maps = -(-slots // 4)
+    depth = nz * (slices + slots + maps)
     if depth > MAX_DEPTH:
-        raise ValueError(f"volume texture: depth {nz} cells x {slices + len(sources)} slices = {depth} exceeds "
+        raise ValueError(f"volume texture: depth {nz} cells x {slices + slots + maps} slices = {depth} exceeds "
                          f"{MAX_DEPTH} texels")
     values = np.zeros((count, 4 * slices), np.float32)  # per record: the flattened block, presence, padding
     values[:, :3 * triplets] = coefficients.reshape(count, -1)
     values[:, 3 * triplets] = 1.0
-    texels = np.zeros((slices + len(sources), nz, ny, nx, 4), np.float32)
+    texels = np.zeros((slices + slots + maps, nz, ny, nx, 4), np.float32)
     i, j, k = np.nonzero(cells >= 0)
     rec = cells[i, j, k]
     texels[:slices, k, j, i] = values[rec].reshape(len(rec), slices, 4).transpose(1, 0, 2)
-    for slot, s in enumerate(sources):
-        hit = index[rec] == s  # (n, L): at most one slot a record
-        texels[slices + slot, k, j, i, :3] = np.einsum("nl,nlc->nc", hit.astype(np.float32), power[rec])
-        texels[slices + slot, ..., 3] = s + 1
-    return VolumeTexels(texels.reshape(depth, ny, nx, 4), slices, sources)
+    for n, r in enumerate(rec):
+        for s, p in zip(index[r] if slots else (), power[r] if slots else ()):
+            if s >= 0:
+                texels[slices + slot[int(s)], k[n], j[n], i[n], :3] = p
+    for (a, b, c), held in per_cell:
+        for m, s in held.items():
+            texels[slices + slots + m // 4, c, b, a, m % 4] = s + 1
+    return VolumeTexels(texels.reshape(depth, ny, nx, 4), slices, slots, sources)
 
 
 def sample(vt: VolumeTexels, dims, g: np.ndarray) -> np.ndarray:
     """The trilinear fetch of every slice at cell coordinates ``g (N, 3)`` (clamped into the grid), as a
-    GL sampler with exact weights returns it: ``(N, S + L, 4)`` float64 (the numpy reference of the shader)."""
+    GL sampler with exact weights returns it: ``(N, S + K + M, 4)`` float64 (the numpy reference of the shader;
+    the slot maps are read unfiltered instead, :func:`slot_sources`)."""
     nx, ny, nz = (int(d) for d in dims)
     tex = vt.texels.reshape(-1, nz, ny, nx, 4).astype(np.float64)
     g = np.clip(np.asarray(g, np.float64), 0.0, np.array([nx, ny, nz], np.float64) - 1.0)
@@ -117,4 +170,16 @@ def sample(vt: VolumeTexels, dims, g: np.ndarray) -> np.ndarray:
     return out
 
 
-__all__ = ["MAX_DEPTH", "MAX_SOURCES", "VolumeTexels", "coefficient_slices", "volume_texels", "sample"]
+def slot_sources(vt: VolumeTexels, dims, g: np.ndarray) -> np.ndarray:
+    """``(N, K)`` int: the light-table index in each slot of the blend cell of ``g (N, 3)`` (-1: unused), read
+    from the slot maps at the cell's lower corner as the shader's ``texelFetch`` does."""
+    nx, ny, nz = (int(d) for d in dims)
+    tex = vt.texels.reshape(-1, nz, ny, nx, 4)
+    g = np.clip(np.asarray(g, np.float64), 0.0, np.array([nx, ny, nz], np.float64) - 1.0)
+    lo = np.minimum(np.floor(g).astype(np.int64), np.maximum(np.array([nx, ny, nz]) - 2, 0))
+    maps = tex[vt.slices + vt.slots:, lo[:, 2], lo[:, 1], lo[:, 0]]  # (M, N, 4)
+    return np.rint(maps.transpose(1, 0, 2).reshape(len(g), -1)[:, :vt.slots]).astype(np.int64) - 1
+
+
+__all__ = ["MAX_DEPTH", "MAX_SOURCES", "VolumeTexels", "coefficient_slices", "blend_cells", "light_slots",
+           "volume_texels", "sample", "slot_sources"]

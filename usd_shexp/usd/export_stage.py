@@ -302,7 +302,7 @@ def manifest(stage, stage_path: str, records: list[Record], volumes: list[Volume
                      "cellOffset": offset, "cells": v.cells, "texture": None if tex is None else {
                          "file": texture_name(k, layout.dtype), "format": "RGBA16F" if layout.dtype == "float16"
                          else "RGBA32F", "size": list(tex.size), "coefficientSlices": tex.slices,
-                         "lightSources": list(tex.sources)}})
+                         "lightSlots": tex.slots, "slotMaps": tex.maps, "lightSources": list(tex.sources)}})
         offset += len(v.cells)
     authored = sum(1 for r in records if r.volume is None)
     return {
