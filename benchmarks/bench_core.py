@@ -1,6 +1,7 @@
 """SHE vs split-sum on real HDRIs: the QA protocol of method.md, fit vs prefilter time, memory.
 
 Usage:  python benchmarks/bench_core.py [--hdri DIR] [--presets default,talk] [--quick] [--separate]
+                                        [--variant 'NAME=BASE{"field": value, ...}' ...]
                                         [--cache DIR] [--resolution 32] [--repeats 5] [--json OUT]
 
 For every HDRI in DIR (default samples/hdri) the face-64 cube capture a bake
@@ -36,6 +37,8 @@ the plain split-sum chain of the full capture; per HDRI what was separated
 (direction, angle, share of the capture's luminance power); and the light
 models' own error (``floor``: the exact residual plus the lights).  ``--quick`` caches the reference terms and split-sum errors
 (keyed by the capture's content) and times one fit: for iterating on the fit.
+``--variant 'NAME=BASE{JSON}'`` adds a model that is no preset: BASE's settings with the JSON
+object's fields replaced (docs/benchmarks.md's frontier sweep: fewer lights, fewer coefficients).
 """
 
 from __future__ import annotations
@@ -48,6 +51,7 @@ import statistics
 import sys
 import time
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -71,6 +75,30 @@ BASELINES = {
     "ss32h": (32, np.float16, ("rgba16f", "bc6h")),
 }
 LABELS = {"ss128": "face 128 float", "ss128h": "face 128 RGBA16F/BC6H", "ss32h": "face 32 RGBA16F"}
+
+
+def parse_variant(text: str) -> tuple[str, FitSettings]:
+    """``NAME=BASE{JSON}`` (``--variant``): preset BASE with the JSON object's fields replaced, e.g.
+    ``lean=default{"q_degree": 2, "p_alpha_degrees": [1]}`` (lists become tuples); ``ValueError`` naming
+    what is wrong."""
+    name, sep, rest = text.partition("=")
+    base, brace, fields = rest.partition("{")
+    if not (sep and brace and name.strip()):
+        raise ValueError(f"--variant {text!r}: expected NAME=BASE{{JSON fields}}")
+    try:
+        values = json.loads("{" + fields)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"--variant {text!r}: the fields are not a JSON object ({exc})") from None
+    unknown = set(values) - set(FitSettings.__dataclass_fields__)
+    if unknown:
+        raise ValueError(f"--variant {text!r}: unknown FitSettings fields {sorted(unknown)}")
+    try:
+        settings = replace(FitSettings.preset(base.strip()),
+                           **{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+        settings.check()
+    except ValueError as exc:
+        raise ValueError(f"--variant {text!r}: {exc}") from None
+    return name.strip(), settings
 
 
 def median_time(fn, repeats: int) -> tuple[float, object]:
@@ -224,16 +252,22 @@ def fmt(values) -> str:
     return " ".join(f"{v:6.3f}" for v in values)
 
 
+def width(presets) -> int:
+    """The column width of the preset names (8, or the longest ``--variant`` name)."""
+    return max([8] + [len(p) for p in presets])
+
+
 def print_table(rows, presets, key="she", base_key="baseline", summary=None, tag="") -> None:
     """Per-alpha ratio and win share for every preset and baseline (``summary`` collects them by name)."""
-    print(f"{'':38s}alpha " + fmt(qa.QA_ALPHAS) + "   won")
+    w = width(presets)
+    print(f"{'':{w + 30}s}alpha " + fmt(qa.QA_ALPHAS) + "   won")
     for b in BASELINES:
         for p in presets:
             agg = aggregate(rows, p, b, key, base_key)
             if summary is not None:
                 summary[f"{p}/{b}{tag}"] = agg
-            print(f"  SHE {p:8s} / split-sum {LABELS[b]:22s} " + fmt(agg["ratio"]) + f"  {agg['win_share'] * 100:4.0f} %")
-    print(f"  talk (its own HDRIs)                         " + fmt(TALK) + "    95 %")
+            print(f"  SHE {p:{w}s} / split-sum {LABELS[b]:22s} " + fmt(agg["ratio"]) + f"  {agg['win_share'] * 100:4.0f} %")
+    print(f"  {'talk (its own HDRIs)':{w + 34}s}" + fmt(TALK) + "    95 %")
 
 
 def print_per_env(rows, presets, key="she", base_key="baseline") -> None:
@@ -241,7 +275,7 @@ def print_per_env(rows, presets, key="she", base_key="baseline") -> None:
         for p in presets:
             base = row[base_key].get(p, row[base_key])
             r = {m: row[key][p][m] / base["ss128"][m] for m in qa.MATERIALS}
-            print(f"  {row['env']:10s} {p:8s} " + fmt(r["dielectric"]) + "  | " + fmt(r["gold"]))
+            print(f"  {row['env']:10s} {p:{width(presets)}s} " + fmt(r["dielectric"]) + "  | " + fmt(r["gold"]))
 
 
 def print_floor(rows, presets, base_key) -> None:
@@ -251,7 +285,7 @@ def print_floor(rows, presets, base_key) -> None:
             base = row[base_key].get(p, row[base_key])
             if "floor" in base:
                 r = {m: base["floor"][m] / base["ss128"][m] for m in qa.MATERIALS}
-                print(f"  {row['env']:10s} {p:8s} " + fmt(r["dielectric"]) + "  | " + fmt(r["gold"]))
+                print(f"  {row['env']:10s} {p:{width(presets)}s} " + fmt(r["dielectric"]) + "  | " + fmt(r["gold"]))
 
 
 def separate(row: dict, capture: Environment, name: str, fitters: dict, views, terms, cache, resolution) -> None:
@@ -305,8 +339,16 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", help="baseline cache folder (default with --quick: ~/.cache/usd-shexp/bench_core)")
     ap.add_argument("--separate", action="store_true",
                     help="also compare with the capture's strongest peak separated as a light (module doc)")
+    ap.add_argument("--variant", action="append", default=[], metavar="NAME=BASE{JSON}",
+                    help="also compare preset BASE with some FitSettings fields replaced, e.g. "
+                         "'lean=default{\"q_degree\": 2, \"lights\": 2}' (repeatable)")
     ap.add_argument("--json", help="write the numbers here")
     args = ap.parse_args(argv)
+    try:
+        variants = dict(parse_variant(v) for v in args.variant)
+    except ValueError as exc:
+        print(exc, file=sys.stderr)
+        return 2
     files = sorted(Path(args.hdri).glob("*.exr"))
     if not files:
         print(f"no .exr files in {args.hdri}", file=sys.stderr)
@@ -315,7 +357,8 @@ def main(argv=None) -> int:
     repeats = 1 if args.quick else args.repeats
     presets = [p.strip() for p in args.presets.split(",") if p.strip()]
     views = qa.sphere_views(args.resolution)
-    fitters = {p: get_fitter(FitSettings.preset(p)) for p in presets}
+    fitters = {p: get_fitter(FitSettings.preset(p)) for p in presets} | {n: get_fitter(v) for n, v in variants.items()}
+    presets = list(fitters)
     rows = []
     for path in files:
         with warnings.catch_warnings():
@@ -348,7 +391,7 @@ def main(argv=None) -> int:
     print_table(rows, presets, summary=summary)
     print("\nper environment, SHE / split-sum face 128 float (dielectric | gold):")
     print_per_env(rows, presets)
-    if any(FitSettings.preset(p).lights for p in presets):
+    if any(fitters[p].settings.lights for p in presets):
         print_section(rows, presets, "she", "same", summary, "/same-lights",
                       "the same lights: SHE (with its disc lights, FitSettings.lights) / split-sum prefiltered from "
                       "the residual the fit saw, plus the same disc lights (the plain table above gives split-sum none)")
@@ -360,11 +403,11 @@ def main(argv=None) -> int:
         cost = np.concatenate([row["she16"][p][m] / row["she"][p][m] - 1.0 for row in rows for m in qa.MATERIALS])
         f16[p] = {"max": float(cost.max()), "median": float(np.median(cost))}
         agg16 = aggregate(rows, p, "ss128", "she16")
-        print(f"  {p:8s} max {cost.max() * 100:+.3f} %  median {np.median(cost) * 100:+.3f} %  ratios " + fmt(agg16["ratio"]))
+        print(f"  {p:{width(presets)}s} max {cost.max() * 100:+.3f} %  median {np.median(cost) * 100:+.3f} %  ratios " + fmt(agg16["ratio"]))
     print("\nbytes per probe:")
     for p in presets:
         b = rows[0]["bytes"][p]
-        print(f"  SHE {p:8s} float32 {b['float32']:7d}   float16 {b['float16']:7d}")
+        print(f"  SHE {p:{width(presets)}s} float32 {b['float32']:7d}   float16 {b['float16']:7d}")
     chain_bytes = {f"{face}/{enc}": SplitSum.nbytes_chain(face, enc) for face in (128, 32) for enc in ("rgba16f", "bc6h")}
     for k, v in chain_bytes.items():
         print(f"  split-sum face {k:12s} {v:9d}")
@@ -372,7 +415,7 @@ def main(argv=None) -> int:
     print("\nfit time (median over HDRIs, one probe, capture in memory):")
     for p in presets:
         fit_med = statistics.median(r["fit_s"][p] for r in rows)
-        line = f"  {p:8s} {fit_med * 1e3:7.1f} ms  (prefilter face 128: {pre_med:.2f} s, ratio {fit_med / max(pre_med, 1e-9):.4f})"
+        line = f"  {p:{width(presets)}s} {fit_med * 1e3:7.1f} ms  (prefilter face 128: {pre_med:.2f} s, ratio {fit_med / max(pre_med, 1e-9):.4f})"
         if not args.quick:
             batch_med = statistics.median(r["fit_batched_s"][p] for r in rows)
             line += f"; batched (64) {batch_med * 1e3:.1f} ms/probe"
@@ -387,7 +430,7 @@ def main(argv=None) -> int:
 
         Path(args.json).write_text(json.dumps({
             "summary": summary, "talk": TALK, "float16_cost": f16, "rows": plain(rows), "chain_bytes": chain_bytes,
-            "presets": {p: plain(FitSettings.preset(p).__dict__) for p in presets},
+            "presets": {p: plain(fitters[p].settings.__dict__) for p in presets},
         }, indent=2))
     return 0
 

@@ -318,10 +318,9 @@ def data_bytes(layout, probes: int, blended: bool) -> int:
 
 def texture_bytes(layout, slots: int) -> int:
     """Texel bytes a pixel reads from a volume texture: 8 texels a trilinear fetch (its S coefficient slices
-    and K light slots), one texel a slot map (4 slots), 4 DFG texels (RG32F), a source row (16 bytes) a slot."""
+    and K light slots), one texel a slot light (the slot's source), 4 DFG texels (RG32F)."""
     size = 2 if layout.dtype == "float16" else 4
-    return (8 * 4 * size * (coefficient_slices(layout.triplets) + slots) + 4 * size * -(-slots // 4) + 4 * 8
-            + 16 * slots)
+    return 8 * 4 * size * (coefficient_slices(layout.triplets) + slots) + 4 * size * slots + 4 * 8
 
 
 def measure(runner: Runner, bundle: Path, decoders, repeats: int, generic: str | None = None) -> dict:

@@ -21,7 +21,7 @@ from test_shader import BLEND_MAIN, gl, random_inputs, relative_error, report, r
 from usd_shexp.export.light_table import share_lights
 from usd_shexp.export.probe_buffer import layout_of, pack_records, unpack_records
 from usd_shexp.export.shader_source import specialised_shader
-from usd_shexp.export.volume_texture import MAX_DEPTH, blend_cells, coefficient_slices, sample, slot_sources, volume_texels
+from usd_shexp.export.volume_texture import MAX_DEPTH, blend_cells, coefficient_slices, sample, slot_lights, volume_texels
 from usd_shexp.usd.export_stage import export_stage
 
 TEXTURE_MAIN = """
@@ -71,9 +71,9 @@ def test_texels_are_the_renormalised_blend_of_the_present_corners():
     for k in range(records):  # 0 to 3 lights each, all different: many sources, few per cell
         lights[k, :k % 4] = random_lights(rng, k % 4, angle=(1.0, 12.0))
     table = share_lights(lights)
-    vt = volume_texels(dims, cells, coefficients, table.index, table.power)
+    vt = volume_texels(dims, cells, coefficients, table)
     slices = coefficient_slices(65)
-    assert slices == 49 and vt.slices == slices and vt.size == (4, 2, 5 * (slices + vt.slots + vt.maps))
+    assert slices == 49 and vt.slices == slices and vt.size == (4, 2, 5 * (slices + 2 * vt.slots))
     assert set(vt.sources) == {int(s) for s in table.index[cells[cells >= 0]].ravel() if s >= 0}
     # the slots are reused across the volume: fewer than its sources, at least the most a blend cell sees
     grid = cells.reshape(dims)
@@ -89,7 +89,11 @@ def test_texels_are_the_renormalised_blend_of_the_present_corners():
     assert 0 < empty.sum() < 10
     g, fetched, present = g[~empty], fetched[~empty], present[~empty]
     blended = fetched[:, :slices].reshape(len(g), -1)[:, :195] / present[:, None]
-    held = slot_sources(vt, dims, g)  # (N, K) the cell's source in each slot, -1 unused
+    rows = slot_lights(vt, dims, g)  # (N, K, 4) the cell's source [d, angle] in each slot, 0 unused
+    # which light-table source each slot holds: its row, exactly (float32 texels), -1 for an all-zero row
+    match = np.all(rows[:, :, None, :] == table.sources[None, None], axis=-1)  # (N, K, S)
+    assert np.all(match.sum(-1) == np.any(rows != 0, axis=-1))
+    held = np.where(match.any(-1), match.argmax(-1), -1)
     power_of = {int(s): np.where((table.index == s)[..., None], table.power, 0).sum(1) for s in vt.sources}
     for p in range(len(g)):
         np.testing.assert_allclose(blended[p], corner_blend(dims, cells, coefficients.reshape(records, -1), g[p]),
@@ -110,9 +114,12 @@ def test_a_texture_deeper_than_gl_allows_is_refused():
         volume_texels((1, 1, nz), [0] + [-1] * (nz - 1), coefficients)
 
 
-@pytest.mark.parametrize("with_lights", [False, True])
-def test_texture_path_matches_the_buffer_path_on_llvmpipe(gl, tmp_path, with_lights):
-    """The same points of a volume with an empty cell, shaded through the texture and through the buffer."""
+@pytest.mark.parametrize("with_lights, dtype", [(False, "float32"), (True, "float32"), (True, "float16")])
+def test_texture_path_matches_the_buffer_path_on_llvmpipe(gl, tmp_path, with_lights, dtype):
+    """The same points of a volume with an empty cell, shaded through the texture and through the buffer.
+
+    float16: an RGBA16F texture (what a float16 export writes) beside a float16 buffer, the same rounded
+    coefficients; what differs is the texture's float16 sources against the buffer's float32 light table."""
     import moderngl
 
     kwargs = dict(q_degree=3, t_degree=2, attenuation=(0.3, 0.1, 0.0), p_alpha_degrees=(2, 1), q_alpha_degree=1)
@@ -131,17 +138,18 @@ def test_texture_path_matches_the_buffer_path_on_llvmpipe(gl, tmp_path, with_lig
             rows[k, 0] = np.r_[sun[:3], sun[3:6] * rng.uniform(0.5, 2.0), sun[6]]
             rows[k, 1:1 + k % 3] = random_lights(rng, k % 3, angle=(0.0, 12.0))
         table = share_lights(rows)
-    layout = layout_of(template, "float32", table.slots if table else 0, shared=table is not None)
+    layout = layout_of(template, dtype, table.slots if table else 0, shared=table is not None)
     buffer = pack_records(layout, stored.positions, stored.radii, coefficients, table if table else np.zeros((count, 0, 7)))
     vol = manifest["volumes"][0]
     cells = vol["cells"]
     assert cells[(EMPTY_CELL[0] * vol["dims"][1] + EMPTY_CELL[1]) * vol["dims"][2] + EMPTY_CELL[2]] == -1
-    vt = volume_texels(vol["dims"], cells, coefficients, table.index if table else None, table.power if table else None)
+    vt = volume_texels(vol["dims"], cells, coefficients, table)
     if not with_lights:  # the exported texture is this one, byte for byte
         written = np.frombuffer((tmp_path / "out" / vol["texture"]["file"]).read_bytes(), "<f4")
         np.testing.assert_array_equal(written, vt.texels.ravel())
         assert vol["texture"]["size"] == list(vt.size) and vol["texture"]["format"] == "RGBA32F"
-    texture = gl.texture3d(vt.size, 4, np.ascontiguousarray(vt.texels, "<f4").tobytes(), dtype="f4")
+    texel_type = "<f2" if dtype == "float16" else "<f4"
+    texture = gl.texture3d(vt.size, 4, np.ascontiguousarray(vt.texels, texel_type).tobytes(), dtype=texel_type[1:])
     texture.filter = (moderngl.LINEAR, moderngl.LINEAR)
     texture.repeat_x = texture.repeat_y = texture.repeat_z = False
     texture.use(location=1)
@@ -162,7 +170,7 @@ def test_texture_path_matches_the_buffer_path_on_llvmpipe(gl, tmp_path, with_lig
                      uniforms={**uniforms, "volume_lights": vt.slots}, decoder=decoder)
     texture.release()
     err = relative_error(got, want)
-    report(f"volume texture vs buffer blend{', with lights' if with_lights else ''}", err)
-    assert np.all(np.isfinite(got)) and err.max() < 2e-4
+    report(f"volume texture vs buffer blend{', with lights' if with_lights else ''}, {dtype}", err)
+    assert np.all(np.isfinite(got)) and err.max() < (2e-4 if dtype == "float32" else 5e-3)
     if with_lights:  # the sun and each probe's own lights: more sources than slots
         assert 2 <= vt.slots < len(vt.sources)

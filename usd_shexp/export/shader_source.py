@@ -230,7 +230,7 @@ struct ShexpVolumeTexture { vec3 origin; vec3 spacing; ivec3 dims; int lights; }
 
 // E at world point x from the bound volume texture: the log-space blend of the volume's present corners
 // (x clamped into its grid, as shexp_blend_add_volume) and their lights blended linearly, each source once
-// (the blend cell's sources, one a light slot).
+// (the blend cell's sources, one a light slot, read from the texture: no buffer is read).
 vec3 shexp_evaluate_volume_texture(ShexpVolumeTexture vt, vec3 x, vec3 n, vec3 v, float alpha, vec3 f0) {
     vec3 g = clamp((x - vt.origin) / vt.spacing, vec3(0.0), vec3(vt.dims - 1));
     vec2 uv = (g.xy + 0.5) / vec2(vt.dims.xy);
@@ -243,7 +243,7 @@ def _volume_texture_function(layout: BufferLayout) -> list[str]:
     slices = coefficient_slices(layout.triplets)
     presence = _Texels()
     where = presence.value(3 * layout.triplets)
-    lines = [f"    float inv_depth = 1.0 / (nz * float({slices} + vt.lights + (vt.lights + 3) / 4));", *(x.strip().rjust(len(x.strip()) + 4) for x in presence.lines),
+    lines = [f"    float inv_depth = 1.0 / (nz * float({slices} + 2 * vt.lights));", *(x.strip().rjust(len(x.strip()) + 4) for x in presence.lines),
              f"    float present = {where};", "    if (!(present > 0.0)) return vec3(0.0);"]
     lines += _frame(layout)
     reader = _Texels()
@@ -251,13 +251,11 @@ def _volume_texture_function(layout: BufferLayout) -> list[str]:
     lines += ["    {", "        float w = 1.0 / present;"] + _probe_sums(layout, reader) + ["    }"]
     light = ("    ivec3 cell = min(ivec3(floor(g)), max(vt.dims - 2, ivec3(0)));  // the blend cell's lower corner\n"
              "    for (int m = 0; m < vt.lights; ++m) {  // light slot m: RGB the blended power of the cell's source\n"
-             f"        vec4 ids = texelFetch(shexp_volume_texture, ivec3(cell.xy, cell.z + vt.dims.z * ({slices} + vt.lights"
-             " + m / 4)), 0);\n"
-             "        float id = ids[m % 4];  // the slot map: the cell's source in slot m, + 1 (0: unused)\n"
-             "        if (!(id > 0.5)) continue;\n"
+             f"        vec4 src = texelFetch(shexp_volume_texture, ivec3(cell.xy, cell.z + vt.dims.z * ({slices} + vt.lights"
+             " + m)), 0);  // the cell's source in slot m: [d, angle], 0 unused\n"
+             "        if (!(dot(src.xyz, src.xyz) > 0.0)) continue;\n"
              f"        vec3 power = texture(shexp_volume_texture, vec3(uv, (z0 + float({slices} + m) * nz) * inv_depth)).rgb"
              " / present;\n"
-             "        vec4 src = shexp_source(uint(id + 0.5) - 1u);\n"
              "        shexp_disc_light_add(src.xyz, power, src.w, 1.0, n, v, nv, alpha, e0, e1);\n    }")
     return lines + _finish(layout, light if layout.version == 3 else "")
 

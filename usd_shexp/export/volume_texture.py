@@ -4,7 +4,7 @@ The buffer path blends a volume's 8 corner records in the shader: per pixel
 8 records' coefficients are read and summed, so its cost grows with the
 blend.  Here the sampler does that blend.  For a volume of ``dims = (nx, ny,
 nz)`` grid cells, :func:`volume_texels` lays out an RGBA texture of size
-``(nx, ny, nz * (S + K + M))``, texel ``(i, j, k + nz * s)`` holding, for
+``(nx, ny, nz * (S + 2 K))``, texel ``(i, j, k + nz * s)`` holding, for
 the probe at cell ``(i, j, k)``:
 
 * *coefficient slices* ``s < S``: values ``4 s .. 4 s + 3`` of the record's
@@ -13,16 +13,21 @@ the probe at cell ``(i, j, k)``:
   *presence* 1, zero-padded: ``S = ceil((3 T + 1) / 4)`` for ``T`` triplets;
 * *light slots* ``S + m`` (layout version 3 only), ``m < K``: RGB the probe's
   power of its light source in slot ``m`` (0 when it has none there), A 0;
-* *slot maps* ``S + K + q``, ``q < M = ceil(K / 4)``, read unfiltered at a
-  blend cell's lower corner ``(i, j, k)`` (the cell of corners ``(i, j, k) +
-  {0, 1}^3``): the light-table index + 1 of the source in slots ``4 q .. 4 q
-  + 3`` of that cell, 0 for an unused slot.
+* *slot lights* ``S + K + m``, read unfiltered at a blend cell's lower
+  corner ``(i, j, k)`` (the cell of corners ``(i, j, k) + {0, 1}^3``): the
+  source in slot ``m`` of that cell as the light table holds it, ``[d_x,
+  d_y, d_z, angle]`` (unit direction, angular diameter in degrees), all 0
+  for an unused slot.
 
 Slots are the colours of a greedy colouring of the volume's sources in which
 two sources seen within one blend cell (by any of its 8 corners) differ, so
 in every cell a slot holds at most one source and its 8 corner texels are
 that source's powers (or 0): ``K`` is about the most sources any cell sees,
-not the volume's count, and so is a pixel's light work.
+not the volume's count, and so is a pixel's light work.  A pixel reads its
+cell's sources from the texture itself (no light-table lookup: on llvmpipe
+that dependent buffer load was a third of the default's texture path); in
+an RGBA16F texture they are float16, their directions unit to about 5e-4,
+as version 2's float16 light rows.
 
 An empty cell (no baked probe) is all zero, presence included, so one
 trilinear fetch at the point's cell coordinates ``g`` returns
@@ -32,7 +37,7 @@ trilinear fetch at the point's cell coordinates ``g`` returns
 present corners (``shexp_blend_add_volume``): the log-space blend of the
 coefficients and the linear blend of each source's power.  The texture
 coordinate of slice ``s`` is ``((g_x + 1/2) / nx, (g_y + 1/2) / ny,
-(g_z + 1/2 + nz s) / (nz (S + K + M)))``, ``g`` clamped to ``[0, dims - 1]``,
+(g_z + 1/2 + nz s) / (nz (S + 2 K)))``, ``g`` clamped to ``[0, dims - 1]``,
 so the filter never mixes two slices.
 """
 
@@ -42,15 +47,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from usd_shexp.export.light_table import LightTable
+
 #: GL guarantees 3D textures of 256 texels an edge; llvmpipe and desktop GPUs give 2048 (the export refuses more).
 MAX_DEPTH = 2048
-#: A light slice's A holds the source index + 1 exactly as float16 up to this.
-MAX_SOURCES = 2048
 
 
 @dataclass(frozen=True)
 class VolumeTexels:
-    """One volume's texture: ``texels (nz * (S + K + M), ny, nx, 4)`` float32 (GL upload order: x fastest),
+    """One volume's texture: ``texels (nz * (S + 2 K), ny, nx, 4)`` float32 (GL upload order: x fastest),
     ``slices`` S coefficient slices, ``slots`` K light slots, ``sources`` the light-table indices the volume's
     probes see (ascending)."""
 
@@ -64,11 +69,6 @@ class VolumeTexels:
         """``(width, height, depth)`` of the texture."""
         depth, height, width, _ = self.texels.shape
         return width, height, depth
-
-    @property
-    def maps(self) -> int:
-        """M: slot-map slices (4 slots a texel)."""
-        return -(-self.slots // 4)
 
 
 def coefficient_slices(triplets: int) -> int:
@@ -106,15 +106,13 @@ def light_slots(dims, cells: np.ndarray, index: np.ndarray) -> tuple[dict[int, i
     return slot, [(lo, {slot[s]: s for s in group}) for lo, group in seen]
 
 
-def volume_texels(dims, cells, coefficients: np.ndarray, index: np.ndarray | None = None,
-                  power: np.ndarray | None = None) -> VolumeTexels:
+def volume_texels(dims, cells, coefficients: np.ndarray, lights: LightTable | None = None) -> VolumeTexels:
     """The texture of one volume (module docstring).
 
     ``dims (nx, ny, nz)``; ``cells``: record of each cell, x slowest (``(i ny + j) nz + k``), -1 empty;
     ``coefficients (K, T, 3)`` every record's block (:func:`usd_shexp.export.probe_buffer.probe_coefficients`);
-    ``index (K, L)`` / ``power (K, L, 3)``: version 3's sources of each record and their powers
-    (:class:`usd_shexp.export.light_table.LightTable`), or None.  ``ValueError`` when the texture would be
-    deeper than :data:`MAX_DEPTH` or the light table longer than :data:`MAX_SOURCES`.
+    ``lights``: version 3's light table of the buffer (each record's sources and powers), or None.
+    ``ValueError`` when the texture would be deeper than :data:`MAX_DEPTH`.
     """
     nx, ny, nz = (int(d) for d in dims)
     cells = np.asarray(cells, np.int64).reshape(nx, ny, nz)
@@ -122,39 +120,35 @@ def volume_texels(dims, cells, coefficients: np.ndarray, index: np.ndarray | Non
     slices = coefficient_slices(triplets)
     used = cells[cells >= 0]
     slot, per_cell, sources = {}, [], ()
-    if index is not None and used.size:
-        slot, per_cell = light_slots((nx, ny, nz), cells, index)
+    if lights is not None and used.size:
+        slot, per_cell = light_slots((nx, ny, nz), cells, lights.index)
         sources = tuple(sorted(slot))
-        if sources and sources[-1] + 1 > MAX_SOURCES:
-            raise ValueError(f"volume texture: light source {sources[-1]} exceeds the {MAX_SOURCES} a float16 "
-                             "texel can name")
     slots = max(slot.values(), default=-1) + 1
-    maps = -(-slots // 4)
-    depth = nz * (slices + slots + maps)
+    depth = nz * (slices + 2 * slots)
     if depth > MAX_DEPTH:
-        raise ValueError(f"volume texture: depth {nz} cells x {slices + slots + maps} slices = {depth} exceeds "
+        raise ValueError(f"volume texture: depth {nz} cells x {slices + 2 * slots} slices = {depth} exceeds "
                          f"{MAX_DEPTH} texels")
     values = np.zeros((count, 4 * slices), np.float32)  # per record: the flattened block, presence, padding
     values[:, :3 * triplets] = coefficients.reshape(count, -1)
     values[:, 3 * triplets] = 1.0
-    texels = np.zeros((slices + slots + maps, nz, ny, nx, 4), np.float32)
+    texels = np.zeros((slices + 2 * slots, nz, ny, nx, 4), np.float32)
     i, j, k = np.nonzero(cells >= 0)
     rec = cells[i, j, k]
     texels[:slices, k, j, i] = values[rec].reshape(len(rec), slices, 4).transpose(1, 0, 2)
     for n, r in enumerate(rec):
-        for s, p in zip(index[r] if slots else (), power[r] if slots else ()):
+        for s, p in zip(lights.index[r] if slots else (), lights.power[r] if slots else ()):
             if s >= 0:
                 texels[slices + slot[int(s)], k[n], j[n], i[n], :3] = p
     for (a, b, c), held in per_cell:
         for m, s in held.items():
-            texels[slices + slots + m // 4, c, b, a, m % 4] = s + 1
+            texels[slices + slots + m, c, b, a] = lights.sources[s]
     return VolumeTexels(texels.reshape(depth, ny, nx, 4), slices, slots, sources)
 
 
 def sample(vt: VolumeTexels, dims, g: np.ndarray) -> np.ndarray:
     """The trilinear fetch of every slice at cell coordinates ``g (N, 3)`` (clamped into the grid), as a
-    GL sampler with exact weights returns it: ``(N, S + K + M, 4)`` float64 (the numpy reference of the shader;
-    the slot maps are read unfiltered instead, :func:`slot_sources`)."""
+    GL sampler with exact weights returns it: ``(N, S + 2 K, 4)`` float64 (the numpy reference of the shader;
+    the slot lights are read unfiltered instead, :func:`slot_lights`)."""
     nx, ny, nz = (int(d) for d in dims)
     tex = vt.texels.reshape(-1, nz, ny, nx, 4).astype(np.float64)
     g = np.clip(np.asarray(g, np.float64), 0.0, np.array([nx, ny, nz], np.float64) - 1.0)
@@ -170,16 +164,15 @@ def sample(vt: VolumeTexels, dims, g: np.ndarray) -> np.ndarray:
     return out
 
 
-def slot_sources(vt: VolumeTexels, dims, g: np.ndarray) -> np.ndarray:
-    """``(N, K)`` int: the light-table index in each slot of the blend cell of ``g (N, 3)`` (-1: unused), read
-    from the slot maps at the cell's lower corner as the shader's ``texelFetch`` does."""
+def slot_lights(vt: VolumeTexels, dims, g: np.ndarray) -> np.ndarray:
+    """``(N, K, 4)`` float32: the source ``[d, angle]`` in each slot of the blend cell of ``g (N, 3)`` (all 0:
+    unused), read from the slot-light slices at the cell's lower corner as the shader's ``texelFetch`` does."""
     nx, ny, nz = (int(d) for d in dims)
     tex = vt.texels.reshape(-1, nz, ny, nx, 4)
     g = np.clip(np.asarray(g, np.float64), 0.0, np.array([nx, ny, nz], np.float64) - 1.0)
     lo = np.minimum(np.floor(g).astype(np.int64), np.maximum(np.array([nx, ny, nz]) - 2, 0))
-    maps = tex[vt.slices + vt.slots:, lo[:, 2], lo[:, 1], lo[:, 0]]  # (M, N, 4)
-    return np.rint(maps.transpose(1, 0, 2).reshape(len(g), -1)[:, :vt.slots]).astype(np.int64) - 1
+    return tex[vt.slices + vt.slots:, lo[:, 2], lo[:, 1], lo[:, 0]].transpose(1, 0, 2)
 
 
-__all__ = ["MAX_DEPTH", "MAX_SOURCES", "VolumeTexels", "coefficient_slices", "blend_cells", "light_slots",
-           "volume_texels", "sample", "slot_sources"]
+__all__ = ["MAX_DEPTH", "VolumeTexels", "coefficient_slices", "blend_cells", "light_slots", "volume_texels", "sample",
+           "slot_lights"]

@@ -280,11 +280,10 @@ def volume_textures(volumes: list[Volume], coefficients: np.ndarray, lights, dty
     shared = hasattr(lights, "slots")  # a LightTable (version 3), else (K, L, 7) rows
     if not shared and np.asarray(lights).shape[1]:
         return [None] * len(volumes)
-    index, power = (lights.index, lights.power) if shared else (None, None)
     out = []
     for v in volumes:
         try:
-            out.append(volume_texels(v.dims, v.cells, coefficients, index, power))
+            out.append(volume_texels(v.dims, v.cells, coefficients, lights if shared else None))
         except ValueError:
             out.append(None)
     return out
@@ -302,7 +301,7 @@ def manifest(stage, stage_path: str, records: list[Record], volumes: list[Volume
                      "cellOffset": offset, "cells": v.cells, "texture": None if tex is None else {
                          "file": texture_name(k, layout.dtype), "format": "RGBA16F" if layout.dtype == "float16"
                          else "RGBA32F", "size": list(tex.size), "coefficientSlices": tex.slices,
-                         "lightSlots": tex.slots, "slotMaps": tex.maps, "lightSources": list(tex.sources)}})
+                         "lightSlots": tex.slots, "lightSources": list(tex.sources)}})
         offset += len(v.cells)
     authored = sum(1 for r in records if r.volume is None)
     return {
