@@ -318,9 +318,9 @@ def data_bytes(layout, probes: int, blended: bool) -> int:
 
 def texture_bytes(layout, slots: int) -> int:
     """Texel bytes a pixel reads from a volume texture: 8 texels a trilinear fetch (its S coefficient slices
-    and K light slots), one texel a slot light (the slot's source), 4 DFG texels (RG32F)."""
+    and K light slots), two texels a slot light (the slot's source, hi and lo), 4 DFG texels (RG32F)."""
     size = 2 if layout.dtype == "float16" else 4
-    return 8 * 4 * size * (coefficient_slices(layout.triplets) + slots) + 4 * size * slots + 4 * 8
+    return 8 * 4 * size * (coefficient_slices(layout.triplets) + slots) + 2 * 4 * size * slots + 4 * 8
 
 
 def measure(runner: Runner, bundle: Path, decoders, repeats: int, generic: str | None = None) -> dict:
@@ -395,7 +395,13 @@ def main(argv=None) -> int:
     results = {}
     chosen = variants()
     if args.variants:
-        chosen = {k: v for k, v in chosen.items() if k in [name.strip() for name in args.variants.split(";")]}
+        asked = [name.strip() for name in args.variants.split(";") if name.strip()]
+        unknown = [name for name in asked if name not in chosen]
+        if unknown:
+            print(f"bench_shader: unknown --variants {unknown}; the variants are {list(chosen)} (separated by ';')",
+                  file=sys.stderr)
+            return 2
+        chosen = {k: v for k, v in chosen.items() if k in asked}
     with tempfile.TemporaryDirectory(prefix="bench_shader_") as tmp:
         for k, (name, options) in enumerate(chosen.items()):
             folder = Path(tmp) / f"v{k}"

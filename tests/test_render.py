@@ -292,3 +292,60 @@ def test_validate_report_shows_the_cameras_frames(tmp_path):
     assert main(["validate", stage, "--report", str(tmp_path / "qa0"), "--report-size", "12", "--qa-resolution", "8",
                  "--report-frames", "0"]) in (0, 1)
     assert not (tmp_path / "qa0" / "images" / "extra").exists()
+
+
+@pytest.mark.parametrize("dtype, budget", [("float32", 3e-4), ("float16", 2e-3)])
+def test_volume_only_pixels_take_the_volume_texture_and_match_the_buffer_path(tmp_path, dtype, budget):
+    """The SHE pass shades the pixels whose blend is the volume's alone through the exported volume texture
+    (docs/engine.md's engine path) and every other pixel through the buffer: the frame matches an all-buffer
+    frame (float16: the texture's float16 light powers against the buffer's float32 rows), and differs
+    from it only where numpy's composition of the blend says the volume alone shades the point."""
+    from engine_fixtures import probe_stage
+    from usd_shexp.render.camera import Camera, look_at
+    from usd_shexp.render.gl import create_context
+    from usd_shexp.render.raster import GBuffer
+    from usd_shexp.render.shading import Bundle, Shading
+    from usd_shexp.usd.export_stage import export_stage
+
+    probe_stage(str(tmp_path / "scene.usda"), seed=3, q_degree=3, t_degree=2, attenuation=(0.3, 0.1, 0.0),
+                p_alpha_degrees=(2, 1), q_alpha_degree=1, lights=2, angle=(1.0, 10.0))
+    export_stage(str(tmp_path / "scene.usda"), str(tmp_path / "out"), dtype=dtype)
+    bundle = Bundle(str(tmp_path / "out"))
+    assert list(bundle.textures) == [0]
+    rng = np.random.default_rng(8)
+    w, h = 48, 32
+    vol = bundle.manifest["volumes"][0]
+    lo, hi = np.asarray(vol["origin"]), np.asarray(vol["origin"]) + np.asarray(vol["spacing"]) * (np.asarray(vol["dims"]) - 1)
+    x = rng.uniform(lo - (4.0, 1.0, 1.0), hi + 0.5, (h, w, 3))  # the grid (clamped around it), away from ProbeB
+    normal = rng.normal(size=(h, w, 3))
+    normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
+    covered = rng.uniform(size=(h, w)) < 0.9
+    position = np.concatenate([x, covered[..., None]], -1).astype(np.float32)
+    normal4 = np.concatenate([normal, rng.integers(0, 2, (h, w, 1))], -1).astype(np.float32)
+    ctx = create_context()
+    textures = [ctx.texture((w, h), 4, np.ascontiguousarray(a[::-1]).tobytes(), dtype="f4") for a in (position, normal4)]
+    gbuffer = GBuffer(textures[0], textures[1], position, normal4)
+    camera = Camera(look_at(hi + 3.0, lo, (0, 1, 0)), np.eye(4), (w, h), "test")
+    materials = np.array([[0.04, 0.04, 0.04, 0.2], [1.0, 0.78, 0.34, 0.6]], np.float32)
+    frames = []
+    for use_textures in (True, False):
+        shading = Shading(ctx, bundle, materials, volume_textures=use_textures)
+        frames.append(shading.she(gbuffer, camera)[0])
+        shading.release()
+    gbuffer.release()
+    ctx.release()
+    got, want = frames
+    assert np.all(np.isfinite(got)) and np.all(got[~covered] == 0) and np.all(want[~covered] == 0)
+    err = np.abs(got - want).max(-1) / np.maximum(np.abs(want).max(-1), 1e-6)
+    # numpy's composition: no authored probe's influence sphere holds x (the volume's cells all hold probes
+    # but one, so a corner of every cell does)
+    authored = [r for r in bundle.manifest["records"] if r.get("volume") is None]
+    assert len(authored) == 2
+    inside = np.zeros((h, w), bool)
+    for r in authored:
+        inside |= np.linalg.norm(x - np.asarray(r["position"]), axis=-1) < r["influenceRadius"]
+    volume_only = covered & ~inside
+    assert 0.25 < volume_only.mean() < 0.85
+    assert err[covered].max() < budget
+    assert np.all(err[covered & inside] < 1e-6)  # the buffer path in both frames
+    assert np.mean(err[volume_only] > 0) > 0.5  # the texture path: the sampler's arithmetic, not the buffer's

@@ -73,7 +73,7 @@ def test_texels_are_the_renormalised_blend_of_the_present_corners():
     table = share_lights(lights)
     vt = volume_texels(dims, cells, coefficients, table)
     slices = coefficient_slices(65)
-    assert slices == 49 and vt.slices == slices and vt.size == (4, 2, 5 * (slices + 2 * vt.slots))
+    assert slices == 49 and vt.slices == slices and vt.size == (4, 2, 5 * (slices + 3 * vt.slots))
     assert set(vt.sources) == {int(s) for s in table.index[cells[cells >= 0]].ravel() if s >= 0}
     # the slots are reused across the volume: fewer than its sources, at least the most a blend cell sees
     grid = cells.reshape(dims)
@@ -119,7 +119,8 @@ def test_texture_path_matches_the_buffer_path_on_llvmpipe(gl, tmp_path, with_lig
     """The same points of a volume with an empty cell, shaded through the texture and through the buffer.
 
     float16: an RGBA16F texture (what a float16 export writes) beside a float16 buffer, the same rounded
-    coefficients; what differs is the texture's float16 sources against the buffer's float32 light table."""
+    coefficients; what differs is the texture's float16 light powers (its sources are split hi + lo) against
+    the buffer's float32 rows."""
     import moderngl
 
     kwargs = dict(q_degree=3, t_degree=2, attenuation=(0.3, 0.1, 0.0), p_alpha_degrees=(2, 1), q_alpha_degree=1)
@@ -171,6 +172,6 @@ def test_texture_path_matches_the_buffer_path_on_llvmpipe(gl, tmp_path, with_lig
     texture.release()
     err = relative_error(got, want)
     report(f"volume texture vs buffer blend{', with lights' if with_lights else ''}, {dtype}", err)
-    assert np.all(np.isfinite(got)) and err.max() < (2e-4 if dtype == "float32" else 5e-3)
+    assert np.all(np.isfinite(got)) and err.max() < (2e-4 if dtype == "float32" else 2e-3)
     if with_lights:  # the sun and each probe's own lights: more sources than slots
         assert 2 <= vt.slots < len(vt.sources)

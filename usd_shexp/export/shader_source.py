@@ -243,7 +243,7 @@ def _volume_texture_function(layout: BufferLayout) -> list[str]:
     slices = coefficient_slices(layout.triplets)
     presence = _Texels()
     where = presence.value(3 * layout.triplets)
-    lines = [f"    float inv_depth = 1.0 / (nz * float({slices} + 2 * vt.lights));", *(x.strip().rjust(len(x.strip()) + 4) for x in presence.lines),
+    lines = [f"    float inv_depth = 1.0 / (nz * float({slices} + 3 * vt.lights));", *(x.strip().rjust(len(x.strip()) + 4) for x in presence.lines),
              f"    float present = {where};", "    if (!(present > 0.0)) return vec3(0.0);"]
     lines += _frame(layout)
     reader = _Texels()
@@ -251,9 +251,10 @@ def _volume_texture_function(layout: BufferLayout) -> list[str]:
     lines += ["    {", "        float w = 1.0 / present;"] + _probe_sums(layout, reader) + ["    }"]
     light = ("    ivec3 cell = min(ivec3(floor(g)), max(vt.dims - 2, ivec3(0)));  // the blend cell's lower corner\n"
              "    for (int m = 0; m < vt.lights; ++m) {  // light slot m: RGB the blended power of the cell's source\n"
-             f"        vec4 src = texelFetch(shexp_volume_texture, ivec3(cell.xy, cell.z + vt.dims.z * ({slices} + vt.lights"
-             " + m)), 0);  // the cell's source in slot m: [d, angle], 0 unused\n"
-             "        if (!(dot(src.xyz, src.xyz) > 0.0)) continue;\n"
+             f"        ivec3 at = ivec3(cell.xy, cell.z + vt.dims.z * ({slices} + vt.lights + 2 * m));\n"
+             "        vec4 src = texelFetch(shexp_volume_texture, at, 0);  // the cell's source in slot m: [d, angle] (hi)\n"
+             "        if (!(dot(src.xyz, src.xyz) > 0.0)) continue;  // an unused slot\n"
+             "        src += texelFetch(shexp_volume_texture, at + ivec3(0, 0, vt.dims.z), 0);  // (lo)\n"
              f"        vec3 power = texture(shexp_volume_texture, vec3(uv, (z0 + float({slices} + m) * nz) * inv_depth)).rgb"
              " / present;\n"
              "        shexp_disc_light_add(src.xyz, power, src.w, 1.0, n, v, nv, alpha, e0, e1);\n    }")

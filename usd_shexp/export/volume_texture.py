@@ -4,7 +4,7 @@ The buffer path blends a volume's 8 corner records in the shader: per pixel
 8 records' coefficients are read and summed, so its cost grows with the
 blend.  Here the sampler does that blend.  For a volume of ``dims = (nx, ny,
 nz)`` grid cells, :func:`volume_texels` lays out an RGBA texture of size
-``(nx, ny, nz * (S + 2 K))``, texel ``(i, j, k + nz * s)`` holding, for
+``(nx, ny, nz * (S + 3 K))``, texel ``(i, j, k + nz * s)`` holding, for
 the probe at cell ``(i, j, k)``:
 
 * *coefficient slices* ``s < S``: values ``4 s .. 4 s + 3`` of the record's
@@ -13,11 +13,15 @@ the probe at cell ``(i, j, k)``:
   *presence* 1, zero-padded: ``S = ceil((3 T + 1) / 4)`` for ``T`` triplets;
 * *light slots* ``S + m`` (layout version 3 only), ``m < K``: RGB the probe's
   power of its light source in slot ``m`` (0 when it has none there), A 0;
-* *slot lights* ``S + K + m``, read unfiltered at a blend cell's lower
-  corner ``(i, j, k)`` (the cell of corners ``(i, j, k) + {0, 1}^3``): the
-  source in slot ``m`` of that cell as the light table holds it, ``[d_x,
-  d_y, d_z, angle]`` (unit direction, angular diameter in degrees), all 0
-  for an unused slot.
+* *slot lights* ``S + K + 2 m`` and ``S + K + 2 m + 1``, read unfiltered
+  at a blend cell's lower corner ``(i, j, k)`` (the cell of corners ``(i,
+  j, k) + {0, 1}^3``): the source in slot ``m`` of that cell as the light
+  table holds it, ``[d_x, d_y, d_z, angle]`` (unit direction, angular
+  diameter in degrees), split as ``hi + lo``: ``hi`` the values rounded to
+  float16, ``lo`` the rest, so that a float16 texture keeps the
+  direction and angle to about 2e-7 relative (float16 alone moves the direction by up to 5e-4,
+  which at a grazing view with the light on the horizon changes a disc's
+  term by a percent); all 0 for an unused slot.
 
 Slots are the colours of a greedy colouring of the volume's sources in which
 two sources seen within one blend cell (by any of its 8 corners) differ, so
@@ -37,7 +41,7 @@ trilinear fetch at the point's cell coordinates ``g`` returns
 present corners (``shexp_blend_add_volume``): the log-space blend of the
 coefficients and the linear blend of each source's power.  The texture
 coordinate of slice ``s`` is ``((g_x + 1/2) / nx, (g_y + 1/2) / ny,
-(g_z + 1/2 + nz s) / (nz (S + 2 K)))``, ``g`` clamped to ``[0, dims - 1]``,
+(g_z + 1/2 + nz s) / (nz (S + 3 K)))``, ``g`` clamped to ``[0, dims - 1]``,
 so the filter never mixes two slices.
 """
 
@@ -55,7 +59,7 @@ MAX_DEPTH = 2048
 
 @dataclass(frozen=True)
 class VolumeTexels:
-    """One volume's texture: ``texels (nz * (S + 2 K), ny, nx, 4)`` float32 (GL upload order: x fastest),
+    """One volume's texture: ``texels (nz * (S + 3 K), ny, nx, 4)`` float32 (GL upload order: x fastest),
     ``slices`` S coefficient slices, ``slots`` K light slots, ``sources`` the light-table indices the volume's
     probes see (ascending)."""
 
@@ -124,14 +128,14 @@ def volume_texels(dims, cells, coefficients: np.ndarray, lights: LightTable | No
         slot, per_cell = light_slots((nx, ny, nz), cells, lights.index)
         sources = tuple(sorted(slot))
     slots = max(slot.values(), default=-1) + 1
-    depth = nz * (slices + 2 * slots)
+    depth = nz * (slices + 3 * slots)
     if depth > MAX_DEPTH:
-        raise ValueError(f"volume texture: depth {nz} cells x {slices + 2 * slots} slices = {depth} exceeds "
+        raise ValueError(f"volume texture: depth {nz} cells x {slices + 3 * slots} slices = {depth} exceeds "
                          f"{MAX_DEPTH} texels")
     values = np.zeros((count, 4 * slices), np.float32)  # per record: the flattened block, presence, padding
     values[:, :3 * triplets] = coefficients.reshape(count, -1)
     values[:, 3 * triplets] = 1.0
-    texels = np.zeros((slices + 2 * slots, nz, ny, nx, 4), np.float32)
+    texels = np.zeros((slices + 3 * slots, nz, ny, nx, 4), np.float32)
     i, j, k = np.nonzero(cells >= 0)
     rec = cells[i, j, k]
     texels[:slices, k, j, i] = values[rec].reshape(len(rec), slices, 4).transpose(1, 0, 2)
@@ -141,13 +145,15 @@ def volume_texels(dims, cells, coefficients: np.ndarray, lights: LightTable | No
                 texels[slices + slot[int(s)], k[n], j[n], i[n], :3] = p
     for (a, b, c), held in per_cell:
         for m, s in held.items():
-            texels[slices + slots + m, c, b, a] = lights.sources[s]
+            hi = lights.sources[s].astype(np.float16).astype(np.float32)
+            texels[slices + slots + 2 * m, c, b, a] = hi
+            texels[slices + slots + 2 * m + 1, c, b, a] = lights.sources[s] - hi
     return VolumeTexels(texels.reshape(depth, ny, nx, 4), slices, slots, sources)
 
 
 def sample(vt: VolumeTexels, dims, g: np.ndarray) -> np.ndarray:
     """The trilinear fetch of every slice at cell coordinates ``g (N, 3)`` (clamped into the grid), as a
-    GL sampler with exact weights returns it: ``(N, S + 2 K, 4)`` float64 (the numpy reference of the shader;
+    GL sampler with exact weights returns it: ``(N, S + 3 K, 4)`` float64 (the numpy reference of the shader;
     the slot lights are read unfiltered instead, :func:`slot_lights`)."""
     nx, ny, nz = (int(d) for d in dims)
     tex = vt.texels.reshape(-1, nz, ny, nx, 4).astype(np.float64)
@@ -166,12 +172,13 @@ def sample(vt: VolumeTexels, dims, g: np.ndarray) -> np.ndarray:
 
 def slot_lights(vt: VolumeTexels, dims, g: np.ndarray) -> np.ndarray:
     """``(N, K, 4)`` float32: the source ``[d, angle]`` in each slot of the blend cell of ``g (N, 3)`` (all 0:
-    unused), read from the slot-light slices at the cell's lower corner as the shader's ``texelFetch`` does."""
+    unused), read from the slot-light slices at the cell's lower corner (``hi + lo``) as the shader does."""
     nx, ny, nz = (int(d) for d in dims)
     tex = vt.texels.reshape(-1, nz, ny, nx, 4)
     g = np.clip(np.asarray(g, np.float64), 0.0, np.array([nx, ny, nz], np.float64) - 1.0)
     lo = np.minimum(np.floor(g).astype(np.int64), np.maximum(np.array([nx, ny, nz]) - 2, 0))
-    return tex[vt.slices + vt.slots:, lo[:, 2], lo[:, 1], lo[:, 0]].transpose(1, 0, 2)
+    parts = tex[vt.slices + vt.slots:, lo[:, 2], lo[:, 1], lo[:, 0]].reshape(vt.slots, 2, len(g), 4)
+    return (parts[:, 0] + parts[:, 1]).transpose(1, 0, 2)  # hi + lo
 
 
 __all__ = ["MAX_DEPTH", "VolumeTexels", "coefficient_slices", "blend_cells", "light_slots", "volume_texels", "sample",
