@@ -301,8 +301,8 @@ def test_volume_only_pixels_take_the_volume_texture_and_match_the_buffer_path(tm
     frame (float16: the texture's float16 light powers against the buffer's float32 rows), and differs
     from it only where numpy's composition of the blend says the volume alone shades the point.
     Two volumes: a copy of the first 9 units along -x, so each draw takes its own volume's pixels.  The tail
-    (at most 1.7e-3 in 1,366 pixels) is sharp lights seen at grazing angles, where the sampler's and the
-    buffer's blend arithmetic differ in the last bits."""
+    (at most 1.0e-3 in 1,366 pixels) is where the sampler's and the buffer's blend arithmetic differ in the
+    last bits between random neighbouring probes."""
     from engine_fixtures import probe_stage
     from usd_shexp.render.camera import Camera, look_at
     from usd_shexp.render.gl import create_context

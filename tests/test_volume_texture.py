@@ -73,7 +73,7 @@ def test_texels_are_the_renormalised_blend_of_the_present_corners():
     table = share_lights(lights)
     vt = volume_texels(dims, cells, coefficients, table)
     slices = coefficient_slices(65)
-    assert slices == 49 and vt.slices == slices and vt.size == (4, 2, 5 * (slices + 3 * vt.slots))
+    assert slices == 49 and vt.slices == slices and vt.size == (4, 2, (5 + 2) * (slices + 3 * vt.slots))
     assert set(vt.sources) == {int(s) for s in table.index[cells[cells >= 0]].ravel() if s >= 0}
     # the slots are reused across the volume: fewer than its sources, at least the most a blend cell sees
     grid = cells.reshape(dims)
@@ -109,8 +109,8 @@ def test_texels_are_the_renormalised_blend_of_the_present_corners():
 
 def test_a_texture_deeper_than_gl_allows_is_refused():
     coefficients = np.zeros((1, 65, 3), np.float32)
-    nz = MAX_DEPTH // 49 + 1
-    with pytest.raises(ValueError, match=f"depth {nz} cells x 49 slices"):
+    nz = MAX_DEPTH // 49 - 1  # nz + 2 layers a slice (the guard layers) x 49 slices: just over the limit
+    with pytest.raises(ValueError, match=f"depth {nz + 2} layers x 49 slices"):
         volume_texels((1, 1, nz), [0] + [-1] * (nz - 1), coefficients)
 
 

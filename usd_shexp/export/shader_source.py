@@ -234,7 +234,10 @@ struct ShexpVolumeTexture { vec3 origin; vec3 spacing; ivec3 dims; int lights; }
 vec3 shexp_evaluate_volume_texture(ShexpVolumeTexture vt, vec3 x, vec3 n, vec3 v, float alpha, vec3 f0) {
     vec3 g = clamp((x - vt.origin) / vt.spacing, vec3(0.0), vec3(vt.dims - 1));
     vec2 uv = (g.xy + 0.5) / vec2(vt.dims.xy);
-    float nz = float(vt.dims.z), z0 = g.z + 0.5;
+    // a slice's layers: nz + 2, the grid's z layers between copies of its first and last, so that no rounding
+    // of the coordinate past a slice's end reaches the next slice
+    int lz = vt.dims.z + 2;
+    float nz = float(lz), z0 = g.z + 1.5;
 """
 
 
@@ -251,10 +254,10 @@ def _volume_texture_function(layout: BufferLayout) -> list[str]:
     lines += ["    {", "        float w = 1.0 / present;"] + _probe_sums(layout, reader) + ["    }"]
     light = ("    ivec3 cell = min(ivec3(floor(g)), max(vt.dims - 2, ivec3(0)));  // the blend cell's lower corner\n"
              "    for (int m = 0; m < vt.lights; ++m) {  // light slot m: RGB the blended power of the cell's source\n"
-             f"        ivec3 at = ivec3(cell.xy, cell.z + vt.dims.z * ({slices} + vt.lights + 2 * m));\n"
+             f"        ivec3 at = ivec3(cell.xy, cell.z + 1 + lz * ({slices} + vt.lights + 2 * m));\n"
              "        vec4 src = texelFetch(shexp_volume_texture, at, 0);  // the cell's source in slot m: [d, angle] (hi)\n"
              "        if (!(dot(src.xyz, src.xyz) > 0.0)) continue;  // an unused slot\n"
-             "        src += texelFetch(shexp_volume_texture, at + ivec3(0, 0, vt.dims.z), 0);  // (lo)\n"
+             "        src += texelFetch(shexp_volume_texture, at + ivec3(0, 0, lz), 0);  // (lo)\n"
              f"        vec3 power = texture(shexp_volume_texture, vec3(uv, (z0 + float({slices} + m) * nz) * inv_depth)).rgb"
              " / present;\n"
              "        shexp_disc_light_add(src.xyz, power, src.w, 1.0, n, v, nv, alpha, e0, e1);\n    }")

@@ -4,7 +4,9 @@ The buffer path blends a volume's 8 corner records in the shader: per pixel
 8 records' coefficients are read and summed, so its cost grows with the
 blend.  Here the sampler does that blend.  For a volume of ``dims = (nx, ny,
 nz)`` grid cells, :func:`volume_texels` lays out an RGBA texture of size
-``(nx, ny, nz * (S + 3 K))``, texel ``(i, j, k + nz * s)`` holding, for
+``(nx, ny, L (S + 3 K))`` with ``L = nz + 2`` layers a slice (the grid's
+layers between copies of its first and last), texel ``(i, j, k + 1 + L s)``
+holding, for
 the probe at cell ``(i, j, k)``:
 
 * *coefficient slices* ``s < S``: values ``4 s .. 4 s + 3`` of the record's
@@ -41,8 +43,11 @@ trilinear fetch at the point's cell coordinates ``g`` returns
 present corners (``shexp_blend_add_volume``): the log-space blend of the
 coefficients and the linear blend of each source's power.  The texture
 coordinate of slice ``s`` is ``((g_x + 1/2) / nx, (g_y + 1/2) / ny,
-(g_z + 1/2 + nz s) / (nz (S + 3 K)))``, ``g`` clamped to ``[0, dims - 1]``,
-so the filter never mixes two slices.
+(g_z + 3/2 + L s) / (L (S + 3 K)))``, ``g`` clamped to ``[0, dims - 1]``: the
+filter never mixes two slices, even where the coordinate's float32 rounding
+(about 1e-5 of a texel on llvmpipe) or a GPU's fixed-point texel position
+passes the first or last layer of the grid (it reaches the copy, the same
+values).
 """
 
 from __future__ import annotations
@@ -59,7 +64,7 @@ MAX_DEPTH = 2048
 
 @dataclass(frozen=True)
 class VolumeTexels:
-    """One volume's texture: ``texels (nz * (S + 3 K), ny, nx, 4)`` float32 (GL upload order: x fastest),
+    """One volume's texture: ``texels (L (S + 3 K), ny, nx, 4)`` float32, ``L = nz + 2`` (GL upload order: x fastest),
     ``slices`` S coefficient slices, ``slots`` K light slots, ``sources`` the light-table indices the volume's
     probes see (ascending)."""
 
@@ -128,26 +133,28 @@ def volume_texels(dims, cells, coefficients: np.ndarray, lights: LightTable | No
         slot, per_cell = light_slots((nx, ny, nz), cells, lights.index)
         sources = tuple(sorted(slot))
     slots = max(slot.values(), default=-1) + 1
-    depth = nz * (slices + 3 * slots)
+    layers = nz + 2
+    depth = layers * (slices + 3 * slots)
     if depth > MAX_DEPTH:
-        raise ValueError(f"volume texture: depth {nz} cells x {slices + 3 * slots} slices = {depth} exceeds "
+        raise ValueError(f"volume texture: depth {layers} layers x {slices + 3 * slots} slices = {depth} exceeds "
                          f"{MAX_DEPTH} texels")
     values = np.zeros((count, 4 * slices), np.float32)  # per record: the flattened block, presence, padding
     values[:, :3 * triplets] = coefficients.reshape(count, -1)
     values[:, 3 * triplets] = 1.0
-    texels = np.zeros((slices + 3 * slots, nz, ny, nx, 4), np.float32)
+    texels = np.zeros((slices + 3 * slots, layers, ny, nx, 4), np.float32)
     i, j, k = np.nonzero(cells >= 0)
     rec = cells[i, j, k]
-    texels[:slices, k, j, i] = values[rec].reshape(len(rec), slices, 4).transpose(1, 0, 2)
+    texels[:slices, k + 1, j, i] = values[rec].reshape(len(rec), slices, 4).transpose(1, 0, 2)
     for n, r in enumerate(rec):
         for s, p in zip(lights.index[r] if slots else (), lights.power[r] if slots else ()):
             if s >= 0:
-                texels[slices + slot[int(s)], k[n], j[n], i[n], :3] = p
+                texels[slices + slot[int(s)], k[n] + 1, j[n], i[n], :3] = p
     for (a, b, c), held in per_cell:
         for m, s in held.items():
             hi = lights.sources[s].astype(np.float16).astype(np.float32)
-            texels[slices + slots + 2 * m, c, b, a] = hi
-            texels[slices + slots + 2 * m + 1, c, b, a] = lights.sources[s] - hi
+            texels[slices + slots + 2 * m, c + 1, b, a] = hi
+            texels[slices + slots + 2 * m + 1, c + 1, b, a] = lights.sources[s] - hi
+    texels[:, 0], texels[:, -1] = texels[:, 1], texels[:, -2]  # the guard layers
     return VolumeTexels(texels.reshape(depth, ny, nx, 4), slices, slots, sources)
 
 
@@ -156,7 +163,7 @@ def sample(vt: VolumeTexels, dims, g: np.ndarray) -> np.ndarray:
     GL sampler with exact weights returns it: ``(N, S + 3 K, 4)`` float64 (the numpy reference of the shader;
     the slot lights are read unfiltered instead, :func:`slot_lights`)."""
     nx, ny, nz = (int(d) for d in dims)
-    tex = vt.texels.reshape(-1, nz, ny, nx, 4).astype(np.float64)
+    tex = vt.texels.reshape(-1, nz + 2, ny, nx, 4)[:, 1:-1].astype(np.float64)
     g = np.clip(np.asarray(g, np.float64), 0.0, np.array([nx, ny, nz], np.float64) - 1.0)
     lo = np.floor(g).astype(np.int64)
     hi = np.minimum(lo + 1, np.array([nx, ny, nz]) - 1)
@@ -174,7 +181,7 @@ def slot_lights(vt: VolumeTexels, dims, g: np.ndarray) -> np.ndarray:
     """``(N, K, 4)`` float32: the source ``[d, angle]`` in each slot of the blend cell of ``g (N, 3)`` (all 0:
     unused), read from the slot-light slices at the cell's lower corner (``hi + lo``) as the shader does."""
     nx, ny, nz = (int(d) for d in dims)
-    tex = vt.texels.reshape(-1, nz, ny, nx, 4)
+    tex = vt.texels.reshape(-1, nz + 2, ny, nx, 4)[:, 1:-1]
     g = np.clip(np.asarray(g, np.float64), 0.0, np.array([nx, ny, nz], np.float64) - 1.0)
     lo = np.minimum(np.floor(g).astype(np.int64), np.maximum(np.array([nx, ny, nz]) - 2, 0))
     parts = tex[vt.slices + vt.slots:, lo[:, 2], lo[:, 1], lo[:, 0]].reshape(vt.slots, 2, len(g), 4)
