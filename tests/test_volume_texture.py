@@ -114,13 +114,17 @@ def test_a_texture_deeper_than_gl_allows_is_refused():
         volume_texels((1, 1, nz), [0] + [-1] * (nz - 1), coefficients)
 
 
-@pytest.mark.parametrize("with_lights, dtype", [(False, "float32"), (True, "float32"), (True, "float16")])
-def test_texture_path_matches_the_buffer_path_on_llvmpipe(gl, tmp_path, with_lights, dtype):
+@pytest.mark.parametrize("with_lights, dtype, faces", [(False, "float32", False), (True, "float32", False),
+                                                        (True, "float16", False), (True, "float32", True)])
+def test_texture_path_matches_the_buffer_path_on_llvmpipe(gl, tmp_path, with_lights, dtype, faces):
     """The same points of a volume with an empty cell, shaded through the texture and through the buffer.
 
     float16: an RGBA16F texture (what a float16 export writes) beside a float16 buffer, the same rounded
     coefficients; what differs is the texture's float16 light powers (its sources are split hi + lo) against
-    the buffer's float32 rows."""
+    the buffer's float32 rows.  faces: every probe the same (coefficients and lights), the points beyond the
+    grid's z faces, so the blend is that probe wherever the weights fall and any mixing of a neighbouring
+    slice (the guard layers' job: the coordinate's rounding there) shows as an error: 1.3e-5 at most with
+    them, 1.5e-3 without."""
     import moderngl
 
     kwargs = dict(q_degree=3, t_degree=2, attenuation=(0.3, 0.1, 0.0), p_alpha_degrees=(2, 1), q_alpha_degree=1)
@@ -138,6 +142,8 @@ def test_texture_path_matches_the_buffer_path_on_llvmpipe(gl, tmp_path, with_lig
         for k in range(count):  # the sun in every probe, with its own power, and 0 to 2 lights of its own
             rows[k, 0] = np.r_[sun[:3], sun[3:6] * rng.uniform(0.5, 2.0), sun[6]]
             rows[k, 1:1 + k % 3] = random_lights(rng, k % 3, angle=(0.0, 12.0))
+        if faces:
+            rows[:], coefficients = rows[0], np.broadcast_to(coefficients[:1], coefficients.shape).copy()
         table = share_lights(rows)
     layout = layout_of(template, dtype, table.slots if table else 0, shared=table is not None)
     buffer = pack_records(layout, stored.positions, stored.radii, coefficients, table if table else np.zeros((count, 0, 7)))
@@ -159,6 +165,9 @@ def test_texture_path_matches_the_buffer_path_on_llvmpipe(gl, tmp_path, with_lig
     lo = np.asarray(vol["origin"])
     hi = lo + np.asarray(vol["spacing"]) * (np.asarray(vol["dims"]) - 1)
     x = rng.uniform(lo - 0.3, hi + 0.3, (samples, 3))  # the grid and around it (clamped)
+    if faces:  # beyond the z faces: g_z clamped to the first or the last layer
+        x[:, 2] = np.where(np.arange(samples) % 2 == 0, lo[2] - rng.uniform(0.01, 1.0, samples),
+                           hi[2] + rng.uniform(0.01, 1.0, samples))
     n, v, alpha, f0 = random_inputs(rng, samples, (0.2, 1.0))
     inputs = np.stack([np.c_[n, alpha], np.c_[v, np.zeros(samples)], np.c_[f0, np.zeros(samples)],
                        np.c_[x, np.zeros(samples)]], axis=1).reshape(-1, 4)
@@ -171,7 +180,8 @@ def test_texture_path_matches_the_buffer_path_on_llvmpipe(gl, tmp_path, with_lig
                      uniforms={**uniforms, "volume_lights": vt.slots}, decoder=decoder)
     texture.release()
     err = relative_error(got, want)
-    report(f"volume texture vs buffer blend{', with lights' if with_lights else ''}, {dtype}", err)
-    assert np.all(np.isfinite(got)) and err.max() < (2e-4 if dtype == "float32" else 2e-3)
-    if with_lights:  # the sun and each probe's own lights: more sources than slots
+    report(f"volume texture vs buffer blend{', with lights' if with_lights else ''}, {dtype}"
+           f"{', one probe, beyond the z faces' if faces else ''}", err)
+    assert np.all(np.isfinite(got)) and err.max() < (5e-5 if faces else 2e-4 if dtype == "float32" else 2e-3)
+    if with_lights and not faces:  # the sun and each probe's own lights: more sources than slots
         assert 2 <= vt.slots < len(vt.sources)
