@@ -244,13 +244,12 @@ vec3 shexp_evaluate_volume_texture(ShexpVolumeTexture vt, vec3 x, vec3 n, vec3 v
 def _volume_texture_function(layout: BufferLayout) -> list[str]:
     """``shexp_evaluate_volume_texture``: the specialised sums over one trilinear fetch per coefficient slice."""
     slices = coefficient_slices(layout.triplets)
-    presence = _Texels()
-    where = presence.value(3 * layout.triplets)
-    lines = [f"    float inv_depth = 1.0 / (nz * float({slices} + 3 * vt.lights));", *(x.strip().rjust(len(x.strip()) + 4) for x in presence.lines),
+    reader = _Texels()
+    where = reader.value(3 * layout.triplets)  # the presence's slice, fetched first (and once)
+    lines = [f"    float inv_depth = 1.0 / (nz * float({slices} + 3 * vt.lights));", *(x.strip().rjust(len(x.strip()) + 4) for x in reader.lines),
              f"    float present = {where};", "    if (!(present > 0.0)) return vec3(0.0);"]
     lines += _frame(layout)
-    reader = _Texels()
-    reader.slices, reader.lines = set(presence.slices), []
+    reader.lines = []
     lines += ["    {", "        float w = 1.0 / present;"] + _probe_sums(layout, reader) + ["    }"]
     light = ("    ivec3 cell = min(ivec3(floor(g)), max(vt.dims - 2, ivec3(0)));  // the blend cell's lower corner\n"
              "    for (int m = 0; m < vt.lights; ++m) {  // light slot m: RGB the blended power of the cell's source\n"

@@ -295,8 +295,7 @@ def manifest(stage, stage_path: str, records: list[Record], volumes: list[Volume
     ``textures``: :func:`volume_textures`."""
     first = records[0].probe
     offset, vols = 0, []
-    for k, v in enumerate(volumes):
-        tex = (textures or [None] * len(volumes))[k]
+    for k, (v, tex) in enumerate(zip(volumes, textures or [None] * len(volumes))):
         vols.append({"prim": v.path, "origin": list(v.origin), "spacing": list(v.spacing), "dims": list(v.dims),
                      "cellOffset": offset, "cells": v.cells, "texture": None if tex is None else {
                          "file": texture_name(k, layout.dtype), "format": "RGBA16F" if layout.dtype == "float16"
